@@ -1,0 +1,1 @@
+"""The body model: Pinocchio kinematics, shape, mass properties and geometry."""

@@ -1,0 +1,1 @@
+"""Readers and writers: MCAP recordings, BVH, real-IMU importers; retargeting."""

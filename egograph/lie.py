@@ -1,0 +1,272 @@
+"""Rotations, poses and the conventions between libraries.
+
+This is the ONLY module that converts conventions. Everything else in
+egograph passes rotations as 3x3 matrices or (w, x, y, z) quaternions and
+poses as 4x4 homogeneous matrices ``T_a_b`` (maps points from frame b to a).
+
+Conventions handled here:
+
+* quaternion order: (w, x, y, z) in GTSAM, the real-IMU files and egograph's
+  recordings; (x, y, z, w) in Pinocchio configurations, rerun and Foxglove.
+* twist order: GTSAM ``Pose3`` tangent is [rotation, translation];
+  Pinocchio ``Motion`` is [linear, angular].
+
+All functions are vectorised over leading axes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "QuaternionError",
+    "quat_wxyz_to_xyzw",
+    "quat_xyzw_to_wxyz",
+    "twist_gtsam_to_pinocchio",
+    "twist_pinocchio_to_gtsam",
+    "skew",
+    "so3_exp",
+    "so3_log",
+    "quat_to_matrix",
+    "matrix_to_quat",
+    "check_unit_quaternions",
+    "make_pose",
+    "invert_pose",
+    "rotation_angle",
+    "rot_x",
+    "rot_y",
+    "rot_z",
+    "minimal_rotation",
+    "project_to_rotation",
+]
+
+UNIT_QUATERNION_TOLERANCE = 1e-3
+"""Largest accepted | ||q|| - 1 | for a quaternion read from outside."""
+
+
+class QuaternionError(ValueError):
+    """A quaternion is NaN, infinite or not of unit norm."""
+
+
+# --------------------------------------------------------------------------
+# conventions
+# --------------------------------------------------------------------------
+
+
+def quat_wxyz_to_xyzw(q_wxyz: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternion (w, x, y, z) -> (x, y, z, w)."""
+    q = np.asarray(q_wxyz, dtype=float)
+    return np.concatenate([q[..., 1:4], q[..., 0:1]], axis=-1)
+
+
+def quat_xyzw_to_wxyz(q_xyzw: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternion (x, y, z, w) -> (w, x, y, z)."""
+    q = np.asarray(q_xyzw, dtype=float)
+    return np.concatenate([q[..., 3:4], q[..., 0:3]], axis=-1)
+
+
+def twist_gtsam_to_pinocchio(xi_rot_trans: np.ndarray) -> np.ndarray:
+    """(..., 6) GTSAM tangent [omega, v] -> Pinocchio motion [v, omega]."""
+    xi = np.asarray(xi_rot_trans, dtype=float)
+    return np.concatenate([xi[..., 3:6], xi[..., 0:3]], axis=-1)
+
+
+def twist_pinocchio_to_gtsam(xi_lin_ang: np.ndarray) -> np.ndarray:
+    """(..., 6) Pinocchio motion [v, omega] -> GTSAM tangent [omega, v]."""
+    xi = np.asarray(xi_lin_ang, dtype=float)
+    return np.concatenate([xi[..., 3:6], xi[..., 0:3]], axis=-1)
+
+
+# --------------------------------------------------------------------------
+# SO(3)
+# --------------------------------------------------------------------------
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """(..., 3) vector -> (..., 3, 3) matrix with skew(a) @ b = a x b."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1] = -v[..., 2]
+    out[..., 0, 2] = v[..., 1]
+    out[..., 1, 0] = v[..., 2]
+    out[..., 1, 2] = -v[..., 0]
+    out[..., 2, 0] = -v[..., 1]
+    out[..., 2, 1] = v[..., 0]
+    return out
+
+
+def so3_exp(omega: np.ndarray) -> np.ndarray:
+    """(..., 3) rotation vector [rad] -> (..., 3, 3) rotation matrix (Rodrigues)."""
+    omega = np.asarray(omega, dtype=float)
+    theta = np.linalg.norm(omega, axis=-1)[..., None, None]
+    K = skew(omega)
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrix -> (..., 3) rotation vector [rad], angle in [0, pi]."""
+    return _quat_to_rotvec(matrix_to_quat(R))
+
+
+def _quat_to_rotvec(q_wxyz: np.ndarray) -> np.ndarray:
+    q = np.where(q_wxyz[..., :1] < 0, -q_wxyz, q_wxyz)
+    w = np.clip(q[..., 0], -1.0, 1.0)
+    v = q[..., 1:4]
+    s = np.linalg.norm(v, axis=-1)
+    angle = 2.0 * np.arctan2(s, w)
+    small = s < 1e-12
+    scale = np.where(small, 2.0 / np.where(w == 0, 1.0, w), angle / np.where(small, 1.0, s))
+    return v * scale[..., None]
+
+
+def rotation_angle(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) -> geodesic angle [rad] of each rotation, in [0, pi]."""
+    return np.linalg.norm(so3_log(R), axis=-1)
+
+
+def quat_to_matrix(q_wxyz: np.ndarray) -> np.ndarray:
+    """(..., 4) unit quaternion (w, x, y, z) -> (..., 3, 3) rotation matrix."""
+    q = np.asarray(q_wxyz, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - w * z)
+    R[..., 0, 2] = 2 * (x * z + w * y)
+    R[..., 1, 0] = 2 * (x * y + w * z)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - w * x)
+    R[..., 2, 0] = 2 * (x * z - w * y)
+    R[..., 2, 1] = 2 * (y * z + w * x)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrix -> (..., 4) unit quaternion (w, x, y, z), w >= 0."""
+    R = np.asarray(R, dtype=float)
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    trace = m00 + m11 + m22
+    # Shepperd's method: pick the largest of 4 candidates for stability.
+    cands = np.stack([trace, m00, m11, m22], axis=-1)
+    pick = np.argmax(cands, axis=-1)
+    q = np.empty(R.shape[:-2] + (4,))
+    r21, r12 = R[..., 2, 1], R[..., 1, 2]
+    r02, r20 = R[..., 0, 2], R[..., 2, 0]
+    r10, r01 = R[..., 1, 0], R[..., 0, 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s0 = np.sqrt(np.maximum(1.0 + trace, 1e-300)) * 2
+        s1 = np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 1e-300)) * 2
+        s2 = np.sqrt(np.maximum(1.0 - m00 + m11 - m22, 1e-300)) * 2
+        s3 = np.sqrt(np.maximum(1.0 - m00 - m11 + m22, 1e-300)) * 2
+        c0 = np.stack([0.25 * s0, (r21 - r12) / s0, (r02 - r20) / s0, (r10 - r01) / s0], -1)
+        c1 = np.stack([(r21 - r12) / s1, 0.25 * s1, (r01 + r10) / s1, (r02 + r20) / s1], -1)
+        c2 = np.stack([(r02 - r20) / s2, (r01 + r10) / s2, 0.25 * s2, (r12 + r21) / s2], -1)
+        c3 = np.stack([(r10 - r01) / s3, (r02 + r20) / s3, (r12 + r21) / s3, 0.25 * s3], -1)
+    q = np.choose(pick[..., None], [c0, c1, c2, c3])
+    q = np.where(q[..., :1] < 0, -q, q)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def check_unit_quaternions(
+    q: np.ndarray, what: str, tolerance: float = UNIT_QUATERNION_TOLERANCE
+) -> np.ndarray:
+    """Validate (..., 4) quaternions read from outside and return them normalised.
+
+    Raises :class:`QuaternionError` naming ``what`` and the first bad index when
+    a quaternion has a NaN/inf component or a norm further than ``tolerance``
+    from 1.
+    """
+    q = np.asarray(q, dtype=float)
+    if q.shape[-1:] != (4,):
+        raise QuaternionError(f"{what}: quaternions must have 4 components, got shape {q.shape}")
+    finite = np.all(np.isfinite(q), axis=-1)
+    if not np.all(finite):
+        idx = tuple(int(i) for i in np.argwhere(~finite)[0])
+        raise QuaternionError(f"{what}: quaternion at index {idx} is not finite: {q[idx]}")
+    norm = np.linalg.norm(q, axis=-1)
+    bad = np.abs(norm - 1.0) > tolerance
+    if np.any(bad):
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise QuaternionError(
+            f"{what}: quaternion at index {idx} has norm {norm[idx]:.6f}, "
+            f"not 1 within {tolerance:g}"
+        )
+    return q / norm[..., None]
+
+
+# --------------------------------------------------------------------------
+# construction helpers
+# --------------------------------------------------------------------------
+
+
+def rot_x(angle: np.ndarray | float) -> np.ndarray:
+    """Rotation about x by ``angle`` [rad]; vectorised over ``angle``."""
+    a = np.asarray(angle, dtype=float)
+    return so3_exp(a[..., None] * np.array([1.0, 0.0, 0.0]))
+
+
+def rot_y(angle: np.ndarray | float) -> np.ndarray:
+    """Rotation about y by ``angle`` [rad]; vectorised over ``angle``."""
+    a = np.asarray(angle, dtype=float)
+    return so3_exp(a[..., None] * np.array([0.0, 1.0, 0.0]))
+
+
+def rot_z(angle: np.ndarray | float) -> np.ndarray:
+    """Rotation about z by ``angle`` [rad]; vectorised over ``angle``."""
+    a = np.asarray(angle, dtype=float)
+    return so3_exp(a[..., None] * np.array([0.0, 0.0, 1.0]))
+
+
+def minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) smallest rotation taking direction ``a`` onto direction ``b``.
+
+    Antiparallel inputs rotate by pi about an axis perpendicular to ``a``.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis, axis=-1)
+    c = np.sum(a * b, axis=-1)
+    angle = np.arctan2(s, c)
+    # perpendicular fallback for (anti)parallel vectors
+    helper = np.where(np.abs(a[..., :1]) < 0.9, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
+    perp = np.cross(a, helper)
+    perp /= np.linalg.norm(perp, axis=-1, keepdims=True)
+    unit = np.where((s > 1e-12)[..., None], axis / np.where(s > 1e-12, s, 1.0)[..., None], perp)
+    return so3_exp(unit * angle[..., None])
+
+
+def project_to_rotation(M: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) nearest rotation matrix (SVD, det +1) to ``M``."""
+    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=float))
+    d = np.sign(np.linalg.det(U @ Vt))
+    D = np.ones(U.shape[:-1])
+    D[..., -1] = d
+    return (U * D[..., None, :]) @ Vt
+
+
+def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation and (..., 3) translation -> (..., 4, 4) pose."""
+    R = np.asarray(R, dtype=float)
+    t = np.asarray(t, dtype=float)
+    shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    T = np.zeros(shape + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = t
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def invert_pose(T: np.ndarray) -> np.ndarray:
+    """(..., 4, 4) inverse of rigid transforms."""
+    T = np.asarray(T, dtype=float)
+    R = T[..., :3, :3]
+    Rt = np.swapaxes(R, -1, -2)
+    return make_pose(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))

@@ -1,0 +1,69 @@
+"""Motion of a real (or procedural) skeleton, in egograph's world frame.
+
+A :class:`Motion` is what a BVH file holds once converted: the skeleton's own
+joints, their global positions and rotations per frame. It is the input of
+the simulator (which simulates on this skeleton, not on egograph's body
+model) and of retargeting.
+
+World frame: x forward, y left, z up, metres, floor at z = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Global joint trajectories of one skeleton.
+
+    Attributes:
+        name: clip name (file stem).
+        family: skeleton family key of :mod:`egograph.io.skeletons`
+            ("bandai", "xsens", "cmu", "egograph").
+        joint_names: (J,) names as in the source.
+        parents: (J,) parent index, -1 for the root.
+        offsets: (J, 3) rest offset [m] of each joint in its parent joint's
+            frame (the source's local frame, units converted, axes not).
+        end_offsets: (J, 3) offset [m] of each joint's End Site in its own
+            frame, zero where it has none.
+        frame_time_s: sampling period [s].
+        p_world_joint: (T, J, 3) joint positions [m], world.
+        R_world_joint: (T, J, 3, 3) rotation of each joint's local frame in
+            the world (source local axes, so rest-pose conventions vary).
+    """
+
+    name: str
+    family: str
+    joint_names: tuple[str, ...]
+    parents: tuple[int, ...]
+    offsets: np.ndarray
+    end_offsets: np.ndarray
+    frame_time_s: float
+    p_world_joint: np.ndarray
+    R_world_joint: np.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.p_world_joint.shape[0])
+
+    @property
+    def fps(self) -> float:
+        return 1.0 / self.frame_time_s
+
+    @property
+    def duration_s(self) -> float:
+        return self.num_frames * self.frame_time_s
+
+    def index(self, joint: str) -> int:
+        try:
+            return self.joint_names.index(joint)
+        except ValueError:
+            raise KeyError(f"motion {self.name!r} has no joint {joint!r}") from None
+
+    def stamps_ns(self) -> np.ndarray:
+        """(T,) int64 frame stamps [ns] from 0, exact multiples of the frame period."""
+        period_ns = int(round(self.frame_time_s * 1e9))
+        return np.arange(self.num_frames, dtype=np.int64) * period_ns

@@ -1,0 +1,225 @@
+"""Typed streams of a recording: what a device reports, what egograph
+estimates, and ground truth kept apart.
+
+Everything here is a plain frozen dataclass of numpy arrays with documented
+shapes, units and frames. Stamps are int64 nanoseconds on the recording's
+clock; frame indices are positions in these arrays, never computed from
+floats. Quaternions are (w, x, y, z). World frame: x, y horizontal, z up,
+metres, floor at z = 0 unless the scene says otherwise.
+
+Readers (:mod:`egograph.io`) build these; solvers consume them; nothing here
+does I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+"""Version of the recording schema (MCAP channels and these types)."""
+
+# Visibility classes of a keypoint in one camera (truth and evaluation).
+VISIBLE, OCCLUDED, OUTSIDE = 0, 1, 2
+VISIBILITY_NAMES = ("visible", "occluded", "outside")
+
+
+@dataclass(frozen=True)
+class FisheyeCamera:
+    """One OpenCV-fisheye camera of the rig, nominal calibration.
+
+    Attributes:
+        name: camera id ("left", "right").
+        width, height: image size [px].
+        K: (3, 3) intrinsic matrix [px].
+        D: (4,) fisheye distortion k1..k4.
+        T_head_cam: (4, 4) camera pose in the head frame; the camera's optical
+            frame is OpenCV's (x right, y down, z along the optical axis).
+    """
+
+    name: str
+    width: int
+    height: int
+    K: np.ndarray
+    D: np.ndarray
+    T_head_cam: np.ndarray
+
+
+@dataclass(frozen=True)
+class ImuPlacement:
+    """Nominal placement of an IMU, as the device reports it.
+
+    Attributes:
+        name: sensor id ("l_wrist").
+        segment: body segment it is strapped to (see body.skeleton.SEGMENTS).
+        along: position along the segment's long axis, 0 at the proximal joint
+            and 1 at the distal joint.
+    """
+
+    name: str
+    segment: str
+    along: float
+
+
+@dataclass(frozen=True)
+class Rig:
+    """Nominal device calibration: cameras in the head frame and IMU placement."""
+
+    cameras: tuple[FisheyeCamera, ...]
+    imus: tuple[ImuPlacement, ...]
+    keypoint_names: tuple[str, ...]
+
+    def camera(self, name: str) -> FisheyeCamera:
+        for c in self.cameras:
+            if c.name == name:
+                return c
+        raise KeyError(f"rig has no camera {name!r} (has {[c.name for c in self.cameras]})")
+
+
+@dataclass(frozen=True)
+class HeadsetStream:
+    """Head pose from the headset's tracker (VSLAM).
+
+    Attributes:
+        stamps_ns: (N,) int64.
+        p_world_head: (N, 3) head-frame origin [m] in the world.
+        q_world_head: (N, 4) head orientation (w, x, y, z), head to world.
+    """
+
+    stamps_ns: np.ndarray
+    p_world_head: np.ndarray
+    q_world_head: np.ndarray
+
+
+@dataclass(frozen=True)
+class KeypointStream:
+    """2D keypoint detections of one camera, K keypoints per frame.
+
+    Attributes:
+        camera: camera name in the rig.
+        stamps_ns: (N,) int64.
+        pixels: (N, K, 2) detected pixel (u, v) [px]; NaN where not reported.
+        depth: (N, K) depth along the optical axis [m]; NaN where not reported.
+        confidence: (N, K) detector confidence in [0, 1]; 0 where not reported.
+        visible: (N, K) bool, the detector's own visible flag.
+    """
+
+    camera: str
+    stamps_ns: np.ndarray
+    pixels: np.ndarray
+    depth: np.ndarray
+    confidence: np.ndarray
+    visible: np.ndarray
+
+
+@dataclass(frozen=True)
+class ImuStream:
+    """Samples of one IMU, in its own sensor frame.
+
+    Attributes:
+        name: sensor id, as in the rig's placement.
+        stamps_ns: (N,) int64.
+        q_world_sensor: (N, 4) orientation (w, x, y, z), sensor to world, as
+            the sensor's fusion reports it (with its heading error).
+        specific_force: (N, 3) [m/s^2], gravity included (at rest: +9.81 up).
+        angular_velocity: (N, 3) [rad/s].
+    """
+
+    name: str
+    stamps_ns: np.ndarray
+    q_world_sensor: np.ndarray
+    specific_force: np.ndarray
+    angular_velocity: np.ndarray
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box in the scene: centre and half extents [m], world frame."""
+
+    center: np.ndarray
+    half_extents: np.ndarray
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Known scene: ground plane ``normal . p = offset`` [m] and boxes."""
+
+    ground_normal: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    ground_offset: float = 0.0
+    boxes: tuple[Box, ...] = ()
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth, from the mocap or optical reference; never read by estimators.
+
+    Attributes:
+        stamps_ns: (N,) int64, camera-rate frames.
+        keypoints: (N, K, 3) [m], world.
+        segment_names: names of the segments in ``q_world_segment``.
+        q_world_segment: (N, S, 4) segment orientations (w, x, y, z), in the
+            body model's segment-frame convention (see io.retarget).
+        bone_lengths: (23,) [m] of the truth skeleton as egograph's bones, or None.
+        imu_mountings: sensor name -> (4,) true R_segment_sensor (w, x, y, z).
+        imu_heading_offsets: sensor name -> (M,) heading error [rad] at each
+            IMU sample of that sensor.
+        visibility: camera name -> (N, K) int8 class (VISIBLE, OCCLUDED, OUTSIDE).
+        outliers: camera name -> (N, K) bool, detection replaced by an outlier
+            or reported although invisible.
+        contacts: (N, 2) bool, left and right foot in contact.
+        p_world_head: (N, 3) true head-frame origin [m]; q_world_head (N, 4).
+    """
+
+    stamps_ns: np.ndarray
+    keypoints: np.ndarray
+    segment_names: tuple[str, ...] = ()
+    q_world_segment: np.ndarray | None = None
+    bone_lengths: np.ndarray | None = None
+    imu_mountings: dict[str, np.ndarray] = field(default_factory=dict)
+    imu_heading_offsets: dict[str, np.ndarray] = field(default_factory=dict)
+    visibility: dict[str, np.ndarray] = field(default_factory=dict)
+    outliers: dict[str, np.ndarray] = field(default_factory=dict)
+    contacts: np.ndarray | None = None
+    p_world_head: np.ndarray | None = None
+    q_world_head: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What an estimator reports, at camera-rate frames.
+
+    Attributes:
+        method: name of the method that made it.
+        stamps_ns: (N,) int64.
+        q: (N, 99) Pinocchio configuration of egograph's body model.
+        keypoints: (N, K, 3) [m], world.
+        bone_lengths: (23,) [m].
+        imu_mountings: sensor name -> (4,) estimated R_segment_sensor (w, x, y, z).
+        imu_heading_offsets: sensor name -> (N,) heading offset [rad] per frame.
+        keypoint_sigma: (N, K) marginal standard deviation [m] of each keypoint
+            position (sqrt of the mean eigenvalue), or None.
+    """
+
+    method: str
+    stamps_ns: np.ndarray
+    q: np.ndarray
+    keypoints: np.ndarray
+    bone_lengths: np.ndarray
+    imu_mountings: dict[str, np.ndarray] = field(default_factory=dict)
+    imu_heading_offsets: dict[str, np.ndarray] = field(default_factory=dict)
+    keypoint_sigma: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Recording:
+    """A whole recording: rig, sensor streams, scene, and optional truth/estimate."""
+
+    rig: Rig
+    headset: HeadsetStream | None
+    keypoints: dict[str, KeypointStream]
+    imus: dict[str, ImuStream]
+    scene: Scene = field(default_factory=Scene)
+    truth: Truth | None = None
+    estimate: Estimate | None = None
+    meta: dict[str, str] = field(default_factory=dict)

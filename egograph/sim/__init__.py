@@ -1,0 +1,1 @@
+"""Egocentric sensor simulator."""

@@ -1,0 +1,1 @@
+"""Factor families over the body model (imported as egograph.factors)."""

@@ -1,0 +1,1 @@
+"""Solvers: batch, fixed-lag and physics (imported as egograph.solvers)."""
