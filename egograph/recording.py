@@ -100,7 +100,9 @@ class KeypointStream:
         camera: camera name in the rig.
         stamps_ns: (N,) int64.
         pixels: (N, K, 2) detected pixel (u, v) [px]; NaN where not reported.
-        depth: (N, K) depth along the optical axis [m]; NaN where not reported.
+        depth: (N, K) distance [m] from the camera centre to the keypoint
+            (range along the ray, the natural depth of a fisheye); NaN where
+            not reported.
         confidence: (N, K) detector confidence in [0, 1]; 0 where not reported.
         visible: (N, K) bool, the detector's own visible flag.
     """
@@ -169,6 +171,9 @@ class Truth:
             or reported although invisible.
         contacts: (N, 2) bool, left and right foot in contact.
         p_world_head: (N, 3) true head-frame origin [m]; q_world_head (N, 4).
+        imu_world_alignment: sensor name -> (4,) rotation (w, x, y, z) from
+            that sensor's own world frame to the truth world frame, where the
+            reference system knows it (real recordings).
     """
 
     stamps_ns: np.ndarray
@@ -183,6 +188,7 @@ class Truth:
     contacts: np.ndarray | None = None
     p_world_head: np.ndarray | None = None
     q_world_head: np.ndarray | None = None
+    imu_world_alignment: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

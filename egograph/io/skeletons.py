@@ -1,0 +1,116 @@
+"""Joint-name maps from real mocap skeletons onto egograph's SMPL-24 body.
+
+One table per skeleton family, the only place such names live. Each maps an
+egograph joint (see :data:`egograph.body.skeleton.JOINTS`) to the source
+joint at the same anatomical place. egograph joints a family lacks are
+placed by retargeting (:mod:`egograph.io.retarget`): between mapped
+neighbours along the body's long axes, or rigidly on their parent segment.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from egograph.body import skeleton as sk
+
+
+@dataclass(frozen=True)
+class SkeletonFamily:
+    """A mocap skeleton convention.
+
+    Attributes:
+        name: family key ("bandai", "xsens", "cmu", "egograph").
+        joint_map: egograph joint -> source joint name.
+        foot_joints: source joints whose positions (and End Sites) define the
+            floor height.
+    """
+
+    name: str
+    joint_map: dict[str, str]
+    foot_joints: tuple[str, ...]
+
+    def required_joints(self) -> set[str]:
+        return set(self.joint_map.values())
+
+    def matches(self, joint_names: tuple[str, ...] | list[str]) -> bool:
+        return self.required_joints() <= set(joint_names)
+
+
+def _sided(template: dict[str, str], left: str, right: str) -> dict[str, str]:
+    """Expand ``{"hip": "UpperLeg{}"}`` into l_/r_ entries with side tokens."""
+    out: dict[str, str] = {}
+    for joint, src in template.items():
+        out["l_" + joint] = src.format(left)
+        out["r_" + joint] = src.format(right)
+    return out
+
+
+BANDAI = SkeletonFamily(
+    name="bandai",
+    # Bandai-Namco-Research-Motiondataset: Shoulder_* is the clavicle joint,
+    # UpperArm_* the glenohumeral joint. No third spine joint, no hand end.
+    joint_map={
+        "pelvis": "Hips", "spine1": "Spine", "spine2": "Chest", "neck": "Neck", "head": "Head",
+        **_sided({
+            "hip": "UpperLeg{}", "knee": "LowerLeg{}", "ankle": "Foot{}", "foot": "Toes{}",
+            "collar": "Shoulder{}", "shoulder": "UpperArm{}", "elbow": "LowerArm{}", "wrist": "Hand{}",
+        }, "_L", "_R"),
+    },
+    foot_joints=("Foot_L", "Foot_R", "Toes_L", "Toes_R"),
+)
+
+XSENS = SkeletonFamily(
+    name="xsens",
+    # Xsens MVN BVH: four chest joints (Chest..Chest4); Chest3 is folded into
+    # spine2's segment. Prop1/Prop2 are ignored.
+    joint_map={
+        "pelvis": "Hips", "spine1": "Chest", "spine2": "Chest2", "spine3": "Chest4",
+        "neck": "Neck", "head": "Head",
+        **_sided({
+            "hip": "{}Hip", "knee": "{}Knee", "ankle": "{}Ankle", "foot": "{}Toe",
+            "collar": "{}Collar", "shoulder": "{}Shoulder", "elbow": "{}Elbow", "wrist": "{}Wrist",
+        }, "Left", "Right"),
+    },
+    foot_joints=("LeftAnkle", "RightAnkle", "LeftToe", "RightToe"),
+)
+
+CMU = SkeletonFamily(
+    name="cmu",
+    # CMU Graphics Lab mocap (31-joint BVH conversions).
+    joint_map={
+        "pelvis": "Hips", "spine1": "LowerBack", "spine2": "Spine", "spine3": "Spine1",
+        "neck": "Neck", "head": "Head",
+        **_sided({
+            "hip": "{}UpLeg", "knee": "{}Leg", "ankle": "{}Foot", "foot": "{}ToeBase",
+            "collar": "{}Shoulder", "shoulder": "{}Arm", "elbow": "{}ForeArm", "wrist": "{}Hand",
+            "hand": "{}FingerBase",
+        }, "Left", "Right"),
+    },
+    foot_joints=("LeftFoot", "RightFoot", "LeftToeBase", "RightToeBase"),
+)
+
+EGOGRAPH = SkeletonFamily(
+    name="egograph",
+    joint_map={name: name for name in sk.JOINTS},
+    foot_joints=("l_ankle", "r_ankle", "l_foot", "r_foot"),
+)
+
+FAMILIES: dict[str, SkeletonFamily] = {f.name: f for f in (BANDAI, XSENS, CMU, EGOGRAPH)}
+
+
+def family_by_name(name: str) -> SkeletonFamily:
+    try:
+        return FAMILIES[name]
+    except KeyError:
+        raise KeyError(f"unknown skeleton family {name!r}; known: {sorted(FAMILIES)}") from None
+
+
+def detect_family(joint_names: tuple[str, ...] | list[str]) -> SkeletonFamily:
+    """The family whose mapped joints are all present in ``joint_names``."""
+    for family in FAMILIES.values():
+        if family.matches(joint_names):
+            return family
+    raise ValueError(
+        f"skeleton with joints {list(joint_names)[:8]}... matches no known family "
+        f"({sorted(FAMILIES)}); add its joint map to egograph/io/skeletons.py"
+    )

@@ -1,0 +1,26 @@
+"""Shared test fixtures: locating ../shared/data beside the repository."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+MOCAP_DIR = SHARED / "data" / "mocap" / "bandai-namco"
+GAITTOOLBOX_DIR = SHARED / "data" / "imu" / "gaittoolbox-s02-walk"
+XSENS_BVH = GAITTOOLBOX_DIR / "xsens" / "S02-Trial-Walk-1.bvh"
+PROFILE = SHARED / "bench" / "profiles" / "egovip.yaml"
+
+
+def shared_clips() -> list[Path]:
+    """Every shared Bandai-Namco BVH clip (empty when ../shared is absent)."""
+    return sorted(MOCAP_DIR.glob("*.bvh")) if MOCAP_DIR.is_dir() else []
+
+
+def require(path: Path) -> Path:
+    """Skip the calling test with a clear reason when ``path`` is missing."""
+    if not path.exists():
+        pytest.skip(f"shared data not found at {path} (expected ../shared beside the repository)")
+    return path

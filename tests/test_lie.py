@@ -1,0 +1,85 @@
+import gtsam
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from egograph import lie
+
+rng = np.random.default_rng(0)
+
+
+def random_rotations(n):
+    return lie.so3_exp(rng.normal(size=(n, 3)) * 1.5)
+
+
+def test_quaternion_order_matches_gtsam_and_pinocchio():
+    R = random_rotations(20)
+    q_wxyz = lie.matrix_to_quat(R)
+    q_xyzw = lie.quat_wxyz_to_xyzw(q_wxyz)
+    for Ri, qw, qx in zip(R, q_wxyz, q_xyzw):
+        g = gtsam.Rot3(Ri).toQuaternion()
+        assert np.allclose(np.sign(g.w() or 1) * np.array([g.w(), g.x(), g.y(), g.z()]), np.sign(qw[0] or 1) * qw, atol=1e-12)
+        Rp = pin.Quaternion(qx[3], qx[0], qx[1], qx[2]).toRotationMatrix()  # pin takes (w, x, y, z) args
+        assert np.allclose(Rp, Ri, atol=1e-12)
+        qp = pin.Quaternion(Ri).coeffs()  # Eigen coeffs are (x, y, z, w)
+        assert np.allclose(np.abs(np.dot(qp, qx)), 1.0, atol=1e-12)
+    np.testing.assert_allclose(lie.quat_xyzw_to_wxyz(q_xyzw), q_wxyz)
+
+
+def test_twist_order_matches_gtsam_and_pinocchio_exponentials():
+    xi_gtsam = rng.normal(size=(10, 6))
+    xi_pin = lie.twist_gtsam_to_pinocchio(xi_gtsam)
+    for a, b in zip(xi_gtsam, xi_pin):
+        Tg = gtsam.Pose3.Expmap(a).matrix()
+        Tp = pin.exp6(pin.Motion(b)).homogeneous
+        np.testing.assert_allclose(Tg, Tp, atol=1e-10)
+    np.testing.assert_allclose(lie.twist_pinocchio_to_gtsam(xi_pin), xi_gtsam)
+
+
+def test_so3_exp_log_round_trip_and_against_gtsam():
+    w = rng.normal(size=(50, 3))
+    w = w / np.linalg.norm(w, axis=-1, keepdims=True) * rng.uniform(0, 3.1, size=(50, 1))
+    R = lie.so3_exp(w)
+    for wi, Ri in zip(w, R):
+        np.testing.assert_allclose(gtsam.Rot3.Expmap(wi).matrix(), Ri, atol=1e-12)
+    np.testing.assert_allclose(lie.so3_log(R), w, atol=1e-9)
+    np.testing.assert_allclose(lie.so3_exp(np.zeros(3)), np.eye(3))
+    np.testing.assert_allclose(lie.so3_log(np.eye(3)), np.zeros(3), atol=1e-15)
+
+
+def test_matrix_quaternion_round_trip_near_pi():
+    R = lie.so3_exp(np.array([[np.pi, 0, 0], [0, np.pi - 1e-9, 0], [1e-12, 0, 0]]))
+    np.testing.assert_allclose(lie.quat_to_matrix(lie.matrix_to_quat(R)), R, atol=1e-9)
+
+
+def test_check_unit_quaternions():
+    q = np.array([[1.0, 0, 0, 0], [0, 1, 0, 0]])
+    np.testing.assert_allclose(lie.check_unit_quaternions(q, "x"), q)
+    with pytest.raises(lie.QuaternionError, match=r"imu.*index \(1,\).*norm 1\.5"):
+        lie.check_unit_quaternions(np.array([[1.0, 0, 0, 0], [1.5, 0, 0, 0]]), "imu")
+    with pytest.raises(lie.QuaternionError, match="not finite"):
+        lie.check_unit_quaternions(np.array([[np.nan, 0, 0, 1.0]]), "imu")
+    with pytest.raises(lie.QuaternionError, match="4 components"):
+        lie.check_unit_quaternions(np.zeros((2, 3)), "imu")
+
+
+def test_minimal_rotation_and_projection():
+    a = rng.normal(size=(30, 3))
+    b = rng.normal(size=(30, 3))
+    b[0] = -a[0]
+    b[1] = a[1]
+    R = lie.minimal_rotation(a, b)
+    an = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    bn = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", R, an), bn, atol=1e-12)
+    angle = lie.rotation_angle(R)
+    np.testing.assert_allclose(angle, np.arccos(np.clip(np.sum(an * bn, -1), -1, 1)), atol=1e-7)
+    M = R + 1e-3 * rng.normal(size=R.shape)
+    P = lie.project_to_rotation(M)
+    np.testing.assert_allclose(P @ np.swapaxes(P, -1, -2), np.tile(np.eye(3), (30, 1, 1)), atol=1e-12)
+    assert np.all(np.linalg.det(P) > 0)
+
+
+def test_pose_inverse():
+    T = lie.make_pose(random_rotations(5), rng.normal(size=(5, 3)))
+    np.testing.assert_allclose(T @ lie.invert_pose(T), np.tile(np.eye(4), (5, 1, 1)), atol=1e-12)
