@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 import pinocchio as pin
@@ -72,6 +72,21 @@ def _ancestry() -> np.ndarray:
 
 
 ANCESTRY = _ancestry()
+
+
+@lru_cache(maxsize=64)
+def _ancestor_pairs(segments: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(item, ancestor joint) pairs of ``segments`` and where their 3x3 blocks go.
+
+    Returns the item index and joint index of each pair (M,), and the flat
+    indices (M * 9,) of each block's entries (row-major) in an item-major
+    (P, 3, NV) Jacobian.
+    """
+    item_idx, joint_idx = np.nonzero(ANCESTRY[list(segments)])
+    rows = np.arange(3)[None, :, None]
+    cols = np.array([joint_columns(j).start for j in joint_idx])[:, None, None] + np.arange(3)[None, None, :]
+    flat = item_idx[:, None, None] * 3 * NV + rows * NV + cols
+    return item_idx, joint_idx, flat.reshape(-1)
 
 
 @dataclass(frozen=True)
@@ -188,6 +203,7 @@ class BodyModel:
         model = pin.Model()
         model.name = "egograph_body"
         pin_ids = [0] * sk.NUM_JOINTS
+        joint_frames = [0] * sk.NUM_JOINTS
         for j, name in enumerate(sk.JOINTS):
             if j == 0:
                 joint = pin.JointModelFreeFlyer()
@@ -197,11 +213,12 @@ class BodyModel:
                 parent = pin_ids[sk.PARENTS[j]]
                 placement = pin.SE3(np.eye(3), self.offsets[j].copy())
             pin_ids[j] = model.addJoint(parent, joint, placement, name)
+            joint_frames[j] = model.addJointFrame(pin_ids[j], joint_frames[sk.PARENTS[j]] if j else 0)
             model.appendBodyToJoint(pin_ids[j], pin.Inertia(mass[j], com[j], inertia[j]), pin.SE3.Identity())
-            model.addBodyFrame("seg_" + sk.SEGMENTS[j], pin_ids[j], pin.SE3.Identity(), -1)
+            model.addBodyFrame("seg_" + sk.SEGMENTS[j], pin_ids[j], pin.SE3.Identity(), joint_frames[j])
         for kp in sk.KEYPOINTS:
-            jid = pin_ids[sk.JOINT_INDEX[kp]]
-            model.addFrame(pin.Frame("kp_" + kp, jid, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
+            j = sk.JOINT_INDEX[kp]
+            model.addFrame(pin.Frame("kp_" + kp, pin_ids[j], joint_frames[j], pin.SE3.Identity(), pin.FrameType.OP_FRAME))
         return model
 
     @cached_property
@@ -266,23 +283,20 @@ class BodyModel:
 
         Points are fixed on ``segments`` (P,) at ``p_seg_point`` (P, 3) [m]
         (default: the segment origins, i.e. the joints). Columns follow the
-        module's tangent layout.
+        module's tangent layout. Only (point, ancestor joint) pairs are
+        computed: ``d p / d delta_j = -skew(p - o_j) R_world_j``.
         """
         segments = np.asarray(segments)
-        if p_seg_point is None:
-            p = kin.p_world_joint[:, segments]
-        else:
-            p = kin.points(segments, p_seg_point)
+        p = kin.p_world_joint[:, segments] if p_seg_point is None else kin.points(segments, p_seg_point)
         n, P = p.shape[:2]
-        mask = ANCESTRY[segments]  # (P, 24)
-        # d p / d delta_j = -skew(p - o_j) R_world_j for every ancestor-or-self j
-        diff = p[:, :, None, :] - kin.p_world_joint[:, None, :, :]  # (N, P, 24, 3)
-        J_rot = -lie.skew(diff) @ kin.R_world_seg[:, None]  # (N, P, 24, 3, 3)
-        J_rot *= mask[None, :, :, None, None]
-        J = np.zeros((n, P, 3, NV))
-        J[..., 0:3] = J_rot[:, :, 0]
-        J[..., 3:6] = kin.R_world_seg[:, None, 0]
-        J[..., 6:] = np.moveaxis(J_rot[:, :, 1:], 2, 3).reshape(n, P, 3, 3 * sk.NUM_BONES)
+        point_idx, joint_idx, flat = _ancestor_pairs(tuple(int(s) for s in segments))
+        diff = p[:, point_idx] - kin.p_world_joint[:, joint_idx]  # (N, M, 3)
+        R = kin.R_world_seg[:, joint_idx]  # (N, M, 3, 3)
+        blocks = -lie.skew(diff) @ R
+        J = np.zeros((n, P * 3 * NV))
+        J[:, flat] = blocks.reshape(n, -1)
+        J = J.reshape(n, P, 3, NV)
+        J[..., ROOT_TRANSLATION_COLUMNS] = kin.R_world_seg[:, None, 0]
         return J
 
     def keypoint_jacobians(self, kin: Kinematics) -> np.ndarray:
@@ -292,18 +306,16 @@ class BodyModel:
     def rotation_jacobians(self, kin: Kinematics, segments: np.ndarray) -> np.ndarray:
         """(N, S, 3, 75) Jacobian of segment rotations (right tangent) w.r.t. the configuration.
 
-        ``R_world_seg <- R_world_seg * Exp(J @ dx)`` to first order.
+        ``R_world_seg <- R_world_seg * Exp(J @ dx)`` to first order, with
+        ``d theta_s / d delta_j = R_world_s^T R_world_j`` for ancestors j.
         """
         segments = np.asarray(segments)
-        R_s = kin.R_world_seg[:, segments]  # (N, S, 3, 3)
-        n, S = R_s.shape[:2]
-        mask = ANCESTRY[segments]
-        J_rot = np.swapaxes(R_s, -1, -2)[:, :, None] @ kin.R_world_seg[:, None]  # (N, S, 24, 3, 3)
-        J_rot *= mask[None, :, :, None, None]
-        J = np.zeros((n, S, 3, NV))
-        J[..., 0:3] = J_rot[:, :, 0]
-        J[..., 6:] = np.moveaxis(J_rot[:, :, 1:], 2, 3).reshape(n, S, 3, 3 * sk.NUM_BONES)
-        return J
+        n, S = kin.num_frames, len(segments)
+        seg_idx, joint_idx, flat = _ancestor_pairs(tuple(int(s) for s in segments))
+        blocks = np.swapaxes(kin.R_world_seg[:, segments[seg_idx]], -1, -2) @ kin.R_world_seg[:, joint_idx]
+        J = np.zeros((n, S * 3 * NV))
+        J[:, flat] = blocks.reshape(n, -1)
+        return J.reshape(n, S, 3, NV)
 
     def length_jacobians(
         self, kin: Kinematics, segments: np.ndarray, p_seg_point: np.ndarray | None = None
