@@ -179,10 +179,12 @@ class BodyModel:
 
     @property
     def height(self) -> float:
-        """Standing height [m]: feet to head joint plus the template's skull height."""
-        p = self.rest_joint_positions()
-        sole = min(p[sk.JOINT_INDEX["l_foot"], 2], p[sk.JOINT_INDEX["l_ankle"], 2] - 0.08)
-        return float(p[sk.JOINT_INDEX["head"], 2] - sole + sk.HEAD_TOP_ABOVE_HEAD_JOINT)
+        """Standing height [m] in the rest pose: sole to the top of the head."""
+        from egograph.body.geometry import rest_pose_root_height, segment_axes
+
+        head = sk.JOINT_INDEX["head"]
+        p_head = self.rest_joint_positions()[head]
+        return float(rest_pose_root_height(self) + p_head[2] + segment_axes(self.offsets)[head][2])
 
     def segment_point(self, segment: str, along: float) -> np.ndarray:
         """(3,) point [m] in ``segment``'s frame at fraction ``along`` of its long axis."""
