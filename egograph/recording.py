@@ -201,7 +201,9 @@ class Estimate:
         q: (N, 99) Pinocchio configuration of egograph's body model.
         keypoints: (N, K, 3) [m], world.
         bone_lengths: (23,) [m].
-        imu_mountings: sensor name -> (4,) estimated R_segment_sensor (w, x, y, z).
+        imu_mountings: sensor name -> estimated R_segment_sensor (w, x, y, z):
+            (4,) for a static calibration or (N, 4) per frame (online
+            estimators, whose calibration evolves).
         imu_heading_offsets: sensor name -> (N,) heading offset [rad] per frame.
         keypoint_sigma: (N, K) marginal standard deviation [m] of each keypoint
             position (sqrt of the mean eigenvalue), or None.
