@@ -10,7 +10,7 @@ World frame: x forward, y left, z up, metres, floor at z = 0.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -67,3 +67,27 @@ class Motion:
         """(T,) int64 frame stamps [ns] from 0, exact multiples of the frame period."""
         period_ns = int(round(self.frame_time_s * 1e9))
         return np.arange(self.num_frames, dtype=np.int64) * period_ns
+
+
+def resample_motion(motion: Motion, fps: float) -> Motion:
+    """``motion`` resampled at ``fps`` [Hz] over the same time span.
+
+    Positions follow a cubic spline through the frames, rotations a slerp
+    between neighbouring frames (one per joint), so a rigid skeleton stays
+    rigid to first order. Frames land at ``k / fps`` for ``k / fps`` within
+    the original span.
+    """
+    from scipy.interpolate import CubicSpline
+    from scipy.spatial.transform import Rotation, Slerp
+
+    if not fps > 0:
+        raise ValueError(f"fps must be positive, got {fps}")
+    if motion.num_frames < 2:
+        raise ValueError(f"motion {motion.name!r} has {motion.num_frames} frame(s); cannot resample")
+    t_old = np.arange(motion.num_frames) * motion.frame_time_s
+    t_new = np.arange(int(np.floor(t_old[-1] * fps + 1e-9)) + 1) / fps
+    p = CubicSpline(t_old, motion.p_world_joint, axis=0)(t_new)
+    R = np.empty((len(t_new),) + motion.R_world_joint.shape[1:])
+    for j in range(motion.R_world_joint.shape[1]):
+        R[:, j] = Slerp(t_old, Rotation.from_matrix(motion.R_world_joint[:, j]))(t_new).as_matrix()
+    return replace(motion, frame_time_s=1.0 / fps, p_world_joint=p, R_world_joint=R)

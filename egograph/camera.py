@@ -1,0 +1,202 @@
+"""OpenCV fisheye camera model (equidistant + k1..k4), vectorised numpy.
+
+::
+
+    p_cam = (X, Y, Z)        OpenCV optical frame: x right, y down, z along the axis
+    r     = sqrt(X^2 + Y^2)
+    theta = atan2(r, Z)                                   angle from the axis [rad]
+    theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)
+    (x', y') = theta_d / r * (X, Y)                       distorted normalised point
+    u = fx x' + s y' + cx,   v = fy y' + cy               pixels; s = K[0, 1] (skew)
+
+This is ``cv2.fisheye.projectPoints`` with ``rvec = tvec = 0`` and
+``alpha = K[0, 1] / K[0, 0]``, written so that it broadcasts over any leading
+shape and has an analytic Jacobian (the estimator's reprojection factor).
+OpenCV computes ``theta = atan(r / Z)``, which is only meaningful for
+``Z > 0``; :func:`project` uses ``atan2`` so that it stays finite and
+continuous behind the camera (useful inside an optimiser) but flags such
+points: a point is *in front* when ``Z > 0`` and ``theta`` is below the
+model's valid angle (:func:`max_valid_angle`, where ``theta_d`` stops
+increasing; pi/2 for D = 0).
+
+:func:`project_opencv` is the same model through OpenCV itself; the simulator
+uses it so that simulator and estimator do not share projection code.
+
+Units: p_cam [m] (any unit, the model is scale-free), pixels [px], angles [rad].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "intrinsic_matrix",
+    "max_valid_angle",
+    "project",
+    "project_jacobian",
+    "project_opencv",
+    "unproject",
+]
+
+_SMALL_RATIO = 1e-4
+"""Below this r / Z the distortion scale uses its series about the axis."""
+
+_NEWTON_ITERATIONS = 40
+
+
+def intrinsic_matrix(fx: float, fy: float, cx: float, cy: float, skew: float = 0.0) -> np.ndarray:
+    """(3, 3) intrinsic matrix [px] ``[[fx, skew, cx], [0, fy, cy], [0, 0, 1]]``."""
+    return np.array([[fx, skew, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=float)
+
+
+def _check(K: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    K = np.asarray(K, dtype=float)
+    D = np.asarray(D, dtype=float).reshape(-1)
+    if K.shape != (3, 3):
+        raise ValueError(f"K must be a (3, 3) intrinsic matrix, got shape {K.shape}")
+    if D.shape != (4,):
+        raise ValueError(f"D must hold the 4 fisheye coefficients k1..k4, got {D.size}")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError(f"focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
+    return K, D
+
+
+def _theta_d(theta: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distorted angle theta_d(theta) and its derivative d theta_d / d theta."""
+    t2 = theta * theta
+    k1, k2, k3, k4 = D
+    poly = 1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))
+    dpoly = 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+    return theta * poly, dpoly
+
+
+def max_valid_angle(D: np.ndarray) -> float:
+    """Largest angle from the optical axis [rad] the model maps one-to-one:
+    the first zero of d theta_d / d theta in (0, pi/2], else pi/2."""
+    D = np.asarray(D, dtype=float).reshape(-1)
+    if D.shape != (4,):
+        raise ValueError(f"D must hold the 4 fisheye coefficients k1..k4, got {D.size}")
+    k1, k2, k3, k4 = D
+    # d theta_d / d theta as a polynomial in u = theta^2, highest power first
+    roots = np.roots(np.trim_zeros([9 * k4, 7 * k3, 5 * k2, 3 * k1, 1.0], "f"))
+    u = roots[(np.abs(roots.imag) < 1e-12) & (roots.real > 0)].real
+    limit = np.pi / 2
+    return float(min([limit, *np.sqrt(u)]))
+
+
+def _distorted(p_cam: np.ndarray, D: np.ndarray):
+    """Intermediate quantities shared by projection and its Jacobian."""
+    X, Y, Z = p_cam[..., 0], p_cam[..., 1], p_cam[..., 2]
+    r = np.hypot(X, Y)
+    rho2 = r * r + Z * Z
+    theta = np.arctan2(r, Z)
+    theta_d, dtheta_d = _theta_d(theta, D)
+    small = r < _SMALL_RATIO * np.abs(Z)
+    Z_safe = np.where(Z > 0, Z, 1.0)
+    r_safe = np.where(small | (r == 0), 1.0, r)
+    # s = theta_d / r and g = (ds/dr) / r, with their series near the axis
+    s = np.where(small, (1.0 + (D[0] - 1.0 / 3.0) * (r / Z_safe) ** 2) / Z_safe, theta_d / r_safe)
+    g_exact = (dtheta_d * Z * r / np.where(rho2 > 0, rho2, 1.0) - theta_d) / r_safe**3
+    g = np.where(small, 2.0 * (D[0] - 1.0 / 3.0) / Z_safe**3, g_exact)
+    ds_dZ = -dtheta_d / np.where(rho2 > 0, rho2, 1.0)
+    return X, Y, Z, theta, s, g, ds_dZ
+
+
+def _in_front(Z: np.ndarray, theta: np.ndarray, D: np.ndarray) -> np.ndarray:
+    return (Z > 0) & (theta < max_valid_angle(D))
+
+
+def _to_pixels(K: np.ndarray, xd: np.ndarray, yd: np.ndarray) -> np.ndarray:
+    u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+    v = K[1, 1] * yd + K[1, 2]
+    return np.stack([u, v], axis=-1)
+
+
+def project(K: np.ndarray, D: np.ndarray, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project camera-frame points to pixels.
+
+    Args:
+        K: (3, 3) intrinsics [px]; D: (4,) k1..k4.
+        p_cam: (..., 3) points in the camera's optical frame.
+
+    Returns:
+        uv: (..., 2) pixels [px]; finite everywhere and continuous behind the
+            camera (not meaningful there: check ``in_front``).
+        in_front: (...) bool, Z > 0 and within :func:`max_valid_angle`.
+    """
+    K, D = _check(K, D)
+    p_cam = np.asarray(p_cam, dtype=float)
+    X, Y, Z, theta, s, _, _ = _distorted(p_cam, D)
+    return _to_pixels(K, s * X, s * Y), _in_front(Z, theta, D)
+
+
+def project_jacobian(K: np.ndarray, D: np.ndarray, p_cam: np.ndarray) -> np.ndarray:
+    """(..., 2, 3) analytic Jacobian d uv / d p_cam [px per unit of p_cam] of
+    :func:`project`; valid where the point is in front."""
+    K, D = _check(K, D)
+    p_cam = np.asarray(p_cam, dtype=float)
+    X, Y, _, _, s, g, ds_dZ = _distorted(p_cam, D)
+    J = np.empty(p_cam.shape[:-1] + (2, 3))
+    J[..., 0, 0] = s + g * X * X
+    J[..., 0, 1] = g * X * Y
+    J[..., 0, 2] = X * ds_dZ
+    J[..., 1, 0] = g * X * Y
+    J[..., 1, 1] = s + g * Y * Y
+    J[..., 1, 2] = Y * ds_dZ
+    A = np.array([[K[0, 0], K[0, 1]], [0.0, K[1, 1]]])
+    return A @ J
+
+
+def project_opencv(K: np.ndarray, D: np.ndarray, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`project` through ``cv2.fisheye.projectPoints``, all points in one call.
+
+    Returns:
+        uv: (..., 2) pixels [px], NaN where the point is not in front.
+        in_front: (...) bool, as in :func:`project`.
+    """
+    import cv2
+
+    K, D = _check(K, D)
+    p_cam = np.asarray(p_cam, dtype=float)
+    shape = p_cam.shape[:-1]
+    p = p_cam.reshape(-1, 3)
+    theta = np.arctan2(np.hypot(p[:, 0], p[:, 1]), p[:, 2])
+    front = _in_front(p[:, 2], theta, D)
+    uv = np.full((p.shape[0], 2), np.nan)
+    if front.any():
+        pts = np.ascontiguousarray(p[front].reshape(-1, 1, 3))
+        zero = np.zeros(3)
+        img, _ = cv2.fisheye.projectPoints(pts, zero, zero, K, D, alpha=K[0, 1] / K[0, 0])
+        uv[front] = img.reshape(-1, 2)
+    return uv.reshape(shape + (2,)), front.reshape(shape)
+
+
+def unproject(K: np.ndarray, D: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(..., 2) pixels -> (..., 3) unit rays in the camera's optical frame.
+
+    Inverts the distortion by Newton's method on theta. Pixels beyond the
+    image of :func:`max_valid_angle` have no ray and give NaN.
+    """
+    K, D = _check(K, D)
+    uv = np.asarray(uv, dtype=float)
+    yd = (uv[..., 1] - K[1, 2]) / K[1, 1]
+    xd = (uv[..., 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+    rd = np.hypot(xd, yd)
+    theta_max = max_valid_angle(D)
+    rd_max, _ = _theta_d(np.array(theta_max), D)
+    # safeguarded Newton: theta_d is increasing on [0, theta_max], so keep a
+    # bracket and bisect whenever a Newton step would leave it
+    lo = np.zeros_like(rd)
+    hi = np.full_like(rd, theta_max)
+    theta = np.minimum(rd, theta_max)
+    for _ in range(_NEWTON_ITERATIONS):
+        f, df = _theta_d(theta, D)
+        f = f - rd
+        lo = np.where(f < 0, theta, lo)
+        hi = np.where(f > 0, theta, hi)
+        step = theta - f / np.where(df > 1e-12, df, 1e-12)
+        theta = np.where((step > lo) & (step < hi), step, 0.5 * (lo + hi))
+    on_axis = rd < 1e-15
+    scale = np.where(on_axis, 0.0, np.sin(theta) / np.where(on_axis, 1.0, rd))
+    rays = np.stack([xd * scale, yd * scale, np.cos(theta)], axis=-1)
+    return np.where((rd <= rd_max * (1 + 1e-12))[..., None], rays, np.nan)

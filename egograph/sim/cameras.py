@@ -1,0 +1,181 @@
+"""What the downward fisheye cameras see: visibility classes and detections.
+
+::
+
+    p_world_kp --T_cam_world--> p_cam_kp --cv2.fisheye--> uv   (all frames, one call)
+        |                                                  |
+        +-- segment camera -> keypoint vs body capsules    +-- in image?
+                             |                              |
+                        OCCLUDED <------ inside, hit ------+----> VISIBLE
+                                                      outside / behind -> OUTSIDE
+
+Image bounds: OpenCV pixel centres are integers, so the image spans
+``[-0.5, width - 0.5] x [-0.5, height - 0.5]`` [px]; a projection inside it
+(in front of the camera, within the model's valid angle) is *inside*.
+
+Occlusion: the open segment from the camera centre to the keypoint hits a
+body capsule (placed on the mocap skeleton's own joints, the profile's radii:
+torso, head, upper arms, forearms, thighs, shanks; hands do not occlude)
+other than the two segments adjacent to the keypoint's joint
+(:func:`egograph.body.geometry.adjacent_exclusion`). Torso keypoints
+(``DetectionProfile.torso_keypoints``) are labelled VISIBLE whenever inside,
+even if occluded: the profile's rule, recorded as such in the truth too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from egograph import camera as cam
+from egograph.body import geometry
+from egograph.body import skeleton as sk
+from egograph.body.model import BodyModel, Kinematics
+from egograph.recording import OCCLUDED, OUTSIDE, VISIBLE
+from egograph.sim.profile import CameraProfile, DetectionProfile
+
+PIXEL_CENTRE_MARGIN = 0.5
+"""The image extends half a pixel beyond the outermost pixel centres [px]."""
+
+
+@dataclass(frozen=True)
+class Occluders:
+    """Body capsules in the world for every frame.
+
+    Attributes:
+        a, b: (T, C, 3) capsule axis endpoints [m], world.
+        radii: (C,) [m].
+        exclude: (K, C) bool, capsule c never occludes keypoint k.
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    radii: np.ndarray
+    exclude: np.ndarray
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """Keypoints as one camera sees them, all frames (truth geometry).
+
+    Attributes:
+        uv: (T, K, 2) true projection [px], NaN where not in front.
+        in_front: (T, K) bool, in front and within the valid angle.
+        range_m: (T, K) distance [m] from the camera centre.
+        visibility: (T, K) int8 class (VISIBLE, OCCLUDED, OUTSIDE).
+    """
+
+    uv: np.ndarray
+    in_front: np.ndarray
+    range_m: np.ndarray
+    visibility: np.ndarray
+
+
+@dataclass(frozen=True)
+class Detections:
+    """One camera's simulated detector output and its truth flags, (T, K) each."""
+
+    pixels: np.ndarray
+    depth: np.ndarray
+    confidence: np.ndarray
+    visible: np.ndarray
+    outlier: np.ndarray
+
+
+def body_occluders(
+    body: BodyModel, kin: Kinematics, radii: dict[str, float], keypoint_joints: np.ndarray
+) -> Occluders:
+    """Capsules of the radius groups in ``radii`` on ``body`` posed by ``kin``.
+
+    ``body`` and ``kin`` are the skeleton-exact body of retargeting and its
+    canonical frames, so the capsules lie on the mocap skeleton's joints.
+    """
+    capsules = tuple(
+        c for c in geometry.body_capsules(body, radii)
+        if geometry.CAPSULE_SEGMENTS[sk.SEGMENTS[c.segment]][0] in radii
+    )
+    a, b, r = geometry.world_capsules(capsules, kin)
+    return Occluders(a, b, r, geometry.adjacent_exclusion(capsules, keypoint_joints))
+
+
+def image_bounds(camera: CameraProfile) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) (2,) pixel bounds [px] of the image (module docstring)."""
+    lo = np.full(2, -PIXEL_CENTRE_MARGIN)
+    hi = np.array([camera.width, camera.height], dtype=float) - PIXEL_CENTRE_MARGIN
+    return lo, hi
+
+
+def view_keypoints(
+    camera: CameraProfile,
+    T_world_head: np.ndarray,
+    p_world_kp: np.ndarray,
+    occluders: Occluders,
+    always_visible: np.ndarray,
+) -> CameraView:
+    """Project (T, K, 3) world keypoints into ``camera`` on the head poses
+    (T, 4, 4) and classify them; ``always_visible`` (K,) marks torso keypoints."""
+    T_world_cam = T_world_head @ camera.T_head_cam
+    R, t = T_world_cam[:, :3, :3], T_world_cam[:, :3, 3]
+    p_cam = np.einsum("tji,tkj->tki", R, p_world_kp - t[:, None])
+    uv, in_front = cam.project_opencv(camera.K, camera.D, p_cam)
+    lo, hi = image_bounds(camera)
+    with np.errstate(invalid="ignore"):
+        inside = in_front & np.all((uv >= lo) & (uv <= hi), axis=-1)
+    hit = geometry.ray_hits_capsules(t, p_world_kp, occluders.a, occluders.b, occluders.radii, occluders.exclude)
+    visibility = np.full(inside.shape, OUTSIDE, dtype=np.int8)
+    visibility[inside] = VISIBLE
+    visibility[inside & hit & ~always_visible] = OCCLUDED
+    return CameraView(uv, in_front, np.linalg.norm(p_cam, axis=-1), visibility)
+
+
+def detect(rng: np.random.Generator, view: CameraView, camera: CameraProfile, model: DetectionProfile) -> Detections:
+    """Simulate the detector on one camera's view (the profile's ``detections``).
+
+    * VISIBLE: true pixel + N(0, pixel_sigma) per axis, depth = range +
+      N(0, max(depth_sigma_rel * range, depth_sigma_min)), confidence
+      U(confidence_visible), flagged visible; with probability outlier_rate
+      instead a pixel uniform over the image and a depth U(outlier_depth_range)
+      (confidence as a visible one: the detector does not know).
+    * OCCLUDED or OUTSIDE but in front of the camera: with probability
+      false_visible_rate reported anyway, at the true projection moved
+      false_visible_error_px in a uniformly random direction and clipped to
+      the image, depth as a visible one, confidence U(false_visible_confidence),
+      flagged visible.
+    * otherwise not reported: NaN pixel and depth, confidence 0, not visible.
+
+    Noisy pixels of visible keypoints near the border are not clipped, so
+    the pixel noise stays unbiased.
+
+    Every random draw is made for all (T, K) entries in a fixed order, so
+    the stream depends only on ``rng`` and the shapes.
+    """
+    shape = view.visibility.shape
+    lo, hi = image_bounds(camera)
+    pixel_noise = rng.normal(0.0, 1.0, shape + (2,)) * model.pixel_sigma
+    depth_noise = rng.normal(0.0, 1.0, shape)
+    confidence = rng.uniform(*model.confidence_visible, shape)
+    outlier_draw = rng.random(shape)
+    outlier_uv = rng.uniform(lo, hi, shape + (2,))
+    outlier_depth = rng.uniform(*model.outlier_depth_range, shape)
+    false_draw = rng.random(shape)
+    direction = rng.uniform(0.0, 2.0 * np.pi, shape)
+    false_confidence = rng.uniform(*model.false_visible_confidence, shape)
+
+    visible = view.visibility == VISIBLE
+    outlier = visible & (outlier_draw < model.outlier_rate)
+    false_visible = ~visible & view.in_front & (false_draw < model.false_visible_rate)
+    reported = visible | false_visible
+
+    sigma = np.maximum(model.depth_sigma_rel * view.range_m, model.depth_sigma_min)
+    depth = view.range_m + sigma * depth_noise
+    offset = model.false_visible_error_px * np.stack([np.cos(direction), np.sin(direction)], axis=-1)
+    pixels = np.where(false_visible[..., None], np.clip(view.uv + offset, lo, hi), view.uv + pixel_noise)
+    pixels = np.where(outlier[..., None], outlier_uv, pixels)
+    depth = np.where(outlier, outlier_depth, depth)
+    confidence = np.where(false_visible, false_confidence, confidence)
+
+    pixels[~reported] = np.nan
+    depth[~reported] = np.nan
+    confidence[~reported] = 0.0
+    return Detections(pixels, depth, confidence, reported, outlier | false_visible)

@@ -1,0 +1,79 @@
+"""The head frame on a mocap skeleton, and the headset's noisy report of it.
+
+::
+
+         up = unit(p_head - p_neck)            x forward, y left, z up
+          ^   o origin = head + 0.09 m forward + 0.07 m up (between the eyes)
+          |  /
+    head  o ----> forward = canonical head segment x, made orthogonal to up
+          |
+    neck  o
+
+Forward comes from the *canonical* head segment frame of retargeting
+(:mod:`egograph.io.retarget`), whose x axis is aligned at the reference frame
+with the body's facing direction (mean ankle-to-toe heading) and then
+carried by the mocap head joint's rotation. The BVH rest pose cannot be used:
+in the Bandai-Namco files every rest bone points along +x.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from egograph import lie
+from egograph.body import skeleton as sk
+from egograph.sim.profile import HeadFrameProfile, HeadsetProfile
+
+_PARALLEL_TOLERANCE = 1e-6
+
+
+def head_poses(p_world_joint: np.ndarray, R_world_seg: np.ndarray, frame: HeadFrameProfile) -> np.ndarray:
+    """(T, 4, 4) true ``T_world_head``.
+
+    Args:
+        p_world_joint: (T, 24, 3) egograph joint positions [m] of the mocap
+            skeleton (neck and head are its own joints).
+        R_world_seg: (T, 24, 3, 3) canonical segment rotations.
+        frame: origin offsets of the profile.
+    """
+    neck = p_world_joint[:, sk.JOINT_INDEX["neck"]]
+    head = p_world_joint[:, sk.JOINT_INDEX["head"]]
+    up = head - neck
+    up /= np.linalg.norm(up, axis=-1, keepdims=True)
+    forward = R_world_seg[:, sk.SEGMENT_INDEX["head"], :, 0]
+    forward = forward - np.sum(forward * up, axis=-1, keepdims=True) * up
+    norm = np.linalg.norm(forward, axis=-1, keepdims=True)
+    if np.any(norm < _PARALLEL_TOLERANCE):
+        bad = int(np.argmax(norm[:, 0] < _PARALLEL_TOLERANCE))
+        raise ValueError(f"frame {bad}: the head segment's forward axis is parallel to neck->head")
+    forward /= norm
+    left = np.cross(up, forward)
+    R = np.stack([forward, left, up], axis=-1)
+    origin = head + frame.forward_m * forward + frame.up_m * up
+    return lie.make_pose(R, origin)
+
+
+def headset_measurements(
+    rng: np.random.Generator, T_world_head: np.ndarray, frame_time_s: float, noise: HeadsetProfile
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The headset's report of ``T_world_head`` (T, 4, 4), one per camera frame.
+
+    Position: truth + white noise ``sigma_t`` per axis + a random-walk drift
+    from zero whose std per axis reaches ``drift_t_per_min`` after 60 s.
+    Orientation: ``R_world_head @ Exp(delta)``, delta a rotation vector with
+    ``sigma_rot_deg`` per axis (head-frame perturbation). A frame is dropped
+    with probability ``dropout_rate``.
+
+    Returns:
+        kept: (N,) indices of the reported frames; p_world_head (N, 3) [m];
+        q_world_head (N, 4) (w, x, y, z).
+    """
+    n = T_world_head.shape[0]
+    white_t = rng.normal(0.0, noise.sigma_t, (n, 3))
+    white_r = rng.normal(0.0, np.radians(noise.sigma_rot_deg), (n, 3))
+    step = rng.normal(0.0, noise.drift_t_per_min * np.sqrt(frame_time_s / 60.0), (n, 3))
+    drift = np.cumsum(step, axis=0) - step[0]  # zero at the first frame
+    kept = np.flatnonzero(rng.random(n) >= noise.dropout_rate)
+    p = T_world_head[:, :3, 3] + white_t + drift
+    R = T_world_head[:, :3, :3] @ lie.so3_exp(white_r)
+    return kept, p[kept], lie.matrix_to_quat(R[kept])

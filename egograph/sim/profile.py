@@ -1,0 +1,590 @@
+"""Sensor profiles: the YAML of ``../shared/bench/profiles`` as typed values.
+
+::
+
+    egovip.yaml --load_profile()--> SensorProfile --rig_from_profile()--> Rig (nominal)
+                                        |
+                                        +--> simulate() (noise, outliers, true offsets)
+
+A :class:`SensorProfile` holds everything the simulator needs, including the
+"truth" parts (noise levels, mounting and heading error ranges) that the
+estimator must never read; :func:`rig_from_profile` extracts only what a
+device reports: nominal camera calibration, nominal IMU placement and the
+keypoint names.
+
+Camera mounting (the profile's comment): the optical frame is OpenCV's;
+``R_head_cam = Rz(yaw) Ry(pitch_down) R0`` with R0 pointing the optical axis
+along head x (``z_cam = x_head, x_cam = -y_head, y_cam = -z_head``),
+``Ry(+pitch_down)`` about head y tilting it down, and ``Rz`` turning it
+outwards (+yaw for the left camera, -yaw for the right one).
+
+Head frame: the profile states it in prose; the origin offsets ("moved
+0.09 m forward and 0.07 m up") are read from that sentence so that the YAML
+stays the single source.
+
+Units: metres, seconds, pixels, degrees only where a field says ``_deg``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import os
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from egograph import camera as cam
+from egograph import lie
+from egograph.body import skeleton as sk
+from egograph.recording import FisheyeCamera, ImuPlacement, Rig
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "ProfileError",
+    "CameraProfile",
+    "DetectionProfile",
+    "HeadFrameProfile",
+    "HeadsetProfile",
+    "ImuProfile",
+    "SensorProfile",
+    "load_profile",
+    "rig_from_profile",
+    "PACKAGED_PROFILES",
+]
+
+PACKAGED_PROFILES = ("egovip",)
+"""Profiles shipped in ``egograph/profiles`` (each also has its ``<name>8`` variant)."""
+
+EIGHT_IMU_SUFFIX = "8"
+"""A profile ``<name>8`` is ``<name>`` plus its ``eight_imu_variant`` placements."""
+
+R0_HEAD_CAM = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+"""Optical frame looking along head x: columns are x_cam = -y_head,
+y_cam = -z_head, z_cam = x_head (in head coordinates)."""
+
+_YAW_SIGN = {"left": 1.0, "right": -1.0}
+"""Outward yaw direction about head z: the left camera turns towards +y."""
+
+_HEAD_ORIGIN = re.compile(r"moved\s+([0-9.]+)\s*m\s+forward\s+and\s+([0-9.]+)\s*m\s+up")
+
+FOV_TOLERANCE_DEG = 1.0
+"""Warn when the stated horizontal FOV and the one implied by fx, D disagree by more."""
+
+
+class ProfileError(ValueError):
+    """A sensor profile is malformed; the message names the file and the key."""
+
+
+# --------------------------------------------------------------------------
+# typed profile
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CameraProfile:
+    """One fisheye camera as the profile states it (nominal = true calibration).
+
+    Attributes:
+        name: "left" or "right".
+        width, height: image size [px].
+        fx, fy, cx, cy: intrinsics [px]; dist: (k1, k2, k3, k4).
+        t_head_cam: (3,) camera centre in the head frame [m].
+        pitch_down_deg, yaw_out_deg: mounting angles [deg] (module docstring).
+        fov_deg: stated horizontal field of view [deg] (checked, not used).
+    """
+
+    name: str
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    dist: tuple[float, float, float, float]
+    t_head_cam: tuple[float, float, float]
+    pitch_down_deg: float
+    yaw_out_deg: float
+    fov_deg: float
+
+    @property
+    def K(self) -> np.ndarray:
+        """(3, 3) intrinsic matrix [px]."""
+        return cam.intrinsic_matrix(self.fx, self.fy, self.cx, self.cy)
+
+    @property
+    def D(self) -> np.ndarray:
+        """(4,) fisheye distortion k1..k4."""
+        return np.array(self.dist, dtype=float)
+
+    @property
+    def R_head_cam(self) -> np.ndarray:
+        """(3, 3) ``Rz(+-yaw_out) Ry(pitch_down) R0`` (module docstring)."""
+        yaw = _YAW_SIGN[self.name] * math.radians(self.yaw_out_deg)
+        return lie.rot_z(yaw) @ lie.rot_y(math.radians(self.pitch_down_deg)) @ R0_HEAD_CAM
+
+    @property
+    def T_head_cam(self) -> np.ndarray:
+        """(4, 4) camera pose in the head frame."""
+        return lie.make_pose(self.R_head_cam, np.array(self.t_head_cam, dtype=float))
+
+    def horizontal_fov_deg(self) -> float:
+        """Horizontal field of view [deg] implied by K and D across the image width."""
+        edges = cam.unproject(self.K, self.D, np.array([[0.0, self.cy], [float(self.width), self.cy]]))
+        angles = np.arccos(np.clip(edges[:, 2], -1.0, 1.0))
+        return float(np.degrees(np.nansum(angles)))
+
+
+@dataclass(frozen=True)
+class DetectionProfile:
+    """Keypoint detector model (the profile's ``detections``).
+
+    Attributes:
+        pixel_sigma: isotropic pixel noise [px] on visible keypoints.
+        depth_sigma_rel, depth_sigma_min: depth noise sigma
+            ``max(depth_sigma_rel * range, depth_sigma_min)`` [m].
+        confidence_visible: (lo, hi) uniform confidence of reported keypoints.
+        outlier_rate: share of visible keypoints replaced by an outlier.
+        false_visible_rate: share of invisible (in front of the camera)
+            keypoints reported anyway.
+        capsule_radius: radius [m] of the occluding capsules per group
+            (torso, head, upper_arm, forearm, thigh, shank); treat as read-only.
+        outlier_depth_range: (lo, hi) [m] uniform depth of an outlier.
+        false_visible_error_px: pixel error [px] of a false-visible detection.
+        false_visible_confidence: (lo, hi) its uniform confidence.
+        torso_keypoints: keypoints labelled visible whenever inside the image,
+            even if occluded (the profile's rule, as in the dissertation's data).
+    """
+
+    pixel_sigma: float
+    depth_sigma_rel: float
+    depth_sigma_min: float
+    confidence_visible: tuple[float, float]
+    outlier_rate: float
+    false_visible_rate: float
+    capsule_radius: Mapping[str, float]
+    outlier_depth_range: tuple[float, float] = (0.2, 2.0)
+    false_visible_error_px: float = 40.0
+    false_visible_confidence: tuple[float, float] = (0.1, 0.5)
+    torso_keypoints: tuple[str, ...] = ("neck", "pelvis", "l_shoulder", "r_shoulder", "l_hip", "r_hip")
+
+
+@dataclass(frozen=True)
+class HeadFrameProfile:
+    """Head-frame origin: the mocap head joint moved ``forward_m`` along the
+    head's forward axis and ``up_m`` along its up axis [m]."""
+
+    forward_m: float
+    up_m: float
+
+
+@dataclass(frozen=True)
+class HeadsetProfile:
+    """Headset (VSLAM) head-pose noise.
+
+    Attributes:
+        sigma_t: white position noise per axis [m].
+        sigma_rot_deg: white rotation noise per axis of a rotation vector [deg].
+        drift_t_per_min: std [m] per axis of the random-walk position drift
+            after one minute.
+        dropout_rate: share of frames not reported.
+    """
+
+    sigma_t: float
+    sigma_rot_deg: float
+    drift_t_per_min: float
+    dropout_rate: float
+
+
+@dataclass(frozen=True)
+class ImuProfile:
+    """IMUs: nominal placement and the error model.
+
+    Attributes:
+        placements: nominal placement of every sensor.
+        mounting_offset_deg: (lo, hi) angle [deg] of the true R_seg_imu about a
+            random axis.
+        heading_offset_deg: (lo, hi) magnitude [deg] of the initial heading
+            error (random sign).
+        heading_drift_deg_per_min: std [deg] of its random walk after one minute.
+        orientation_sigma_deg: white orientation noise per axis [deg].
+        acc_sigma: specific-force noise per axis [m/s^2].
+        gyro_sigma: angular-velocity noise per axis [rad/s].
+        time_jitter: std [s] of the sampling-time error of each sample.
+    """
+
+    placements: tuple[ImuPlacement, ...]
+    mounting_offset_deg: tuple[float, float]
+    heading_offset_deg: tuple[float, float]
+    heading_drift_deg_per_min: float
+    orientation_sigma_deg: float
+    acc_sigma: float
+    gyro_sigma: float
+    time_jitter: float
+
+
+@dataclass(frozen=True)
+class SensorProfile:
+    """A whole sensor profile (see the module docstring).
+
+    Attributes:
+        name: profile name ("egovip", "egovip8").
+        camera_rate_hz, imu_rate_hz: sampling rates [Hz].
+        head_frame: head-frame origin offsets.
+        cameras: the downward fisheye cameras.
+        keypoints: keypoint names, each an egograph joint.
+        detections, headset, imus: error models.
+        ground_normal: (3,) unit floor normal; ground_offset: [m].
+        eight_imu_variant: the extra placements of the ``<name>8`` variant.
+        source: where it was read from.
+    """
+
+    name: str
+    camera_rate_hz: float
+    imu_rate_hz: float
+    head_frame: HeadFrameProfile
+    cameras: tuple[CameraProfile, ...]
+    keypoints: tuple[str, ...]
+    detections: DetectionProfile
+    headset: HeadsetProfile
+    imus: ImuProfile
+    ground_normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    ground_offset: float = 0.0
+    eight_imu_variant: tuple[ImuPlacement, ...] = ()
+    source: str = field(default="", compare=False)
+
+    def camera(self, name: str) -> CameraProfile:
+        for c in self.cameras:
+            if c.name == name:
+                return c
+        raise KeyError(f"profile {self.name!r} has no camera {name!r} (has {[c.name for c in self.cameras]})")
+
+    def without_noise(self) -> "SensorProfile":
+        """The same profile with every random measurement error switched off:
+        pixel/depth/orientation/acc/gyro/headset noise, outliers, false
+        visibles, drift, dropouts and time jitter. The calibration unknowns
+        (IMU mounting and initial heading offsets) stay."""
+        d = dataclasses.replace(
+            self.detections, pixel_sigma=0.0, depth_sigma_rel=0.0, depth_sigma_min=0.0,
+            outlier_rate=0.0, false_visible_rate=0.0,
+        )
+        h = HeadsetProfile(0.0, 0.0, 0.0, 0.0)
+        i = dataclasses.replace(
+            self.imus, heading_drift_deg_per_min=0.0, orientation_sigma_deg=0.0,
+            acc_sigma=0.0, gyro_sigma=0.0, time_jitter=0.0,
+        )
+        return dataclasses.replace(self, detections=d, headset=h, imus=i)
+
+
+# --------------------------------------------------------------------------
+# parsing with located errors
+# --------------------------------------------------------------------------
+
+
+class _Reader:
+    """Reads typed values from the YAML tree, naming the file and the key path."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def error(self, key: str, msg: str) -> ProfileError:
+        return ProfileError(f"{self.source}: {key}: {msg}")
+
+    def section(self, node: Any, key: str, parent: str = "") -> Mapping[str, Any]:
+        path = f"{parent}.{key}" if parent else key
+        if not isinstance(node, Mapping) or key not in node:
+            raise self.error(path, "missing key")
+        value = node[key]
+        if not isinstance(value, Mapping):
+            raise self.error(path, f"expected a mapping, got {type(value).__name__}")
+        return value
+
+    def value(self, node: Mapping[str, Any], key: str, parent: str, default: Any = ...) -> tuple[Any, str]:
+        path = f"{parent}.{key}"
+        if key not in node:
+            if default is ...:
+                raise self.error(path, "missing key")
+            return default, path
+        return node[key], path
+
+    def number(self, node, key, parent, *, lo=None, hi=None, positive=False, default=...) -> float:
+        v, path = self.value(node, key, parent, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise self.error(path, f"expected a finite number, got {v!r}")
+        v = float(v)
+        if positive and not v > 0:
+            raise self.error(path, f"must be positive, got {v}")
+        if lo is not None and v < lo:
+            raise self.error(path, f"must be >= {lo}, got {v}")
+        if hi is not None and v > hi:
+            raise self.error(path, f"must be <= {hi}, got {v}")
+        return v
+
+    def vector(self, node, key, parent, n: int, default=...) -> tuple[float, ...]:
+        v, path = self.value(node, key, parent, default)
+        if not isinstance(v, (list, tuple)) or len(v) != n:
+            raise self.error(path, f"expected a list of {n} numbers, got {v!r}")
+        sub = {str(i): x for i, x in enumerate(v)}
+        return tuple(self.number(sub, str(i), path) for i in range(n))
+
+    def interval(self, node, key, parent, *, lo=None, hi=None, default=...) -> tuple[float, float]:
+        a, b = self.vector(node, key, parent, 2, default)
+        path = f"{parent}.{key}"
+        if a > b:
+            raise self.error(path, f"range must be [low, high], got [{a}, {b}]")
+        if (lo is not None and a < lo) or (hi is not None and b > hi):
+            raise self.error(path, f"range [{a}, {b}] must lie within [{lo}, {hi}]")
+        return a, b
+
+    def warn_unknown(self, node: Mapping[str, Any], known: set[str], parent: str) -> None:
+        extra = sorted(set(node) - known)
+        if extra:
+            log.warning("%s: %s: ignoring unknown keys %s", self.source, parent or "top level", extra)
+
+
+def _parse_cameras(rd: _Reader, root: Mapping[str, Any]) -> tuple[CameraProfile, ...]:
+    node = rd.section(root, "cameras")
+    model = node.get("model")
+    if model != "opencv_fisheye":
+        raise rd.error("cameras.model", f"only 'opencv_fisheye' is supported, got {model!r}")
+    shared = dict(
+        width=int(rd.number(node, "width", "cameras", positive=True)),
+        height=int(rd.number(node, "height", "cameras", positive=True)),
+        fx=rd.number(node, "fx", "cameras", positive=True),
+        fy=rd.number(node, "fy", "cameras", positive=True),
+        cx=rd.number(node, "cx", "cameras"),
+        cy=rd.number(node, "cy", "cameras"),
+        dist=rd.vector(node, "dist", "cameras", 4),
+        fov_deg=rd.number(node, "fov_deg", "cameras", positive=True),
+    )
+    names = [k for k in _YAW_SIGN if k in node]
+    if not names:
+        raise rd.error("cameras", f"needs at least one of {sorted(_YAW_SIGN)}")
+    rd.warn_unknown(node, {"model", *shared, *_YAW_SIGN}, "cameras")
+    cameras = []
+    for name in names:
+        path = f"cameras.{name}"
+        c = rd.section(node, name, "cameras")
+        rd.warn_unknown(c, {"t", "pitch_down_deg", "yaw_out_deg"}, path)
+        cp = CameraProfile(
+            name=name,
+            t_head_cam=rd.vector(c, "t", path, 3),
+            pitch_down_deg=rd.number(c, "pitch_down_deg", path, lo=-90.0, hi=90.0),
+            yaw_out_deg=rd.number(c, "yaw_out_deg", path, lo=-90.0, hi=90.0),
+            **shared,
+        )
+        implied = cp.horizontal_fov_deg()
+        if abs(implied - cp.fov_deg) > FOV_TOLERANCE_DEG:
+            log.warning("%s: %s: fov_deg %.1f but fx and dist imply %.1f deg", rd.source, path, cp.fov_deg, implied)
+        cameras.append(cp)
+    return tuple(cameras)
+
+
+def _parse_placements(rd: _Reader, node: Mapping[str, Any], parent: str) -> tuple[ImuPlacement, ...]:
+    out = []
+    for name, spec in node.items():
+        path = f"{parent}.{name}"
+        if not isinstance(spec, Mapping):
+            raise rd.error(path, f"expected {{segment: ..., along: ...}}, got {spec!r}")
+        segment = spec.get("segment")
+        if segment not in sk.SEGMENT_INDEX:
+            raise rd.error(f"{path}.segment", f"unknown segment {segment!r}; known: {list(sk.SEGMENTS)}")
+        if sk.SEGMENT_INDEX[segment] not in sk.PRIMARY_CHILD:
+            raise rd.error(f"{path}.segment", f"segment {segment!r} has no long axis to place an IMU along")
+        along = rd.number(spec, "along", path, lo=0.0, hi=1.0)
+        rd.warn_unknown(spec, {"segment", "along"}, path)
+        out.append(ImuPlacement(str(name), segment, along))
+    return tuple(out)
+
+
+def _parse_imus(rd: _Reader, root: Mapping[str, Any]) -> ImuProfile:
+    node = rd.section(root, "imus")
+    p = "imus"
+    known = {"placement", "mounting_offset_deg", "heading_offset_deg", "heading_drift_deg_per_min",
+             "orientation_sigma_deg", "acc_sigma", "gyro_sigma", "time_jitter"}
+    rd.warn_unknown(node, known, p)
+    placements = _parse_placements(rd, rd.section(node, "placement", p), f"{p}.placement")
+    if not placements:
+        raise rd.error(f"{p}.placement", "needs at least one IMU")
+    return ImuProfile(
+        placements=placements,
+        mounting_offset_deg=rd.interval(node, "mounting_offset_deg", p, lo=0.0, hi=180.0),
+        heading_offset_deg=rd.interval(node, "heading_offset_deg", p, lo=0.0, hi=180.0),
+        heading_drift_deg_per_min=rd.number(node, "heading_drift_deg_per_min", p, lo=0.0),
+        orientation_sigma_deg=rd.number(node, "orientation_sigma_deg", p, lo=0.0),
+        acc_sigma=rd.number(node, "acc_sigma", p, lo=0.0),
+        gyro_sigma=rd.number(node, "gyro_sigma", p, lo=0.0),
+        time_jitter=rd.number(node, "time_jitter", p, lo=0.0),
+    )
+
+
+def _parse_detections(rd: _Reader, root: Mapping[str, Any]) -> DetectionProfile:
+    node = rd.section(root, "detections")
+    p = "detections"
+    defaults = {f.name: f.default for f in dataclasses.fields(DetectionProfile)}
+    radii_node = rd.section(node, "capsule_radius", p)
+    radii = {str(k): rd.number(radii_node, k, f"{p}.capsule_radius", positive=True) for k in radii_node}
+    torso, path = rd.value(node, "torso_keypoints", p, list(defaults["torso_keypoints"]))
+    if not isinstance(torso, (list, tuple)) or not all(t in sk.JOINT_INDEX for t in torso):
+        raise rd.error(path, f"expected a list of joint names, got {torso!r}")
+    rd.warn_unknown(node, set(defaults), p)
+    return DetectionProfile(
+        pixel_sigma=rd.number(node, "pixel_sigma", p, lo=0.0),
+        depth_sigma_rel=rd.number(node, "depth_sigma_rel", p, lo=0.0),
+        depth_sigma_min=rd.number(node, "depth_sigma_min", p, lo=0.0),
+        confidence_visible=rd.interval(node, "confidence_visible", p, lo=0.0, hi=1.0),
+        outlier_rate=rd.number(node, "outlier_rate", p, lo=0.0, hi=1.0),
+        false_visible_rate=rd.number(node, "false_visible_rate", p, lo=0.0, hi=1.0),
+        capsule_radius=radii,
+        outlier_depth_range=rd.interval(node, "outlier_depth_range", p, lo=0.0, default=defaults["outlier_depth_range"]),
+        false_visible_error_px=rd.number(node, "false_visible_error_px", p, lo=0.0,
+                                         default=defaults["false_visible_error_px"]),
+        false_visible_confidence=rd.interval(node, "false_visible_confidence", p, lo=0.0, hi=1.0,
+                                             default=defaults["false_visible_confidence"]),
+        torso_keypoints=tuple(torso),
+    )
+
+
+def _parse_head_frame(rd: _Reader, root: Mapping[str, Any]) -> HeadFrameProfile:
+    if "head_frame" not in root:
+        raise rd.error("head_frame", "missing key")
+    text = " ".join(str(root["head_frame"]).split())
+    m = _HEAD_ORIGIN.search(text)
+    if m is None:
+        raise rd.error("head_frame", "must state the origin as '... moved <f> m forward and <u> m up ...'")
+    return HeadFrameProfile(float(m.group(1)), float(m.group(2)))
+
+
+def _parse(root: Any, source: str) -> SensorProfile:
+    rd = _Reader(source)
+    if not isinstance(root, Mapping):
+        raise ProfileError(f"{source}: expected a YAML mapping at the top level")
+    known = {"name", "rates_hz", "head_frame", "cameras", "keypoints", "detections", "headset", "imus",
+             "scene", "eight_imu_variant"}
+    rd.warn_unknown(root, known, "")
+    name = root.get("name")
+    if not isinstance(name, str) or not name:
+        raise rd.error("name", f"expected a profile name, got {name!r}")
+    rates = rd.section(root, "rates_hz")
+    keypoints = root.get("keypoints")
+    if not isinstance(keypoints, list) or not keypoints:
+        raise rd.error("keypoints", f"expected a list of joint names, got {keypoints!r}")
+    unknown = [k for k in keypoints if k not in sk.JOINT_INDEX]
+    if unknown or len(set(keypoints)) != len(keypoints):
+        raise rd.error("keypoints", f"unknown or repeated joints {unknown or keypoints}; known: {list(sk.JOINTS)}")
+    hs = rd.section(root, "headset")
+    headset = HeadsetProfile(
+        sigma_t=rd.number(hs, "sigma_t", "headset", lo=0.0),
+        sigma_rot_deg=rd.number(hs, "sigma_rot_deg", "headset", lo=0.0),
+        drift_t_per_min=rd.number(hs, "drift_t_per_min", "headset", lo=0.0),
+        dropout_rate=rd.number(hs, "dropout_rate", "headset", lo=0.0, hi=1.0),
+    )
+    plane = rd.section(rd.section(root, "scene"), "ground_plane", "scene")
+    normal = np.array(rd.vector(plane, "normal", "scene.ground_plane", 3))
+    if not np.linalg.norm(normal) > 0:
+        raise rd.error("scene.ground_plane.normal", "must be non-zero")
+    imus = _parse_imus(rd, root)
+    eight = root.get("eight_imu_variant") or {}
+    if not isinstance(eight, Mapping):
+        raise rd.error("eight_imu_variant", f"expected a mapping of placements, got {eight!r}")
+    return SensorProfile(
+        name=name,
+        camera_rate_hz=rd.number(rates, "camera", "rates_hz", positive=True),
+        imu_rate_hz=rd.number(rates, "imu", "rates_hz", positive=True),
+        head_frame=_parse_head_frame(rd, root),
+        cameras=_parse_cameras(rd, root),
+        keypoints=tuple(keypoints),
+        detections=_parse_detections(rd, root),
+        headset=headset,
+        imus=imus,
+        ground_normal=tuple(float(x) for x in normal / np.linalg.norm(normal)),
+        ground_offset=rd.number(plane, "offset", "scene.ground_plane"),
+        eight_imu_variant=_parse_placements(rd, eight, "eight_imu_variant"),
+        source=source,
+    )
+
+
+def _with_eight_imus(profile: SensorProfile, name: str) -> SensorProfile:
+    """``profile`` plus its eight-IMU placements (those not already present)."""
+    if not profile.eight_imu_variant:
+        raise ProfileError(f"{profile.source}: variant {name!r} needs an 'eight_imu_variant' section")
+    have = {p.name: p for p in profile.imus.placements}
+    extra = []
+    for p in profile.eight_imu_variant:
+        if p.name in have and have[p.name] != p:
+            raise ProfileError(f"{profile.source}: eight_imu_variant.{p.name} conflicts with imus.placement.{p.name}")
+        if p.name not in have:
+            extra.append(p)
+    imus = dataclasses.replace(profile.imus, placements=profile.imus.placements + tuple(extra))
+    return dataclasses.replace(profile, name=name, imus=imus)
+
+
+def _packaged_path(name: str) -> Path:
+    return Path(str(resources.files("egograph") / "profiles" / f"{name}.yaml"))
+
+
+def _resolve(path: str | os.PathLike | None) -> tuple[Path, str | None]:
+    """The file to read and the variant a bare profile name asks for."""
+    if path is None:
+        return _packaged_path(PACKAGED_PROFILES[0]), None
+    p = Path(path)
+    if p.is_file():
+        return p, None
+    bare = str(path)
+    for base in PACKAGED_PROFILES:
+        if bare in (base, base + EIGHT_IMU_SUFFIX):
+            return _packaged_path(base), bare
+    raise FileNotFoundError(
+        f"sensor profile {bare!r} is neither a file nor a packaged profile "
+        f"({[n for b in PACKAGED_PROFILES for n in (b, b + EIGHT_IMU_SUFFIX)]})"
+    )
+
+
+def load_profile(path: str | os.PathLike | None = None, variant: str | None = None) -> SensorProfile:
+    """Read and validate a sensor profile.
+
+    Args:
+        path: a profile YAML file; None for the packaged ``egovip`` (so that
+            demos need no ``../shared``); a bare packaged name ("egovip",
+            "egovip8") also works.
+        variant: None or the profile's own name for the file as it is;
+            ``<name>8`` adds the ``eight_imu_variant`` placements. A file
+            whose own ``name`` is ``<something>8`` gets them without asking.
+
+    Raises:
+        ProfileError: a missing key or an invalid value, naming both.
+        FileNotFoundError: no such file or packaged profile.
+    """
+    file, implied = _resolve(path)
+    try:
+        root = yaml.safe_load(file.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise ProfileError(f"{file}: not valid YAML ({exc})") from None
+    profile = _parse(root, str(file))
+    variant = variant or implied
+    base = profile.name
+    if base.endswith(EIGHT_IMU_SUFFIX) and profile.eight_imu_variant:
+        base = base[: -len(EIGHT_IMU_SUFFIX)]
+        variant = variant or profile.name
+    if variant in (None, base):
+        return profile
+    if variant == base + EIGHT_IMU_SUFFIX:
+        return _with_eight_imus(profile, variant)
+    raise ProfileError(f"{file}: unknown variant {variant!r}; profile {base!r} has {[base, base + EIGHT_IMU_SUFFIX]}")
+
+
+def rig_from_profile(profile: SensorProfile) -> Rig:
+    """Nominal device calibration of ``profile``: what the estimator may read."""
+    cameras = tuple(
+        FisheyeCamera(name=c.name, width=c.width, height=c.height, K=c.K, D=c.D, T_head_cam=c.T_head_cam)
+        for c in profile.cameras
+    )
+    return Rig(cameras=cameras, imus=profile.imus.placements, keypoint_names=profile.keypoints)

@@ -1,0 +1,126 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from egograph import lie
+from egograph.sim.profile import ProfileError, load_profile, rig_from_profile
+
+SHARED = Path(__file__).resolve().parents[2].parent / "shared"
+SHARED_PROFILE = SHARED / "bench" / "profiles" / "egovip.yaml"
+PACKAGED = Path(__file__).resolve().parents[2] / "egograph" / "profiles" / "egovip.yaml"
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return load_profile()
+
+
+def test_packaged_profile_is_the_shared_one(profile):
+    if not SHARED_PROFILE.is_file():
+        pytest.skip(f"shared profile not found at {SHARED_PROFILE}")
+    assert load_profile(SHARED_PROFILE) == profile
+
+
+def test_values(profile):
+    assert profile.name == "egovip"
+    assert (profile.camera_rate_hz, profile.imu_rate_hz) == (30.0, 60.0)
+    assert (profile.head_frame.forward_m, profile.head_frame.up_m) == (0.09, 0.07)
+    assert [c.name for c in profile.cameras] == ["left", "right"]
+    assert len(profile.keypoints) == 15
+    assert profile.detections.pixel_sigma == 3.0
+    assert profile.detections.capsule_radius["torso"] == 0.15
+    assert [p.name for p in profile.imus.placements] == ["l_wrist", "r_wrist", "l_ankle", "r_ankle"]
+    assert profile.imus.placements[0].segment == "l_forearm" and profile.imus.placements[0].along == 0.9
+    assert profile.imus.mounting_offset_deg == (5.0, 20.0)
+    assert profile.ground_normal == (0.0, 0.0, 1.0)
+    for c in profile.cameras:
+        assert abs(c.horizontal_fov_deg() - c.fov_deg) < 1.0
+
+
+def test_eight_imu_variant(profile):
+    p8 = load_profile(variant="egovip8")
+    assert p8.name == "egovip8"
+    names = [p.name for p in p8.imus.placements]
+    assert names[:4] == [p.name for p in profile.imus.placements]
+    assert names[4:] == ["l_upper_arm", "r_upper_arm", "l_thigh", "r_thigh"]
+    assert load_profile("egovip8") == p8
+    assert load_profile(variant="egovip") == profile
+    with pytest.raises(ProfileError, match="unknown variant"):
+        load_profile(variant="egovip9")
+
+
+def test_a_file_named_like_the_variant_gets_its_imus(tmp_path):
+    root = yaml.safe_load(PACKAGED.read_text())
+    root["name"] = "egovip8"
+    path = tmp_path / "egovip8.yaml"
+    path.write_text(yaml.safe_dump(root))
+    assert len(load_profile(path).imus.placements) == 8
+
+
+def test_rig_extrinsics(profile):
+    rig = rig_from_profile(profile)
+    assert rig.keypoint_names == profile.keypoints
+    assert [i.name for i in rig.imus] == [p.name for p in profile.imus.placements]
+    left, right = rig.camera("left"), rig.camera("right")
+    for c, side in ((left, 1.0), (right, -1.0)):
+        R = c.T_head_cam[:3, :3]
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+        axis = R[:, 2]  # optical axis in the head frame
+        assert axis[2] < 0 and side * axis[1] > 0 and axis[0] > 0  # down, outwards, forward
+        assert np.degrees(np.arccos(-axis[2])) == pytest.approx(20.0)  # 70 deg below the horizon
+        assert np.degrees(np.arctan2(side * axis[1], axis[0])) == pytest.approx(10.0)
+        # image x points to the right of the wearer (-y head), image y downwards-ish
+        assert R[1, 0] < 0
+        np.testing.assert_allclose(c.K, [[229, 0, 320], [0, 229, 240], [0, 0, 1]])
+        np.testing.assert_array_equal(c.D, np.zeros(4))
+    np.testing.assert_allclose(left.T_head_cam[:3, 3], [0.02, 0.07, -0.02])
+    np.testing.assert_allclose(right.T_head_cam[:3, 3], [0.02, -0.07, -0.02])
+    # R_head_cam = Rz(yaw) Ry(pitch) R0, with R0 looking along head x
+    R0 = lie.rot_y(np.radians(-70)) @ lie.rot_z(np.radians(-10)) @ left.T_head_cam[:3, :3]
+    np.testing.assert_allclose(R0 @ [0, 0, 1], [1, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(R0 @ [1, 0, 0], [0, -1, 0], atol=1e-12)
+
+
+def test_without_noise(profile):
+    quiet = profile.without_noise()
+    assert quiet.detections.pixel_sigma == 0 and quiet.detections.outlier_rate == 0
+    assert quiet.imus.acc_sigma == 0 and quiet.imus.time_jitter == 0 and quiet.headset.sigma_t == 0
+    assert quiet.imus.mounting_offset_deg == profile.imus.mounting_offset_deg
+
+
+def _write(tmp_path, edit):
+    root = yaml.safe_load(PACKAGED.read_text())
+    edit(root)
+    path = tmp_path / "profile.yaml"
+    path.write_text(yaml.safe_dump(root))
+    return path
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda r: r["detections"].pop("pixel_sigma"), r"detections\.pixel_sigma: missing key"),
+        (lambda r: r.pop("imus"), r"imus: missing key"),
+        (lambda r: r["detections"].update(outlier_rate=1.5), r"detections\.outlier_rate: must be <= 1"),
+        (lambda r: r["imus"].update(mounting_offset_deg=[20, 5]), r"mounting_offset_deg: range must be"),
+        (lambda r: r["imus"]["placement"]["l_wrist"].update(segment="l_hand_x"), r"unknown segment"),
+        (lambda r: r["cameras"].update(model="pinhole"), r"opencv_fisheye"),
+        (lambda r: r["cameras"]["left"].update(t=[0, 1]), r"cameras\.left\.t: expected a list of 3"),
+        (lambda r: r.update(keypoints=["head", "nose"]), r"keypoints: unknown"),
+        (lambda r: r.update(head_frame="somewhere"), r"head_frame: must state"),
+        (lambda r: r["headset"].update(sigma_t="big"), r"headset\.sigma_t: expected a finite number"),
+    ],
+)
+def test_clear_errors(tmp_path, edit, message):
+    path = _write(tmp_path, edit)
+    with pytest.raises(ProfileError, match=message) as info:
+        load_profile(path)
+    assert str(path) in str(info.value)
+
+
+def test_missing_file():
+    with pytest.raises(FileNotFoundError, match="packaged profile"):
+        load_profile("no-such-profile")
