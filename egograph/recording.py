@@ -157,8 +157,10 @@ class Truth:
     """Ground truth, from the mocap or optical reference; never read by estimators.
 
     Attributes:
-        stamps_ns: (N,) int64, camera-rate frames.
-        keypoints: (N, K, 3) [m], world.
+        stamps_ns: (N,) int64: camera-rate frames, or the reference system's
+            own rate for recordings without cameras.
+        keypoints: (N, K, 3) [m], world; NaN for keypoints the reference
+            does not observe.
         segment_names: names of the segments in ``q_world_segment``.
         q_world_segment: (N, S, 4) segment orientations (w, x, y, z), in the
             body model's segment-frame convention (see io.retarget).
@@ -169,7 +171,9 @@ class Truth:
         visibility: camera name -> (N, K) int8 class (VISIBLE, OCCLUDED, OUTSIDE).
         outliers: camera name -> (N, K) bool, detection replaced by an outlier
             or reported although invisible.
-        contacts: (N, 2) bool, left and right foot in contact.
+        contacts: (N, 2) bool, left and right foot in contact (simulated:
+            sole within 2 cm of the floor and slower than 0.1 m/s; real data:
+            the reference's own flags, whose meaning its importer documents).
         p_world_head: (N, 3) true head-frame origin [m]; q_world_head (N, 4).
         imu_world_alignment: sensor name -> (4,) rotation (w, x, y, z) from
             that sensor's own world frame to the truth world frame, where the
