@@ -1,0 +1,1587 @@
+"""MCAP recordings: what a device reports, what egograph estimates, and ground
+truth kept apart, in one file.
+
+Every message is JSON (MCAP message encoding ``json``) described by a JSON
+Schema (schema encoding ``jsonschema``, draft 2020-12) whose ``$id`` carries
+the schema version: ``urn:egograph:schema:v<SCHEMA_VERSION>:<schema name>``.
+Poses and transforms use Foxglove's well-known schemas, so Foxglove Studio
+shows the head and the cameras in 3D; everything else is egograph's own
+``egograph.<Name>``, and its one-off messages also carry ``schema_version``
+(= :data:`egograph.recording.SCHEMA_VERSION`).
+
+Channels. ``<cam>`` and ``<imu>`` are the rig's camera and IMU names; "1" marks
+a one-off channel (one message, stamped with the recording's first stamp),
+the others carry one message per entry of their stream::
+
+    topic                           schema                          content
+    ------------------------------  ------------------------------  -----------------------------------------
+    /rig/calibration             1  egograph.RigCalibration         cameras: name, width, height [px], K [px],
+                                                                    D, T_head_cam; IMU placements; keypoint
+                                                                    names
+    /scene                       1  egograph.Scene                  ground: unit normal, offset [m]; boxes [m]
+    /headset/pose                   foxglove.PoseInFrame            T_world_head: position [m], orientation
+    /camera/<cam>/keypoints         egograph.CameraKeypoints        names, u, v [px], depth [m], confidence,
+                                                                    visible
+    /imu/<imu>                      egograph.ImuSample              orientation (sensor to world),
+                                                                    specific_force [m/s^2], angular_velocity
+                                                                    [rad/s] (sensor frame)
+    /tf                             foxglove.FrameTransform         head -> cam_<cam> once, world -> head per
+                                                                    headset frame; for viewers, not read
+    /estimate/calibration        1  egograph.EstimateCalibration    method, bone_lengths [m], imu_mountings,
+                                                                    imu_heading_offsets [rad] (per frame)
+    /estimate/configuration         egograph.Configuration          q: Pinocchio configuration (99 floats)
+    /estimate/keypoints             egograph.KeypointPositions      positions [m] (world), optional sigma [m]
+    /truth/calibration           1  egograph.TruthCalibration       segment_names, bone_lengths [m] or null,
+                                                                    imu_mountings, imu_heading_offsets [rad]
+                                                                    (per IMU sample), imu_world_alignment
+    /truth/keypoints                egograph.KeypointPositions      positions [m] (world); the truth stamps
+    /truth/segment_orientations     egograph.SegmentOrientations    orientations, in segment_names order
+    /truth/camera/<cam>/visibility  egograph.KeypointVisibility     class per keypoint: 0 visible, 1 occluded,
+                                                                    2 outside
+    /truth/camera/<cam>/outliers    egograph.KeypointOutliers       outlier flag per keypoint
+    /truth/contacts                 egograph.FootContacts           left, right foot in contact
+    /truth/head_pose                foxglove.PoseInFrame            true T_world_head
+
+The channels under ``/estimate/`` and ``/truth/`` exist only with their
+calibration message, and their per-frame channels share its frame stamps
+(those of ``/estimate/configuration`` and ``/truth/keypoints``).
+``Recording.meta`` is the MCAP metadata record ``egograph.meta``.
+
+Conventions in the files:
+
+* ``timestamp`` is ``{sec, nsec}`` of the stamp; MCAP ``log_time`` and
+  ``publish_time`` are the stamp [ns], ``sequence`` the message's index in its
+  channel. Stamps strictly increase within a channel.
+* Quaternions are objects with named fields ``{w, x, y, z}`` (egograph's
+  (w, x, y, z), and the field names of Foxglove's ``Quaternion``), so there is
+  no component order to get wrong. Vectors are ``{x, y, z}``.
+* Keypoint arrays are in the rig's ``keypoint_names`` order; 3D positions are
+  ``{x, y, z}`` objects, ``K`` is 9 numbers, row-major.
+* JSON ``null`` is NaN (not reported / unknown) where a number's schema has
+  the annotation ``"nullable": true``. Foxglove's JSON Schema parser takes a
+  single ``type`` per field (no ``["number", "null"]``, no ``anyOf``, no arrays
+  of arrays, ``properties`` on every object), so the schemas keep to that
+  subset and say "nullable" this way, as OpenAPI does; a strict validator
+  wants ``"type": ["number", "null"]`` there.
+* Optional parts are absent channels (``headset``, truth fields set to None)
+  or absent fields (``sigma``, truth ``bone_lengths``); an estimate with no
+  frames reads back without ``keypoint_sigma``.
+
+Reading checks everything it returns (see :class:`RecordingError`); writing
+runs the same checks first and replaces the target file atomically.
+Quaternions are checked to be unit within
+:data:`egograph.lie.UNIT_QUATERNION_TOLERANCE` and returned exactly as stored
+(not renormalised), so files round-trip bit for bit, except ``T_head_cam``:
+it is stored as position + quaternion and comes back to ~1e-15.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import logging
+import os
+import re
+import secrets
+import zlib
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from functools import partial
+from io import BytesIO
+from itertools import count, repeat
+from operator import itemgetter
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from egograph import __version__, lie
+from egograph.body.model import NQ
+from egograph.body.skeleton import NUM_BONES
+from egograph.recording import (
+    OCCLUDED,
+    OUTSIDE,
+    SCHEMA_VERSION,
+    VISIBLE,
+    Box,
+    Estimate,
+    FisheyeCamera,
+    HeadsetStream,
+    ImuPlacement,
+    ImuStream,
+    KeypointStream,
+    Recording,
+    Rig,
+    Scene,
+    Truth,
+)
+
+log = logging.getLogger(__name__)
+
+__all__ = ["SCHEMAS", "RecordingError", "read_estimate", "read_recording", "write_recording"]
+
+
+class RecordingError(ValueError):
+    """A recording file, or a :class:`Recording` about to be written, is invalid.
+
+    The message names the file or the channel, and the message (index in its
+    channel, and stamp) where one message is at fault, e.g.
+    ``/imu/l_wrist message 12 (stamp 200000000 ns): q_world_sensor: quaternion
+    at index () has norm 1.370000, not 1 within 0.001``.
+    """
+
+
+# --------------------------------------------------------------------------
+# topics and schema names
+# --------------------------------------------------------------------------
+
+_RIG = "/rig/calibration"
+_SCENE = "/scene"
+_HEADSET = "/headset/pose"
+_TF = "/tf"
+_CAMERA = "/camera/{}/keypoints"
+_IMU = "/imu/{}"
+_ESTIMATE_CALIBRATION = "/estimate/calibration"
+_ESTIMATE_CONFIGURATION = "/estimate/configuration"
+_ESTIMATE_KEYPOINTS = "/estimate/keypoints"
+_TRUTH_CALIBRATION = "/truth/calibration"
+_TRUTH_KEYPOINTS = "/truth/keypoints"
+_TRUTH_SEGMENTS = "/truth/segment_orientations"
+_TRUTH_VISIBILITY = "/truth/camera/{}/visibility"
+_TRUTH_OUTLIERS = "/truth/camera/{}/outliers"
+_TRUTH_CONTACTS = "/truth/contacts"
+_TRUTH_HEAD = "/truth/head_pose"
+_META = "egograph.meta"
+
+_POSE_IN_FRAME = "foxglove.PoseInFrame"
+_FRAME_TRANSFORM = "foxglove.FrameTransform"
+_RIG_CALIBRATION = "egograph.RigCalibration"
+_SCENE_SCHEMA = "egograph.Scene"
+_CAMERA_KEYPOINTS = "egograph.CameraKeypoints"
+_IMU_SAMPLE = "egograph.ImuSample"
+_ESTIMATE_CALIBRATION_SCHEMA = "egograph.EstimateCalibration"
+_CONFIGURATION = "egograph.Configuration"
+_KEYPOINT_POSITIONS = "egograph.KeypointPositions"
+_TRUTH_CALIBRATION_SCHEMA = "egograph.TruthCalibration"
+_SEGMENT_ORIENTATIONS = "egograph.SegmentOrientations"
+_KEYPOINT_VISIBILITY = "egograph.KeypointVisibility"
+_KEYPOINT_OUTLIERS = "egograph.KeypointOutliers"
+_FOOT_CONTACTS = "egograph.FootContacts"
+
+_WORLD, _HEAD = "world", "head"
+_XYZ, _WXYZ = "xyz", "wxyz"
+_NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+"""Camera and IMU names: they become parts of topics."""
+
+_MAGIC = b"\x89MCAP0\r\n"
+_NS_PER_S = 1_000_000_000
+_MAX_SEC = (2**63 - 1) // _NS_PER_S - 1
+"""Largest ``timestamp.sec`` read: any nsec added keeps the stamp within int64."""
+_UNIT_TOLERANCE = 1e-6
+"""Largest accepted deviation from orthonormal / unit for rig transforms and the ground normal."""
+
+
+# --------------------------------------------------------------------------
+# JSON schemas
+# --------------------------------------------------------------------------
+
+_ID_RE = re.compile(r"urn:egograph:schema:v(\d+):(.+)")
+
+
+def _schema_id(name: str) -> str:
+    return f"urn:egograph:schema:v{SCHEMA_VERSION}:{name}"
+
+
+def _num(description: str = "", *, nullable: bool = False) -> dict[str, Any]:
+    """A number; ``nullable``: or null (= NaN), marked by the annotation ``"nullable": true``."""
+    out: dict[str, Any] = {"type": "number"}
+    if description:
+        out["description"] = description
+    if nullable:
+        out["nullable"] = True
+    return out
+
+
+def _obj(properties: dict[str, Any], description: str = "", optional: Iterable[str] = ()) -> dict[str, Any]:
+    out: dict[str, Any] = {"type": "object"}
+    if description:
+        out["description"] = description
+    out["properties"] = properties
+    out["required"] = [k for k in properties if k not in set(optional)]
+    return out
+
+
+def _arr(items: dict[str, Any], description: str = "", length: int | None = None) -> dict[str, Any]:
+    out: dict[str, Any] = {"type": "array"}
+    if description:
+        out["description"] = description
+    out["items"] = items
+    if length is not None:
+        out["minItems"] = out["maxItems"] = length
+    return out
+
+
+def _vec3(description: str, *, nullable: bool = False) -> dict[str, Any]:
+    return _obj({k: _num(nullable=nullable) for k in _XYZ}, description)
+
+
+def _quat(description: str) -> dict[str, Any]:
+    return _obj({k: _num() for k in _WXYZ}, f"{description} Unit quaternion with named components.")
+
+
+def _map(values: dict[str, Any], description: str) -> dict[str, Any]:
+    # "properties" although empty: Foxglove's parser requires it on every object
+    return {"type": "object", "description": description, "properties": {}, "additionalProperties": values}
+
+
+_STRING = {"type": "string"}
+_BOOL_SCHEMA = {"type": "boolean"}
+_TIME = _obj(
+    {
+        "sec": {"type": "integer", "minimum": 0, "description": "[s]"},
+        "nsec": {"type": "integer", "minimum": 0, "maximum": _NS_PER_S - 1, "description": "[ns]"},
+    },
+    "Stamp on the recording's clock; MCAP log_time = sec * 1e9 + nsec.",
+)
+_POSE = _obj(
+    {"position": _vec3("Origin [m]."), "orientation": _quat("Rotation, child to parent frame.")},
+    "A pose T_parent_child.",
+)
+_POSITIONS = _arr(_vec3("[m], world; null = NaN.", nullable=True), "Per keypoint, in the rig's keypoint_names order.")
+_NUMBERS = _arr(_num())
+_IMU_QUATERNIONS = _map(_quat("Per IMU name: R_segment_sensor or an alignment rotation."), "IMU name -> rotation.")
+
+
+def _message_schema(
+    name: str,
+    description: str,
+    properties: dict[str, Any],
+    optional: Iterable[str] = (),
+    *,
+    versioned: bool = False,
+) -> dict[str, Any]:
+    """A whole message schema: ``timestamp`` (+ ``schema_version``) and ``properties``."""
+    head: dict[str, Any] = {"timestamp": _TIME}
+    if versioned:
+        head["schema_version"] = {"type": "integer", "minimum": 1, "description": "egograph.recording.SCHEMA_VERSION"}
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "$id": _schema_id(name),
+        "title": name,
+        **_obj({**head, **properties}, description, optional),
+    }
+
+
+def _build_schemas() -> dict[str, dict[str, Any]]:
+    camera = _obj(
+        {
+            "name": _STRING,
+            "width": {"type": "integer", "minimum": 1, "description": "[px]"},
+            "height": {"type": "integer", "minimum": 1, "description": "[px]"},
+            "K": _arr(_num(), "Intrinsic matrix [px], 3 x 3 row-major.", length=9),
+            "D": _arr(_num(), "OpenCV fisheye distortion k1..k4.", length=4),
+            "T_head_cam": _POSE,
+        },
+        "One OpenCV-fisheye camera; optical frame x right, y down, z forward.",
+    )
+    imu = _obj(
+        {"name": _STRING, "segment": _STRING, "along": _num("0 at the proximal joint, 1 at the distal joint.")},
+        "Nominal IMU placement.",
+    )
+    box = _obj({"center": _vec3("[m], world."), "half_extents": _vec3("[m].")}, "Axis-aligned box.")
+    keypoint_column = _arr(_num(nullable=True), "Per keypoint (rig order); null = not reported.")
+    schemas = [
+        _message_schema(
+            _POSE_IN_FRAME,
+            "A timestamped pose for an object or reference frame in 3D space.",
+            {"frame_id": _STRING, "pose": _POSE},
+        ),
+        _message_schema(
+            _FRAME_TRANSFORM,
+            "A transform between two reference frames in 3D space.",
+            {
+                "parent_frame_id": _STRING,
+                "child_frame_id": _STRING,
+                "translation": _vec3("Child origin in the parent frame [m]."),
+                "rotation": _quat("Child to parent."),
+            },
+        ),
+        _message_schema(
+            _RIG_CALIBRATION,
+            "Nominal device calibration.",
+            {"cameras": _arr(camera), "imus": _arr(imu), "keypoint_names": _arr(_STRING)},
+            versioned=True,
+        ),
+        _message_schema(
+            _SCENE_SCHEMA,
+            "Known scene: ground plane normal . p = offset, and boxes.",
+            {
+                "ground": _obj({"normal": _vec3("Unit normal, world."), "offset": _num("[m]")}),
+                "boxes": _arr(box),
+            },
+            versioned=True,
+        ),
+        _message_schema(
+            _CAMERA_KEYPOINTS,
+            "2D keypoint detections of one camera at one frame.",
+            {
+                "names": _arr(_STRING, "Keypoint names; must equal the rig's keypoint_names."),
+                "u": keypoint_column,
+                "v": keypoint_column,
+                "depth": keypoint_column,
+                "confidence": _arr(_num(), "Detector confidence in [0, 1]; 0 = not reported."),
+                "visible": _arr(_BOOL_SCHEMA, "The detector's own visible flag."),
+            },
+        ),
+        _message_schema(
+            _IMU_SAMPLE,
+            "One IMU sample in the sensor frame.",
+            {
+                "orientation": _quat("Sensor to world, from the sensor's fusion."),
+                "specific_force": _vec3("[m/s^2], gravity included (at rest +9.81 up)."),
+                "angular_velocity": _vec3("[rad/s]."),
+            },
+        ),
+        _message_schema(
+            _CONFIGURATION,
+            "Body configuration: Pinocchio q of egograph's body model.",
+            {"q": _arr(_num(), "[p_world_pelvis (3), quat xyzw (4), 23 joint quats xyzw (4 each)].", length=NQ)},
+        ),
+        _message_schema(
+            _KEYPOINT_POSITIONS,
+            "3D keypoint positions at one frame.",
+            {"positions": _POSITIONS, "sigma": _arr(_num(), "Per keypoint marginal std [m].")},
+            optional=("sigma",),
+        ),
+        _message_schema(
+            _ESTIMATE_CALIBRATION_SCHEMA,
+            "What an estimator reports once.",
+            {
+                "method": _STRING,
+                "bone_lengths": _arr(_num(), "[m], egograph's bones.", length=NUM_BONES),
+                "imu_mountings": _IMU_QUATERNIONS,
+                "imu_heading_offsets": _map(_NUMBERS, "IMU name -> heading offset [rad] per frame."),
+            },
+            versioned=True,
+        ),
+        _message_schema(
+            _TRUTH_CALIBRATION_SCHEMA,
+            "Ground truth that is not per frame.",
+            {
+                "segment_names": _arr(_STRING),
+                "bone_lengths": _arr(_num(), "[m], egograph's bones; absent if unknown.", length=NUM_BONES),
+                "imu_mountings": _IMU_QUATERNIONS,
+                "imu_heading_offsets": _map(_NUMBERS, "IMU name -> heading error [rad] per IMU sample."),
+                "imu_world_alignment": _IMU_QUATERNIONS,
+            },
+            optional=("bone_lengths",),
+            versioned=True,
+        ),
+        _message_schema(
+            _SEGMENT_ORIENTATIONS,
+            "True segment orientations (segment to world), in /truth/calibration segment_names order.",
+            {"orientations": _arr(_quat("Segment to world."))},
+        ),
+        _message_schema(
+            _KEYPOINT_VISIBILITY,
+            "True visibility of each keypoint in one camera.",
+            {
+                "visibility": _arr(
+                    {"type": "integer", "enum": [VISIBLE, OCCLUDED, OUTSIDE]}, "0 visible, 1 occluded, 2 outside."
+                )
+            },
+        ),
+        _message_schema(
+            _KEYPOINT_OUTLIERS,
+            "Whether each detection of one camera is an outlier.",
+            {"outlier": _arr(_BOOL_SCHEMA)},
+        ),
+        _message_schema(
+            _FOOT_CONTACTS,
+            "True foot contacts.",
+            {"left": _BOOL_SCHEMA, "right": _BOOL_SCHEMA},
+        ),
+    ]
+    return {s["title"]: s for s in schemas}
+
+
+SCHEMAS: dict[str, dict[str, Any]] = _build_schemas()
+"""Schema name -> JSON Schema of every channel that egograph writes."""
+
+
+# --------------------------------------------------------------------------
+# checks shared by the writer and the reader
+# --------------------------------------------------------------------------
+
+
+_Messages = list[dict[str, Any]]
+"""The decoded JSON messages of one channel, in file order."""
+
+
+@dataclass(frozen=True)
+class _Where:
+    """A channel, and the stamps of its messages, for error messages."""
+
+    topic: str
+    stamps_ns: np.ndarray | None = None
+
+    def fail(self, i: int, what: str) -> RecordingError:
+        stamp = ""
+        if self.stamps_ns is not None and 0 <= i < len(self.stamps_ns):
+            stamp = f" (stamp {int(self.stamps_ns[i])} ns)"
+        return RecordingError(f"{self.topic} message {i}{stamp}: {what}")
+
+
+_FLOAT_KINDS, _INT_KINDS, _BOOL_KINDS = "fiu", "iu", "b"
+_KIND_NAMES = {_FLOAT_KINDS: "numbers", _INT_KINDS: "integers", _BOOL_KINDS: "booleans"}
+
+
+def _py(x: Any) -> Any:
+    return x.item() if isinstance(x, np.generic) else x
+
+
+def _require(
+    where: _Where, name: str, bad: np.ndarray, what: str, values: Any = None, *, one_off: bool = False
+) -> None:
+    """Raise for the first true entry of ``bad`` (axis 0: message; ``one_off``: all of message 0)."""
+    bad = np.asarray(bad, dtype=bool)
+    if not bad.any():
+        return
+    if one_off:
+        bad = bad[None]
+        values = None if values is None else np.asarray(values)[None]
+    idx = tuple(int(i) for i in np.argwhere(bad)[0])
+    at = name + "".join(f"[{j}]" for j in idx[1:])
+    got = "" if values is None else f" (got {_py(np.asarray(values, dtype=object)[idx])!r})"
+    raise where.fail(idx[0], f"{at} {what}{got}")
+
+
+def _shaped(where: _Where, name: str, a: Any, shape: tuple[int, ...], kinds: str = _FLOAT_KINDS) -> np.ndarray:
+    """``a`` as an array of ``shape`` whose dtype kind is one of ``kinds``."""
+    a = np.asarray(a)
+    if a.shape != shape:
+        raise RecordingError(f"{where.topic}: {name} has shape {a.shape}, expected {shape}")
+    if a.dtype.kind not in kinds:
+        raise RecordingError(f"{where.topic}: {name} has dtype {a.dtype}, expected {_KIND_NAMES[kinds]}")
+    return a
+
+
+def _finite(
+    where: _Where, name: str, a: Any, shape: tuple[int, ...], *, allow_nan: bool = False, one_off: bool = False
+) -> np.ndarray:
+    """Float array of ``shape``, finite (NaN allowed where ``allow_nan``)."""
+    a = _shaped(where, name, a, shape).astype(float, copy=False)
+    bad = np.isinf(a) if allow_nan else ~np.isfinite(a)
+    _require(where, name, bad, "is infinite" if allow_nan else "is not finite", a, one_off=one_off)
+    return a
+
+
+def _quaternions(where: _Where, name: str, q: Any, shape: tuple[int, ...], *, one_off: bool = False) -> None:
+    """Unit (w, x, y, z) quaternions of ``shape`` (axis 0: message unless ``one_off``)."""
+    q = _shaped(where, name, q, shape)
+    try:
+        lie.check_unit_quaternions(q, name)
+    except lie.QuaternionError as exc:
+        if one_off:
+            raise where.fail(0, str(exc)) from exc
+        for i, qi in enumerate(q):  # find the message at fault
+            try:
+                lie.check_unit_quaternions(qi, name)
+            except lie.QuaternionError as exc_i:
+                raise where.fail(i, str(exc_i)) from exc_i
+        raise
+
+
+def _stamps(topic: str, stamps_ns: Any) -> _Where:
+    """Check (N,) integer stamps [ns], >= 0 and strictly increasing; the channel's _Where."""
+    s = np.asarray(stamps_ns)
+    if s.ndim != 1 or s.dtype.kind not in _INT_KINDS:
+        raise RecordingError(f"{topic}: stamps_ns must be a 1-D integer array [ns], got {s.dtype} {s.shape}")
+    where = _Where(topic, s.astype(np.int64))
+    _require(where, "stamp", s < 0, "is negative (MCAP log times are unsigned)", s)
+    bad = np.flatnonzero(np.diff(where.stamps_ns) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        prev = int(where.stamps_ns[i - 1])
+        raise where.fail(i, f"stamp is not after the previous message's ({prev} ns): out of order or duplicate")
+    return where
+
+
+def _names(where: _Where, name: str, names: Iterable[Any], *, topic_safe: bool = False) -> None:
+    names = list(names)
+    for i, n in enumerate(names):
+        if not isinstance(n, str) or not n:
+            raise where.fail(0, f"{name}[{i}] must be a non-empty string, got {n!r}")
+        if topic_safe and not _NAME_RE.fullmatch(n):
+            raise where.fail(0, f"{name}[{i}] = {n!r} may only use letters, digits, '_', '.', '-' (it names topics)")
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise where.fail(0, f"{name} has duplicates {dupes}")
+
+
+def _member(topic: str, what: str, name: str, names: Iterable[str]) -> None:
+    names = list(names)
+    if name not in names:
+        raise RecordingError(f"{topic}: {what} {name!r} is not in the rig (it has {names})")
+
+
+def _keyed(topic: str, key: str, name: str) -> None:
+    if key != name:
+        raise RecordingError(f"{topic}: stored under key {key!r} but named {name!r}")
+
+
+def _visibility(where: _Where, v: np.ndarray) -> np.ndarray:
+    """Integer visibility classes -> int8, checked before the cast."""
+    _require(where, "visibility", ~np.isin(v, (VISIBLE, OCCLUDED, OUTSIDE)), "is not 0, 1 or 2", v)
+    return v.astype(np.int8)
+
+
+def _configuration_quaternions(q: np.ndarray) -> np.ndarray:
+    """(N, NQ) Pinocchio q -> (N, 1 + NUM_BONES, 4) its quaternion blocks (root, then joints)."""
+    return np.concatenate([q[:, None, 3:7], q[:, 7:].reshape(len(q), NUM_BONES, 4)], axis=1)
+
+
+# -- per dataclass -----------------------------------------------------------
+
+
+def _validate_recording(rec: Recording) -> None:
+    """Everything :func:`write_recording` refuses and :func:`read_recording` never returns."""
+    _validate_rig(rec.rig)
+    _validate_scene(rec.scene)
+    if rec.headset is not None:
+        _validate_poses(_HEADSET, rec.headset.stamps_ns, rec.headset.p_world_head, rec.headset.q_world_head, "head")
+    for key, stream in rec.keypoints.items():
+        _validate_keypoints(key, stream, rec.rig)
+    for key, imu in rec.imus.items():
+        _validate_imu(key, imu, rec.rig)
+    if rec.truth is not None:
+        _validate_truth(rec.truth, rec)
+    if rec.estimate is not None:
+        _validate_estimate(rec.estimate, rec)
+    if not all(isinstance(k, str) and isinstance(v, str) for k, v in rec.meta.items()):
+        raise RecordingError(f"meta ({_META}) must map str to str, got {rec.meta!r}")
+
+
+def _validate_rig(rig: Rig) -> None:
+    where = _Where(_RIG)
+    _names(where, "cameras", [c.name for c in rig.cameras], topic_safe=True)
+    _names(where, "imus", [i.name for i in rig.imus], topic_safe=True)
+    _names(where, "keypoint_names", rig.keypoint_names)
+    for i, cam in enumerate(rig.cameras):
+        at = f"cameras[{i}]"
+        if not all(type(n) is int and n > 0 for n in (cam.width, cam.height)):
+            size = f"{cam.width!r} x {cam.height!r}"
+            raise where.fail(0, f"{at}: width, height must be positive integers [px], got {size}")
+        _finite(where, f"{at}.K", cam.K, (3, 3), one_off=True)
+        _finite(where, f"{at}.D", cam.D, (4,), one_off=True)
+        _rigid(where, f"{at}.T_head_cam", cam.T_head_cam)
+    for i, imu in enumerate(rig.imus):
+        if not isinstance(imu.segment, str) or not imu.segment:
+            raise where.fail(0, f"imus[{i}].segment must be a non-empty string, got {imu.segment!r}")
+        _finite(where, f"imus[{i}].along", imu.along, (), one_off=True)
+
+
+def _rigid(where: _Where, name: str, T: Any) -> None:
+    T = _finite(where, name, T, (4, 4), one_off=True)
+    R = T[:3, :3]
+    orthonormal = np.allclose(R.T @ R, np.eye(3), rtol=0, atol=_UNIT_TOLERANCE) and np.linalg.det(R) > 0
+    if not orthonormal or not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0]):
+        raise where.fail(0, f"{name} is not a rigid transform (orthonormal rotation, det +1, last row 0 0 0 1)")
+
+
+def _validate_scene(scene: Scene) -> None:
+    where = _Where(_SCENE)
+    normal = _finite(where, "ground_normal", scene.ground_normal, (3,), one_off=True)
+    if abs(np.linalg.norm(normal) - 1.0) > _UNIT_TOLERANCE:
+        raise where.fail(0, f"ground_normal must be a unit vector, got {normal.tolist()}")
+    _finite(where, "ground_offset", scene.ground_offset, (), one_off=True)
+    for i, box in enumerate(scene.boxes):
+        _finite(where, f"boxes[{i}].center", box.center, (3,), one_off=True)
+        half = _finite(where, f"boxes[{i}].half_extents", box.half_extents, (3,), one_off=True)
+        _require(where, f"boxes[{i}].half_extents", half <= 0, "must be positive [m]", half, one_off=True)
+
+
+def _validate_poses(topic: str, stamps_ns: Any, p: Any, q: Any, frame: str) -> None:
+    where = _stamps(topic, stamps_ns)
+    n = len(where.stamps_ns)
+    _finite(where, f"p_world_{frame}", p, (n, 3))
+    _quaternions(where, f"q_world_{frame}", q, (n, 4))
+
+
+def _validate_keypoints(key: str, s: KeypointStream, rig: Rig) -> None:
+    topic = _CAMERA.format(s.camera)
+    _keyed(topic, key, s.camera)
+    _member(topic, "camera", s.camera, [c.name for c in rig.cameras])
+    where = _stamps(topic, s.stamps_ns)
+    shape = (len(where.stamps_ns), len(rig.keypoint_names))
+    _finite(where, "pixels", s.pixels, (*shape, 2), allow_nan=True)
+    _finite(where, "depth", s.depth, shape, allow_nan=True)
+    confidence = _finite(where, "confidence", s.confidence, shape)
+    _require(where, "confidence", (confidence < 0) | (confidence > 1), "is outside [0, 1]", confidence)
+    _shaped(where, "visible", s.visible, shape, _BOOL_KINDS)
+
+
+def _validate_imu(key: str, s: ImuStream, rig: Rig) -> None:
+    topic = _IMU.format(s.name)
+    _keyed(topic, key, s.name)
+    _member(topic, "IMU", s.name, [i.name for i in rig.imus])
+    where = _stamps(topic, s.stamps_ns)
+    n = len(where.stamps_ns)
+    _quaternions(where, "q_world_sensor", s.q_world_sensor, (n, 4))
+    _finite(where, "specific_force", s.specific_force, (n, 3))
+    _finite(where, "angular_velocity", s.angular_velocity, (n, 3))
+
+
+def _validate_imu_rotations(where: _Where, rig: Rig, name: str, rotations: dict[str, Any]) -> None:
+    """A per-IMU dict of (4,) unit quaternions (w, x, y, z), keyed by rig IMUs."""
+    for imu, q in rotations.items():
+        _member(f"{where.topic} message 0: {name}", "IMU", imu, [i.name for i in rig.imus])
+        _quaternions(where, f"{name}[{imu!r}]", q, (4,), one_off=True)
+
+
+def _validate_heading_offsets(
+    where: _Where, rig: Rig, offsets: dict[str, Any], length: Callable[[str, Any], int]
+) -> None:
+    """A per-IMU dict of (length(imu, value),) finite heading offsets [rad], keyed by rig IMUs."""
+    for imu, a in offsets.items():
+        _member(f"{where.topic} message 0: imu_heading_offsets", "IMU", imu, [i.name for i in rig.imus])
+        _finite(where, f"imu_heading_offsets[{imu!r}]", a, (length(imu, a),), one_off=True)
+
+
+def _validate_bone_lengths(where: _Where, bone_lengths: Any) -> None:
+    lengths = _finite(where, "bone_lengths", bone_lengths, (NUM_BONES,), one_off=True)
+    _require(where, "bone_lengths", lengths <= 0, "must be positive [m]", lengths, one_off=True)
+
+
+def _validate_truth(t: Truth, rec: Recording) -> None:
+    rig = rec.rig
+    where = _stamps(_TRUTH_KEYPOINTS, t.stamps_ns)
+    n, k = len(where.stamps_ns), len(rig.keypoint_names)
+    _finite(where, "keypoints", t.keypoints, (n, k, 3), allow_nan=True)
+    calibration = _Where(_TRUTH_CALIBRATION)
+    _names(calibration, "segment_names", t.segment_names)
+    if t.q_world_segment is not None:
+        segments = _Where(_TRUTH_SEGMENTS, where.stamps_ns)
+        _quaternions(segments, "q_world_segment", t.q_world_segment, (n, len(t.segment_names), 4))
+    if t.bone_lengths is not None:
+        _validate_bone_lengths(calibration, t.bone_lengths)
+
+    _validate_imu_rotations(calibration, rig, "imu_mountings", t.imu_mountings)
+    _validate_imu_rotations(calibration, rig, "imu_world_alignment", t.imu_world_alignment)
+
+    def samples(imu: str, a: Any) -> int:  # one offset per IMU sample, where the IMU's stream is there
+        return len(rec.imus[imu].stamps_ns) if imu in rec.imus else int(np.size(a))
+
+    _validate_heading_offsets(calibration, rig, t.imu_heading_offsets, samples)
+    cameras = [c.name for c in rig.cameras]
+    for cam, vis in t.visibility.items():
+        topic = _TRUTH_VISIBILITY.format(cam)
+        _member(topic, "camera", cam, cameras)
+        at_camera = _Where(topic, where.stamps_ns)
+        _visibility(at_camera, _shaped(at_camera, "visibility", vis, (n, k), _INT_KINDS))
+    for cam, out in t.outliers.items():
+        topic = _TRUTH_OUTLIERS.format(cam)
+        _member(topic, "camera", cam, cameras)
+        _shaped(_Where(topic), "outliers", out, (n, k), _BOOL_KINDS)
+    if t.contacts is not None:
+        _shaped(_Where(_TRUTH_CONTACTS), "contacts", t.contacts, (n, 2), _BOOL_KINDS)
+    if (t.p_world_head is None) != (t.q_world_head is None):
+        raise RecordingError(f"{_TRUTH_HEAD}: p_world_head and q_world_head must both be set or both be None")
+    if t.p_world_head is not None:
+        _validate_poses(_TRUTH_HEAD, t.stamps_ns, t.p_world_head, t.q_world_head, "head")
+
+
+def _validate_estimate(e: Estimate, rec: Recording) -> None:
+    calibration = _Where(_ESTIMATE_CALIBRATION)
+    if not isinstance(e.method, str) or not e.method:
+        raise calibration.fail(0, f"method must be a non-empty string, got {e.method!r}")
+    where = _stamps(_ESTIMATE_CONFIGURATION, e.stamps_ns)
+    n, k = len(where.stamps_ns), len(rec.rig.keypoint_names)
+    q = _finite(where, "q", e.q, (n, NQ))
+    _quaternions(where, "q", _configuration_quaternions(q), (n, 1 + NUM_BONES, 4))
+    keypoints = _Where(_ESTIMATE_KEYPOINTS, where.stamps_ns)
+    _finite(keypoints, "keypoints", e.keypoints, (n, k, 3))
+    if e.keypoint_sigma is not None:
+        sigma = _finite(keypoints, "keypoint_sigma", e.keypoint_sigma, (n, k))
+        _require(keypoints, "keypoint_sigma", sigma < 0, "is negative", sigma)
+    _validate_bone_lengths(calibration, e.bone_lengths)
+    _validate_imu_rotations(calibration, rec.rig, "imu_mountings", e.imu_mountings)
+    _validate_heading_offsets(calibration, rec.rig, e.imu_heading_offsets, lambda imu, a: n)
+
+
+# --------------------------------------------------------------------------
+# writing: Recording -> JSON objects per channel
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Stream:
+    """One channel to write: topic, schema name, stamps [ns] and its messages (lazy), in stamp order."""
+
+    topic: str
+    schema: str
+    stamps_ns: np.ndarray
+    messages: Iterable[dict[str, Any]]
+
+
+def _times(stamps_ns: np.ndarray) -> list[dict[str, int]]:
+    sec, nsec = np.divmod(np.asarray(stamps_ns, dtype=np.int64), _NS_PER_S)
+    return [{"sec": s, "nsec": ns} for s, ns in zip(sec.tolist(), nsec.tolist())]
+
+
+def _floats(a: Any) -> list[Any]:
+    """Float array -> nested lists for JSON, NaN as null (vectorised)."""
+    a = np.asarray(a, dtype=float)
+    nan = np.isnan(a)
+    if not nan.any():
+        return a.tolist()
+    out = a.astype(object)
+    out[nan] = None
+    return out.tolist()
+
+
+def _named(a: Any, keys: str) -> Any:
+    """(..., len(keys)) array -> objects with one field per key (NaN as null), nested as the leading axes (<= 2)."""
+    a = np.asarray(a, dtype=float)
+    lead = a.shape[:-1]
+    objects = [dict(zip(keys, row)) for row in _floats(a.reshape(-1, len(keys)))]
+    if not lead:
+        return objects[0]
+    if len(lead) == 1:
+        return objects
+    m = lead[1]
+    return [objects[i * m : (i + 1) * m] for i in range(lead[0])]
+
+
+def _frames(stamps_ns: np.ndarray, **columns: list[Any]) -> Iterator[dict[str, Any]]:
+    """One message per stamp: its timestamp and the i-th entry of every column."""
+    names = list(columns)
+    for t, *values in zip(_times(stamps_ns), *columns.values(), strict=True):
+        yield {"timestamp": t, **dict(zip(names, values))}
+
+
+def _one_off(topic: str, schema: str, t0: int, **content: Any) -> _Stream:
+    stamps = np.array([t0], dtype=np.int64)
+    message = {"timestamp": _times(stamps)[0], "schema_version": SCHEMA_VERSION, **content}
+    return _Stream(topic, schema, stamps, [message])
+
+
+def _pose_object(T: np.ndarray) -> dict[str, Any]:
+    T = np.asarray(T, dtype=float)
+    return {"position": _named(T[:3, 3], _XYZ), "orientation": _named(lie.matrix_to_quat(T[:3, :3]), _WXYZ)}
+
+
+def _pose_stream(topic: str, stamps_ns: np.ndarray, p: np.ndarray, q: np.ndarray) -> _Stream:
+    poses = [{"position": a, "orientation": b} for a, b in zip(_named(p, _XYZ), _named(q, _WXYZ))]
+    return _Stream(topic, _POSE_IN_FRAME, stamps_ns, _frames(stamps_ns, frame_id=[_WORLD] * len(poses), pose=poses))
+
+
+def _tf_stream(rig: Rig, headset: HeadsetStream | None, t0: int) -> _Stream:
+    """head -> cam_<name> once at t0, then world -> head per headset frame."""
+    T = np.array([c.T_head_cam for c in rig.cameras], dtype=float).reshape(-1, 4, 4)
+    p, q, stamps = [T[:, :3, 3]], [lie.matrix_to_quat(T[:, :3, :3])], [np.full(len(T), t0, np.int64)]
+    n = 0
+    if headset is not None:
+        n = len(headset.stamps_ns)
+        p.append(headset.p_world_head)
+        q.append(headset.q_world_head)
+        stamps.append(np.asarray(headset.stamps_ns, dtype=np.int64))
+    all_stamps = np.concatenate(stamps)
+    messages = _frames(
+        all_stamps,
+        parent_frame_id=[_HEAD] * len(T) + [_WORLD] * n,
+        child_frame_id=[f"cam_{c.name}" for c in rig.cameras] + [_HEAD] * n,
+        translation=_named(np.concatenate(p), _XYZ),
+        rotation=_named(np.concatenate(q), _WXYZ),
+    )
+    return _Stream(_TF, _FRAME_TRANSFORM, all_stamps, messages)
+
+
+def _rig_stream(rig: Rig, t0: int) -> _Stream:
+    cameras = [
+        {
+            "name": c.name,
+            "width": c.width,
+            "height": c.height,
+            "K": _floats(np.reshape(c.K, 9)),
+            "D": _floats(c.D),
+            "T_head_cam": _pose_object(c.T_head_cam),
+        }
+        for c in rig.cameras
+    ]
+    imus = [{"name": i.name, "segment": i.segment, "along": float(i.along)} for i in rig.imus]
+    return _one_off(_RIG, _RIG_CALIBRATION, t0, cameras=cameras, imus=imus, keypoint_names=list(rig.keypoint_names))
+
+
+def _scene_stream(scene: Scene, t0: int) -> _Stream:
+    ground = {"normal": _named(scene.ground_normal, _XYZ), "offset": float(scene.ground_offset)}
+    boxes = [{"center": _named(b.center, _XYZ), "half_extents": _named(b.half_extents, _XYZ)} for b in scene.boxes]
+    return _one_off(_SCENE, _SCENE_SCHEMA, t0, ground=ground, boxes=boxes)
+
+
+def _camera_stream(s: KeypointStream, names: tuple[str, ...]) -> _Stream:
+    pixels = np.asarray(s.pixels, dtype=float)
+    messages = _frames(
+        s.stamps_ns,
+        names=[list(names)] * len(s.stamps_ns),
+        u=_floats(pixels[..., 0]),
+        v=_floats(pixels[..., 1]),
+        depth=_floats(s.depth),
+        confidence=_floats(s.confidence),
+        visible=np.asarray(s.visible).tolist(),
+    )
+    return _Stream(_CAMERA.format(s.camera), _CAMERA_KEYPOINTS, s.stamps_ns, messages)
+
+
+def _imu_stream(s: ImuStream) -> _Stream:
+    messages = _frames(
+        s.stamps_ns,
+        orientation=_named(s.q_world_sensor, _WXYZ),
+        specific_force=_named(s.specific_force, _XYZ),
+        angular_velocity=_named(s.angular_velocity, _XYZ),
+    )
+    return _Stream(_IMU.format(s.name), _IMU_SAMPLE, s.stamps_ns, messages)
+
+
+def _quaternion_map(values: dict[str, np.ndarray]) -> dict[str, Any]:
+    return {name: _named(q, _WXYZ) for name, q in values.items()}
+
+
+def _floats_map(values: dict[str, np.ndarray]) -> dict[str, Any]:
+    return {name: _floats(a) for name, a in values.items()}
+
+
+def _estimate_streams(e: Estimate, t0: int) -> list[_Stream]:
+    calibration = _one_off(
+        _ESTIMATE_CALIBRATION,
+        _ESTIMATE_CALIBRATION_SCHEMA,
+        t0,
+        method=e.method,
+        bone_lengths=_floats(e.bone_lengths),
+        imu_mountings=_quaternion_map(e.imu_mountings),
+        imu_heading_offsets=_floats_map(e.imu_heading_offsets),
+    )
+    keypoints = {"positions": _named(e.keypoints, _XYZ)}
+    if e.keypoint_sigma is not None:
+        keypoints["sigma"] = _floats(e.keypoint_sigma)
+    return [
+        calibration,
+        _Stream(_ESTIMATE_CONFIGURATION, _CONFIGURATION, e.stamps_ns, _frames(e.stamps_ns, q=_floats(e.q))),
+        _Stream(_ESTIMATE_KEYPOINTS, _KEYPOINT_POSITIONS, e.stamps_ns, _frames(e.stamps_ns, **keypoints)),
+    ]
+
+
+def _truth_streams(t: Truth, t0: int) -> list[_Stream]:
+    stamps = t.stamps_ns
+
+    def frames(topic: str, schema: str, **columns: list[Any]) -> _Stream:
+        return _Stream(topic, schema, stamps, _frames(stamps, **columns))
+
+    calibration = {
+        "segment_names": list(t.segment_names),
+        "imu_mountings": _quaternion_map(t.imu_mountings),
+        "imu_heading_offsets": _floats_map(t.imu_heading_offsets),
+        "imu_world_alignment": _quaternion_map(t.imu_world_alignment),
+    }
+    if t.bone_lengths is not None:
+        calibration["bone_lengths"] = _floats(t.bone_lengths)
+    streams = [
+        _one_off(_TRUTH_CALIBRATION, _TRUTH_CALIBRATION_SCHEMA, t0, **calibration),
+        frames(_TRUTH_KEYPOINTS, _KEYPOINT_POSITIONS, positions=_named(t.keypoints, _XYZ)),
+    ]
+    if t.q_world_segment is not None:
+        streams.append(frames(_TRUTH_SEGMENTS, _SEGMENT_ORIENTATIONS, orientations=_named(t.q_world_segment, _WXYZ)))
+    for cam, vis in t.visibility.items():
+        streams.append(frames(_TRUTH_VISIBILITY.format(cam), _KEYPOINT_VISIBILITY, visibility=np.asarray(vis).tolist()))
+    for cam, out in t.outliers.items():
+        streams.append(frames(_TRUTH_OUTLIERS.format(cam), _KEYPOINT_OUTLIERS, outlier=np.asarray(out).tolist()))
+    if t.contacts is not None:
+        contacts = np.asarray(t.contacts)
+        left, right = contacts[:, 0].tolist(), contacts[:, 1].tolist()
+        streams.append(frames(_TRUTH_CONTACTS, _FOOT_CONTACTS, left=left, right=right))
+    if t.p_world_head is not None:
+        streams.append(_pose_stream(_TRUTH_HEAD, stamps, t.p_world_head, t.q_world_head))
+    return streams
+
+
+def _first_stamp(rec: Recording) -> int:
+    """Smallest stamp of the recording [ns] (0 if it has none): the stamp of one-off messages."""
+    streams = (*rec.keypoints.values(), *rec.imus.values(), rec.headset, rec.truth, rec.estimate)
+    firsts = [int(np.min(s.stamps_ns)) for s in streams if s is not None and len(s.stamps_ns)]
+    return min(firsts, default=0)
+
+
+def _encode_recording(rec: Recording) -> list[_Stream]:
+    t0 = _first_stamp(rec)
+    streams = [_rig_stream(rec.rig, t0), _scene_stream(rec.scene, t0), _tf_stream(rec.rig, rec.headset, t0)]
+    if rec.headset is not None:
+        h = rec.headset
+        streams.append(_pose_stream(_HEADSET, h.stamps_ns, h.p_world_head, h.q_world_head))
+    streams += [_camera_stream(s, rec.rig.keypoint_names) for s in rec.keypoints.values()]
+    streams += [_imu_stream(s) for s in rec.imus.values()]
+    if rec.estimate is not None:
+        streams += _estimate_streams(rec.estimate, t0)
+    if rec.truth is not None:
+        streams += _truth_streams(rec.truth, t0)
+    return streams
+
+
+_ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"), check_circular=False)
+
+
+def _serialise(stream: _Stream) -> Iterator[bytes]:
+    """The stream's messages as JSON bytes, one at a time."""
+    for i, message in enumerate(stream.messages):
+        try:
+            yield _ENCODER.encode(message).encode()
+        except ValueError as exc:  # a value the checks let through, e.g. an inf where NaN is allowed
+            raise _Where(stream.topic, stream.stamps_ns).fail(i, f"is not JSON-compliant: {exc}") from exc
+
+
+def _write_mcap(f: IO[bytes], streams: list[_Stream], meta: dict[str, str]) -> None:
+    """All streams, merged in stamp order (one-off messages and /tf statics first at equal stamps)."""
+    writer = Writer(f, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
+    writer.start(profile="", library=f"egograph {__version__}")
+    schema_ids: dict[str, int] = {}
+    queues = []
+    for stream in streams:
+        if stream.schema not in schema_ids:
+            data = json.dumps(SCHEMAS[stream.schema], separators=(",", ":")).encode()
+            schema_ids[stream.schema] = writer.register_schema(stream.schema, "jsonschema", data)
+        channel = writer.register_channel(stream.topic, "json", schema_ids[stream.schema])
+        stamps = np.asarray(stream.stamps_ns).tolist()
+        queues.append(zip(stamps, repeat(channel), count(), _serialise(stream), strict=False))
+    for stamp, channel, sequence, data in heapq.merge(*queues):
+        writer.add_message(channel, log_time=stamp, data=data, publish_time=stamp, sequence=sequence)
+    writer.add_metadata(_META, dict(meta))
+    writer.finish()
+
+
+def _write_atomically(path: Path, write: Callable[[IO[bytes]], None]) -> None:
+    """``write`` into a new file beside ``path``, fsync it, then rename it over ``path``."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        with open(tmp, "xb") as f:  # exclusive; permissions as any new file (umask)
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    try:  # make the rename itself durable; not every file system can fsync a directory
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    except OSError as exc:
+        log.debug("could not fsync %s: %s", path.parent, exc)
+
+
+def write_recording(path: str | os.PathLike[str], recording: Recording) -> None:
+    """Write ``recording`` (with its truth and estimate, where set) to an MCAP file.
+
+    The recording is checked first (as :func:`read_recording` checks a file)
+    and the file at ``path`` is replaced atomically: it either keeps its old
+    content or has the complete new one; no partial file is left behind.
+
+    Raises:
+        RecordingError: the recording is invalid (NaN or non-unit quaternions,
+            stamps out of order, shapes, names that do not match the rig, ...).
+    """
+    path = Path(path)
+    _validate_recording(recording)
+    streams = _encode_recording(recording)
+    _write_atomically(path, lambda f: _write_mcap(f, streams, recording.meta))
+    messages = sum(len(s.stamps_ns) for s in streams)
+    log.info("wrote %s: %d channels, %d messages, %.1f MB", path, len(streams), messages, path.stat().st_size / 1e6)
+
+
+# --------------------------------------------------------------------------
+# reading: MCAP records -> JSON objects per channel
+# --------------------------------------------------------------------------
+
+
+@dataclass
+class _RawChannel:
+    topic: str
+    message_encoding: str
+    schema: Schema | None
+    log_times: list[int] = field(default_factory=list)
+    data: list[bytes] = field(default_factory=list)
+
+
+def _parse_records(blob: bytes) -> tuple[dict[str, _RawChannel], dict[str, dict[str, str]]]:
+    """Every channel's messages (file order) and the metadata; raises on any damage."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, _RawChannel] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    footer = data_end = None
+    reader = StreamReader(BytesIO(blob), validate_crcs=True, record_size_limit=len(blob))
+    for record in reader.records:
+        if isinstance(record, Message):
+            if record.channel_id not in channels:
+                raise ValueError(f"message on channel id {record.channel_id} before its channel record")
+            channel = channels[record.channel_id]
+            channel.log_times.append(record.log_time)
+            channel.data.append(record.data)
+        elif isinstance(record, Channel) and record.id not in channels:
+            if record.schema_id and record.schema_id not in schemas:
+                raise ValueError(f"channel {record.topic} refers to unknown schema id {record.schema_id}")
+            channels[record.id] = _RawChannel(record.topic, record.message_encoding, schemas.get(record.schema_id))
+        elif isinstance(record, Schema):
+            schemas.setdefault(record.id, record)
+        elif isinstance(record, Metadata):
+            metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, DataEnd):
+            data_end = record
+        elif isinstance(record, Footer):
+            footer = record
+    if data_end is None:  # the stream reader checks the data section's CRC there, and skips unknown opcodes
+        raise ValueError("no DataEnd record")
+    _check_summary_crc(blob, footer)
+    by_topic: dict[str, _RawChannel] = {}
+    for channel in channels.values():
+        if channel.topic in by_topic:
+            raise ValueError(f"two channels have topic {channel.topic}")
+        by_topic[channel.topic] = channel
+    return by_topic, metadata
+
+
+def _check_summary_crc(blob: bytes, footer: Footer | None) -> None:
+    """The summary section's CRC (mcap's stream reader checks the data section and chunks only)."""
+    if footer is None:
+        raise ValueError("no footer")
+    if footer.summary_start == 0 or footer.summary_crc == 0:
+        return
+    end = len(blob) - len(_MAGIC) - 4  # the CRC covers the summary and the footer up to the CRC itself
+    if not 0 < footer.summary_start <= end or zlib.crc32(blob[footer.summary_start : end]) != footer.summary_crc:
+        raise ValueError("summary section CRC mismatch")
+
+
+def _read_file(path: Path) -> tuple[dict[str, _RawChannel], dict[str, dict[str, str]]]:
+    blob = path.read_bytes()
+    if not blob.startswith(_MAGIC):
+        raise RecordingError(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
+    try:
+        return _parse_records(blob)
+    except Exception as exc:  # mcap raises many types on damaged input (its own, struct, zstd, unicode, ...)
+        raise RecordingError(f"{path}: truncated or corrupt MCAP file ({type(exc).__name__}: {exc})") from exc
+
+
+def _reject_constant(name: str) -> None:
+    raise ValueError(f"{name} is not JSON")
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    obj = dict(pairs)
+    if len(obj) != len(pairs):
+        keys = [k for k, _ in pairs]
+        raise ValueError(f"duplicate keys in an object: {sorted({k for k in keys if keys.count(k) > 1})}")
+    return obj
+
+
+_DECODER = json.JSONDecoder(parse_constant=_reject_constant)
+"""Strict JSON: NaN and Infinity tokens are refused (they are not JSON)."""
+_ONE_OFF_DECODER = json.JSONDecoder(parse_constant=_reject_constant, object_pairs_hook=_unique_keys)
+"""Stricter still for one-off messages, whose name-keyed maps would silently keep the last duplicate."""
+
+
+def _parse_json(where: _Where, data: list[bytes], decoder: json.JSONDecoder = _DECODER) -> _Messages:
+    decode = decoder.decode
+    try:
+        messages = [decode(d.decode()) for d in data]
+    except ValueError:  # JSONDecodeError and UnicodeDecodeError: find the message
+        for i, d in enumerate(data):
+            try:
+                decode(d.decode())
+            except ValueError as exc:
+                raise where.fail(i, f"is not valid JSON: {exc}") from exc
+        raise
+    for i, m in enumerate(messages):
+        if type(m) is not dict:
+            raise where.fail(i, f"is not a JSON object: {m!r:.60}")
+    return messages
+
+
+def _check_schema(topic: str, raw: _RawChannel, expected: str) -> None:
+    """The channel has the expected schema, JSON encoding, and (egograph schemas) a supported version."""
+    s = raw.schema
+    if raw.message_encoding != "json":
+        raise RecordingError(f"{topic}: message encoding {raw.message_encoding!r}, expected 'json'")
+    if s is None or s.encoding != "jsonschema" or s.name != expected:
+        got = "none" if s is None else f"{s.name!r} ({s.encoding})"
+        raise RecordingError(f"{topic}: schema {got}, expected {expected!r} (jsonschema)")
+    if not expected.startswith("egograph."):
+        return
+    try:
+        schema_id = json.loads(s.data).get("$id")
+    except (ValueError, AttributeError):
+        schema_id = None
+    match = _ID_RE.fullmatch(schema_id) if isinstance(schema_id, str) else None
+    if match is None or match.group(2) != expected:
+        raise RecordingError(f"{topic}: schema {expected} has no egograph version in its $id (got {schema_id!r})")
+    _check_version(f"{topic}: schema {expected}", int(match.group(1)))
+
+
+def _check_version(where: str, version: int) -> None:
+    if version > SCHEMA_VERSION:
+        raise RecordingError(
+            f"{where}: schema version {version} is newer than this egograph supports ({SCHEMA_VERSION}); "
+            "update egograph"
+        )
+    if version < 1:
+        raise RecordingError(f"{where}: invalid schema version {version}")
+
+
+# -- JSON values -> arrays, naming the message at fault ----------------------
+
+
+@dataclass(frozen=True)
+class _Kind:
+    """What a JSON leaf must be: numpy dtype kinds taken as they are, else a per-element test."""
+
+    what: str
+    dtype: type
+    kinds: str
+    element: Callable[[Any], bool]
+
+
+_FLOAT = _Kind("a number or null", np.float64, _FLOAT_KINDS, lambda x: x is None or type(x) in (int, float))
+_INT = _Kind("an integer", np.int64, _INT_KINDS, lambda x: type(x) is int)
+_BOOL = _Kind("true or false", np.bool_, _BOOL_KINDS, lambda x: type(x) is bool)
+
+
+def _shape_of(value: Any) -> Any:
+    try:
+        return np.shape(value)
+    except ValueError:
+        return "ragged"
+
+
+def _array(where: _Where, name: str, values: list[Any], shape: tuple[int, ...], kind: _Kind) -> np.ndarray:
+    """JSON values of N messages -> (N, *shape) array of ``kind``; null -> NaN for floats."""
+    expected = (len(values), *shape)
+    if not values:
+        return np.zeros(expected, kind.dtype)
+    try:
+        a = np.array(values)
+    except ValueError:  # ragged
+        a = None
+    if a is None or a.shape != expected:
+        for i, v in enumerate(values):
+            if _shape_of(v) != shape:
+                raise where.fail(i, f"{name} has shape {_shape_of(v)}, expected {shape}")
+        raise RecordingError(f"{where.topic}: {name} is malformed")
+    if a.dtype.kind not in kind.kinds:
+        a = np.array(values, dtype=object)
+        ok = np.frompyfunc(kind.element, 1, 1)(a).astype(bool)
+        _require(where, name, ~ok, f"must be {kind.what}", a)
+    try:
+        return a.astype(kind.dtype)
+    except (OverflowError, ValueError, TypeError) as exc:
+        raise RecordingError(f"{where.topic}: {name}: {exc}") from exc
+
+
+def _column(where: _Where, objects: list[Any], key: str, at: str = "") -> list[Any]:
+    """``object[key]`` of every message's object."""
+    try:
+        return [o[key] for o in objects]
+    except (KeyError, TypeError, IndexError):
+        i = next(i for i, o in enumerate(objects) if not isinstance(o, dict) or key not in o)
+        raise where.fail(i, f"missing field {at + '.' if at else ''}{key}") from None
+
+
+def _optional_column(where: _Where, objects: _Messages, key: str) -> list[Any] | None:
+    """Like :func:`_column` for a field that all messages have, or none."""
+    if not any(key in o for o in objects):
+        return None
+    return _column(where, objects, key)
+
+
+def _objects(
+    where: _Where, name: str, values: list[Any], keys: Iterable[str], shape: tuple[int, ...] = (), kind: _Kind = _FLOAT
+) -> np.ndarray:
+    """Named-field objects (``shape`` () or (S,) per message) -> (N, *shape, len(keys)) of ``kind``."""
+    keys = tuple(keys)
+    get = itemgetter(*keys)
+    rows: Callable[[Any], Any] = get if not shape else (lambda row: [get(o) for o in row])
+    try:
+        data = [rows(v) for v in values]
+    except (KeyError, TypeError, IndexError):
+        for i, v in enumerate(values):
+            try:
+                rows(v)
+            except (KeyError, TypeError, IndexError):
+                many = "a list of objects" if shape else "an object"
+                raise where.fail(i, f"{name} must be {many} with fields {', '.join(keys)}") from None
+        raise
+    return _array(where, name, data, (*shape, len(keys)), kind)
+
+
+def _field(where: _Where, messages: _Messages, key: str, shape: tuple[int, ...], kind: _Kind) -> np.ndarray:
+    return _array(where, key, _column(where, messages, key), shape, kind)
+
+
+def _object_field(
+    where: _Where,
+    messages: _Messages,
+    key: str,
+    keys: Iterable[str],
+    shape: tuple[int, ...] = (),
+    kind: _Kind = _FLOAT,
+) -> np.ndarray:
+    return _objects(where, key, _column(where, messages, key), keys, shape, kind)
+
+
+def _get(where: _Where, obj: Any, key: str, types: type | tuple[type, ...], at: str = "") -> Any:
+    """``obj[key]`` of a one-off message, of ``types`` (bool is no int here)."""
+    path = f"{at}.{key}" if at else key
+    if not isinstance(obj, dict) or key not in obj:
+        raise where.fail(0, f"missing field {path}")
+    value = obj[key]
+    types = types if isinstance(types, tuple) else (types,)
+    if not isinstance(value, types) or (type(value) is bool and bool not in types):
+        raise where.fail(0, f"field {path} must be {' or '.join(t.__name__ for t in types)}, got {value!r:.60}")
+    return value
+
+
+def _one_object(where: _Where, name: str, value: Any, keys: str) -> np.ndarray:
+    return _objects(where, name, [value], keys)[0]
+
+
+def _get_object(where: _Where, obj: Any, key: str, keys: str, at: str = "") -> np.ndarray:
+    """``obj[key]``, an object with fields ``keys``, of a one-off message, as floats."""
+    return _one_object(where, f"{at}.{key}" if at else key, _get(where, obj, key, dict, at), keys)
+
+
+def _number_list(where: _Where, name: str, value: Any) -> np.ndarray:
+    if not isinstance(value, list):
+        raise where.fail(0, f"{name} must be a list of numbers, got {value!r:.60}")
+    return _array(where, name, [value], (len(value),), _FLOAT)[0]
+
+
+def _decode_map(
+    where: _Where, doc: dict[str, Any], key: str, decode: Callable[[_Where, str, Any], np.ndarray]
+) -> dict[str, np.ndarray]:
+    return {name: decode(where, f"{key}[{name!r}]", v) for name, v in _get(where, doc, key, dict).items()}
+
+
+def _quaternion_value(where: _Where, name: str, value: Any) -> np.ndarray:
+    return _one_object(where, name, value, _WXYZ)
+
+
+# -- channels -> dataclasses --------------------------------------------------
+
+
+class _Contents:
+    """The channels of one file, decoded on demand, with the topics that were used."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._channels, metadata = _read_file(path)
+        self.meta = metadata.get(_META, {})
+        self._used: set[str] = set()
+
+    def has(self, topic: str) -> bool:
+        return topic in self._channels
+
+    def names_on(self, template: str, allowed: list[str], what: str) -> list[str]:
+        """Names ``x`` with a channel ``template.format(x)``, in ``allowed`` (rig) order."""
+        prefix, suffix = template.split("{}")
+        found = [
+            t[len(prefix) : len(t) - len(suffix)]
+            for t in self._channels
+            if t.startswith(prefix) and t.endswith(suffix) and len(t) > len(prefix) + len(suffix)
+        ]
+        for name in found:
+            _member(template.format(name), what, name, allowed)
+        return [n for n in allowed if n in found]
+
+    def frames(
+        self, topic: str, schema: str, like: _Where | None = None, *, decoder: json.JSONDecoder = _DECODER
+    ) -> tuple[_Where, _Messages]:
+        """A channel's messages and its _Where (stamps checked, and equal to ``like``'s if given)."""
+        if topic not in self._channels:
+            raise RecordingError(f"{self.path}: missing channel {topic}")
+        self._used.add(topic)
+        raw = self._channels[topic]
+        _check_schema(topic, raw, schema)
+        by_log_time = _Where(topic, np.array(raw.log_times, dtype=np.uint64))  # until stamps are decoded
+        messages = _parse_json(by_log_time, raw.data, decoder)
+        where = _stamps(topic, _decode_stamps(by_log_time, messages))
+        if like is not None and not np.array_equal(where.stamps_ns, like.stamps_ns):
+            n, m = len(where.stamps_ns), len(like.stamps_ns)
+            differ = np.flatnonzero(where.stamps_ns[: min(n, m)] != like.stamps_ns[: min(n, m)])
+            i = int(differ[0]) if differ.size else min(n, m)
+            raise where.fail(i, f"stamps differ from {like.topic}'s from here on ({n} vs {m} messages)")
+        return where, messages
+
+    def single(self, topic: str, schema: str) -> tuple[_Where, dict[str, Any]] | None:
+        """The one message of a one-off channel, its schema_version checked; None if there is no such channel."""
+        if topic not in self._channels:
+            return None
+        where, messages = self.frames(topic, schema, decoder=_ONE_OFF_DECODER)
+        if len(messages) != 1:
+            raise RecordingError(f"{topic}: expected exactly one message, found {len(messages)}")
+        _check_version(f"{topic} message 0", _get(where, messages[0], "schema_version", int))
+        return where, messages[0]
+
+    def section(self, prefix: str, topic: str, schema: str, decode: Callable[[_Where, dict[str, Any]], Any]) -> Any:
+        """``decode(where, message)`` of the one-off ``topic`` that anchors the channels under
+        ``prefix``; None if the file has none of them."""
+        found = self.single(topic, schema)
+        if found is None:
+            if any(t.startswith(prefix) for t in self._channels):
+                raise RecordingError(f"{self.path}: {prefix}... channels without {topic}")
+            return None
+        return decode(*found)
+
+    def unused(self, *ignored_prefixes: str) -> list[str]:
+        return [t for t in self._channels if t not in self._used and not t.startswith(ignored_prefixes)]
+
+
+def _decode_stamps(where: _Where, messages: _Messages) -> np.ndarray:
+    """(N,) int64 stamps [ns] from the messages' ``timestamp`` objects."""
+    sn = _object_field(where, messages, "timestamp", ("sec", "nsec"), kind=_INT)
+    _require(where, "timestamp.sec", (sn[:, 0] < 0) | (sn[:, 0] > _MAX_SEC), "is out of range", sn[:, 0])
+    _require(where, "timestamp.nsec", (sn[:, 1] < 0) | (sn[:, 1] >= _NS_PER_S), "is not in [0, 1e9)", sn[:, 1])
+    return sn[:, 0] * _NS_PER_S + sn[:, 1]
+
+
+def _decode_rig(c: _Contents) -> Rig:
+    found = c.single(_RIG, _RIG_CALIBRATION)
+    if found is None:
+        raise RecordingError(f"{c.path}: missing channel {_RIG}; it is not an egograph recording")
+    where, doc = found
+    cameras = tuple(
+        _decode_fisheye(where, f"cameras[{i}]", cam) for i, cam in enumerate(_get(where, doc, "cameras", list))
+    )
+    imus = tuple(
+        ImuPlacement(
+            name=_get(where, imu, "name", str, f"imus[{i}]"),
+            segment=_get(where, imu, "segment", str, f"imus[{i}]"),
+            along=float(_get(where, imu, "along", (int, float), f"imus[{i}]")),
+        )
+        for i, imu in enumerate(_get(where, doc, "imus", list))
+    )
+    return Rig(cameras=cameras, imus=imus, keypoint_names=tuple(_get(where, doc, "keypoint_names", list)))
+
+
+def _decode_fisheye(where: _Where, at: str, cam: Any) -> FisheyeCamera:
+    pose = _get(where, cam, "T_head_cam", dict, at)
+    q = _get_object(where, pose, "orientation", _WXYZ, f"{at}.T_head_cam")
+    _quaternions(where, f"{at}.T_head_cam.orientation", q, (4,), one_off=True)
+    p = _get_object(where, pose, "position", _XYZ, f"{at}.T_head_cam")
+    return FisheyeCamera(
+        name=_get(where, cam, "name", str, at),
+        width=_get(where, cam, "width", int, at),
+        height=_get(where, cam, "height", int, at),
+        K=_array(where, f"{at}.K", [_get(where, cam, "K", list, at)], (9,), _FLOAT)[0].reshape(3, 3),
+        D=_array(where, f"{at}.D", [_get(where, cam, "D", list, at)], (4,), _FLOAT)[0],
+        T_head_cam=lie.make_pose(lie.quat_to_matrix(q), p),
+    )
+
+
+def _decode_scene(c: _Contents) -> Scene:
+    found = c.single(_SCENE, _SCENE_SCHEMA)
+    if found is None:
+        log.debug("%s: no %s channel, using the default scene", c.path, _SCENE)
+        return Scene()
+    where, doc = found
+    ground = _get(where, doc, "ground", dict)
+    boxes = tuple(
+        Box(
+            center=_get_object(where, box, "center", _XYZ, f"boxes[{i}]"),
+            half_extents=_get_object(where, box, "half_extents", _XYZ, f"boxes[{i}]"),
+        )
+        for i, box in enumerate(_get(where, doc, "boxes", list))
+    )
+    return Scene(
+        ground_normal=_get_object(where, ground, "normal", _XYZ, "ground"),
+        ground_offset=float(_get(where, ground, "offset", (int, float), "ground")),
+        boxes=boxes,
+    )
+
+
+def _decode_poses(where: _Where, messages: _Messages) -> tuple[np.ndarray, np.ndarray]:
+    """PoseInFrame messages in the world frame -> (N, 3) positions [m], (N, 4) (w, x, y, z)."""
+    frame_ids = _column(where, messages, "frame_id")
+    other_frame = np.array([f != _WORLD for f in frame_ids], dtype=bool)
+    _require(where, "frame_id", other_frame, f"must be {_WORLD!r}", frame_ids)
+    poses = _column(where, messages, "pose")
+    p = _objects(where, "pose.position", _column(where, poses, "position", "pose"), _XYZ)
+    q = _objects(where, "pose.orientation", _column(where, poses, "orientation", "pose"), _WXYZ)
+    return p, q
+
+
+def _decode_headset(c: _Contents) -> HeadsetStream | None:
+    if not c.has(_HEADSET):
+        return None
+    where, messages = c.frames(_HEADSET, _POSE_IN_FRAME)
+    p, q = _decode_poses(where, messages)
+    return HeadsetStream(stamps_ns=where.stamps_ns, p_world_head=p, q_world_head=q)
+
+
+def _decode_camera(c: _Contents, camera: str, rig: Rig) -> KeypointStream:
+    where, messages = c.frames(_CAMERA.format(camera), _CAMERA_KEYPOINTS)
+    names = list(rig.keypoint_names)
+    for i, got in enumerate(_column(where, messages, "names")):
+        if got != names:
+            raise where.fail(i, f"keypoint names {got!r:.200} do not match the rig's keypoint_names {names}")
+    k = (len(names),)
+    u, v = _field(where, messages, "u", k, _FLOAT), _field(where, messages, "v", k, _FLOAT)
+    return KeypointStream(
+        camera=camera,
+        stamps_ns=where.stamps_ns,
+        pixels=np.stack([u, v], axis=-1),
+        depth=_field(where, messages, "depth", k, _FLOAT),
+        confidence=_field(where, messages, "confidence", k, _FLOAT),
+        visible=_field(where, messages, "visible", k, _BOOL),
+    )
+
+
+def _decode_imu(c: _Contents, name: str) -> ImuStream:
+    where, messages = c.frames(_IMU.format(name), _IMU_SAMPLE)
+    return ImuStream(
+        name=name,
+        stamps_ns=where.stamps_ns,
+        q_world_sensor=_object_field(where, messages, "orientation", _WXYZ),
+        specific_force=_object_field(where, messages, "specific_force", _XYZ),
+        angular_velocity=_object_field(where, messages, "angular_velocity", _XYZ),
+    )
+
+
+def _decode_estimate(c: _Contents, rig: Rig, calibration: _Where, doc: dict[str, Any]) -> Estimate:
+    where, messages = c.frames(_ESTIMATE_CONFIGURATION, _CONFIGURATION)
+    at_keypoints, keypoint_messages = c.frames(_ESTIMATE_KEYPOINTS, _KEYPOINT_POSITIONS, like=where)
+    k = len(rig.keypoint_names)
+    sigma = _optional_column(at_keypoints, keypoint_messages, "sigma")
+    return Estimate(
+        method=_get(calibration, doc, "method", str),
+        stamps_ns=where.stamps_ns,
+        q=_field(where, messages, "q", (NQ,), _FLOAT),
+        keypoints=_object_field(at_keypoints, keypoint_messages, "positions", _XYZ, (k,)),
+        bone_lengths=_number_list(calibration, "bone_lengths", _get(calibration, doc, "bone_lengths", list)),
+        imu_mountings=_decode_map(calibration, doc, "imu_mountings", _quaternion_value),
+        imu_heading_offsets=_decode_map(calibration, doc, "imu_heading_offsets", _number_list),
+        keypoint_sigma=None if sigma is None else _array(at_keypoints, "sigma", sigma, (k,), _FLOAT),
+    )
+
+
+def _decode_segment_orientations(where: _Where, messages: _Messages, n_segments: int) -> np.ndarray:
+    return _object_field(where, messages, "orientations", _WXYZ, (n_segments,))
+
+
+def _decode_visibility(where: _Where, messages: _Messages, n_keypoints: int) -> np.ndarray:
+    return _visibility(where, _field(where, messages, "visibility", (n_keypoints,), _INT))
+
+
+def _decode_outliers(where: _Where, messages: _Messages, n_keypoints: int) -> np.ndarray:
+    return _field(where, messages, "outlier", (n_keypoints,), _BOOL)
+
+
+def _decode_contacts(where: _Where, messages: _Messages) -> np.ndarray:
+    return np.stack([_field(where, messages, "left", (), _BOOL), _field(where, messages, "right", (), _BOOL)], -1)
+
+
+def _decode_truth(c: _Contents, rig: Rig, calibration: _Where, doc: dict[str, Any]) -> Truth:
+    where, messages = c.frames(_TRUTH_KEYPOINTS, _KEYPOINT_POSITIONS)
+    k = len(rig.keypoint_names)
+    segment_names = tuple(_get(calibration, doc, "segment_names", list))
+    bone_lengths = _get(calibration, doc, "bone_lengths", list) if "bone_lengths" in doc else None
+    cameras = [cam.name for cam in rig.cameras]
+
+    def optional(topic: str, schema: str, decode: Callable[[_Where, _Messages], Any]) -> Any:
+        return decode(*c.frames(topic, schema, like=where)) if c.has(topic) else None
+
+    def per_camera(template: str, schema: str, decode: Callable[[_Where, _Messages], Any]) -> dict[str, Any]:
+        names = c.names_on(template, cameras, "camera")
+        return {cam: decode(*c.frames(template.format(cam), schema, like=where)) for cam in names}
+
+    orientations = partial(_decode_segment_orientations, n_segments=len(segment_names))
+    head = optional(_TRUTH_HEAD, _POSE_IN_FRAME, _decode_poses)
+    return Truth(
+        stamps_ns=where.stamps_ns,
+        keypoints=_object_field(where, messages, "positions", _XYZ, (k,)),
+        segment_names=segment_names,
+        q_world_segment=optional(_TRUTH_SEGMENTS, _SEGMENT_ORIENTATIONS, orientations),
+        bone_lengths=None if bone_lengths is None else _number_list(calibration, "bone_lengths", bone_lengths),
+        imu_mountings=_decode_map(calibration, doc, "imu_mountings", _quaternion_value),
+        imu_heading_offsets=_decode_map(calibration, doc, "imu_heading_offsets", _number_list),
+        visibility=per_camera(_TRUTH_VISIBILITY, _KEYPOINT_VISIBILITY, partial(_decode_visibility, n_keypoints=k)),
+        outliers=per_camera(_TRUTH_OUTLIERS, _KEYPOINT_OUTLIERS, partial(_decode_outliers, n_keypoints=k)),
+        contacts=optional(_TRUTH_CONTACTS, _FOOT_CONTACTS, _decode_contacts),
+        p_world_head=None if head is None else head[0],
+        q_world_head=None if head is None else head[1],
+        imu_world_alignment=_decode_map(calibration, doc, "imu_world_alignment", _quaternion_value),
+    )
+
+
+def read_recording(
+    path: str | os.PathLike[str], *, include_truth: bool = True, include_estimate: bool = True
+) -> Recording:
+    """Read an egograph MCAP recording, checked as :func:`write_recording` checks.
+
+    Arrays have the shapes, dtypes, units and frames documented in
+    :mod:`egograph.recording` (stamps int64 [ns], ``visible`` / ``outliers`` /
+    ``contacts`` bool, ``visibility`` int8, the rest float64). ``/tf`` and
+    channels that this schema version does not know are skipped (the latter
+    with a warning).
+
+    Args:
+        include_truth: read the ``/truth/...`` channels (else ``truth`` is None).
+        include_estimate: read the ``/estimate/...`` channels (else ``estimate`` is None).
+
+    Raises:
+        RecordingError: not an MCAP file, truncated or corrupt, newer schema
+            version, or any invalid content; the message names the channel and
+            the message.
+        OSError: the file cannot be read.
+    """
+    c = _Contents(Path(path))
+    rig = _decode_rig(c)
+    cameras = c.names_on(_CAMERA, [cam.name for cam in rig.cameras], "camera")
+    imus = c.names_on(_IMU, [imu.name for imu in rig.imus], "IMU")
+    truth = estimate = None
+    if include_truth:
+        truth = c.section("/truth/", _TRUTH_CALIBRATION, _TRUTH_CALIBRATION_SCHEMA, partial(_decode_truth, c, rig))
+    if include_estimate:
+        estimate = c.section(
+            "/estimate/", _ESTIMATE_CALIBRATION, _ESTIMATE_CALIBRATION_SCHEMA, partial(_decode_estimate, c, rig)
+        )
+    recording = Recording(
+        rig=rig,
+        headset=_decode_headset(c),
+        keypoints={name: _decode_camera(c, name, rig) for name in cameras},
+        imus={name: _decode_imu(c, name) for name in imus},
+        scene=_decode_scene(c),
+        truth=truth,
+        estimate=estimate,
+        meta=c.meta,
+    )
+    _validate_recording(recording)
+    skipped = (_TF, *(() if include_truth else ("/truth/",)), *(() if include_estimate else ("/estimate/",)))
+    for topic in c.unused(*skipped):
+        log.warning("%s: skipping channel %s, unknown to schema version %d", c.path, topic, SCHEMA_VERSION)
+    log.info(
+        "read %s: %d cameras, %d IMUs, truth %s, estimate %s",
+        c.path,
+        len(recording.keypoints),
+        len(recording.imus),
+        recording.truth is not None,
+        recording.estimate is not None,
+    )
+    return recording
+
+
+def read_estimate(path: str | os.PathLike[str]) -> Estimate:
+    """The estimate of a recording file; RecordingError if it has none."""
+    estimate = read_recording(path, include_truth=False).estimate
+    if estimate is None:
+        raise RecordingError(f"{path}: no estimate (no {_ESTIMATE_CALIBRATION} channel)")
+    return estimate
