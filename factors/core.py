@@ -1,0 +1,278 @@
+"""What every factor family shares: the body state, linearisations, robust
+whitening, and the wrapper that turns a family into a GTSAM ``CustomFactor``.
+
+A family is written once, as a function vectorised over N *items* (one item
+= one factor, e.g. one camera frame), that returns a :class:`Linearization`:
+whitened residuals and their Jacobians with respect to named *roles*:
+
+* ``frame0``, ``frame1``, ``frame2``: the 75-tangent of the body
+  configuration of the item's frames (:mod:`egograph.body.model` layout:
+  root [omega, v], then the 23 joint rotations, all right perturbations),
+* ``lengths``: the 23 bone lengths [m],
+* ``calibration``: one IMU's [mounting rotation (3, right perturbation of
+  ``R_seg_imu``), heading (1, [rad])].
+
+The batch solver stacks these straight into GTSAM ``JacobianFactor``s (one
+numpy call per family for the whole recording); :func:`custom_factor` wraps
+the same function as a nonlinear ``gtsam.CustomFactor`` over the keys of
+:mod:`egograph.keys` for GTSAM's own optimisers and ISAM2. Both therefore
+share one residual and one Jacobian.
+
+Residuals come out whitened: each family divides by sigmas in physical
+units and applies its robust kernel per measurement (:func:`robust_whiten`),
+so the GTSAM noise model is the unit one. Per-measurement robustness inside
+a per-frame factor is why the kernel is applied here rather than with
+``noiseModel.Robust`` (which would down-weight the whole frame).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import gtsam
+import numpy as np
+
+from egograph import keys, lie
+from egograph.body import skeleton as sk
+from egograph.body.model import NV, BodyModel, Kinematics
+
+FRAME_ROLES = ("frame0", "frame1", "frame2")
+ROLE_DIMS = {"frame0": NV, "frame1": NV, "frame2": NV, "lengths": sk.NUM_BONES, "calibration": 4}
+KERNELS = ("huber", "cauchy")
+
+
+@dataclass(frozen=True)
+class BodyBatch:
+    """N body configurations of one body (shared bone lengths).
+
+    Attributes:
+        body: the body model with the current bone lengths.
+        T_world_pelvis: (N, 4, 4) root poses.
+        R_local: (N, 23, 3, 3) joint rotations.
+    """
+
+    body: BodyModel
+    T_world_pelvis: np.ndarray
+    R_local: np.ndarray
+
+    @cached_property
+    def kin(self) -> Kinematics:
+        return self.body.forward_kinematics(self.T_world_pelvis, self.R_local)
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.T_world_pelvis.shape[0])
+
+    def take(self, frames: np.ndarray) -> "BodyBatch":
+        """The configurations of ``frames`` (indices into this batch)."""
+        frames = np.asarray(frames)
+        return BodyBatch(self.body, self.T_world_pelvis[frames], self.R_local[frames])
+
+    def points(self, segments: np.ndarray, p_seg_point: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World points (N, P, 3) [m] fixed on segments, with their Jacobians
+        w.r.t. the configuration (N, P, 3, 75) and the bone lengths (N, P, 3, 23)."""
+        p = self.kin.points(segments, p_seg_point)
+        return (
+            p,
+            self.body.point_jacobians(self.kin, segments, p_seg_point),
+            self.body.length_jacobians(self.kin, segments, p_seg_point),
+        )
+
+
+@dataclass(frozen=True)
+class CalibrationState:
+    """Current IMU calibration: ``R_seg_imu`` (I, 3, 3) and heading [rad] (I,)."""
+
+    R_seg_imu: np.ndarray
+    heading: np.ndarray
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """Whitened residuals of N items of one family and their Jacobians.
+
+    Attributes:
+        family: family name (for reporting).
+        frames: (N, F) frame index of each frame role of each item.
+        residual: (N, m) whitened residual (robust kernel applied).
+        jacobians: role -> (N, m, dim) Jacobian of ``residual``.
+        imu: (N,) IMU index of the ``calibration`` role, if any.
+        raw: optional (N, ...) residual in physical units, for inspection.
+    """
+
+    family: str
+    frames: np.ndarray
+    residual: np.ndarray
+    jacobians: dict[str, np.ndarray]
+    imu: np.ndarray | None = None
+    raw: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def cost(self) -> np.ndarray:
+        """(N,) cost of each item, 0.5 ||r||^2 (robust cost where a kernel is used)."""
+        return 0.5 * np.sum(self.residual**2, axis=1)
+
+    def __post_init__(self):
+        n, m = self.residual.shape
+        for role, J in self.jacobians.items():
+            if role not in ROLE_DIMS:
+                raise ValueError(f"{self.family}: unknown role {role!r}")
+            if J.shape != (n, m, ROLE_DIMS[role]):
+                raise ValueError(f"{self.family}: Jacobian {role} has shape {J.shape}, expected {(n, m, ROLE_DIMS[role])}")
+
+
+# --------------------------------------------------------------------------
+# robust whitening
+# --------------------------------------------------------------------------
+
+
+def _rho(s: np.ndarray, kernel: str, k: float) -> tuple[np.ndarray, np.ndarray]:
+    """Robust loss rho(s) and its derivative for residual norms ``s`` >= 0."""
+    if kernel == "huber":
+        quad = s <= k
+        return np.where(quad, 0.5 * s**2, k * s - 0.5 * k**2), np.where(quad, s, k)
+    if kernel == "cauchy":
+        return 0.5 * k**2 * np.log1p((s / k) ** 2), s / (1.0 + (s / k) ** 2)
+    raise ValueError(f"unknown robust kernel {kernel!r}; use one of {KERNELS} or None")
+
+
+def robust_whiten(
+    e: np.ndarray, jacobians: dict[str, np.ndarray], kernel: str | None, threshold: float
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Apply a robust kernel to each measurement of whitened residuals.
+
+    Args:
+        e: (N, P, d) whitened residual of P measurements per item.
+        jacobians: role -> (N, P, d, n) Jacobians of ``e``.
+        kernel: "huber", "cauchy" or None (least squares).
+        threshold: kernel width in whitened units (sigmas).
+
+    Returns ``(r, J)`` flattened to (N, P*d) and (N, P*d, n), where
+    ``r = phi(s) e / s`` with ``phi = sqrt(2 rho(s))`` and ``s = ||e||``, so
+    that ``0.5 ||r||^2`` is exactly the robust cost ``sum rho(s)`` and
+    Gauss-Newton on ``r`` has the robust problem's stationary points. The
+    Jacobian is exact: ``dr = [phi/s (I - u u^T) + phi' u u^T] de``.
+    """
+    n, P, d = e.shape
+    if kernel is None:
+        return e.reshape(n, P * d), {r: J.reshape(n, P * d, -1) for r, J in jacobians.items()}
+    s = np.linalg.norm(e, axis=-1)
+    rho, drho = _rho(s, kernel, threshold)
+    phi = np.sqrt(2.0 * rho)
+    tiny = s < 1e-9
+    s_safe = np.where(tiny, 1.0, s)
+    scale = np.where(tiny, 1.0, phi / s_safe)  # phi(s)/s -> 1 as s -> 0
+    dphi = np.where(tiny, 1.0, drho / np.where(phi > 0, phi, 1.0))
+    u = e / s_safe[..., None]
+    r = scale[..., None] * e
+    # M = scale I + (dphi - scale) u u^T, applied to each Jacobian
+    coef = (dphi - scale)[..., None, None]
+    M = scale[..., None, None] * np.eye(d) + coef * (u[..., :, None] * u[..., None, :])
+    M = np.where(tiny[..., None, None], np.eye(d), M)
+    out = {role: (M @ J).reshape(n, P * d, -1) for role, J in jacobians.items()}
+    return r.reshape(n, P * d), out
+
+
+# --------------------------------------------------------------------------
+# nonlinear CustomFactor wrapper
+# --------------------------------------------------------------------------
+
+LinearizeOne = Callable[[dict[str, BodyBatch], np.ndarray | None, CalibrationState | None], Linearization]
+"""A family bound to one measurement: (frame batches by role, lengths, calibration) -> Linearization."""
+
+
+def frame_keys(t: int) -> list[int]:
+    """The nonlinear keys of frame ``t``: root, then the 23 joints."""
+    return [keys.root(t)] + [keys.joint(t, j) for j in range(1, sk.NUM_JOINTS)]
+
+
+def read_frame(values: gtsam.Values, t: int, body: BodyModel) -> BodyBatch:
+    """Frame ``t``'s configuration (N = 1) from nonlinear ``values``."""
+    T = values.atPose3(keys.root(t)).matrix()[None]
+    R = np.stack([values.atRot3(keys.joint(t, j)).matrix() for j in range(1, sk.NUM_JOINTS)])[None]
+    return BodyBatch(body, T, R)
+
+
+def custom_factor(
+    linearize_one: LinearizeOne,
+    body: BodyModel,
+    frames: tuple[int, ...],
+    dim: int,
+    uses_lengths: bool = False,
+    imu: int | None = None,
+) -> gtsam.CustomFactor:
+    """A ``gtsam.CustomFactor`` with a ``dim``-dimensional (whitened) error
+    over the nonlinear keys of ``frames`` (and the bone lengths / IMU ``imu``
+    calibration when used), computing error and Jacobians with
+    ``linearize_one``. Without ``uses_lengths`` the body's own lengths hold."""
+    factor_keys: list[int] = []
+    for t in frames:
+        factor_keys += frame_keys(t)
+    if uses_lengths:
+        factor_keys.append(keys.lengths())
+    if imu is not None:
+        factor_keys += [keys.mounting(imu), keys.heading(imu)]
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
+        b = body
+        lengths = None
+        if uses_lengths:
+            lengths = np.asarray(values.atVector(keys.lengths()), dtype=float)
+            b = body.with_bone_lengths(lengths)
+        batches = {FRAME_ROLES[f]: read_frame(values, t, b) for f, t in enumerate(frames)}
+        calib = None
+        if imu is not None:
+            calib = CalibrationState(
+                values.atRot3(keys.mounting(imu)).matrix()[None],
+                np.asarray(values.atVector(keys.heading(imu)), dtype=float),
+            )
+        lin = linearize_one(batches, lengths, calib)
+        if H is not None:
+            blocks: list[np.ndarray] = []
+            for f in range(len(frames)):
+                J = lin.jacobians.get(FRAME_ROLES[f], np.zeros((1, lin.residual.shape[1], NV)))[0]
+                blocks += [J[:, 0:6]] + [J[:, 6 + 3 * i: 9 + 3 * i] for i in range(sk.NUM_BONES)]
+            if uses_lengths:
+                blocks.append(lin.jacobians["lengths"][0])
+            if imu is not None:
+                Jc = lin.jacobians["calibration"][0]
+                blocks += [Jc[:, 0:3], Jc[:, 3:4]]
+            for i, block in enumerate(blocks):
+                H[i] = np.ascontiguousarray(block)
+        return lin.residual[0]
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(dim), gtsam.KeyVector(factor_keys), error)
+
+
+def insert_frame(values: gtsam.Values, t: int, T_world_pelvis: np.ndarray, R_local: np.ndarray) -> None:
+    """Insert frame ``t``'s configuration into nonlinear ``values``."""
+    values.insert(keys.root(t), gtsam.Pose3(T_world_pelvis))
+    for j in range(1, sk.NUM_JOINTS):
+        values.insert(keys.joint(t, j), gtsam.Rot3(R_local[j - 1]))
+
+
+def retract_configuration(
+    T_world_pelvis: np.ndarray, R_local: np.ndarray, dx: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Apply (N, 75) tangent increments: ``T <- T Exp([omega, v])`` (the
+    SE(3) exponential, as GTSAM's Pose3 Expmap) and ``R_j <- R_j Exp(delta_j)``."""
+    n = dx.shape[0]
+    xi = dx[:, 0:6]
+    dT = np.stack([gtsam.Pose3.Expmap(x).matrix() for x in xi]) if n < 8 else _se3_exp(xi)
+    return T_world_pelvis @ dT, R_local @ lie.so3_exp(dx[:, 6:].reshape(n, sk.NUM_BONES, 3))
+
+
+def _se3_exp(xi: np.ndarray) -> np.ndarray:
+    """(N, 6) [omega, v] -> (N, 4, 4) SE(3) exponential (vectorised)."""
+    w, v = xi[:, 0:3], xi[:, 3:6]
+    theta = np.linalg.norm(w, axis=-1)[:, None, None]
+    K = lie.skew(w)
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    b = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(safe)) / safe**2)
+    c = np.where(small, 1.0 / 6 - theta**2 / 120, (safe - np.sin(safe)) / safe**3)
+    V = np.eye(3) + b * K + c * (K @ K)
+    return lie.make_pose(lie.so3_exp(w), np.einsum("nij,nj->ni", V, v))

@@ -1,0 +1,32 @@
+import numpy as np
+
+from egograph import lie
+from egograph.body.model import BodyModel
+from egograph.factors.core import BodyBatch
+from egograph.factors.headset import HEAD, HeadsetConfig, linearize_headset, make_headset_factor
+
+from jacobian_check import assert_factor_jacobians, random_values
+
+
+def jacobian_cases(rng):
+    body = BodyModel.template()
+    values = random_values(rng, [3], body)
+    T_meas = lie.make_pose(lie.so3_exp(rng.normal(size=3)), rng.normal(size=3))
+    return [("headset", make_headset_factor(3, T_meas, body, HeadsetConfig()), values)]
+
+
+def test_headset_jacobians():
+    for _, factor, values in jacobian_cases(np.random.default_rng(0)):
+        assert_factor_jacobians(factor, values)
+
+
+def test_zero_residual_at_truth():
+    body = BodyModel.template()
+    rng = np.random.default_rng(1)
+    T = lie.make_pose(lie.so3_exp(rng.normal(size=(5, 3))), rng.normal(size=(5, 3)))
+    R = lie.so3_exp(rng.normal(size=(5, 23, 3)) * 0.3)
+    batch = BodyBatch(body, T, R)
+    cfg = HeadsetConfig()
+    T_head = lie.make_pose(batch.kin.R_world_seg[:, HEAD], batch.kin.points(np.array([HEAD]), np.array([cfg.p_headseg_head_m]))[:, 0])
+    lin = linearize_headset(batch, np.arange(5), T_head, cfg)
+    np.testing.assert_allclose(lin.residual, 0, atol=1e-12)
