@@ -1,0 +1,104 @@
+"""Temporal smoothness: a constant-velocity (white-noise acceleration) prior.
+
+::
+
+    frame0 ---- frame1 ---- frame2        (consecutive frames, intervals dt0, dt1)
+
+Residual (75) for every triple, each part divided by its sigma:
+
+* root rotation: ``Log(R1^T R2) / dt1 - Log(R0^T R1) / dt0`` [rad/s], body frame,
+* root position: ``(p2 - p1) / dt1 - (p1 - p0) / dt0`` [m/s], world frame,
+* each joint j: ``Log(Rj1^T Rj2) / dt1 - Log(Rj0^T Rj1) / dt0`` [rad/s].
+
+A white-noise acceleration of power spectral density ``q`` changes the
+velocity by a random amount of variance ``q * (dt0 + dt1) / 2`` between the
+two intervals' midpoints, so the sigma of each part is
+``sqrt(q * (dt0 + dt1) / 2)``: gaps in time (dropped frames) weaken the
+prior exactly as they should.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from egograph import lie
+from egograph.body import skeleton as sk
+from egograph.body.model import NV, BodyModel
+from egograph.factors.core import BodyBatch, Linearization, custom_factor
+
+
+@dataclass(frozen=True)
+class SmoothnessConfig:
+    """Acceleration power spectral densities of the white-noise prior.
+
+    Attributes:
+        q_root_rot: root angular acceleration PSD [rad^2/s^3].
+        q_root_trans: root linear acceleration PSD [m^2/s^3].
+        q_joint: joint angular acceleration PSD [rad^2/s^3].
+    """
+
+    q_root_rot: float = 4.0
+    q_root_trans: float = 1.0
+    q_joint: float = 60.0
+
+
+def _log_between(Ra: np.ndarray, Rb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """w = Log(Ra^T Rb) and its derivatives w.r.t. right perturbations of Ra and Rb."""
+    E = np.swapaxes(Ra, -1, -2) @ Rb
+    w = lie.so3_log(E)
+    Jinv = lie.so3_right_jacobian_inverse(w)
+    return w, -Jinv @ np.swapaxes(E, -1, -2), Jinv
+
+
+def linearize_smoothness(
+    b0: BodyBatch, b1: BodyBatch, b2: BodyBatch, frames: np.ndarray, dt0: np.ndarray, dt1: np.ndarray, config: SmoothnessConfig
+) -> Linearization:
+    """Smoothness of N triples: ``b0, b1, b2`` the configurations of
+    ``frames`` (N, 3); ``dt0, dt1`` (N,) the intervals [s]."""
+    n = b0.num_frames
+    # stack root rotation (as joint 0) with the 23 joints: (N, 24, 3, 3)
+    R = [np.concatenate([b.T_world_pelvis[:, None, :3, :3], b.R_local], axis=1) for b in (b0, b1, b2)]
+    wa, Da0, Da1 = _log_between(R[0], R[1])
+    wb, Db1, Db2 = _log_between(R[1], R[2])
+    p = [b.T_world_pelvis[:, :3, 3] for b in (b0, b1, b2)]
+    Rroot = [b.T_world_pelvis[:, :3, :3] for b in (b0, b1, b2)]
+    i0, i1 = (1.0 / dt0)[:, None], (1.0 / dt1)[:, None]
+    span = 0.5 * (dt0 + dt1)
+    q = np.array([config.q_root_rot] + [config.q_joint] * sk.NUM_BONES)
+    sig_rot = np.sqrt(q[None, :] * span[:, None])  # (N, 24)
+    sig_trans = np.sqrt(config.q_root_trans * span)  # (N,)
+
+    rot = wb * i1[:, :, None] - wa * i0[:, :, None]  # (N, 24, 3)
+    trans = (p[2] - p[1]) * i1 - (p[1] - p[0]) * i0
+    raw = np.concatenate([rot[:, 0], trans, rot[:, 1:].reshape(n, -1)], axis=1)
+    sig = np.concatenate([np.repeat(sig_rot[:, :1], 3, 1), np.repeat(sig_trans[:, None], 3, 1), np.repeat(sig_rot[:, 1:], 3, 1)], axis=1)
+
+    # Jacobian blocks w.r.t. each frame's 75-tangent
+    rot_blocks = [-Da0 * i0[:, :, None, None], Db1 * i1[:, :, None, None] - Da1 * i0[:, :, None, None], Db2 * i1[:, :, None, None]]
+    trans_coef = [i0, -(i0 + i1), i1]
+    J = []
+    for k in range(3):
+        Jk = np.zeros((n, NV, NV))
+        # root rotation rows 0:3 <- root omega cols 0:3
+        Jk[:, 0:3, 0:3] = rot_blocks[k][:, 0]
+        # root translation rows 3:6 <- root v cols 3:6 (dp = R v)
+        Jk[:, 3:6, 3:6] = trans_coef[k][:, :, None] * Rroot[k]
+        for j in range(sk.NUM_BONES):
+            s = slice(6 + 3 * j, 9 + 3 * j)
+            Jk[:, s, s] = rot_blocks[k][:, j + 1]
+        J.append(Jk / sig[:, :, None])
+    r = raw / sig
+    jac = {"frame0": J[0], "frame1": J[1], "frame2": J[2]}
+    return Linearization("smoothness", np.asarray(frames), r, jac, raw=raw)
+
+
+def make_smoothness_factor(frames: tuple[int, int, int], dt0: float, dt1: float, body: BodyModel, config: SmoothnessConfig):
+    """Nonlinear smoothness factor over three frames (intervals dt0, dt1 [s])."""
+    fr = np.array([frames])
+
+    def one(batches, lengths, calib):
+        return linearize_smoothness(batches["frame0"], batches["frame1"], batches["frame2"], fr, np.array([dt0]), np.array([dt1]), config)
+
+    return custom_factor(one, body, tuple(frames), NV)
