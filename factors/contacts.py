@@ -1,0 +1,400 @@
+"""Foot-floor contact: the soles stay above the floor, and a foot in contact
+stands still on it. Contact is not measured; it is inferred from the current
+estimate (:func:`infer_contacts`) and re-evaluated between solver iterations.
+
+::
+
+    floor_clearance (one frame)
+        frame0 (t) --FK--> 8 sole points p_world_sole --> height h = n . p - offset
+                                                     residual (8): max(0, -h) / sigma_clearance
+
+    contact (one frame pair, both feet, each scaled by sqrt(w_foot))
+        frame0 (t-1) --FK--> p_world_sole(t-1) --+
+                                                 +--> (p(t) - p(t-1)) / dt / sigma_velocity   (24)
+        frame1 (t)   --FK--> p_world_sole(t)   --+--> soft-lowest height(t) / sigma_height    (2)
+        lengths: both frames
+
+    iteratively re-weighted contact (the solver's loop)
+        estimate --sole_heights_and_speeds--> (T, 2, 4) heights, speeds
+                 --infer_contacts--> w (T, 2) in [0, 1] --> contact factors of the next solve
+
+The floor is the scene's ground plane ``normal . p = offset`` [m] (normalised
+here, so any positive multiple of the normal works). The sole points are the
+four of :func:`egograph.body.geometry.foot_geometry` per foot, left then
+right, each foot in :data:`~egograph.body.geometry.SOLE_POINT_NAMES` order
+(heel, medial ball, lateral ball, toe).
+
+Choices:
+
+* The contact height term constrains the *soft-lowest* sole point of the
+  foot, ``h_c = sum_i s_i h_i`` with ``s = softmax(-h / tau)``: the
+  softmax-weighted mean height. It equals the common height of a flat foot
+  (so a foot flat on the floor costs nothing), tends to the lowest point's
+  height when the others are more than a few ``tau`` higher (heel strike,
+  toe-off, tiptoe: the foot touches but is not forced flat), and is smooth,
+  unlike a hard minimum or a "points below a margin" selection, whose
+  discontinuities would upset Gauss-Newton. Floor clearance keeps every
+  point from sinking in, so together they place the lowest point on the floor.
+* The velocity term asks all four sole points of the foot (3D) to stand
+  still over the interval: a rigidly planted foot.
+* Weights come from the caller, one per foot per frame pair, and scale the
+  residuals by ``sqrt(w)`` so that each foot's cost is ``w`` times its
+  (robust) cost. They are not hand weights but the contact probability of
+  the current estimate (iteratively re-weighted least squares).
+* The foot geometry (sole points in the foot frames) is taken from the body
+  the factor is built with and held fixed: :meth:`BodyBatch.points` holds a
+  point's segment offset fixed when bone lengths change, and
+  ``foot_geometry`` scales with the body, so a geometry recomputed from the
+  current lengths would not match the length Jacobian.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from egograph.body.geometry import SOLE_POINT_NAMES, foot_geometry
+from egograph.body.model import NV, BodyModel
+from egograph.factors.core import BodyBatch, Linearization, custom_factor, robust_whiten
+from egograph.recording import Scene
+
+NUM_FEET = 2
+"""Left, right."""
+
+POINTS_PER_FOOT = len(SOLE_POINT_NAMES)
+NUM_SOLE_POINTS = NUM_FEET * POINTS_PER_FOOT
+
+CLEARANCE_DIM = NUM_SOLE_POINTS
+"""Rows of a floor clearance factor: one per sole point."""
+
+CONTACT_DIM = NUM_SOLE_POINTS * 3 + NUM_FEET
+"""Rows of a contact factor: sole velocities (left 4 points x xyz, then
+right), then the left and right contact heights."""
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    """Noise of the contact families and the soft contact decision.
+
+    Attributes:
+        sigma_clearance_m: floor penetration tolerated per sole point [m].
+        sigma_velocity_mps: sole point velocity of a foot in contact [m/s] per axis.
+        sigma_height_m: contact height of a foot in contact [m].
+        height_softmin_m: temperature ``tau`` of the soft-lowest sole height [m].
+        kernel: robust kernel of the contact terms ("huber", "cauchy" or None);
+            per sole point velocity and per foot height.
+        kernel_threshold: kernel width [sigmas].
+        contact_height_m: min sole height at which a foot is half in contact [m].
+        contact_height_width_m: width (logistic scale) of that decision [m].
+        contact_speed_mps: mean horizontal sole speed at which a foot is
+            half in contact [m/s].
+        contact_speed_width_mps: width (logistic scale) of that decision [m/s].
+    """
+
+    sigma_clearance_m: float = 0.005
+    sigma_velocity_mps: float = 0.05
+    sigma_height_m: float = 0.01
+    height_softmin_m: float = 0.005
+    kernel: str | None = None
+    kernel_threshold: float = 3.0
+    contact_height_m: float = 0.03
+    contact_height_width_m: float = 0.005
+    contact_speed_mps: float = 0.2
+    contact_speed_width_mps: float = 0.04
+
+
+# --------------------------------------------------------------------------
+# geometry
+# --------------------------------------------------------------------------
+
+
+def sole_points_local(body: BodyModel) -> tuple[np.ndarray, np.ndarray]:
+    """The 8 sole points of ``body``: their segments (8,) (the foot
+    segments) and positions ``p_seg_sole`` (8, 3) [m] in those segments'
+    frames; left foot then right, each in :data:`SOLE_POINT_NAMES` order."""
+    feet = foot_geometry(body)
+    segments = np.repeat([f.segment for f in feet], POINTS_PER_FOOT)
+    return segments, np.concatenate([f.sole_points for f in feet])
+
+
+def ground_plane(scene: Scene) -> tuple[np.ndarray, float]:
+    """The scene's ground plane as a unit normal (3,) and offset [m]."""
+    n = np.asarray(scene.ground_normal, dtype=float)
+    norm = float(np.linalg.norm(n))
+    if not norm > 0:
+        raise ValueError(f"ground normal must be non-zero, got {n}")
+    return n / norm, float(scene.ground_offset) / norm
+
+
+def sole_heights(p_world_sole: np.ndarray, n_world_ground: np.ndarray, ground_offset_m: float) -> np.ndarray:
+    """(...) signed height [m] above the floor of world points (..., 3)."""
+    return p_world_sole @ n_world_ground - ground_offset_m
+
+
+def soft_lowest(h: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """Softmax-weighted mean of heights ``h`` (..., P) [m], favouring the
+    lowest (temperature ``tau`` [m]), and its gradient (..., P) w.r.t. ``h``.
+
+    ``h_c = sum_i s_i h_i`` with ``s = softmax(-h / tau)``;
+    ``d h_c / d h_k = s_k (1 - (h_k - h_c) / tau)``.
+    """
+    z = -(h - h.min(axis=-1, keepdims=True)) / tau
+    s = np.exp(z)
+    s /= s.sum(axis=-1, keepdims=True)
+    hc = np.sum(s * h, axis=-1)
+    return hc, s * (1.0 - (h - hc[..., None]) / tau)
+
+
+# --------------------------------------------------------------------------
+# raw residuals
+# --------------------------------------------------------------------------
+
+
+def floor_clearance_residual(p_world_sole: np.ndarray, n_world_ground: np.ndarray, ground_offset_m: float) -> np.ndarray:
+    """(N, P) penetration depth [m] of sole points (N, P, 3): ``max(0, offset - n . p)``."""
+    return np.maximum(0.0, -sole_heights(p_world_sole, n_world_ground, ground_offset_m))
+
+
+def contact_residual(
+    p_world_sole_prev: np.ndarray,
+    p_world_sole: np.ndarray,
+    dt_s: np.ndarray,
+    n_world_ground: np.ndarray,
+    ground_offset_m: float,
+    height_softmin_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Raw contact residual of N frame pairs.
+
+    Args:
+        p_world_sole_prev, p_world_sole: (N, 2, P, 3) sole points [m] at
+            t-1 and t, per foot.
+        dt_s: (N,) interval [s].
+
+    Returns:
+        v_world_sole: (N, 2, P, 3) sole point velocities [m/s];
+        h_contact: (N, 2) soft-lowest sole height [m] of each foot at t.
+    """
+    v = (p_world_sole - p_world_sole_prev) / np.asarray(dt_s, dtype=float)[:, None, None, None]
+    h, _ = soft_lowest(sole_heights(p_world_sole, n_world_ground, ground_offset_m), height_softmin_m)
+    return v, h
+
+
+# --------------------------------------------------------------------------
+# linearisations
+# --------------------------------------------------------------------------
+
+
+def _sole(batch: BodyBatch, sole: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
+    return sole_points_local(batch.body) if sole is None else sole
+
+
+def linearize_floor_clearance(
+    batch: BodyBatch,
+    frames: np.ndarray,
+    scene: Scene,
+    config: ContactConfig,
+    sole: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Linearization:
+    """Floor clearance of N frames (``batch``, frame indices ``frames`` (N,)).
+
+    ``sole``: the sole points (:func:`sole_points_local`), held fixed;
+    default those of ``batch.body``. The hinge's Jacobian is zero above the
+    floor (one-sided; at ``h = 0`` exactly, the inactive side is taken).
+    """
+    segments, p_seg = _sole(batch, sole)
+    p, Jp, JL = batch.points(segments, p_seg)
+    n, offset = ground_plane(scene)
+    raw = floor_clearance_residual(p, n, offset)
+    below = (raw > 0.0)[..., None] / config.sigma_clearance_m
+    J_cfg = -np.einsum("i,npid->npd", n, Jp) * below
+    J_len = -np.einsum("i,npid->npd", n, JL) * below
+    return Linearization(
+        "floor_clearance",
+        np.asarray(frames)[:, None],
+        raw / config.sigma_clearance_m,
+        {"frame0": J_cfg, "lengths": J_len},
+        raw=raw,
+    )
+
+
+def linearize_contact(
+    batch_prev: BodyBatch,
+    batch: BodyBatch,
+    frames: np.ndarray,
+    dt_s: np.ndarray,
+    weights: np.ndarray,
+    scene: Scene,
+    config: ContactConfig,
+    sole: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Linearization:
+    """Contact factors of N frame pairs.
+
+    Args:
+        batch_prev, batch: configurations at t-1 (role frame0) and t (frame1).
+        frames: (N, 2) frame indices (t-1, t).
+        dt_s: (N,) intervals [s], from the stamps.
+        weights: (N, 2) contact weight of the left and right foot in [0, 1].
+        sole: the sole points (:func:`sole_points_local`), held fixed;
+            default those of ``batch.body``.
+
+    Residual rows (:data:`CONTACT_DIM`): 24 sole velocity components
+    (left 4 points x xyz, then right), then the 2 contact heights, each
+    whitened, robustified and scaled by ``sqrt(w)`` of its foot. ``raw``
+    (N, 26) holds the same rows in [m/s] and [m], unweighted.
+    """
+    dt_s = np.asarray(dt_s, dtype=float)
+    weights = np.asarray(weights, dtype=float)
+    n_items = batch.num_frames
+    if dt_s.shape != (n_items,) or not np.all(dt_s > 0):
+        raise ValueError(f"dt_s must be ({n_items},) positive seconds, got {dt_s}")
+    if weights.shape != (n_items, NUM_FEET) or not np.all((weights >= 0) & (weights <= 1)):
+        raise ValueError(f"weights must be ({n_items}, 2) in [0, 1], got {weights}")
+    segments, p_seg = _sole(batch, sole)
+    p0, J0, L0 = batch_prev.points(segments, p_seg)
+    p1, J1, L1 = batch.points(segments, p_seg)
+    n, offset = ground_plane(scene)
+    shape = (n_items, NUM_FEET, POINTS_PER_FOOT)
+    v, h = contact_residual(p0.reshape(shape + (3,)), p1.reshape(shape + (3,)), dt_s, n, offset, config.height_softmin_m)
+
+    # velocity: (N, 8, 3) measurements of dimension 3
+    inv = (1.0 / (dt_s * config.sigma_velocity_mps))[:, None, None, None]
+    e_v = v.reshape(n_items, NUM_SOLE_POINTS, 3) / config.sigma_velocity_mps
+    r_v, J_v = robust_whiten(
+        e_v, {"frame0": -J0 * inv, "frame1": J1 * inv, "lengths": (L1 - L0) * inv}, config.kernel, config.kernel_threshold
+    )
+
+    # height: (N, 2, 1) measurements of dimension 1, at t only
+    _, grad = soft_lowest(sole_heights(p1, n, offset).reshape(shape), config.height_softmin_m)
+    grad = grad.reshape(n_items, NUM_SOLE_POINTS)
+
+    def d_height(J: np.ndarray) -> np.ndarray:
+        dh = np.einsum("np,i,npid->npd", grad, n, J).reshape(n_items, NUM_FEET, POINTS_PER_FOOT, -1)
+        return dh.sum(axis=2)[:, :, None, :] / config.sigma_height_m
+
+    r_h, J_h = robust_whiten(
+        (h / config.sigma_height_m)[..., None], {"frame1": d_height(J1), "lengths": d_height(L1)}, config.kernel, config.kernel_threshold
+    )
+    J_h["frame0"] = np.zeros((n_items, NUM_FEET, NV))
+
+    sw = np.sqrt(weights)
+    scale = np.concatenate([np.repeat(sw, POINTS_PER_FOOT * 3, axis=1), sw], axis=1)
+    residual = np.concatenate([r_v, r_h], axis=1) * scale
+    jac = {role: np.concatenate([J_v[role], J_h[role]], axis=1) * scale[..., None] for role in ("frame0", "frame1", "lengths")}
+    raw = np.concatenate([v.reshape(n_items, -1), h], axis=1)
+    return Linearization("contact", np.asarray(frames), residual, jac, raw=raw, meta={"weights": weights})
+
+
+# --------------------------------------------------------------------------
+# contact inference
+# --------------------------------------------------------------------------
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
+
+
+def sole_heights_and_speeds(
+    p_world_sole: np.ndarray, stamps_ns: np.ndarray, scene: Scene
+) -> tuple[np.ndarray, np.ndarray]:
+    """Heights and horizontal speeds of the sole points over a sequence.
+
+    Args:
+        p_world_sole: (T, 2, P, 3) sole points [m] per frame and foot.
+        stamps_ns: (T,) int64 frame stamps [ns].
+
+    Returns ``heights`` (T, 2, P) [m] above the floor and ``speeds``
+    (T, 2, P) [m/s] along the floor: the backward difference over
+    (t-1, t), i.e. the interval of the contact factor of frame pair
+    (t-1, t); frame 0 takes the first interval's (0 when T == 1).
+    """
+    p = np.asarray(p_world_sole, dtype=float)
+    stamps_ns = np.asarray(stamps_ns)
+    n, offset = ground_plane(scene)
+    heights = sole_heights(p, n, offset)
+    speeds = np.zeros(heights.shape)
+    if p.shape[0] > 1:
+        dt = np.diff(stamps_ns).astype(float) * 1e-9
+        if not np.all(dt > 0):
+            raise ValueError("stamps_ns must increase strictly")
+        v = np.diff(p, axis=0) / dt[:, None, None, None]
+        v -= (v @ n)[..., None] * n
+        s = np.linalg.norm(v, axis=-1)
+        speeds[1:] = s
+        speeds[0] = s[0]
+    return heights, speeds
+
+
+def infer_contacts(sole_heights_m: np.ndarray, sole_speeds_mps: np.ndarray, config: ContactConfig) -> np.ndarray:
+    """(T, 2) soft contact weight in [0, 1] of each foot in each frame.
+
+    ``w = sigmoid((h0 - min_i h_i) / dh) * sigmoid((v0 - mean_i v_i) / dv)``
+    with the thresholds ``h0 = contact_height_m``, ``v0 =
+    contact_speed_mps`` and widths ``dh, dv`` of ``config``: a foot is in
+    contact when its lowest sole point is near the floor and its sole is
+    slow. Smooth, so re-evaluating it on each new estimate (iteratively
+    re-weighted least squares) changes the weights gradually.
+
+    Args:
+        sole_heights_m: (T, 2, P) sole point heights [m] above the floor.
+        sole_speeds_mps: (T, 2, P) horizontal sole point speeds [m/s]
+            (:func:`sole_heights_and_speeds`); with those, ``w[t]`` is the
+            weight of the contact factor of frame pair (t-1, t).
+    """
+    h = np.min(np.asarray(sole_heights_m, dtype=float), axis=-1)
+    v = np.mean(np.asarray(sole_speeds_mps, dtype=float), axis=-1)
+    near = _sigmoid((config.contact_height_m - h) / config.contact_height_width_m)
+    slow = _sigmoid((config.contact_speed_mps - v) / config.contact_speed_width_mps)
+    return near * slow
+
+
+def infer_contacts_from_batch(
+    batch: BodyBatch,
+    stamps_ns: np.ndarray,
+    scene: Scene,
+    config: ContactConfig,
+    sole: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """(T, 2) contact weights (:func:`infer_contacts`) of the T consecutive
+    frames of ``batch`` (stamps ``stamps_ns`` (T,) [ns]), e.g. the current
+    estimate between solver iterations."""
+    segments, p_seg = _sole(batch, sole)
+    p = batch.kin.points(segments, p_seg).reshape(batch.num_frames, NUM_FEET, POINTS_PER_FOOT, 3)
+    return infer_contacts(*sole_heights_and_speeds(p, stamps_ns, scene), config)
+
+
+# --------------------------------------------------------------------------
+# nonlinear factors
+# --------------------------------------------------------------------------
+
+
+def make_floor_clearance_factor(t: int, body: BodyModel, scene: Scene, config: ContactConfig):
+    """Nonlinear floor clearance factor of frame ``t`` (keys: frame t, bone
+    lengths), with the sole points of ``body`` held fixed."""
+    sole = sole_points_local(body)
+
+    def one(batches, lengths, calib):
+        return linearize_floor_clearance(batches["frame0"], np.array([t]), scene, config, sole)
+
+    return custom_factor(one, body, (t,), CLEARANCE_DIM, uses_lengths=True)
+
+
+def make_contact_factor(
+    t_prev: int, t: int, dt: float, weights: np.ndarray, body: BodyModel, scene: Scene, config: ContactConfig
+):
+    """Nonlinear contact factor of frame pair (``t_prev``, ``t``) (keys: both
+    frames, bone lengths): interval ``dt`` [s] from the stamps, ``weights``
+    (2,) the left and right contact weights in [0, 1], the sole points of
+    ``body`` held fixed."""
+    sole = sole_points_local(body)
+    fr = np.array([[t_prev, t]])
+    dt_s = np.array([float(dt)])
+    w = np.asarray(weights, dtype=float)
+    if w.shape != (NUM_FEET,) or not np.all((w >= 0) & (w <= 1)) or not dt > 0:
+        raise ValueError(f"need weights (2,) in [0, 1] and dt > 0 [s], got {w} and {dt}")
+    w = w[None]
+
+    def one(batches, lengths, calib):
+        return linearize_contact(batches["frame0"], batches["frame1"], fr, dt_s, w, scene, config, sole)
+
+    return custom_factor(one, body, (t_prev, t), CONTACT_DIM, uses_lengths=True)

@@ -1,0 +1,300 @@
+"""IMU orientation (eq. 5.16) and a weak prior on the IMU calibration.
+
+::
+
+    frame0 (root + joints) --FK--> R_world_seg --R_seg_imu (mounting i)--> R_world_imu
+        --Rz(heading i)--> R_world_sensor_est  <->  measured R_world_sensor (sample nearest the frame)
+
+    mounting i, heading i  -->  calibration prior (toward identity and 0)
+
+Orientation residual (3): ``Log(R_meas^T R_est) / sigma`` with
+
+    R_est = Rz(h) R_world_seg(x) R_seg_imu,
+
+the model of the sensor's own fusion output (see :mod:`egograph.sim.imus` and
+the profile's ``imus`` block): ``R_seg_imu`` is the unknown mounting of IMU
+``i`` on its segment (``ImuPlacement.segment``) and ``h`` [rad] the heading
+(yaw about world z) error its fusion has left. Units: [rad] before
+whitening; a Huber kernel (per frame, in sigmas) caps sensor glitches and
+magnetic disturbances.
+
+Jacobians (``e = Log(R_meas^T R_est)``, ``Jr^-1`` the inverse right
+Jacobian of SO(3) at ``e``; every perturbation is written as a right one of
+``R_est``, then ``de = Jr^-1(e) d``):
+
+* configuration: ``R_world_seg <- R_world_seg Exp(J_seg dx)`` gives
+  ``R_est <- R_est Exp(R_seg_imu^T J_seg dx)``, so
+  ``de/dx = Jr^-1(e) R_seg_imu^T J_seg`` (``J_seg`` from
+  :meth:`BodyModel.rotation_jacobians`);
+* mounting (right perturbation ``R_seg_imu <- R_seg_imu Exp(d)``):
+  ``de/dd = Jr^-1(e)``;
+* heading (``h <- h + dh``, the Vector(1) key; ``Rz(h + dh) = Exp(z dh) Rz(h)``
+  is a rotation about world z on the left): ``Exp(z dh) R_est =
+  R_est Exp(R_est^T z dh)``, so ``de/dh = Jr^-1(e) R_est^T z``.
+
+Calibration prior (4): ``[Log(R_seg_imu) / sigma_mounting ; h / sigma_heading]``,
+Jacobian ``[Jr^-1(Log R_seg_imu) / sigma_mounting, 1 / sigma_heading]``;
+role ``calibration`` only (no frames).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from egograph import lie
+from egograph.body import skeleton as sk
+from egograph.body.model import BodyModel
+from egograph.factors.core import KERNELS, BodyBatch, CalibrationState, Linearization, custom_factor, robust_whiten
+from egograph.recording import ImuPlacement, ImuStream
+
+Z_WORLD = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class ImuOrientationConfig:
+    """Noise of an IMU's reported orientation.
+
+    Attributes:
+        sigma_rad: orientation noise [rad] per axis (the profile's sensors
+            report 1 deg; 2 deg leaves room for soft-tissue motion of the strap).
+        kernel: robust kernel per frame ("huber", "cauchy") or None.
+        kernel_threshold: kernel width [sigmas].
+    """
+
+    sigma_rad: float = float(np.deg2rad(2.0))
+    kernel: str | None = "huber"
+    kernel_threshold: float = 3.0
+
+    def __post_init__(self) -> None:
+        if not self.sigma_rad > 0:
+            raise ValueError("ImuOrientationConfig.sigma_rad must be > 0")
+        if self.kernel is not None and self.kernel not in KERNELS:
+            raise ValueError(f"unknown robust kernel {self.kernel!r}; use one of {KERNELS} or None")
+        if self.kernel is not None and not self.kernel_threshold > 0:
+            raise ValueError("ImuOrientationConfig.kernel_threshold must be > 0")
+
+
+@dataclass(frozen=True)
+class CalibrationPriorConfig:
+    """Weak prior of an IMU's calibration; it only regularises (gauge and
+    poorly excited directions), the orientation factors determine it.
+
+    Attributes:
+        sigma_mounting_rad: spread [rad] of the mounting ``R_seg_imu`` about
+            identity: mountings are within tens of degrees of nominal.
+        sigma_heading_rad: spread [rad] of the heading error about 0 (what
+            a heading reset leaves, plus drift).
+    """
+
+    sigma_mounting_rad: float = float(np.deg2rad(30.0))
+    sigma_heading_rad: float = float(np.deg2rad(45.0))
+
+    def __post_init__(self) -> None:
+        if not (self.sigma_mounting_rad > 0 and self.sigma_heading_rad > 0):
+            raise ValueError("CalibrationPriorConfig sigmas must be > 0")
+
+
+# --------------------------------------------------------------------------
+# measurements
+# --------------------------------------------------------------------------
+
+
+def nearest_samples(
+    frame_stamps_ns: np.ndarray, imu_stamps_ns: np.ndarray, max_offset_ns: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Match frames to the IMU sample nearest in time.
+
+    Args:
+        frame_stamps_ns: (F,) int64 frame stamps [ns].
+        imu_stamps_ns: (M,) int64 IMU sample stamps [ns], non-decreasing.
+        max_offset_ns: largest accepted |frame - sample| [ns]; default half
+            the median IMU period (so a sample is used only for the frames
+            within +- half a period of it).
+
+    Returns:
+        ``(frame_idx, sample_idx)``: (K,) int64 indices of the frames that
+        have a sample within ``max_offset_ns``, in frame order, and the index
+        of that sample (ties go to the earlier sample).
+    """
+    f = np.asarray(frame_stamps_ns)
+    s = np.asarray(imu_stamps_ns)
+    if f.ndim != 1 or s.ndim != 1:
+        raise ValueError("stamps must be 1-D arrays")
+    if not (np.issubdtype(f.dtype, np.integer) and np.issubdtype(s.dtype, np.integer)):
+        raise TypeError("stamps must be integer nanoseconds")
+    f = f.astype(np.int64)
+    s = s.astype(np.int64)
+    if np.any(np.diff(s) < 0):
+        raise ValueError("IMU stamps must be non-decreasing")
+    empty = np.zeros(0, dtype=np.int64)
+    if len(f) == 0 or len(s) == 0:
+        return empty, empty
+    if max_offset_ns is None:
+        if len(s) < 2:
+            raise ValueError("max_offset_ns is needed with fewer than 2 IMU samples")
+        max_offset_ns = int(np.median(np.diff(s))) // 2
+    if max_offset_ns < 0:
+        raise ValueError("max_offset_ns must be >= 0")
+    right = np.clip(np.searchsorted(s, f, side="left"), 0, len(s) - 1)
+    left = np.clip(right - 1, 0, len(s) - 1)
+    d_left = np.abs(f - s[left])
+    d_right = np.abs(s[right] - f)
+    pick = np.where(d_left <= d_right, left, right)
+    offset = np.minimum(d_left, d_right)
+    keep = offset <= max_offset_ns
+    return np.nonzero(keep)[0].astype(np.int64), pick[keep].astype(np.int64)
+
+
+def orientation_measurements(
+    frame_stamps_ns: np.ndarray, stream: ImuStream, max_offset_ns: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(frame_idx (K,), R_world_sensor_meas (K, 3, 3))`` of the frames that
+    have a sample of ``stream`` within ``max_offset_ns`` (see :func:`nearest_samples`)."""
+    frame_idx, sample_idx = nearest_samples(frame_stamps_ns, stream.stamps_ns, max_offset_ns)
+    q = lie.check_unit_quaternions(stream.q_world_sensor[sample_idx], f"IMU {stream.name} q_world_sensor")
+    return frame_idx, lie.quat_to_matrix(q)
+
+
+def placement_segment(placement: ImuPlacement) -> int:
+    """Segment index (:data:`skeleton.SEGMENTS`) an IMU is strapped to."""
+    if placement.segment not in sk.SEGMENT_INDEX:
+        raise ValueError(f"IMU {placement.name!r}: unknown segment {placement.segment!r}")
+    return sk.SEGMENT_INDEX[placement.segment]
+
+
+# --------------------------------------------------------------------------
+# orientation factor
+# --------------------------------------------------------------------------
+
+
+def imu_orientation_residual(
+    R_world_sensor_meas: np.ndarray, R_world_seg: np.ndarray, R_seg_imu: np.ndarray, heading_rad: float | np.ndarray
+) -> np.ndarray:
+    """(N, 3) raw residual [rad]: ``Log(R_meas^T Rz(heading) R_world_seg R_seg_imu)``."""
+    R_est = lie.rot_z(heading_rad) @ R_world_seg @ R_seg_imu
+    return lie.so3_log(np.swapaxes(R_world_sensor_meas, -1, -2) @ R_est)
+
+
+def _linearize(
+    batch: BodyBatch,
+    frames: np.ndarray,
+    R_meas: np.ndarray,
+    segment: int,
+    R_seg_imu: np.ndarray,
+    heading: float,
+    imu: int,
+    config: ImuOrientationConfig,
+) -> Linearization:
+    n = batch.num_frames
+    frames = np.asarray(frames)
+    R_meas = np.asarray(R_meas, dtype=float)
+    if frames.shape != (n,) or R_meas.shape != (n, 3, 3):
+        raise ValueError(f"imu_orientation: expected frames ({n},) and R_meas ({n}, 3, 3), got {frames.shape}, {R_meas.shape}")
+    R_ws = batch.kin.R_world_seg[:, segment]
+    R_est = lie.rot_z(heading) @ R_ws @ R_seg_imu
+    raw = lie.so3_log(np.swapaxes(R_meas, -1, -2) @ R_est)
+    Jr_inv = lie.so3_right_jacobian_inverse(raw)  # (N, 3, 3)
+    J_seg = batch.body.rotation_jacobians(batch.kin, np.array([segment]))[:, 0]  # (N, 3, 75)
+    J_cfg = Jr_inv @ (R_seg_imu.T @ J_seg)
+    J_heading = np.einsum("nij,nkj,k->ni", Jr_inv, R_est, Z_WORLD)[..., None]  # Jr^-1 R_est^T z
+    J_cal = np.concatenate([Jr_inv, J_heading], axis=-1)
+    s = config.sigma_rad
+    e = (raw / s)[:, None, :]
+    r, J = robust_whiten(
+        e, {"frame0": (J_cfg / s)[:, None], "calibration": (J_cal / s)[:, None]}, config.kernel, config.kernel_threshold
+    )
+    return Linearization(
+        "imu_orientation", frames[:, None], r, J, imu=np.full(n, imu, dtype=np.int64), raw=raw, meta={"segment": segment}
+    )
+
+
+def linearize_imu_orientation(
+    batch: BodyBatch,
+    frames: np.ndarray,
+    R_world_sensor_meas: np.ndarray,
+    segment: int,
+    imu: int,
+    calib: CalibrationState,
+    config: ImuOrientationConfig,
+) -> Linearization:
+    """Orientation factors of N frames of IMU ``imu`` (on ``segment``).
+
+    Args:
+        batch: those frames' configurations (N items).
+        frames: (N,) their frame indices.
+        R_world_sensor_meas: (N, 3, 3) reported orientations (sensor to world)
+            at those frames (:func:`orientation_measurements`).
+        segment: segment index of the IMU (:func:`placement_segment`).
+        imu: IMU index; ``calib.R_seg_imu[imu]``, ``calib.heading[imu]`` are used.
+        calib: current calibration of the rig's IMUs.
+    """
+    return _linearize(
+        batch, frames, R_world_sensor_meas, segment,
+        np.asarray(calib.R_seg_imu[imu], dtype=float), float(calib.heading[imu]), imu, config,
+    )
+
+
+def make_imu_orientation_factor(
+    t: int, R_world_sensor_meas: np.ndarray, segment: int, imu: int, body: BodyModel, config: ImuOrientationConfig
+):
+    """Nonlinear orientation factor of frame ``t`` and IMU ``imu`` (keys: frame t,
+    mounting(imu), heading(imu)); ``R_world_sensor_meas`` (3, 3)."""
+    R_meas = np.asarray(R_world_sensor_meas, dtype=float).reshape(1, 3, 3)
+
+    def one(batches, lengths, calib):
+        # custom_factor's calibration holds this one IMU at index 0
+        return _linearize(
+            batches["frame0"], np.array([t]), R_meas, segment, calib.R_seg_imu[0], float(calib.heading[0]), imu, config
+        )
+
+    return custom_factor(one, body, (t,), 3, imu=imu)
+
+
+# --------------------------------------------------------------------------
+# calibration prior
+# --------------------------------------------------------------------------
+
+
+def calibration_prior_residual(R_seg_imu: np.ndarray, heading_rad: np.ndarray) -> np.ndarray:
+    """(I, 4) raw residual: mounting rotation vector ``Log(R_seg_imu)`` [rad] and heading [rad]."""
+    return np.concatenate([lie.so3_log(R_seg_imu), np.asarray(heading_rad, dtype=float)[:, None]], axis=-1)
+
+
+def _linearize_prior(R_seg_imu: np.ndarray, heading: np.ndarray, imus: np.ndarray, config: CalibrationPriorConfig) -> Linearization:
+    R_seg_imu = np.asarray(R_seg_imu, dtype=float).reshape(-1, 3, 3)
+    heading = np.asarray(heading, dtype=float).reshape(-1)
+    n = len(R_seg_imu)
+    if heading.shape != (n,):
+        raise ValueError(f"calibration_prior: {n} mountings but {heading.shape} headings")
+    raw = calibration_prior_residual(R_seg_imu, heading)
+    sig = np.array([config.sigma_mounting_rad] * 3 + [config.sigma_heading_rad])
+    J = np.zeros((n, 4, 4))
+    J[:, 0:3, 0:3] = lie.so3_right_jacobian_inverse(raw[:, 0:3])
+    J[:, 3, 3] = 1.0
+    return Linearization(
+        "calibration_prior",
+        np.zeros((n, 0), dtype=np.int64),
+        raw / sig,
+        {"calibration": J / sig[None, :, None]},
+        imu=np.asarray(imus, dtype=np.int64),
+        raw=raw,
+    )
+
+
+def linearize_calibration_prior(calib: CalibrationState, config: CalibrationPriorConfig) -> Linearization:
+    """Calibration priors of every IMU of ``calib`` (item i = IMU i, frames (I, 0))."""
+    R = np.asarray(calib.R_seg_imu, dtype=float).reshape(-1, 3, 3)
+    return _linearize_prior(R, calib.heading, np.arange(len(R)), config)
+
+
+def make_calibration_prior_factor(imu: int, config: CalibrationPriorConfig):
+    """Nonlinear calibration prior of IMU ``imu`` (keys: mounting(imu), heading(imu))."""
+
+    def one(batches, lengths, calib):
+        return _linearize_prior(calib.R_seg_imu, calib.heading, np.array([imu]), config)
+
+    # no frame and no length key: custom_factor never touches the body
+    return custom_factor(one, None, (), 4, imu=imu)
+

@@ -1,0 +1,178 @@
+"""A first guess of the body for the solvers: per-frame 3D keypoints from
+the detections, then inverse kinematics of the template body.
+
+1. Each reported keypoint of each camera gives a 3D point: its ray
+   (fisheye unprojection) scaled by the detected range, carried to the world
+   through the measured headset pose and the nominal rig. Two cameras are
+   merged by confidence; a point further than ``max_range_m`` from the head
+   is dropped, and a running median over frames removes isolated outliers.
+2. The head joint follows from the headset pose.
+3. Keypoints never seen stay unconstrained: the fit's weak prior keeps those
+   joints near the rest pose.
+4. :func:`egograph.io.retarget.fit_configuration` fits the template body
+   (bone lengths scaled to the height implied by the headset) to the points.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from egograph import camera as cam
+from egograph import lie
+from egograph.body import skeleton as sk
+from egograph.body.model import BodyModel
+from egograph.factors.core import CalibrationState
+from egograph.factors.headset import HeadsetConfig
+from egograph.io.retarget import fit_configuration
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    """Attributes:
+    max_range_m: detections further from the camera are ignored [m].
+    median_window: frames of the running median on each keypoint track (odd).
+    """
+
+    max_range_m: float = 2.5
+    median_window: int = 5
+
+
+@dataclass(frozen=True)
+class State:
+    """The unknowns of a whole recording.
+
+    Attributes:
+        T_world_pelvis: (T, 4, 4); R_local: (T, 23, 3, 3).
+        lengths: (23,) bone lengths [m].
+        calib: IMU calibrations, indexed by rig IMU index.
+    """
+
+    T_world_pelvis: np.ndarray
+    R_local: np.ndarray
+    lengths: np.ndarray
+    calib: CalibrationState
+
+
+def detected_points(problem, config: InitConfig = InitConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 15, 3) world keypoints [m] from the detections, and (T, 15) weights."""
+    T = problem.num_frames
+    acc = np.zeros((T, sk.KEYPOINTS.__len__(), 3))
+    wsum = np.zeros((T, len(sk.KEYPOINTS)))
+    T_head = np.full((T, 4, 4), np.nan)
+    T_head[problem.headset_frames] = problem.T_world_head
+    for data in problem.cameras:
+        c = data.camera
+        rays = cam.unproject(c.K, c.D, np.nan_to_num(data.pixels))  # (F, K, 3)
+        p_cam = rays * data.depth[..., None]
+        T_wc = T_head[data.frames] @ c.T_head_cam
+        p_world = np.einsum("fij,fkj->fki", T_wc[:, :3, :3], p_cam) + T_wc[:, None, :3, 3]
+        ok = data.visible & np.isfinite(p_world).all(-1) & (data.depth < config.max_range_m)
+        w = np.where(ok, data.confidence, 0.0)
+        acc[data.frames] += np.nan_to_num(p_world) * w[..., None]
+        wsum[data.frames] += w
+    with np.errstate(invalid="ignore", divide="ignore"):
+        points = acc / wsum[..., None]
+    points[wsum == 0] = np.nan
+    return _running_median(points, config.median_window), wsum
+
+
+def _running_median(points: np.ndarray, window: int) -> np.ndarray:
+    """Per-keypoint running median over frames, ignoring NaN (isolated outliers)."""
+    half = window // 2
+    pad = np.pad(points, ((half, half), (0, 0), (0, 0)), constant_values=np.nan)
+    stack = np.stack([pad[i:i + len(points)] for i in range(window)])
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(stack, axis=0)
+    return np.where(np.isfinite(points), med, np.nan)
+
+
+def head_joint_positions(problem, headset: HeadsetConfig) -> np.ndarray:
+    """(T, 3) head joint positions [m] implied by the headset (NaN without one)."""
+    out = np.full((problem.num_frames, 3), np.nan)
+    if len(problem.headset_frames):
+        R = problem.T_world_head[:, :3, :3]
+        out[problem.headset_frames] = problem.T_world_head[:, :3, 3] - R @ np.asarray(headset.p_headseg_head_m)
+    return out
+
+
+def height_from_headset(problem, headset: HeadsetConfig, default_m: float = sk.TEMPLATE_HEIGHT) -> float:
+    """Body height [m] that puts the template's head joint at the headset's
+    median height above the floor (the default without a headset)."""
+    head = head_joint_positions(problem, headset)
+    if not np.isfinite(head).any():
+        return default_m
+    rest = BodyModel.template()
+    from egograph.body.geometry import rest_pose_root_height
+
+    head_height_template = rest_pose_root_height(rest) + rest.rest_joint_positions()[sk.JOINT_INDEX["head"], 2]
+    z = np.nanpercentile(head[:, 2] - problem.scene.ground_offset, 90)  # standing tall most of the time
+    height = float(np.clip(default_m * z / head_height_template, 1.3, 2.2))
+    return height
+
+
+def initialise(problem, headset: HeadsetConfig, config: InitConfig = InitConfig()) -> State:
+    """First guess of every unknown (module docstring)."""
+    height = height_from_headset(problem, headset)
+    body = BodyModel.template(height)
+    points, weights = detected_points(problem, config)
+    head = head_joint_positions(problem, headset)
+    joints = np.concatenate([sk.KEYPOINT_JOINTS, [sk.JOINT_INDEX["head"]]])
+    targets = np.concatenate([points, head[:, None]], axis=1)
+    w = np.concatenate([(weights > 0).astype(float), np.isfinite(head[:, :1]).astype(float) * 4.0], axis=1)
+    # the head keypoint is the head joint: keep only the headset's version
+    w[:, list(sk.KEYPOINTS).index("head")] = 0.0
+    # keypoints missing in a frame: carry the last seen position (then the first seen)
+    targets, w = _fill_gaps(targets, w)
+    T0 = _initial_root(targets, w, problem, height)
+    fit = fit_configuration(body, targets, joints=joints, weights=w, init=(T0, np.tile(np.eye(3), (problem.num_frames, sk.NUM_BONES, 1, 1))), max_iterations=25)
+    log.info("initialised %d frames: height %.2f m, IK RMS %.1f cm", problem.num_frames, height, 100 * np.nanmedian(fit.rms_m))
+    n_imu = len(problem.rig.imus)
+    calib = CalibrationState(np.tile(np.eye(3), (n_imu, 1, 1)), np.zeros(n_imu))
+    return State(fit.T_world_pelvis, fit.R_local, body.bone_lengths, calib)
+
+
+def _fill_gaps(targets: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Forward- then backward-fill missing targets per joint, at a quarter weight."""
+    targets, w = targets.copy(), w.copy()
+    T, K = w.shape
+    for k in range(K):
+        seen = np.nonzero(w[:, k] > 0)[0]
+        if len(seen) == 0:
+            continue
+        idx = np.maximum.accumulate(np.where(w[:, k] > 0, np.arange(T), 0))
+        idx[: seen[0]] = seen[0]
+        missing = w[:, k] == 0
+        targets[missing, k] = targets[idx[missing], k]
+        w[missing, k] = 0.25 * w[idx[missing], k]
+    targets[~np.isfinite(targets)] = 0.0
+    return targets, w
+
+
+def _initial_root(targets: np.ndarray, w: np.ndarray, problem, height: float) -> np.ndarray:
+    """Root poses at the pelvis (or below the head joint), turned to the
+    headset's heading (or, without a headset, to the hips' normal)."""
+    n = problem.num_frames
+    K = list(sk.KEYPOINTS)
+    pelvis, lh, rh, head = K.index("pelvis"), K.index("l_hip"), K.index("r_hip"), targets.shape[1] - 1
+    T = np.tile(np.eye(4), (n, 1, 1))
+    has_pelvis = w[:, pelvis] > 0
+    below_head = targets[:, head] - [0, 0, 0.6 * height / sk.TEMPLATE_HEIGHT]
+    T[:, :3, 3] = np.where(has_pelvis[:, None], targets[:, pelvis], below_head)
+    left = targets[:, lh] - targets[:, rh]
+    yaw = np.arctan2(left[:, 1], left[:, 0]) - np.pi / 2
+    if len(problem.headset_frames):
+        fwd = np.full((n, 3), np.nan)
+        fwd[problem.headset_frames] = problem.T_world_head[:, :3, 0]
+        fwd = _fill_gaps(fwd[:, None], np.isfinite(fwd[:, :1]).astype(float))[0][:, 0]
+        yaw = np.arctan2(fwd[:, 1], fwd[:, 0])
+    T[:, :3, :3] = lie.rot_z(np.nan_to_num(yaw))
+    return T

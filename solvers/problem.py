@@ -1,0 +1,145 @@
+"""A recording's measurements aligned to the estimator's frames.
+
+The estimator's frames are the camera frames: the sorted union of the stamps
+of every keypoint stream and of the headset. Every measurement is attached
+to a frame by its stamp (exact for cameras and headset, nearest sample
+within half an IMU period for IMUs). Nothing from ``/truth`` is read.
+
+Degradations, each logged: a frame without any detection keeps only its
+priors; a camera stream with frames whose keypoints are all unreported
+contributes nothing there; an IMU sample with no frame near it is unused.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from egograph import lie
+from egograph.body import skeleton as sk
+from egograph.factors.imu_orientation import nearest_samples
+from egograph.recording import FisheyeCamera, Recording, Rig, Scene
+
+log = logging.getLogger(__name__)
+
+
+class ProblemError(ValueError):
+    """A recording cannot be estimated (nothing to estimate from, bad rig)."""
+
+
+@dataclass(frozen=True)
+class CameraData:
+    """One camera's detections on the estimator's frames.
+
+    Attributes:
+        camera: nominal calibration.
+        frames: (F,) frame indices with a message of this camera.
+        pixels (F, K, 2) [px], depth (F, K) [m], confidence (F, K), visible (F, K).
+    """
+
+    camera: FisheyeCamera
+    frames: np.ndarray
+    pixels: np.ndarray
+    depth: np.ndarray
+    confidence: np.ndarray
+    visible: np.ndarray
+
+
+@dataclass(frozen=True)
+class ImuData:
+    """One IMU's orientations on the estimator's frames.
+
+    Attributes:
+        index: position of the IMU in the rig.
+        name: sensor name; segment: body segment index.
+        frames: (F,) frame indices; R_world_sensor: (F, 3, 3) measured orientation.
+    """
+
+    index: int
+    name: str
+    segment: int
+    frames: np.ndarray
+    R_world_sensor: np.ndarray
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Measurements of one recording on the estimator's frames.
+
+    Attributes:
+        stamps_ns: (T,) int64 frame stamps.
+        headset_frames: (H,) frames with a headset pose; T_world_head: (H, 4, 4).
+        cameras: per camera, its detections.
+        imus: per IMU, its orientations.
+    """
+
+    rig: Rig
+    scene: Scene
+    stamps_ns: np.ndarray
+    headset_frames: np.ndarray
+    T_world_head: np.ndarray
+    cameras: tuple[CameraData, ...]
+    imus: tuple[ImuData, ...]
+
+    @property
+    def num_frames(self) -> int:
+        return int(len(self.stamps_ns))
+
+    @property
+    def dt_s(self) -> np.ndarray:
+        """(T-1,) intervals between consecutive frames [s]."""
+        return np.diff(self.stamps_ns).astype(float) * 1e-9
+
+
+def _index_of(grid: np.ndarray, stamps: np.ndarray) -> np.ndarray:
+    idx = np.searchsorted(grid, stamps)
+    assert np.all(grid[idx] == stamps)
+    return idx
+
+
+def build_problem(rec: Recording) -> Problem:
+    """Align a recording's streams to the estimator's frames (module docstring)."""
+    if list(rec.rig.keypoint_names) != list(sk.KEYPOINTS):
+        raise ProblemError(f"rig keypoints {rec.rig.keypoint_names} differ from the body's {sk.KEYPOINTS}")
+    parts = [kp.stamps_ns for kp in rec.keypoints.values()]
+    if rec.headset is not None:
+        parts.append(rec.headset.stamps_ns)
+    if not parts or sum(len(p) for p in parts) == 0:
+        raise ProblemError("recording has neither camera keypoints nor headset poses: nothing anchors the body")
+    grid = np.unique(np.concatenate(parts)).astype(np.int64)
+
+    cameras = []
+    for name, kp in rec.keypoints.items():
+        frames = _index_of(grid, kp.stamps_ns)
+        silent = ~np.any(kp.visible, axis=1)
+        if np.any(silent):
+            log.info("camera %s: %d of %d frames report no keypoint", name, int(silent.sum()), len(silent))
+        cameras.append(CameraData(rec.rig.camera(name), frames, kp.pixels, kp.depth, kp.confidence, kp.visible))
+
+    if rec.headset is not None:
+        h_frames = _index_of(grid, rec.headset.stamps_ns)
+        T_head = lie.make_pose(lie.quat_to_matrix(rec.headset.q_world_head), rec.headset.p_world_head)
+        missing = grid.size - h_frames.size
+        if missing:
+            log.warning("headset: %d of %d frames have no pose (dropouts)", missing, grid.size)
+    else:
+        log.warning("recording has no headset stream: the head pose rests on the cameras alone")
+        h_frames, T_head = np.zeros(0, dtype=int), np.zeros((0, 4, 4))
+
+    imus = []
+    for i, placement in enumerate(rec.rig.imus):
+        stream = rec.imus.get(placement.name)
+        if stream is None:
+            log.warning("IMU %s is in the rig but has no stream: unused", placement.name)
+            continue
+        if placement.segment not in sk.SEGMENT_INDEX:
+            raise ProblemError(f"IMU {placement.name}: unknown segment {placement.segment!r}")
+        period = np.median(np.diff(stream.stamps_ns)) if len(stream.stamps_ns) > 1 else 0
+        f_idx, s_idx = nearest_samples(grid, stream.stamps_ns, int(period // 2))
+        if len(f_idx) < grid.size:
+            log.info("IMU %s: %d of %d frames have no sample nearby", placement.name, grid.size - len(f_idx), grid.size)
+        R = lie.quat_to_matrix(stream.q_world_sensor[s_idx])
+        imus.append(ImuData(i, placement.name, sk.SEGMENT_INDEX[placement.segment], f_idx, R))
+    return Problem(rec.rig, rec.scene, grid, h_frames, T_head, tuple(cameras), tuple(imus))

@@ -1,0 +1,237 @@
+import gtsam
+import numpy as np
+import pytest
+
+from egograph import keys, lie
+from egograph.body import geometry
+from egograph.body import skeleton as sk
+from egograph.body.model import BodyModel
+from egograph.factors.contacts import (
+    CONTACT_DIM,
+    NUM_SOLE_POINTS,
+    ContactConfig,
+    infer_contacts,
+    infer_contacts_from_batch,
+    linearize_contact,
+    linearize_floor_clearance,
+    make_contact_factor,
+    make_floor_clearance_factor,
+    sole_heights,
+    sole_points_local,
+    soft_lowest,
+)
+from egograph.factors.core import BodyBatch, insert_frame
+from egograph.recording import Scene
+
+from jacobian_check import assert_factor_jacobians, random_values
+
+DT = 1.0 / 30.0
+FLOOR = Scene()
+TILTED = Scene(ground_normal=np.array([0.05, -0.03, 1.0]), ground_offset=0.01)
+
+
+def _rest(body, n=1, dz=0.0, dx=0.0):
+    """n rest-pose configurations standing on z = 0, shifted by dz up and dx forward [m]."""
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, 0, 3] = dx
+    T[:, 2, 3] = geometry.rest_pose_root_height(body) + dz
+    return T, np.tile(np.eye(3), (n, sk.NUM_BONES, 1, 1))
+
+
+def _values(configs, lengths):
+    values = gtsam.Values()
+    for t, (T, R) in configs.items():
+        insert_frame(values, t, T, R)
+    values.insert(keys.lengths(), lengths)
+    return values
+
+
+def _sole_heights(body, lengths, T, R, scene):
+    """(8,) sole heights [m] of one configuration, as the factor sees them."""
+    segments, p_seg = sole_points_local(body)
+    p = BodyBatch(body.with_bone_lengths(lengths), T[None], R[None]).kin.points(segments, p_seg)[0]
+    n = scene.ground_normal / np.linalg.norm(scene.ground_normal)
+    return sole_heights(p, n, scene.ground_offset / np.linalg.norm(scene.ground_normal))
+
+
+def _clearance_case(rng, body, scene, dz, lift_left):
+    """A perturbed rest pose with every sole point at least 5 mm off the floor (away from the hinge's kink)."""
+    lengths = body.bone_lengths * rng.uniform(0.97, 1.03, sk.NUM_BONES)
+    T, R = _rest(body, dz=dz)
+    T, R = T[0], R[0] @ lie.so3_exp(rng.normal(size=(sk.NUM_BONES, 3)) * 0.01)
+    if lift_left:  # hip flexed, knee bent: the left foot well above the floor
+        R[sk.JOINT_INDEX["l_hip"] - 1] = lie.rot_y(-0.6) @ R[sk.JOINT_INDEX["l_hip"] - 1]
+        R[sk.JOINT_INDEX["l_knee"] - 1] = lie.rot_y(0.9) @ R[sk.JOINT_INDEX["l_knee"] - 1]
+    h = _sole_heights(body, lengths, T, R, scene)
+    assert np.all(np.abs(h) > 0.005), h
+    return _values({6: (T, R)}, lengths), h
+
+
+def jacobian_cases(rng):
+    body = BodyModel.template()
+    cfg = ContactConfig()
+    cases = []
+    values, h = _clearance_case(rng, body, TILTED, -0.05, False)
+    assert np.all(h < 0)
+    cases.append(("floor_clearance_all_below", make_floor_clearance_factor(6, body, TILTED, cfg), values))
+    values, h = _clearance_case(rng, body, FLOOR, -0.03, True)
+    assert np.any(h < 0) and np.any(h > 0)
+    cases.append(("floor_clearance_one_foot_up", make_floor_clearance_factor(6, body, FLOOR, cfg), values))
+    values = random_values(rng, [2, 3], body)
+    cases.append(("contact_random", make_contact_factor(2, 3, DT, np.array([0.7, 0.2]), body, TILTED, cfg), values))
+    # near the floor with a Huber kernel: some terms quadratic, some linear
+    lengths = body.bone_lengths * rng.uniform(0.97, 1.03, sk.NUM_BONES)
+    T, R = _rest(body, 2)
+    R = R @ lie.so3_exp(rng.normal(size=(2, sk.NUM_BONES, 3)) * 0.02)
+    T[1, :3, 3] += rng.normal(size=3) * 0.01
+    values = _values({2: (T[0], R[0]), 3: (T[1], R[1])}, lengths)
+    huber = ContactConfig(kernel="huber")
+    cases.append(("contact_huber", make_contact_factor(2, 3, DT, np.array([1.0, 0.5]), body, FLOOR, huber), values))
+    return cases
+
+
+@pytest.mark.parametrize("case", range(4))
+def test_contact_jacobians(case):
+    name, factor, values = jacobian_cases(np.random.default_rng(0))[case]
+    assert_factor_jacobians(factor, values)
+
+
+def test_sole_points_local():
+    body = BodyModel.template()
+    segments, p_seg = sole_points_local(body)
+    assert segments.shape == (NUM_SOLE_POINTS,) and p_seg.shape == (NUM_SOLE_POINTS, 3)
+    assert list(segments) == [sk.SEGMENT_INDEX["l_foot"]] * 4 + [sk.SEGMENT_INDEX["r_foot"]] * 4
+    T, R = _rest(body)
+    np.testing.assert_allclose(_sole_heights(body, body.bone_lengths, T[0], R[0], FLOOR), 0, atol=1e-12)
+
+
+def test_standing_still_costs_nothing():
+    body = BodyModel.template()
+    T, R = _rest(body, 2)
+    b = BodyBatch(body, T, R)
+    cfg = ContactConfig()
+    clear = linearize_floor_clearance(b, np.array([0, 1]), FLOOR, cfg)
+    np.testing.assert_allclose(clear.residual, 0, atol=1e-12)
+    contact = linearize_contact(b.take([0]), b.take([1]), np.array([[0, 1]]), np.array([DT]), np.ones((1, 2)), FLOOR, cfg)
+    assert contact.residual.shape == (1, CONTACT_DIM)
+    np.testing.assert_allclose(contact.residual, 0, atol=1e-12)
+    # the nonlinear factors agree
+    values = _values({0: (T[0], R[0]), 1: (T[1], R[1])}, body.bone_lengths)
+    np.testing.assert_allclose(make_floor_clearance_factor(1, body, FLOOR, cfg).whitenedError(values), 0, atol=1e-12)
+    np.testing.assert_allclose(make_contact_factor(0, 1, DT, np.ones(2), body, FLOOR, cfg).whitenedError(values), 0, atol=1e-12)
+
+
+def test_clearance_positive_below_zero_above():
+    body = BodyModel.template()
+    cfg = ContactConfig()
+    T, R = _rest(body, 2)
+    T[0, 2, 3] -= 0.02  # both feet 2 cm below the floor
+    T[1, 2, 3] += 0.02  # both feet 2 cm above
+    lin = linearize_floor_clearance(BodyBatch(body, T, R), np.array([0, 1]), FLOOR, cfg)
+    np.testing.assert_allclose(lin.raw[0], 0.02, atol=1e-12)
+    np.testing.assert_allclose(lin.residual[0], 0.02 / cfg.sigma_clearance_m, atol=1e-9)
+    # pushing the root up (world z = root v_z at the rest pose) reduces the penetration
+    np.testing.assert_allclose(lin.jacobians["frame0"][0, :, 5], -1 / cfg.sigma_clearance_m, atol=1e-12)
+    assert np.all(lin.residual[1] == 0) and np.all(lin.jacobians["frame0"][1] == 0) and np.all(lin.jacobians["lengths"][1] == 0)
+
+
+def _slide(body, speed, weights, cfg=ContactConfig()):
+    T, R = _rest(body, 2)
+    T[1, 0, 3] += speed * DT
+    b = BodyBatch(body, T, R)
+    return linearize_contact(b.take([0]), b.take([1]), np.array([[0, 1]]), np.array([DT]), np.array([weights]), FLOOR, cfg)
+
+
+def test_sliding_foot_velocity_residual_proportional_to_speed():
+    body = BodyModel.template()
+    cfg = ContactConfig()
+    slow, fast = _slide(body, 0.1, [1.0, 0.0]), _slide(body, 0.3, [1.0, 0.0])
+    v = fast.residual[0, :24].reshape(2, 4, 3)
+    np.testing.assert_allclose(v[0, :, 0], 0.3 / cfg.sigma_velocity_mps, rtol=1e-9)  # left foot: forward speed
+    np.testing.assert_allclose(v[0, :, 1:], 0, atol=1e-9)
+    np.testing.assert_allclose(v[1], 0, atol=1e-12)  # right foot: weight 0
+    np.testing.assert_allclose(fast.residual, 3 * slow.residual, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(fast.raw[0, 12:24:3], 0.3, rtol=1e-9)  # raw keeps the unweighted right foot
+    np.testing.assert_allclose(fast.residual[0, 24:], 0, atol=1e-12)  # still on the floor
+    half = _slide(body, 0.3, [0.25, 0.0])
+    np.testing.assert_allclose(half.residual, 0.5 * fast.residual, atol=1e-12)  # sqrt(w) scaling
+
+
+def test_weight_zero_kills_the_contact_residual():
+    body = BodyModel.template()
+    T, R = _rest(body, 2, dz=0.1)
+    T[1, 0, 3] += 0.05
+    b = BodyBatch(body, T, R)
+    lin = linearize_contact(b.take([0]), b.take([1]), np.array([[0, 1]]), np.array([DT]), np.zeros((1, 2)), FLOOR, ContactConfig())
+    assert np.all(lin.residual == 0)
+    for J in lin.jacobians.values():
+        assert np.all(J == 0)
+    assert np.all(lin.raw[0, 0:24:3] > 1.0) and np.all(lin.raw[0, 24:] > 0.09)  # sliding and 10 cm up
+    with pytest.raises(ValueError):
+        make_contact_factor(0, 1, DT, np.array([1.5, 0.0]), body, FLOOR, ContactConfig())
+
+
+def test_vectorised_contacts_match_the_factors():
+    rng = np.random.default_rng(4)
+    body = BodyModel.template()
+    cfg = ContactConfig()
+    frames = [0, 1, 3, 4]
+    values = random_values(rng, frames, body)
+    lengths = values.atVector(keys.lengths())
+    b = body.with_bone_lengths(lengths)
+    T = np.stack([values.atPose3(keys.root(t)).matrix() for t in frames])
+    R = np.stack([[values.atRot3(keys.joint(t, j)).matrix() for j in range(1, sk.NUM_JOINTS)] for t in frames])
+    batch = BodyBatch(b, T, R)
+    pairs = np.array([[0, 1], [1, 3], [3, 4]])
+    idx = np.array([[0, 1], [1, 2], [2, 3]])
+    dt = np.array([DT, 2 * DT, DT])
+    w = rng.uniform(size=(3, 2))
+    sole = sole_points_local(body)
+    lin = linearize_contact(batch.take(idx[:, 0]), batch.take(idx[:, 1]), pairs, dt, w, FLOOR, cfg, sole)
+    for i, (t0, t1) in enumerate(pairs):
+        np.testing.assert_allclose(lin.residual[i], make_contact_factor(t0, t1, dt[i], w[i], body, FLOOR, cfg).whitenedError(values), rtol=1e-12, atol=1e-12)
+    clear = linearize_floor_clearance(batch, np.array(frames), FLOOR, cfg, sole)
+    for i, t in enumerate(frames):
+        np.testing.assert_allclose(clear.residual[i], make_floor_clearance_factor(t, body, FLOOR, cfg).whitenedError(values), atol=1e-12)
+
+
+def test_soft_lowest():
+    h = np.array([[0.02, 0.02, 0.02, 0.02], [0.0, 0.08, 0.09, 0.10]])
+    hc, grad = soft_lowest(h, 0.005)
+    np.testing.assert_allclose(hc, [0.02, 0.0], atol=1e-6)
+    np.testing.assert_allclose(grad[0], 0.25)
+    eps = 1e-7
+    for k in range(4):
+        d = np.zeros(4)
+        d[k] = eps
+        num = (soft_lowest(h + d, 0.005)[0] - soft_lowest(h - d, 0.005)[0]) / (2 * eps)
+        np.testing.assert_allclose(grad[:, k], num, atol=1e-7)
+
+
+def test_infer_contacts():
+    cfg = ContactConfig()
+    zero = np.zeros((3, 2, 4))
+    heights = zero.copy()
+    heights[1, 0] = 0.10  # frame 1: left foot 10 cm up
+    speeds = zero.copy()
+    speeds[2, 1] = 1.0  # frame 2: right foot sliding at 1 m/s
+    w = infer_contacts(heights, speeds, cfg)
+    assert w.shape == (3, 2) and np.all((w >= 0) & (w <= 1))
+    assert np.all(w[0] > 0.98) and w[1, 1] > 0.98 and w[2, 0] > 0.98
+    assert w[1, 0] < 1e-3 and w[2, 1] < 1e-3
+
+
+def test_infer_contacts_from_the_estimate():
+    body = BodyModel.template()
+    cfg = ContactConfig()
+    stamps = (np.arange(3) * DT * 1e9).astype(np.int64)
+    for dz, speed, expect in ((0.0, 0.0, 1.0), (0.10, 0.0, 0.0), (0.0, 1.0, 0.0)):
+        T, R = _rest(body, 3, dz=dz)
+        T[:, 0, 3] = speed * np.arange(3) * DT
+        w = infer_contacts_from_batch(BodyBatch(body, T, R), stamps, FLOOR, cfg)
+        np.testing.assert_allclose(w, expect, atol=0.02)
+    # rising straight up is not sliding: only the height decides
+    T, R = _rest(body, 3)
+    T[:, 2, 3] += 0.1 * np.arange(3) * DT  # 0.1 m/s up, still within the height threshold
+    w = infer_contacts_from_batch(BodyBatch(body, T, R), stamps, FLOOR, cfg)
+    assert np.all(w[:2] > 0.9)

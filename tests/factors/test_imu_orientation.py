@@ -1,0 +1,163 @@
+import gtsam
+import numpy as np
+import pytest
+
+from egograph import keys, lie
+from egograph.body import skeleton as sk
+from egograph.body.model import BodyModel
+from egograph.factors.core import BodyBatch, CalibrationState
+from egograph.factors.imu_orientation import (
+    CalibrationPriorConfig,
+    ImuOrientationConfig,
+    linearize_calibration_prior,
+    linearize_imu_orientation,
+    make_calibration_prior_factor,
+    make_imu_orientation_factor,
+    nearest_samples,
+    orientation_measurements,
+    placement_segment,
+)
+from egograph.recording import ImuPlacement, ImuStream
+
+from jacobian_check import assert_factor_jacobians, random_values
+
+SEG = sk.SEGMENT_INDEX["l_forearm"]
+
+
+def _model_orientation(values, t, imu, segment, body):
+    """R_world_sensor predicted from nonlinear values: Rz(h) R_world_seg R_seg_imu."""
+    T = values.atPose3(keys.root(t)).matrix()[None]
+    R = np.stack([values.atRot3(keys.joint(t, j)).matrix() for j in range(1, sk.NUM_JOINTS)])[None]
+    R_ws = BodyBatch(body, T, R).kin.R_world_seg[0, segment]
+    h = values.atVector(keys.heading(imu))[0]
+    return lie.rot_z(h) @ R_ws @ values.atRot3(keys.mounting(imu)).matrix()
+
+
+def jacobian_cases(rng):
+    body = BodyModel.template()
+    values = random_values(rng, [3], body, imus=[1])
+    R_model = _model_orientation(values, 3, 1, SEG, body)
+    far = R_model @ lie.so3_exp(rng.normal(size=3) * 0.4)  # Huber, linear part
+    near = R_model @ lie.so3_exp(rng.normal(size=3) * 0.01)  # Huber, quadratic part
+    cases = [
+        ("imu_orientation_far", make_imu_orientation_factor(3, far, SEG, 1, body, ImuOrientationConfig()), values),
+        ("imu_orientation_near", make_imu_orientation_factor(3, near, SEG, 1, body, ImuOrientationConfig()), values),
+        ("imu_orientation_cauchy", make_imu_orientation_factor(
+            3, far, sk.SEGMENT_INDEX["r_shank"], 1, body, ImuOrientationConfig(kernel="cauchy")), values),
+        ("imu_orientation_ls", make_imu_orientation_factor(3, far, 0, 1, body, ImuOrientationConfig(kernel=None)), values),
+        ("calibration_prior", make_calibration_prior_factor(1, CalibrationPriorConfig()), values),
+    ]
+    return cases
+
+
+@pytest.mark.parametrize("case", range(5))
+def test_imu_jacobians(case):
+    name, factor, values = jacobian_cases(np.random.default_rng(0))[case]
+    assert_factor_jacobians(factor, values)
+
+
+def _truth(rng, n=6, imus=3):
+    body = BodyModel.template()
+    T = lie.make_pose(lie.so3_exp(rng.normal(size=(n, 3))), rng.normal(size=(n, 3)))
+    R = lie.so3_exp(rng.normal(size=(n, 23, 3)) * 0.3)
+    batch = BodyBatch(body, T, R)
+    calib = CalibrationState(lie.so3_exp(rng.normal(size=(imus, 3)) * 0.3), rng.normal(size=imus) * 0.4)
+    return batch, calib
+
+
+def _measure(batch, calib, segment, imu):
+    return lie.rot_z(calib.heading[imu]) @ batch.kin.R_world_seg[:, segment] @ calib.R_seg_imu[imu]
+
+
+def test_zero_residual_at_truth():
+    batch, calib = _truth(np.random.default_rng(1))
+    R_meas = _measure(batch, calib, SEG, 2)
+    lin = linearize_imu_orientation(batch, np.arange(6), R_meas, SEG, 2, calib, ImuOrientationConfig())
+    np.testing.assert_allclose(lin.residual, 0, atol=1e-9)
+    assert lin.residual.shape == (6, 3) and lin.frames.shape == (6, 1)
+    assert lin.jacobians["frame0"].shape == (6, 3, 75) and lin.jacobians["calibration"].shape == (6, 3, 4)
+    np.testing.assert_array_equal(lin.imu, 2)
+
+
+def test_wrong_mounting_gives_its_angle():
+    batch, calib = _truth(np.random.default_rng(2))
+    R_meas = _measure(batch, calib, SEG, 0)
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    wrong = CalibrationState(calib.R_seg_imu @ lie.so3_exp(np.deg2rad(15.0) * axis), calib.heading)
+    lin = linearize_imu_orientation(batch, np.arange(6), R_meas, SEG, 0, wrong, ImuOrientationConfig())
+    np.testing.assert_allclose(np.rad2deg(np.linalg.norm(lin.raw, axis=-1)), 15.0, atol=1e-9)
+    # 7.5 sigma is beyond the Huber threshold: the whitened norm is sqrt(2 rho(7.5)) < 7.5
+    s = np.linalg.norm(lin.residual, axis=-1)
+    np.testing.assert_allclose(s, np.sqrt(2 * (3.0 * 7.5 - 4.5)), rtol=1e-9)
+
+
+def test_heading_derivative_sign():
+    """A heading increase turns the predicted sensor about +z of the world."""
+    batch, calib = _truth(np.random.default_rng(3))
+    R_meas = _measure(batch, calib, SEG, 1)
+    cfg = ImuOrientationConfig(kernel=None)
+    d = 1e-3
+    turned = CalibrationState(calib.R_seg_imu, calib.heading + np.array([0.0, d, 0.0]))
+    lin = linearize_imu_orientation(batch, np.arange(6), R_meas, SEG, 1, turned, cfg)
+    world_error = np.einsum("nij,nj->ni", R_meas, lin.raw)  # R_meas Log(R_meas^T R_est), world frame
+    np.testing.assert_allclose(world_error, np.tile([0.0, 0.0, d], (6, 1)), atol=1e-12)
+    lin0 = linearize_imu_orientation(batch, np.arange(6), R_meas, SEG, 1, calib, cfg)
+    J_h = lin0.jacobians["calibration"][:, :, 3] * cfg.sigma_rad
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", R_meas, J_h), np.tile([0.0, 0.0, 1.0], (6, 1)), atol=1e-12)
+
+
+def test_rejects_mismatched_measurements():
+    batch, calib = _truth(np.random.default_rng(4))
+    with pytest.raises(ValueError):
+        linearize_imu_orientation(batch, np.arange(6), np.tile(np.eye(3), (5, 1, 1)), SEG, 0, calib, ImuOrientationConfig())
+    with pytest.raises(ValueError):
+        ImuOrientationConfig(kernel="tukey")
+
+
+def test_nearest_samples_half_period():
+    period = 16_666_667  # 60 Hz [ns]
+    imu = np.arange(10, dtype=np.int64) * period + 1_000_000_000
+    frames = np.array([imu[0] - period, imu[0], imu[2] + period // 2 - 1, imu[2] + period // 2, imu[9] + 3_000_000,
+                       imu[9] + period], dtype=np.int64)
+    f, s = nearest_samples(frames, imu, period // 2)
+    np.testing.assert_array_equal(f, [1, 2, 3, 4])
+    np.testing.assert_array_equal(s, [0, 2, 2, 9])  # tie at exactly half a period: the earlier sample
+    f2, s2 = nearest_samples(frames, imu)  # default: half the median period
+    np.testing.assert_array_equal(f2, f)
+    np.testing.assert_array_equal(s2, s)
+    e, _ = nearest_samples(frames, np.zeros(0, dtype=np.int64), 10)
+    assert e.shape == (0,)
+    with pytest.raises(TypeError):
+        nearest_samples(frames.astype(float), imu, 10)
+    with pytest.raises(ValueError):
+        nearest_samples(frames, imu[::-1], 10)
+
+
+def test_orientation_measurements_and_segment():
+    rng = np.random.default_rng(5)
+    R = lie.so3_exp(rng.normal(size=(4, 3)))
+    stream = ImuStream("l_wrist", np.arange(4, dtype=np.int64) * 10, lie.matrix_to_quat(R), np.zeros((4, 3)), np.zeros((4, 3)))
+    f, R_meas = orientation_measurements(np.array([1, 19, 42], dtype=np.int64), stream)
+    np.testing.assert_array_equal(f, [0, 1])
+    np.testing.assert_allclose(R_meas, R[[0, 2]], atol=1e-12)
+    assert placement_segment(ImuPlacement("l_wrist", "l_forearm", 0.9)) == SEG
+    with pytest.raises(ValueError):
+        placement_segment(ImuPlacement("x", "tail", 0.5))
+
+
+def test_calibration_prior():
+    cfg = CalibrationPriorConfig()
+    calib = CalibrationState(np.tile(np.eye(3), (3, 1, 1)), np.zeros(3))
+    lin = linearize_calibration_prior(calib, cfg)
+    np.testing.assert_allclose(lin.residual, 0, atol=1e-15)
+    assert lin.frames.shape == (3, 0) and list(lin.imu) == [0, 1, 2]
+    R = lie.so3_exp(np.array([[0.0, np.deg2rad(30.0), 0.0]]))
+    lin = linearize_calibration_prior(CalibrationState(R, np.array([np.deg2rad(-45.0)])), cfg)
+    np.testing.assert_allclose(lin.residual, [[0.0, 1.0, 0.0, -1.0]], atol=1e-12)
+    # the factor reads only the calibration keys
+    factor = make_calibration_prior_factor(4, cfg)
+    assert list(factor.keys()) == [keys.mounting(4), keys.heading(4)]
+    values = gtsam.Values()
+    values.insert(keys.mounting(4), gtsam.Rot3(R[0]))
+    values.insert(keys.heading(4), np.array([np.deg2rad(-45.0)]))
+    np.testing.assert_allclose(factor.whitenedError(values), [0.0, 1.0, 0.0, -1.0], atol=1e-12)
