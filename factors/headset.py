@@ -2,14 +2,16 @@
 
 ::
 
-    frame0 (root + joints) --FK--> T_world_headseg --T_headseg_head--> T_world_head  <->  measured T_world_head
+    frame0 (root + joints) --FK--> neck, head segments --head frame--> T_world_head  <->  measured T_world_head
 
 Residual (6): ``[Log(R_meas^T R_est) / sigma_rot ; (p_est - p_meas) / sigma_t]``
-with ``R_est, p_est`` the head frame (the headset's own frame) predicted
-from the body: the head segment's pose times the nominal headset-on-head
-calibration ``T_headseg_head`` (the profile defines the head frame 0.09 m in
-front of and 0.07 m above the head joint). Units: [rad] and [m] before
-whitening.
+[rad, m before whitening], with ``R_est, p_est`` the head frame (the
+headset's own frame) predicted from the body by :func:`head_frame`: by the
+egovip profile's definition (default) the frame's up is the neck-to-head
+bone direction, forward the head segment's x axis made orthogonal to up,
+and its origin ``p_headseg_head_m`` = 0.09 m forward and 0.07 m up of the
+head joint along those axes. The keypoint factors place the cameras on the
+same head frame.
 """
 
 from __future__ import annotations
@@ -24,6 +26,12 @@ from egograph.body.model import BodyModel
 from egograph.factors.core import BodyBatch, Linearization, custom_factor, robust_whiten
 
 HEAD = sk.SEGMENT_INDEX["head"]
+NECK = sk.PARENTS[HEAD]
+HEAD_FRAMES = ("profile", "segment")
+"""How the head frame sits on the body: the profile's definition (up along
+the neck-to-head bone, forward from the head segment) or rigid on the head
+segment."""
+_PARALLEL_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -33,12 +41,14 @@ class HeadsetConfig:
     Attributes:
         sigma_t_m: position noise [m] per axis.
         sigma_rot_rad: orientation noise [rad].
-        p_headseg_head_m: headset (head frame) origin in the head segment frame [m].
+        p_headseg_head_m: headset origin from the head joint, (forward, left, up) [m].
+        head_frame: how the head frame sits on the body (:data:`HEAD_FRAMES`).
     """
 
     sigma_t_m: float = 0.01
     sigma_rot_rad: float = np.deg2rad(1.0)
     p_headseg_head_m: tuple[float, float, float] = (0.09, 0.0, 0.07)
+    head_frame: str = "profile"
 
 
 def headset_residual(
@@ -49,22 +59,74 @@ def headset_residual(
     return np.concatenate([rot, p_world_head_est - p_world_head_meas], axis=-1)
 
 
+@dataclass(frozen=True)
+class HeadFrame:
+    """Predicted head frame of N configurations and its Jacobians.
+
+    Attributes:
+        R_world_head: (N, 3, 3); p_world_head: (N, 3) [m].
+        J_rot: (N, 3, 75) right tangent of ``R_world_head`` w.r.t. the configuration.
+        J_pos: (N, 3, 75) of ``p_world_head`` [m per tangent unit].
+        J_pos_lengths: (N, 3, 23) of ``p_world_head`` w.r.t. the bone lengths.
+    """
+
+    R_world_head: np.ndarray
+    p_world_head: np.ndarray
+    J_rot: np.ndarray
+    J_pos: np.ndarray
+    J_pos_lengths: np.ndarray
+
+
+def head_frame(batch: BodyBatch, p_headseg_head_m=None, mode: str = "profile") -> HeadFrame:
+    """The head frame predicted from ``batch`` (module docstring), with Jacobians."""
+    if mode not in HEAD_FRAMES:
+        raise ValueError(f"unknown head frame {mode!r}; use one of {HEAD_FRAMES}")
+    kin, body = batch.kin, batch.body
+    off = np.asarray(HeadsetConfig.p_headseg_head_m if p_headseg_head_m is None else p_headseg_head_m, dtype=float)
+    J_joint = body.point_jacobians(kin, np.array([HEAD]))[:, 0]
+    J_joint_len = body.length_jacobians(kin, np.array([HEAD]))[:, 0]
+    if mode == "segment":
+        R = kin.R_world_seg[:, HEAD]
+        J_rot = body.rotation_jacobians(kin, np.array([HEAD]))[:, 0]
+    else:
+        R_n, R_h = kin.R_world_seg[:, NECK], kin.R_world_seg[:, HEAD]
+        u = R_n @ body.bone_directions[HEAD - 1]
+        a = R_h[:, :, 0]
+        au = np.sum(a * u, axis=-1, keepdims=True)
+        g = a - au * u
+        g_norm = np.linalg.norm(g, axis=-1, keepdims=True)
+        if np.any(g_norm < _PARALLEL_TOLERANCE):
+            bad = int(np.argmax(g_norm[:, 0] < _PARALLEL_TOLERANCE))
+            raise ValueError(f"item {bad}: the head segment's forward axis is parallel to neck->head")
+        f = g / g_norm
+        left = np.cross(u, f)
+        R = np.stack([f, left, u], axis=-1)
+        c = au / g_norm  # (N, 1)
+        Jr = body.rotation_jacobians(kin, np.array([NECK, HEAD]))
+        W_n = R_n @ Jr[:, 0]  # world angular perturbation of the neck segment (N, 3, 75)
+        W_h = R_h @ Jr[:, 1]
+        fW_n = np.einsum("ni,nik->nk", f, W_n)
+        fW_h = np.einsum("ni,nik->nk", f, W_h)
+        J_rot = np.stack(
+            [fW_n, np.einsum("ni,nik->nk", left, W_n), np.einsum("ni,nik->nk", u, W_h) + c * (fW_n - fW_h)], axis=1
+        )
+    p = kin.p_world_joint[:, HEAD] + R @ off
+    J_pos = J_joint - (R @ lie.skew(off)) @ J_rot
+    return HeadFrame(R, p, J_rot, J_pos, J_joint_len)
+
+
 def linearize_headset(
     batch: BodyBatch, frames: np.ndarray, T_world_head_meas: np.ndarray, config: HeadsetConfig
 ) -> Linearization:
     """Headset factors of N frames: ``batch`` holds those frames' configurations,
     ``T_world_head_meas`` (N, 4, 4) the measured head poses."""
-    offset = np.asarray(config.p_headseg_head_m, dtype=float)[None]
-    p, Jp, JL = batch.points(np.array([HEAD]), offset)
-    R_ws = batch.kin.R_world_seg[:, HEAD]
-    raw = headset_residual(R_ws, p[:, 0], T_world_head_meas[:, :3, :3], T_world_head_meas[:, :3, 3])
-    # rotation: R_est = R_world_headseg (identity calibration rotation), right perturbation
-    J_rot = batch.body.rotation_jacobians(batch.kin, np.array([HEAD]))[:, 0]
-    J_rot = lie.so3_right_jacobian_inverse(raw[:, 0:3]) @ J_rot
+    hf = head_frame(batch, config.p_headseg_head_m, config.head_frame)
+    raw = headset_residual(hf.R_world_head, hf.p_world_head, T_world_head_meas[:, :3, :3], T_world_head_meas[:, :3, 3])
+    J_rot = lie.so3_right_jacobian_inverse(raw[:, 0:3]) @ hf.J_rot
     sig = np.array([config.sigma_rot_rad] * 3 + [config.sigma_t_m] * 3)
     e = (raw / sig)[:, None, :]
-    J_cfg = np.concatenate([J_rot, Jp[:, 0]], axis=1) / sig[None, :, None]
-    J_len = np.concatenate([np.zeros((len(frames), 3, sk.NUM_BONES)), JL[:, 0]], axis=1) / sig[None, :, None]
+    J_cfg = np.concatenate([J_rot, hf.J_pos], axis=1) / sig[None, :, None]
+    J_len = np.concatenate([np.zeros((len(frames), 3, sk.NUM_BONES)), hf.J_pos_lengths], axis=1) / sig[None, :, None]
     r, J = robust_whiten(e, {"frame0": J_cfg[:, None], "lengths": J_len[:, None]}, None, 0.0)
     return Linearization("headset", np.asarray(frames)[:, None], r, J, raw=raw)
 

@@ -89,21 +89,18 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
 from egograph.factors.core import KERNELS, BodyBatch, Linearization, custom_factor, robust_whiten
-from egograph.factors.headset import HeadsetConfig
+from egograph.factors.headset import HEAD_FRAMES, HeadsetConfig, head_frame
 from egograph.recording import FisheyeCamera
 
 HEAD = sk.SEGMENT_INDEX["head"]
-NECK = sk.PARENTS[HEAD]
 NUM_KEYPOINTS = len(sk.KEYPOINTS)
 RESIDUAL_DIM = 3
 """Rows per keypoint: u, v [px] and range [m]."""
 
-HEAD_FRAMES = ("profile", "segment")
 
 P_HEADSEG_HEAD_M: tuple[float, float, float] = HeadsetConfig.p_headseg_head_m
 """Head-frame origin offsets from the head joint [m], the headset family's default."""
 
-_PARALLEL_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -168,62 +165,6 @@ def keypoint_residual(
     uv, in_front = cam.project(K, D, p_cam_kp)
     rng = np.linalg.norm(p_cam_kp, axis=-1)
     return np.concatenate([uv - uv_meas, (rng - range_meas)[..., None]], axis=-1), in_front
-
-
-@dataclass(frozen=True)
-class HeadFrame:
-    """Predicted head frame of N configurations and its Jacobians.
-
-    Attributes:
-        R_world_head: (N, 3, 3); p_world_head: (N, 3) [m].
-        J_rot: (N, 3, 75) right tangent of ``R_world_head`` w.r.t. the configuration.
-        J_pos: (N, 3, 75) of ``p_world_head`` [m per tangent unit].
-        J_pos_lengths: (N, 3, 23) of ``p_world_head`` w.r.t. the bone lengths.
-    """
-
-    R_world_head: np.ndarray
-    p_world_head: np.ndarray
-    J_rot: np.ndarray
-    J_pos: np.ndarray
-    J_pos_lengths: np.ndarray
-
-
-def head_frame(batch: BodyBatch, p_headseg_head_m=P_HEADSEG_HEAD_M, mode: str = "profile") -> HeadFrame:
-    """The head frame predicted from ``batch`` (module docstring), with Jacobians."""
-    if mode not in HEAD_FRAMES:
-        raise ValueError(f"unknown head frame {mode!r}; use one of {HEAD_FRAMES}")
-    kin, body = batch.kin, batch.body
-    off = np.asarray(p_headseg_head_m, dtype=float)
-    J_joint = body.point_jacobians(kin, np.array([HEAD]))[:, 0]
-    J_joint_len = body.length_jacobians(kin, np.array([HEAD]))[:, 0]
-    if mode == "segment":
-        R = kin.R_world_seg[:, HEAD]
-        J_rot = body.rotation_jacobians(kin, np.array([HEAD]))[:, 0]
-    else:
-        R_n, R_h = kin.R_world_seg[:, NECK], kin.R_world_seg[:, HEAD]
-        u = R_n @ body.bone_directions[HEAD - 1]
-        a = R_h[:, :, 0]
-        au = np.sum(a * u, axis=-1, keepdims=True)
-        g = a - au * u
-        g_norm = np.linalg.norm(g, axis=-1, keepdims=True)
-        if np.any(g_norm < _PARALLEL_TOLERANCE):
-            bad = int(np.argmax(g_norm[:, 0] < _PARALLEL_TOLERANCE))
-            raise ValueError(f"item {bad}: the head segment's forward axis is parallel to neck->head")
-        f = g / g_norm
-        left = np.cross(u, f)
-        R = np.stack([f, left, u], axis=-1)
-        c = au / g_norm  # (N, 1)
-        Jr = body.rotation_jacobians(kin, np.array([NECK, HEAD]))
-        W_n = R_n @ Jr[:, 0]  # world angular perturbation of the neck segment (N, 3, 75)
-        W_h = R_h @ Jr[:, 1]
-        fW_n = np.einsum("ni,nik->nk", f, W_n)
-        fW_h = np.einsum("ni,nik->nk", f, W_h)
-        J_rot = np.stack(
-            [fW_n, np.einsum("ni,nik->nk", left, W_n), np.einsum("ni,nik->nk", u, W_h) + c * (fW_n - fW_h)], axis=1
-        )
-    p = kin.p_world_joint[:, HEAD] + R @ off
-    J_pos = J_joint - (R @ lie.skew(off)) @ J_rot
-    return HeadFrame(R, p, J_rot, J_pos, J_joint_len)
 
 
 # --------------------------------------------------------------------------

@@ -135,9 +135,43 @@ def initialise(problem, headset: HeadsetConfig, config: InitConfig = InitConfig(
     T0 = _initial_root(targets, w, problem, height)
     fit = fit_configuration(body, targets, joints=joints, weights=w, init=(T0, np.tile(np.eye(3), (problem.num_frames, sk.NUM_BONES, 1, 1))), max_iterations=25)
     log.info("initialised %d frames: height %.2f m, IK RMS %.1f cm", problem.num_frames, height, 100 * np.nanmedian(fit.rms_m))
-    n_imu = len(problem.rig.imus)
-    calib = CalibrationState(np.tile(np.eye(3), (n_imu, 1, 1)), np.zeros(n_imu))
+    kin = body.forward_kinematics(fit.T_world_pelvis, fit.R_local)
+    calib = initial_calibration(problem, kin.R_world_seg)
     return State(fit.T_world_pelvis, fit.R_local, body.bone_lengths, calib)
+
+
+HEADING_GRID = np.deg2rad(np.arange(-180.0, 180.0, 5.0))
+"""Candidate heading offsets [rad] tried by :func:`initial_calibration`."""
+
+
+def initial_calibration(problem, R_world_seg: np.ndarray) -> CalibrationState:
+    """IMU mountings and headings that best explain the measured orientations
+    given the initial segment rotations (T, 24, 3, 3).
+
+    For each candidate heading h, the mounting is the chordal mean of
+    ``R_world_seg^T Rz(-h) R_world_sensor`` over frames; the heading whose
+    mean has the largest norm (least spread) wins. Mountings start at
+    identity for IMUs without samples.
+    """
+    n_imu = len(problem.rig.imus)
+    R_mount = np.tile(np.eye(3), (n_imu, 1, 1))
+    heading = np.zeros(n_imu)
+    for imu in problem.imus:
+        if len(imu.frames) == 0:
+            continue
+        R_seg = R_world_seg[imu.frames, imu.segment]  # (F, 3, 3)
+        Rz = lie.rot_z(-HEADING_GRID)  # (H, 3, 3)
+        M = np.swapaxes(R_seg, -1, -2)[None] @ Rz[:, None] @ imu.R_world_sensor[None]  # (H, F, 3, 3)
+        mean = M.mean(axis=1)
+        spread = np.linalg.norm(mean.reshape(len(HEADING_GRID), -1), axis=1)
+        best = int(np.argmax(spread))
+        heading[imu.index] = HEADING_GRID[best]
+        R_mount[imu.index] = lie.project_to_rotation(mean[best])
+        log.info(
+            "IMU %s: initial heading %.0f deg, mounting %.1f deg from nominal",
+            imu.name, np.rad2deg(heading[imu.index]), np.rad2deg(lie.rotation_angle(R_mount[imu.index])),
+        )
+    return CalibrationState(R_mount, heading)
 
 
 def _fill_gaps(targets: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -82,12 +82,10 @@ import json
 import logging
 import os
 import re
-import secrets
 import zlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import partial
-from io import BytesIO
 from itertools import count, repeat
 from operator import itemgetter
 from pathlib import Path
@@ -99,6 +97,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from egograph import __version__, lie
+from egograph.io.atomic import atomic_output
 from egograph.body.model import NQ
 from egograph.body.skeleton import NUM_BONES
 from egograph.recording import (
@@ -717,14 +716,22 @@ def _validate_estimate(e: Estimate, rec: Recording) -> None:
 # --------------------------------------------------------------------------
 
 
+_CHUNK_FRAMES = 2048
+"""Frames converted to JSON-ready objects at a time: bounds the writer's memory."""
+
+
 @dataclass(frozen=True)
 class _Stream:
-    """One channel to write: topic, schema name, stamps [ns] and its messages (lazy), in stamp order."""
+    """One channel to write, in stamp order: ``encode(frames)`` makes the messages of a slice of frames."""
 
     topic: str
     schema: str
     stamps_ns: np.ndarray
-    messages: Iterable[dict[str, Any]]
+    encode: Callable[[slice], Iterable[dict[str, Any]]]
+
+    def messages(self) -> Iterator[dict[str, Any]]:
+        for start in range(0, len(self.stamps_ns), _CHUNK_FRAMES):
+            yield from self.encode(slice(start, start + _CHUNK_FRAMES))
 
 
 def _times(stamps_ns: np.ndarray) -> list[dict[str, int]]:
@@ -756,6 +763,16 @@ def _named(a: Any, keys: str) -> Any:
     return [objects[i * m : (i + 1) * m] for i in range(lead[0])]
 
 
+def _to_list(a: np.ndarray) -> list[Any]:
+    return a.tolist()
+
+
+_vectors_json = partial(_named, keys=_XYZ)
+"""(..., 3) [x, y, z] -> {x, y, z} objects, NaN as null."""
+_quaternions_json = partial(_named, keys=_WXYZ)
+"""(..., 4) (w, x, y, z) -> {w, x, y, z} objects."""
+
+
 def _frames(stamps_ns: np.ndarray, **columns: list[Any]) -> Iterator[dict[str, Any]]:
     """One message per stamp: its timestamp and the i-th entry of every column."""
     names = list(columns)
@@ -766,7 +783,22 @@ def _frames(stamps_ns: np.ndarray, **columns: list[Any]) -> Iterator[dict[str, A
 def _one_off(topic: str, schema: str, t0: int, **content: Any) -> _Stream:
     stamps = np.array([t0], dtype=np.int64)
     message = {"timestamp": _times(stamps)[0], "schema_version": SCHEMA_VERSION, **content}
-    return _Stream(topic, schema, stamps, [message])
+    return _Stream(topic, schema, stamps, lambda frames: [message])
+
+
+def _frame_stream(topic: str, schema: str, stamps_ns: np.ndarray, **columns: Callable[[slice], list[Any]]) -> _Stream:
+    """A per-frame stream whose columns are ``column(frames)``: JSON-ready values of a slice of frames."""
+
+    def encode(frames: slice) -> Iterator[dict[str, Any]]:
+        return _frames(stamps_ns[frames], **{name: column(frames) for name, column in columns.items()})
+
+    return _Stream(topic, schema, stamps_ns, encode)
+
+
+def _json_rows(a: Any, to_json: Callable[[Any], list[Any]] = _floats) -> Callable[[slice], list[Any]]:
+    """A column for ``_frame_stream``: ``to_json`` of the rows of ``a`` at the frames asked for."""
+    a = np.asarray(a)
+    return lambda frames: to_json(a[frames])
 
 
 def _pose_object(T: np.ndarray) -> dict[str, Any]:
@@ -774,9 +806,14 @@ def _pose_object(T: np.ndarray) -> dict[str, Any]:
     return {"position": _named(T[:3, 3], _XYZ), "orientation": _named(lie.matrix_to_quat(T[:3, :3]), _WXYZ)}
 
 
-def _pose_stream(topic: str, stamps_ns: np.ndarray, p: np.ndarray, q: np.ndarray) -> _Stream:
-    poses = [{"position": a, "orientation": b} for a, b in zip(_named(p, _XYZ), _named(q, _WXYZ))]
-    return _Stream(topic, _POSE_IN_FRAME, stamps_ns, _frames(stamps_ns, frame_id=[_WORLD] * len(poses), pose=poses))
+def _pose_stream(topic: str, stamps_ns: np.ndarray, p: Any, q: Any) -> _Stream:
+    positions, orientations = _json_rows(p, _vectors_json), _json_rows(q, _quaternions_json)
+
+    def poses(frames: slice) -> list[dict[str, Any]]:
+        return [{"position": a, "orientation": b} for a, b in zip(positions(frames), orientations(frames))]
+
+    frame_ids = _json_rows(np.full(len(stamps_ns), _WORLD), _to_list)
+    return _frame_stream(topic, _POSE_IN_FRAME, stamps_ns, frame_id=frame_ids, pose=poses)
 
 
 def _tf_stream(rig: Rig, headset: HeadsetStream | None, t0: int) -> _Stream:
@@ -789,15 +826,15 @@ def _tf_stream(rig: Rig, headset: HeadsetStream | None, t0: int) -> _Stream:
         p.append(headset.p_world_head)
         q.append(headset.q_world_head)
         stamps.append(np.asarray(headset.stamps_ns, dtype=np.int64))
-    all_stamps = np.concatenate(stamps)
-    messages = _frames(
-        all_stamps,
-        parent_frame_id=[_HEAD] * len(T) + [_WORLD] * n,
-        child_frame_id=[f"cam_{c.name}" for c in rig.cameras] + [_HEAD] * n,
-        translation=_named(np.concatenate(p), _XYZ),
-        rotation=_named(np.concatenate(q), _WXYZ),
+    return _frame_stream(
+        _TF,
+        _FRAME_TRANSFORM,
+        np.concatenate(stamps),
+        parent_frame_id=_json_rows(np.array([_HEAD] * len(T) + [_WORLD] * n), _to_list),
+        child_frame_id=_json_rows(np.array([f"cam_{c.name}" for c in rig.cameras] + [_HEAD] * n), _to_list),
+        translation=_json_rows(np.concatenate(p), _vectors_json),
+        rotation=_json_rows(np.concatenate(q), _quaternions_json),
     )
-    return _Stream(_TF, _FRAME_TRANSFORM, all_stamps, messages)
 
 
 def _rig_stream(rig: Rig, t0: int) -> _Stream:
@@ -824,26 +861,28 @@ def _scene_stream(scene: Scene, t0: int) -> _Stream:
 
 def _camera_stream(s: KeypointStream, names: tuple[str, ...]) -> _Stream:
     pixels = np.asarray(s.pixels, dtype=float)
-    messages = _frames(
+    return _frame_stream(
+        _CAMERA.format(s.camera),
+        _CAMERA_KEYPOINTS,
         s.stamps_ns,
-        names=[list(names)] * len(s.stamps_ns),
-        u=_floats(pixels[..., 0]),
-        v=_floats(pixels[..., 1]),
-        depth=_floats(s.depth),
-        confidence=_floats(s.confidence),
-        visible=np.asarray(s.visible).tolist(),
+        names=_json_rows(np.broadcast_to(np.array(names), (len(s.stamps_ns), len(names))), _to_list),
+        u=_json_rows(pixels[..., 0]),
+        v=_json_rows(pixels[..., 1]),
+        depth=_json_rows(s.depth),
+        confidence=_json_rows(s.confidence),
+        visible=_json_rows(s.visible, _to_list),
     )
-    return _Stream(_CAMERA.format(s.camera), _CAMERA_KEYPOINTS, s.stamps_ns, messages)
 
 
 def _imu_stream(s: ImuStream) -> _Stream:
-    messages = _frames(
+    return _frame_stream(
+        _IMU.format(s.name),
+        _IMU_SAMPLE,
         s.stamps_ns,
-        orientation=_named(s.q_world_sensor, _WXYZ),
-        specific_force=_named(s.specific_force, _XYZ),
-        angular_velocity=_named(s.angular_velocity, _XYZ),
+        orientation=_json_rows(s.q_world_sensor, _quaternions_json),
+        specific_force=_json_rows(s.specific_force, _vectors_json),
+        angular_velocity=_json_rows(s.angular_velocity, _vectors_json),
     )
-    return _Stream(_IMU.format(s.name), _IMU_SAMPLE, s.stamps_ns, messages)
 
 
 def _quaternion_map(values: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -864,22 +903,18 @@ def _estimate_streams(e: Estimate, t0: int) -> list[_Stream]:
         imu_mountings=_quaternion_map(e.imu_mountings),
         imu_heading_offsets=_floats_map(e.imu_heading_offsets),
     )
-    keypoints = {"positions": _named(e.keypoints, _XYZ)}
+    keypoints = {"positions": _json_rows(e.keypoints, _vectors_json)}
     if e.keypoint_sigma is not None:
-        keypoints["sigma"] = _floats(e.keypoint_sigma)
+        keypoints["sigma"] = _json_rows(e.keypoint_sigma)
     return [
         calibration,
-        _Stream(_ESTIMATE_CONFIGURATION, _CONFIGURATION, e.stamps_ns, _frames(e.stamps_ns, q=_floats(e.q))),
-        _Stream(_ESTIMATE_KEYPOINTS, _KEYPOINT_POSITIONS, e.stamps_ns, _frames(e.stamps_ns, **keypoints)),
+        _frame_stream(_ESTIMATE_CONFIGURATION, _CONFIGURATION, e.stamps_ns, q=_json_rows(e.q)),
+        _frame_stream(_ESTIMATE_KEYPOINTS, _KEYPOINT_POSITIONS, e.stamps_ns, **keypoints),
     ]
 
 
 def _truth_streams(t: Truth, t0: int) -> list[_Stream]:
     stamps = t.stamps_ns
-
-    def frames(topic: str, schema: str, **columns: list[Any]) -> _Stream:
-        return _Stream(topic, schema, stamps, _frames(stamps, **columns))
-
     calibration = {
         "segment_names": list(t.segment_names),
         "imu_mountings": _quaternion_map(t.imu_mountings),
@@ -890,18 +925,21 @@ def _truth_streams(t: Truth, t0: int) -> list[_Stream]:
         calibration["bone_lengths"] = _floats(t.bone_lengths)
     streams = [
         _one_off(_TRUTH_CALIBRATION, _TRUTH_CALIBRATION_SCHEMA, t0, **calibration),
-        frames(_TRUTH_KEYPOINTS, _KEYPOINT_POSITIONS, positions=_named(t.keypoints, _XYZ)),
+        _frame_stream(_TRUTH_KEYPOINTS, _KEYPOINT_POSITIONS, stamps, positions=_json_rows(t.keypoints, _vectors_json)),
     ]
     if t.q_world_segment is not None:
-        streams.append(frames(_TRUTH_SEGMENTS, _SEGMENT_ORIENTATIONS, orientations=_named(t.q_world_segment, _WXYZ)))
+        orientations = _json_rows(t.q_world_segment, _quaternions_json)
+        streams.append(_frame_stream(_TRUTH_SEGMENTS, _SEGMENT_ORIENTATIONS, stamps, orientations=orientations))
     for cam, vis in t.visibility.items():
-        streams.append(frames(_TRUTH_VISIBILITY.format(cam), _KEYPOINT_VISIBILITY, visibility=np.asarray(vis).tolist()))
+        topic = _TRUTH_VISIBILITY.format(cam)
+        streams.append(_frame_stream(topic, _KEYPOINT_VISIBILITY, stamps, visibility=_json_rows(vis, _to_list)))
     for cam, out in t.outliers.items():
-        streams.append(frames(_TRUTH_OUTLIERS.format(cam), _KEYPOINT_OUTLIERS, outlier=np.asarray(out).tolist()))
+        topic = _TRUTH_OUTLIERS.format(cam)
+        streams.append(_frame_stream(topic, _KEYPOINT_OUTLIERS, stamps, outlier=_json_rows(out, _to_list)))
     if t.contacts is not None:
         contacts = np.asarray(t.contacts)
-        left, right = contacts[:, 0].tolist(), contacts[:, 1].tolist()
-        streams.append(frames(_TRUTH_CONTACTS, _FOOT_CONTACTS, left=left, right=right))
+        left, right = _json_rows(contacts[:, 0], _to_list), _json_rows(contacts[:, 1], _to_list)
+        streams.append(_frame_stream(_TRUTH_CONTACTS, _FOOT_CONTACTS, stamps, left=left, right=right))
     if t.p_world_head is not None:
         streams.append(_pose_stream(_TRUTH_HEAD, stamps, t.p_world_head, t.q_world_head))
     return streams
@@ -934,7 +972,7 @@ _ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"), check_circul
 
 def _serialise(stream: _Stream) -> Iterator[bytes]:
     """The stream's messages as JSON bytes, one at a time."""
-    for i, message in enumerate(stream.messages):
+    for i, message in enumerate(stream.messages()):
         try:
             yield _ENCODER.encode(message).encode()
         except ValueError as exc:  # a value the checks let through, e.g. an inf where NaN is allowed
@@ -960,28 +998,6 @@ def _write_mcap(f: IO[bytes], streams: list[_Stream], meta: dict[str, str]) -> N
     writer.finish()
 
 
-def _write_atomically(path: Path, write: Callable[[IO[bytes]], None]) -> None:
-    """``write`` into a new file beside ``path``, fsync it, then rename it over ``path``."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(tmp, "xb") as f:  # exclusive; permissions as any new file (umask)
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    try:  # make the rename itself durable; not every file system can fsync a directory
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-    except OSError as exc:
-        log.debug("could not fsync %s: %s", path.parent, exc)
-
-
 def write_recording(path: str | os.PathLike[str], recording: Recording) -> None:
     """Write ``recording`` (with its truth and estimate, where set) to an MCAP file.
 
@@ -996,7 +1012,8 @@ def write_recording(path: str | os.PathLike[str], recording: Recording) -> None:
     path = Path(path)
     _validate_recording(recording)
     streams = _encode_recording(recording)
-    _write_atomically(path, lambda f: _write_mcap(f, streams, recording.meta))
+    with atomic_output(path) as f:
+        _write_mcap(f, streams, recording.meta)
     messages = sum(len(s.stamps_ns) for s in streams)
     log.info("wrote %s: %d channels, %d messages, %.1f MB", path, len(streams), messages, path.stat().st_size / 1e6)
 
@@ -1015,20 +1032,24 @@ class _RawChannel:
     data: list[bytes] = field(default_factory=list)
 
 
-def _parse_records(blob: bytes) -> tuple[dict[str, _RawChannel], dict[str, dict[str, str]]]:
-    """Every channel's messages (file order) and the metadata; raises on any damage."""
+def _parse_records(
+    f: IO[bytes], size: int, skip: tuple[str, ...]
+) -> tuple[dict[str, _RawChannel], dict[str, dict[str, str]]]:
+    """Every channel's messages (file order; none kept for topics starting with ``skip``) and the
+    metadata; raises on any damage."""
     schemas: dict[int, Schema] = {}
     channels: dict[int, _RawChannel] = {}
     metadata: dict[str, dict[str, str]] = {}
     footer = data_end = None
-    reader = StreamReader(BytesIO(blob), validate_crcs=True, record_size_limit=len(blob))
+    reader = StreamReader(f, validate_crcs=True, record_size_limit=size)
     for record in reader.records:
         if isinstance(record, Message):
             if record.channel_id not in channels:
                 raise ValueError(f"message on channel id {record.channel_id} before its channel record")
             channel = channels[record.channel_id]
-            channel.log_times.append(record.log_time)
-            channel.data.append(record.data)
+            if not channel.topic.startswith(skip):
+                channel.log_times.append(record.log_time)
+                channel.data.append(record.data)
         elif isinstance(record, Channel) and record.id not in channels:
             if record.schema_id and record.schema_id not in schemas:
                 raise ValueError(f"channel {record.topic} refers to unknown schema id {record.schema_id}")
@@ -1043,7 +1064,7 @@ def _parse_records(blob: bytes) -> tuple[dict[str, _RawChannel], dict[str, dict[
             footer = record
     if data_end is None:  # the stream reader checks the data section's CRC there, and skips unknown opcodes
         raise ValueError("no DataEnd record")
-    _check_summary_crc(blob, footer)
+    _check_summary_crc(f, size, footer)
     by_topic: dict[str, _RawChannel] = {}
     for channel in channels.values():
         if channel.topic in by_topic:
@@ -1052,25 +1073,29 @@ def _parse_records(blob: bytes) -> tuple[dict[str, _RawChannel], dict[str, dict[
     return by_topic, metadata
 
 
-def _check_summary_crc(blob: bytes, footer: Footer | None) -> None:
+def _check_summary_crc(f: IO[bytes], size: int, footer: Footer | None) -> None:
     """The summary section's CRC (mcap's stream reader checks the data section and chunks only)."""
     if footer is None:
         raise ValueError("no footer")
     if footer.summary_start == 0 or footer.summary_crc == 0:
         return
-    end = len(blob) - len(_MAGIC) - 4  # the CRC covers the summary and the footer up to the CRC itself
-    if not 0 < footer.summary_start <= end or zlib.crc32(blob[footer.summary_start : end]) != footer.summary_crc:
+    end = size - len(_MAGIC) - 4  # the CRC covers the summary and the footer up to the CRC itself
+    if not 0 < footer.summary_start <= end:
+        raise ValueError(f"summary start {footer.summary_start} outside the file")
+    f.seek(footer.summary_start)
+    if zlib.crc32(f.read(end - footer.summary_start)) != footer.summary_crc:
         raise ValueError("summary section CRC mismatch")
 
 
-def _read_file(path: Path) -> tuple[dict[str, _RawChannel], dict[str, dict[str, str]]]:
-    blob = path.read_bytes()
-    if not blob.startswith(_MAGIC):
-        raise RecordingError(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
-    try:
-        return _parse_records(blob)
-    except Exception as exc:  # mcap raises many types on damaged input (its own, struct, zstd, unicode, ...)
-        raise RecordingError(f"{path}: truncated or corrupt MCAP file ({type(exc).__name__}: {exc})") from exc
+def _read_file(path: Path, skip: tuple[str, ...]) -> tuple[dict[str, _RawChannel], dict[str, dict[str, str]]]:
+    with open(path, "rb") as f:
+        if f.read(len(_MAGIC)) != _MAGIC:
+            raise RecordingError(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
+        f.seek(0)
+        try:
+            return _parse_records(f, os.fstat(f.fileno()).st_size, skip)
+        except Exception as exc:  # mcap raises many types on damaged input (its own, struct, zstd, unicode, ...)
+            raise RecordingError(f"{path}: truncated or corrupt MCAP file ({type(exc).__name__}: {exc})") from exc
 
 
 def _reject_constant(name: str) -> None:
@@ -1279,11 +1304,13 @@ def _quaternion_value(where: _Where, name: str, value: Any) -> np.ndarray:
 
 
 class _Contents:
-    """The channels of one file, decoded on demand, with the topics that were used."""
+    """The channels of one file, decoded on demand, with the topics that were used; channels
+    under ``skip`` (prefixes) are not read."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, skip: tuple[str, ...]):
         self.path = path
-        self._channels, metadata = _read_file(path)
+        self.skip = skip
+        self._channels, metadata = _read_file(path, skip)
         self.meta = metadata.get(_META, {})
         self._used: set[str] = set()
 
@@ -1313,6 +1340,7 @@ class _Contents:
         _check_schema(topic, raw, schema)
         by_log_time = _Where(topic, np.array(raw.log_times, dtype=np.uint64))  # until stamps are decoded
         messages = _parse_json(by_log_time, raw.data, decoder)
+        raw.data = []  # decoded once; let the bytes go
         where = _stamps(topic, _decode_stamps(by_log_time, messages))
         if like is not None and not np.array_equal(where.stamps_ns, like.stamps_ns):
             n, m = len(where.stamps_ns), len(like.stamps_ns)
@@ -1341,8 +1369,8 @@ class _Contents:
             return None
         return decode(*found)
 
-    def unused(self, *ignored_prefixes: str) -> list[str]:
-        return [t for t in self._channels if t not in self._used and not t.startswith(ignored_prefixes)]
+    def unused(self) -> list[str]:
+        return [t for t in self._channels if t not in self._used and not t.startswith(self.skip)]
 
 
 def _decode_stamps(where: _Where, messages: _Messages) -> np.ndarray:
@@ -1543,7 +1571,8 @@ def read_recording(
             the message.
         OSError: the file cannot be read.
     """
-    c = _Contents(Path(path))
+    skip = (_TF, *(() if include_truth else ("/truth/",)), *(() if include_estimate else ("/estimate/",)))
+    c = _Contents(Path(path), skip)
     rig = _decode_rig(c)
     cameras = c.names_on(_CAMERA, [cam.name for cam in rig.cameras], "camera")
     imus = c.names_on(_IMU, [imu.name for imu in rig.imus], "IMU")
@@ -1565,8 +1594,7 @@ def read_recording(
         meta=c.meta,
     )
     _validate_recording(recording)
-    skipped = (_TF, *(() if include_truth else ("/truth/",)), *(() if include_estimate else ("/estimate/",)))
-    for topic in c.unused(*skipped):
+    for topic in c.unused():
         log.warning("%s: skipping channel %s, unknown to schema version %d", c.path, topic, SCHEMA_VERSION)
     log.info(
         "read %s: %d cameras, %d IMUs, truth %s, estimate %s",

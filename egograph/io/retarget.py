@@ -23,7 +23,9 @@ segment frame is the body's heading frame (forward = the mean horizontal
 ankle-to-toe direction, up = world z) turned by the smallest rotation that
 takes the segment's rest direction onto its actual direction. Segments
 without a long axis (head, toes, fingers) keep their parent's correction.
-Twist about a bone is therefore measured from the pose at ``t0``.
+Twist about a bone is therefore measured from the pose at ``t0``. egograph's
+own skeleton (family "egograph") already carries its segment frames and
+keeps them (``C_seg = I``).
 """
 
 from __future__ import annotations
@@ -163,7 +165,7 @@ def retarget(motion: Motion, family: SkeletonFamily | None = None, *, reference_
             G = R_src[t0, par] @ C[par]  # rigid with the parent at t0
         else:
             G = H
-        C[j] = R_src[t0, j].T @ G
+        C[j] = np.eye(3) if family.canonical_frames else R_src[t0, j].T @ G
     R_seg = R_src @ C
 
     # 3. skeleton-exact offsets and configuration

@@ -23,11 +23,14 @@ class SkeletonFamily:
         joint_map: egograph joint -> source joint name.
         foot_joints: source joints whose positions (and End Sites) define the
             floor height.
+        canonical_frames: the source's joint frames already are egograph's
+            segment frames (egograph's own skeleton): retargeting keeps them.
     """
 
     name: str
     joint_map: dict[str, str]
     foot_joints: tuple[str, ...]
+    canonical_frames: bool = False
 
     def required_joints(self) -> set[str]:
         return set(self.joint_map.values())
@@ -93,6 +96,7 @@ EGOGRAPH = SkeletonFamily(
     name="egograph",
     joint_map={name: name for name in sk.JOINTS},
     foot_joints=("l_ankle", "r_ankle", "l_foot", "r_foot"),
+    canonical_frames=True,
 )
 
 FAMILIES: dict[str, SkeletonFamily] = {f.name: f for f in (BANDAI, XSENS, CMU, EGOGRAPH)}

@@ -3,7 +3,7 @@ import numpy as np
 from egograph import lie
 from egograph.body.model import BodyModel
 from egograph.factors.core import BodyBatch
-from egograph.factors.headset import HEAD, HeadsetConfig, linearize_headset, make_headset_factor
+from egograph.factors.headset import HeadsetConfig, head_frame, linearize_headset, make_headset_factor
 
 from jacobian_check import assert_factor_jacobians, random_values
 
@@ -27,6 +27,21 @@ def test_zero_residual_at_truth():
     R = lie.so3_exp(rng.normal(size=(5, 23, 3)) * 0.3)
     batch = BodyBatch(body, T, R)
     cfg = HeadsetConfig()
-    T_head = lie.make_pose(batch.kin.R_world_seg[:, HEAD], batch.kin.points(np.array([HEAD]), np.array([cfg.p_headseg_head_m]))[:, 0])
+    hf = head_frame(batch, cfg.p_headseg_head_m, cfg.head_frame)
+    T_head = lie.make_pose(hf.R_world_head, hf.p_world_head)
     lin = linearize_headset(batch, np.arange(5), T_head, cfg)
     np.testing.assert_allclose(lin.residual, 0, atol=1e-12)
+
+
+def test_head_frame_matches_the_simulator():
+    from egograph.io.retarget import retarget
+    from egograph.sim.head import head_poses
+    from egograph.sim.profile import load_profile
+    from egograph.sim.simulate import load_motion
+
+    rt = retarget(load_motion("procedural:8"))
+    batch = BodyBatch(rt.body, rt.T_world_pelvis, rt.R_local)
+    hf = head_frame(batch)
+    T_sim = head_poses(rt.p_world_joint, rt.R_world_seg, load_profile(None).head_frame)
+    np.testing.assert_allclose(hf.R_world_head, T_sim[:, :3, :3], atol=1e-9)
+    np.testing.assert_allclose(hf.p_world_head, T_sim[:, :3, 3], atol=1e-9)

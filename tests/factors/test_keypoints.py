@@ -98,7 +98,7 @@ def jacobian_cases(rng):
 def test_keypoint_jacobians():
     for name, factor, values in jacobian_cases(np.random.default_rng(0)):
         # whitened residuals are O(1..50) and their Jacobian entries up to
-        # O(1e3) per rad or m (229 px/rad over 3 px sigmas): atol 1e-6 is
+        # ~500 per rad or m (229 px/rad over 3 px sigmas): atol 1e-6 is
         # relative 1e-9 of the scale, rtol 1e-5 covers the large entries
         assert_factor_jacobians(factor, values, atol=1e-6)
 
