@@ -48,6 +48,7 @@ from egograph.factors.imu_orientation import (
 )
 from egograph.factors.joint_limits import JointLimitConfig, linearize_joint_limits
 from egograph.factors.keypoints import KeypointConfig, linearize_keypoints
+from egograph.factors.posture import PostureConfig, linearize_posture
 from egograph.factors.smoothness import SmoothnessConfig, linearize_smoothness
 from egograph.recording import Estimate, Recording
 from egograph.solvers.initialise import InitConfig, State, height_from_headset, initialise
@@ -69,6 +70,7 @@ class BatchConfig:
     calibration_prior: CalibrationPriorConfig = field(default_factory=CalibrationPriorConfig)
     bone_lengths: BoneLengthConfig = field(default_factory=BoneLengthConfig)
     joint_limits: JointLimitConfig = field(default_factory=JointLimitConfig)
+    posture: PostureConfig = field(default_factory=PostureConfig)
     contacts: ContactConfig = field(default_factory=ContactConfig)
     smoothness: SmoothnessConfig = field(default_factory=SmoothnessConfig)
     init: InitConfig = field(default_factory=InitConfig)
@@ -131,18 +133,28 @@ def linearize_all(problem: Problem, state: State, contact_weights: np.ndarray, c
     out.append(linearize_bone_length_prior(state.lengths, problem_template_lengths(problem, config), config.bone_lengths))
     out.append(linearize_bone_symmetry(state.lengths, config.bone_lengths))
     out.append(linearize_joint_limits(batch, frames, config.joint_limits))
-    sole = sole_points_local(BodyModel.template())
-    out.append(linearize_floor_clearance(batch, frames, problem.scene, config.contacts, sole))
+    out.append(linearize_posture(batch, frames, config.posture))
+    out.append(linearize_floor_clearance(batch, frames, problem.scene, config.contacts, SOLE))
     if T >= 2:
-        pairs = np.stack([frames[:-1], frames[1:]], axis=1)
-        out.append(
-            linearize_contact(batch.take(pairs[:, 0]), batch.take(pairs[:, 1]), pairs, problem.dt_s, contact_weights[1:], problem.scene, config.contacts, sole)
-        )
+        out.append(_linearize_contacts(problem, batch, contact_weights, config))
     if T >= 3:
         f = np.stack([frames[:-2], frames[1:-1], frames[2:]], axis=1)
         dt = problem.dt_s
         out.append(linearize_smoothness(batch.take(f[:, 0]), batch.take(f[:, 1]), batch.take(f[:, 2]), f, dt[:-1], dt[1:], config.smoothness))
     return out
+
+
+SOLE = sole_points_local(BodyModel.template())
+"""Sole points (segments, offsets) of the template's feet, fixed for the
+contact factors (their offsets do not follow the bone lengths)."""
+
+
+def _linearize_contacts(problem: Problem, batch: BodyBatch, contact_weights: np.ndarray, config: BatchConfig) -> Linearization:
+    frames = np.arange(problem.num_frames)
+    pairs = np.stack([frames[:-1], frames[1:]], axis=1)
+    return linearize_contact(
+        batch.take(pairs[:, 0]), batch.take(pairs[:, 1]), pairs, problem.dt_s, contact_weights[1:], problem.scene, config.contacts, SOLE
+    )
 
 
 def problem_template_lengths(problem: Problem, config: BatchConfig) -> np.ndarray:
@@ -154,7 +166,7 @@ def contact_beliefs(problem: Problem, state: State, config: BatchConfig) -> np.n
     """(T, 2) contact weights of the feet inferred from ``state``."""
     body = BodyModel.template().with_bone_lengths(state.lengths)
     batch = BodyBatch(body, state.T_world_pelvis, state.R_local)
-    return infer_contacts_from_batch(batch, problem.stamps_ns, problem.scene, config.contacts, sole_points_local(BodyModel.template()))
+    return infer_contacts_from_batch(batch, problem.stamps_ns, problem.scene, config.contacts, SOLE)
 
 
 # --------------------------------------------------------------------------
@@ -167,76 +179,111 @@ def _unit(dim: int) -> gtsam.noiseModel.Unit:
     return gtsam.noiseModel.Unit.Create(dim)
 
 
-def _role_key(lin: Linearization, role: str, n: int) -> int:
-    if role.startswith("frame"):
-        return keys.config(int(lin.frames[n, int(role[-1])]))
-    if role == "lengths":
+def _item_ids(lin: Linearization, roles: list[str]) -> np.ndarray:
+    """(N, len(roles)) integer id of each role's unknown: frame index, 0 for
+    the lengths, IMU index for a calibration."""
+    cols = []
+    for role in roles:
+        if role.startswith("frame"):
+            cols.append(lin.frames[:, int(role[-1])])
+        elif role == "lengths":
+            cols.append(np.zeros(lin.residual.shape[0], dtype=int))
+        else:
+            cols.append(np.asarray(lin.imu))
+    return np.stack(cols, axis=1).astype(np.int64)
+
+
+def _key(kind: str, ident: int) -> int:
+    if kind == "frame":
+        return keys.config(int(ident))
+    if kind == "lengths":
         return keys.lengths()
-    if role == "calibration":
-        return keys.imu_calibration(int(lin.imu[n]))
-    raise ValueError(role)
+    return keys.imu_calibration(int(ident))
 
 
 def assemble(lins: list[Linearization]) -> tuple[gtsam.GaussianFactorGraph, dict[int, np.ndarray]]:
     """The Gauss-Newton system of all linearisations as GTSAM HessianFactors.
 
-    Items of every family that touch the same keys are summed into one
-    ``HessianFactor`` (``G = J^T J``, ``g = -J^T r``, ``f = r^T r``), so the
-    graph has a few factors per frame and GTSAM eliminates it by Cholesky.
-    Items with no Jacobian (inactive hinges) are skipped. Also returns, per
-    key, the diagonal of its ``G`` block (for Marquardt damping).
+    Items (of any family) that touch the same unknowns are stacked row-wise
+    and summed into one ``HessianFactor`` (``G = J^T J``, ``g = -J^T r``,
+    ``f = r^T r``), so the graph has a few factors per frame and GTSAM
+    eliminates it by Cholesky. Items with no Jacobian (inactive hinges) are
+    skipped. Also returns, per key, the diagonal of its ``G`` block (for
+    Marquardt damping).
     """
-    systems: dict[tuple[int, ...], list] = {}
+    # pattern (role kinds) -> list of (ids (N, m), jacobians [(N, rows, dim)], b (N, rows))
+    classes: dict[tuple[str, ...], list] = {}
     for lin in lins:
         roles = list(lin.jacobians)
         if len(roles) > 3:
             raise ValueError(f"{lin.family}: a factor takes at most 3 keys here, got roles {roles}")
-        J = [lin.jacobians[r] for r in roles]
         active = np.zeros(lin.residual.shape[0], dtype=bool)
-        for Jr in J:
-            active |= np.any(Jr != 0, axis=(1, 2))
-        idx = np.nonzero(active)[0]
-        if len(idx) == 0:
-            continue
-        J = [Jr[idx] for Jr in J]
-        b = -lin.residual[idx]
-        Jt = [np.swapaxes(Ja, 1, 2) for Ja in J]
-        G = {(a, c): Jt[a] @ J[c] for a in range(len(J)) for c in range(a, len(J))}
-        g = [(Jt[a] @ b[..., None])[..., 0] for a in range(len(J))]
-        f = np.sum(b**2, axis=1)
-        for row, n in enumerate(idx):
-            item_keys = [_role_key(lin, r, n) for r in roles]
-            order = sorted(range(len(roles)), key=lambda a: item_keys[a])
-            key = tuple(item_keys[a] for a in order)
-            entry = systems.get(key)
-            if entry is None:
-                entry = systems[key] = [{}, [0.0] * len(key), 0.0]
-            blocks, grads = entry[0], entry[1]
-            for ia, a in enumerate(order):
-                grads[ia] = grads[ia] + g[a][row]
-                for ic in range(ia, len(order)):
-                    c = order[ic]
-                    block = G[(a, c)][row] if a <= c else G[(c, a)][row].T
-                    blocks[(ia, ic)] = blocks[(ia, ic)] + block if (ia, ic) in blocks else block
-            entry[2] += f[row]
+        for role in roles:
+            active |= np.any(lin.jacobians[role] != 0, axis=(1, 2))
+        if np.any(active):
+            pattern = tuple("frame" if r.startswith("frame") else r for r in roles)
+            part = (_item_ids(lin, roles)[active], [lin.jacobians[r][active] for r in roles], -lin.residual[active])
+            classes.setdefault(pattern, []).append(part)
+
     graph = gtsam.GaussianFactorGraph()
     diag: dict[int, np.ndarray] = {}
-    for key, (blocks, grads, f) in systems.items():
-        for ia, k in enumerate(key):
-            d = np.diag(blocks[(ia, ia)])
-            diag[k] = diag[k] + d if k in diag else d.copy()
-        if len(key) == 1:
-            factor = gtsam.HessianFactor(key[0], blocks[(0, 0)], grads[0], f)
-        elif len(key) == 2:
-            factor = gtsam.HessianFactor(key[0], key[1], blocks[(0, 0)], blocks[(0, 1)], grads[0], blocks[(1, 1)], grads[1], f)
-        else:
-            factor = gtsam.HessianFactor(
-                key[0], key[1], key[2],
-                blocks[(0, 0)], blocks[(0, 1)], blocks[(0, 2)], grads[0],
-                blocks[(1, 1)], blocks[(1, 2)], grads[1], blocks[(2, 2)], grads[2], f,
-            )
-        graph.push_back(factor)
+    for pattern, parts in classes.items():
+        G, g, f, uniq = _stacked_normal_equations(parts)
+        m = len(pattern)
+        for u, row in enumerate(uniq):
+            k = [_key(kind, ident) for kind, ident in zip(pattern, row)]
+            for a in range(m):
+                d = np.diag(G[(a, a)][u])
+                diag[k[a]] = diag[k[a]] + d if k[a] in diag else d.copy()
+            if m == 1:
+                factor = gtsam.HessianFactor(k[0], G[(0, 0)][u], g[0][u], f[u])
+            elif m == 2:
+                factor = gtsam.HessianFactor(k[0], k[1], G[(0, 0)][u], G[(0, 1)][u], g[0][u], G[(1, 1)][u], g[1][u], f[u])
+            else:
+                factor = gtsam.HessianFactor(
+                    k[0], k[1], k[2],
+                    G[(0, 0)][u], G[(0, 1)][u], G[(0, 2)][u], g[0][u],
+                    G[(1, 1)][u], G[(1, 2)][u], g[1][u], G[(2, 2)][u], g[2][u], f[u],
+                )
+            graph.push_back(factor)
     return graph, diag
+
+
+def _stacked_normal_equations(parts: list) -> tuple[dict, list, np.ndarray, np.ndarray]:
+    """Normal equations of items sharing a role pattern, summed per unique
+    set of unknowns: the items' rows are stacked into one padded Jacobian
+    per unique id tuple, then ``G = J^T J`` in one batched product."""
+    ids = np.concatenate([p[0] for p in parts])
+    rows = np.concatenate([np.full(len(p[0]), p[2].shape[1]) for p in parts])
+    uniq, inverse = np.unique(ids, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    order = np.argsort(inverse, kind="stable")
+    csum = np.cumsum(rows[order]) - rows[order]
+    group_start = np.zeros(len(uniq), dtype=np.int64)
+    first = np.searchsorted(inverse[order], np.arange(len(uniq)))
+    group_start[:] = csum[first]
+    offset = np.empty_like(rows)
+    offset[order] = csum - group_start[inverse[order]]
+    total = np.zeros(len(uniq), dtype=np.int64)
+    np.add.at(total, inverse, rows)
+    R = int(total.max())
+    m = len(parts[0][1])
+    dims = [J.shape[2] for J in parts[0][1]]
+    Jpad = [np.zeros((len(uniq), R, d)) for d in dims]
+    bpad = np.zeros((len(uniq), R))
+    start = 0
+    for p_ids, p_J, p_b in parts:
+        n, r = p_b.shape
+        inv = inverse[start:start + n]
+        rr = offset[start:start + n, None] + np.arange(r)
+        for a in range(m):
+            Jpad[a][inv[:, None], rr] = p_J[a]
+        bpad[inv[:, None], rr] = p_b
+        start += n
+    Jt = [np.swapaxes(J, 1, 2) for J in Jpad]
+    G = {(a, c): Jt[a] @ Jpad[c] for a in range(m) for c in range(a, m)}
+    g = [(Jt[a] @ bpad[..., None])[..., 0] for a in range(m)]
+    return G, g, np.sum(bpad**2, axis=1), uniq
 
 
 def _damp(graph: gtsam.GaussianFactorGraph, diag: dict[int, np.ndarray], lam: float) -> gtsam.GaussianFactorGraph:
@@ -314,10 +361,13 @@ def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State
             log.info("LM stopped: no decrease at lambda %.1e", lam)
             break
         improvement = (cost - cand_cost) / max(cost, 1e-12)
-        state = candidate
+        state, lins = candidate, cand_lins
         # re-infer the contacts on the new estimate (iteratively re-weighted)
         weights = contact_beliefs(problem, state, config)
-        lins = linearize_all(problem, state, weights, config)
+        if problem.num_frames >= 2:
+            body = BodyModel.template().with_bone_lengths(state.lengths)
+            contacts = _linearize_contacts(problem, BodyBatch(body, state.T_world_pelvis, state.R_local), weights, config)
+            lins = [contacts if lin.family == "contact" else lin for lin in lins]
         cost = total_cost(lins)
         lam = max(lam / 10.0, 1e-9)
         bar.set_postfix(cost=f"{cost:.4g}")

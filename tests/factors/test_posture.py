@@ -1,0 +1,36 @@
+import numpy as np
+
+from egograph import lie
+from egograph.body import skeleton as sk
+from egograph.body.model import BodyModel
+from egograph.factors.core import BodyBatch
+from egograph.factors.posture import PostureConfig, linearize_posture, make_posture_factor, twist_axes
+
+from jacobian_check import assert_factor_jacobians, random_values
+
+
+def jacobian_cases(rng):
+    body = BodyModel.template()
+    return [("posture", make_posture_factor(2, body, PostureConfig()), random_values(rng, [2], body, spread=0.5))]
+
+
+def test_posture_jacobians():
+    for _, factor, values in jacobian_cases(np.random.default_rng(0)):
+        assert_factor_jacobians(factor, values)
+
+
+def test_twist_is_measured_about_the_limb_axis():
+    body = BodyModel.template()
+    cfg = PostureConfig()
+    R = np.tile(np.eye(3), (1, sk.NUM_BONES, 1, 1))
+    elbow = sk.JOINT_INDEX["l_elbow"]
+    axis = twist_axes(body, [elbow])[0]
+    T = np.eye(4)[None]
+    # a pure flexion of the elbow is no twist; a turn about the forearm is
+    R[0, elbow - 1] = lie.so3_exp(np.array([0.0, -1.0, 0.0]))
+    lin = linearize_posture(BodyBatch(body, T, R), np.array([0]), cfg)
+    assert np.allclose(lin.raw, 0.0, atol=1e-12)
+    R[0, elbow - 1] = lie.so3_exp(0.3 * axis)
+    lin = linearize_posture(BodyBatch(body, T, R), np.array([0]), cfg)
+    k = list(cfg.twist_sigma_rad).index("l_elbow")
+    np.testing.assert_allclose(lin.raw[0, k], 0.3, atol=1e-12)
