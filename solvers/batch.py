@@ -371,6 +371,7 @@ def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State
         cost = total_cost(lins)
         lam = max(lam / 10.0, 1e-9)
         bar.set_postfix(cost=f"{cost:.4g}")
+        log.debug("LM iteration %d: cost %.6g, lambda %.1e", it, cost, lam)
         if improvement < config.relative_tolerance:
             break
     bar.close()

@@ -7,8 +7,9 @@ the detections, then inverse kinematics of the template body.
    merged by confidence; a point further than ``max_range_m`` from the head
    is dropped, and a running median over frames removes isolated outliers.
 2. The head joint follows from the headset pose.
-3. Keypoints never seen stay unconstrained: the fit's weak prior keeps those
-   joints near the rest pose.
+3. Keypoints not seen in a frame stay unconstrained there: the fit's weak
+   prior keeps those joints near the rest pose (limbs hanging), which is a
+   safer start than a stale or false detection.
 4. :func:`egograph.io.retarget.fit_configuration` fits the template body
    (bone lengths scaled to the height implied by the headset) to the points.
 """
@@ -130,18 +131,30 @@ def initialise(problem, headset: HeadsetConfig, config: InitConfig = InitConfig(
     w = np.concatenate([(weights > 0).astype(float), np.isfinite(head[:, :1]).astype(float) * 4.0], axis=1)
     # the head keypoint is the head joint: keep only the headset's version
     w[:, list(sk.KEYPOINTS).index("head")] = 0.0
-    # keypoints missing in a frame: carry the last seen position (then the first seen)
-    targets, w = _fill_gaps(targets, w)
+    targets = np.nan_to_num(targets)  # weight 0 where missing: the fit's prior holds those joints near rest
     T0 = _initial_root(targets, w, problem, height)
-    fit = fit_configuration(body, targets, joints=joints, weights=w, init=(T0, np.tile(np.eye(3), (problem.num_frames, sk.NUM_BONES, 1, 1))), max_iterations=25)
+    # the head segment turns with the headset (its frame is the head frame up to the neck's lean)
+    R_target = np.tile(np.eye(3), (problem.num_frames, sk.NUM_JOINTS, 1, 1))
+    rot_w = np.zeros((problem.num_frames, sk.NUM_JOINTS))
+    R_target[problem.headset_frames, sk.JOINT_INDEX["head"]] = problem.T_world_head[:, :3, :3]
+    rot_w[problem.headset_frames, sk.JOINT_INDEX["head"]] = HEAD_ROTATION_WEIGHT_M
+    rest = (T0, np.tile(np.eye(3), (problem.num_frames, sk.NUM_BONES, 1, 1)))
+    fit = fit_configuration(
+        body, targets, joints=joints, weights=w, R_target=R_target, rotation_weight_m=rot_w, init=rest, max_iterations=25
+    )
     log.info("initialised %d frames: height %.2f m, IK RMS %.1f cm", problem.num_frames, height, 100 * np.nanmedian(fit.rms_m))
     kin = body.forward_kinematics(fit.T_world_pelvis, fit.R_local)
     calib = initial_calibration(problem, kin.R_world_seg)
     return State(fit.T_world_pelvis, fit.R_local, body.bone_lengths, calib)
 
 
-HEADING_GRID = np.deg2rad(np.arange(-180.0, 180.0, 5.0))
-"""Candidate heading offsets [rad] tried by :func:`initial_calibration`."""
+HEAD_ROTATION_WEIGHT_M = 0.3
+"""Weight [m/rad] of the headset's orientation on the head segment in the IK."""
+
+HEADING_GRID = np.deg2rad(np.arange(-60.0, 61.0, 2.5))
+"""Candidate heading offsets [rad] tried by :func:`initial_calibration`: the
+IMUs' headings are reset at start-up (dissertation eq. 2.15), leaving errors
+of tens of degrees, not arbitrary ones."""
 
 
 def initial_calibration(problem, R_world_seg: np.ndarray) -> CalibrationState:

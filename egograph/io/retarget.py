@@ -238,7 +238,7 @@ def fit_configuration(
     joints: np.ndarray | None = None,
     weights: np.ndarray | None = None,
     R_target: np.ndarray | None = None,
-    rotation_weight_m: float = 0.05,
+    rotation_weight_m: float | np.ndarray = 0.05,
     prior_sigma_rad: float = 3.0,
     init: tuple[np.ndarray, np.ndarray] | None = None,
     max_iterations: int = 30,
@@ -259,6 +259,8 @@ def fit_configuration(
         weights: (T, K) non-negative weights (0 = missing target); NaN
             targets are treated as missing.
         R_target: optional (T, 24, 3, 3) segment rotations to match (twist).
+        rotation_weight_m: [m/rad], a scalar or (T, 24) per segment and frame
+            (0 leaves a segment's rotation free).
         init: (T_world_pelvis, R_local) start; default: rest pose placed at
             the target pelvis (or target centroid).
         tolerance: stop once every frame's step is below this (tangent
@@ -279,12 +281,14 @@ def fit_configuration(
     else:
         T_root, R_local = (np.array(a, dtype=float) for a in init)
 
+    rot_w = np.broadcast_to(np.asarray(rotation_weight_m, dtype=float), (n, sk.NUM_JOINTS))
+
     def residuals(T_root, R_local):
         kin = body.forward_kinematics(T_root, R_local)
         r = (kin.p_world_joint[:, joints] - target) * np.sqrt(w)[..., None]
         parts = [r.reshape(n, -1)]
         if R_target is not None:
-            dr = lie.so3_log(np.swapaxes(R_target, -1, -2) @ kin.R_world_seg) * rotation_weight_m
+            dr = lie.so3_log(np.swapaxes(R_target, -1, -2) @ kin.R_world_seg) * rot_w[..., None]
             parts.append(dr.reshape(n, -1))
         prior = lie.so3_log(R_local).reshape(n, -1) / prior_sigma_rad * 1e-3
         parts.append(prior)
@@ -294,7 +298,7 @@ def fit_configuration(
         Jp = body.point_jacobians(kin, joints) * np.sqrt(w)[..., None, None]
         parts = [Jp.reshape(n, -1, NV)]
         if R_target is not None:
-            Jr = body.rotation_jacobians(kin, np.arange(sk.NUM_JOINTS)) * rotation_weight_m
+            Jr = body.rotation_jacobians(kin, np.arange(sk.NUM_JOINTS)) * rot_w[..., None, None]
             parts.append(Jr.reshape(n, -1, NV))
         Jprior = np.zeros((n, 3 * sk.NUM_BONES, NV))
         for j in range(1, sk.NUM_JOINTS):
