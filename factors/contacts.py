@@ -92,9 +92,9 @@ class ContactConfig:
         contact_speed_width_mps: width (logistic scale) of that decision [m/s].
     """
 
-    sigma_clearance_m: float = 0.005
+    sigma_clearance_m: float = 0.01
     sigma_velocity_mps: float = 0.05
-    sigma_height_m: float = 0.01
+    sigma_height_m: float = 0.02
     height_softmin_m: float = 0.005
     kernel: str | None = None
     kernel_threshold: float = 3.0

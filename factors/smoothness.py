@@ -39,9 +39,9 @@ class SmoothnessConfig:
         q_joint: joint angular acceleration PSD [rad^2/s^3].
     """
 
-    q_root_rot: float = 4.0
-    q_root_trans: float = 1.0
-    q_joint: float = 60.0
+    q_root_rot: float = 40.0
+    q_root_trans: float = 10.0
+    q_joint: float = 600.0
 
 
 def _log_between(Ra: np.ndarray, Rb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -76,6 +76,7 @@ class BatchConfig:
     init: InitConfig = field(default_factory=InitConfig)
     max_iterations: int = 40
     initial_lambda: float = 1e-4
+    contact_update_iterations: int = 5
     relative_tolerance: float = 1e-5
     progress: bool = True
 
@@ -333,12 +334,18 @@ def total_cost(lins: list[Linearization]) -> float:
 
 
 def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State, SolveReport]:
-    """Levenberg-Marquardt from ``state`` (module docstring)."""
+    """Levenberg-Marquardt from ``state`` (module docstring).
+
+    The damping follows Nielsen's rule (scaled by the gain ratio of actual to
+    predicted decrease). Contacts are re-inferred every
+    ``config.contact_update_iterations`` accepted steps; the cost is then
+    re-evaluated with the new weights.
+    """
     start = time.perf_counter()
     weights = contact_beliefs(problem, state, config)
     lins = linearize_all(problem, state, weights, config)
     cost = total_cost(lins)
-    cost0, lam, it = cost, config.initial_lambda, 0
+    cost0, lam, nu, it, accepted = cost, config.initial_lambda, 2.0, 0, 0
     bar = tqdm(total=config.max_iterations, desc="smoothing", unit="it", disable=not config.progress, leave=False)
     for it in range(1, config.max_iterations + 1):
         graph, diag = assemble(lins)
@@ -351,9 +358,14 @@ def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State
                 cand_cost = total_cost(cand_lins)
             else:  # a step through zero bone length is no step
                 cand_lins, cand_cost = lins, np.inf
-            if cand_cost < cost:
+            predicted = cost - graph.error(delta)
+            rho = (cost - cand_cost) / predicted if predicted > 0 else -1.0
+            log.debug("  lambda %.1e: predicted decrease %.4g, actual %.4g", lam, predicted, cost - cand_cost)
+            if rho > 0:
+                lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
+                nu = 2.0
                 break
-            lam *= 10.0
+            lam, nu = lam * nu, nu * 2.0
             if lam > 1e8:
                 break
         bar.update(1)
@@ -361,15 +373,15 @@ def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State
             log.info("LM stopped: no decrease at lambda %.1e", lam)
             break
         improvement = (cost - cand_cost) / max(cost, 1e-12)
-        state, lins = candidate, cand_lins
-        # re-infer the contacts on the new estimate (iteratively re-weighted)
-        weights = contact_beliefs(problem, state, config)
-        if problem.num_frames >= 2:
+        state, lins, cost = candidate, cand_lins, cand_cost
+        accepted += 1
+        if accepted % config.contact_update_iterations == 0 and problem.num_frames >= 2:
+            # re-infer the contacts on the current estimate (iteratively re-weighted)
+            weights = contact_beliefs(problem, state, config)
             body = BodyModel.template().with_bone_lengths(state.lengths)
             contacts = _linearize_contacts(problem, BodyBatch(body, state.T_world_pelvis, state.R_local), weights, config)
             lins = [contacts if lin.family == "contact" else lin for lin in lins]
-        cost = total_cost(lins)
-        lam = max(lam / 10.0, 1e-9)
+            cost = total_cost(lins)
         bar.set_postfix(cost=f"{cost:.4g}")
         log.debug("LM iteration %d: cost %.6g, lambda %.1e", it, cost, lam)
         if improvement < config.relative_tolerance:
