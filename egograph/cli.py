@@ -1,13 +1,31 @@
-"""The ``egograph`` command line: simulate, import, retarget, inspect, demo."""
+"""The ``egograph`` command line: simulate, import, retarget, inspect,
+smooth, evaluate, demo.
+
+Estimation never sees truth: ``smooth`` hands the smoother a copy of the
+recording with its ``/truth`` removed and uses the truth only afterwards, to
+print the accuracy against it (and to copy it into the output file).
+"""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import logging
+import math
+import os
 import sys
+import time
 from pathlib import Path
 
-import numpy as np
+# One BLAS thread unless the user says otherwise, set before numpy loads
+# OpenBLAS: the solvers' many small batched products (240 x (200, 75)
+# J^T J) gain nothing from OpenBLAS's threads on the 2-core project machine
+# (0.19 s vs 0.15 s for ten, idle) and run 20x slower with them as soon as
+# another process holds a core (3.2 s vs 0.15 s; the smoother 42 s vs 4.6 s).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 log = logging.getLogger("egograph.cli")
 
@@ -68,7 +86,49 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_smooth(args: argparse.Namespace) -> int:
+    from egograph.eval.metrics import evaluate
+    from egograph.io.mcap import read_recording, write_recording
+
+    rec = read_recording(args.recording, include_estimate=False)
+    est, report, seconds = _smooth(rec, args.iterations, progress=not args.no_progress)
+    write_recording(args.out, dataclasses.replace(rec, estimate=est))
+    outputs = [str(args.out)]
+    if args.bvh is not None:
+        _write_estimate_bvh(args.bvh, est, Path(args.recording).stem)
+        outputs.append(str(args.bvh))
+    print(f"{args.recording} -> {', '.join(outputs)}: {_solve_summary(est, report, seconds)}")
+    if rec.truth is not None:
+        metrics = evaluate(rec.truth, est, scene=rec.scene)
+        print("accuracy against the recording's own truth (not used by the smoother):")
+        print(_metrics_table(metrics))
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from egograph.eval.metrics import evaluate
+    from egograph.io.atomic import atomic_output
+    from egograph.io.mcap import read_recording
+
+    est_rec = read_recording(args.estimate, include_truth=False)
+    if est_rec.estimate is None:
+        raise CliError(f"{args.estimate} holds no /estimate (write one with 'egograph smooth')")
+    truth_rec = read_recording(args.truth, include_estimate=False)
+    if truth_rec.truth is None:
+        raise CliError(f"{args.truth} holds no /truth to evaluate against")
+    metrics = evaluate(truth_rec.truth, est_rec.estimate, scene=truth_rec.scene)
+    print(f"{args.estimate} ({metrics['method']}) against the truth of {args.truth}, {metrics['num_frames']} frames:")
+    print(_metrics_table(metrics))
+    if args.json is not None:
+        with atomic_output(args.json, "w") as f:
+            json.dump(_json_safe(metrics), f, indent=2, allow_nan=False)
+            f.write("\n")
+        print(f"all {len(metrics)} metrics -> {args.json}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
+    from egograph.eval.metrics import evaluate
     from egograph.io.bvh import read_bvh, write_bvh
     from egograph.io.mcap import read_recording, write_recording
     from egograph.sim.procedural import procedural_motion
@@ -88,10 +148,116 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"procedural motion: {motion.num_frames} frames, {motion.duration_s:.1f} s -> {bvh_path}")
     print(f"simulated egovip device (seed {args.seed}) -> {rec_path}: {_describe(back)}")
     print(_visibility_table(back))
+
+    est, report, seconds = _smooth(back, args.iterations, progress=not args.no_progress)
+    est_path, est_bvh = out / "estimate.mcap", out / "estimate.bvh"
+    write_recording(est_path, dataclasses.replace(back, estimate=est))
+    _write_estimate_bvh(est_bvh, est, "estimate")
+    print(f"smoothed -> {est_path}, {est_bvh}: {_solve_summary(est, report, seconds)}")
+    metrics = evaluate(back.truth, est, scene=back.scene)
+    print("accuracy against the simulator's truth (not used by the smoother):")
+    print(_metrics_table(metrics, frames_per_s=len(est.stamps_ns) / seconds))
     return 0
 
 
+# ---------------------------------------------------------------- estimation
+
+
+def _smooth(rec, iterations: int | None, progress: bool):
+    """Run the batch smoother on ``rec`` with its truth and estimate removed.
+
+    Returns (Estimate, SolveReport, wall seconds of the whole smoothing:
+    problem building, initialisation and optimisation).
+    """
+    from egograph.solvers.batch import BatchConfig, smooth
+
+    config = BatchConfig(progress=progress)
+    if iterations is not None:
+        if iterations < 1:
+            raise CliError(f"--iterations must be at least 1, got {iterations}")
+        config = dataclasses.replace(config, max_iterations=iterations)
+    blind = dataclasses.replace(rec, truth=None, estimate=None)  # the estimator never sees truth
+    start = time.perf_counter()
+    est, report = smooth(blind, config)
+    return est, report, time.perf_counter() - start
+
+
+def _write_estimate_bvh(path: Path, est, name: str) -> None:
+    from egograph.body.model import BodyModel
+    from egograph.io.bvh import write_bvh
+    from egograph.io.retarget import motion_from_body
+
+    stamps = np.asarray(est.stamps_ns, dtype=np.int64)
+    if len(stamps) < 2:
+        raise CliError("the estimate has fewer than 2 frames: no BVH frame time")
+    # BVH has one frame time: the median camera period (gaps are not kept)
+    frame_time_s = float(np.median(np.diff(stamps))) * 1e-9
+    body = BodyModel.template().with_bone_lengths(est.bone_lengths)
+    write_bvh(path, motion_from_body(body, *BodyModel.from_q(est.q), frame_time_s, name))
+
+
 # ---------------------------------------------------------------- summaries
+
+
+def _solve_summary(est, report, seconds: float) -> str:
+    """One line: frames, iterations, time, frames/s, the top 3 final family costs."""
+    frames = len(est.stamps_ns)
+    top = sorted(report.family_costs.items(), key=lambda kv: -kv[1])[:3]
+    families = ", ".join(f"{name} {cost:.4g}" for name, cost in top)
+    return (
+        f"{frames} frames, {report.iterations} iterations in {seconds:.1f} s ({frames / seconds:.1f} frames/s), "
+        f"cost {report.cost_initial:.4g} -> {report.cost_final:.4g} ({families})"
+    )
+
+
+def _fmt(v, unit: str = "", digits: int = 2) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    return f"{v:.{digits}f}{unit}"
+
+
+def _metrics_table(m: dict, frames_per_s: float | None = None) -> str:
+    """The main metrics of :func:`egograph.eval.metrics.evaluate` as a compact table."""
+    rows = [
+        (
+            "MPJPE [cm]",
+            f"total {_fmt(m.get('mpjpe_cm'))}, visible {_fmt(m.get('mpjpe_visible_cm'))}, "
+            f"occluded {_fmt(m.get('mpjpe_occluded_cm'))}, outside {_fmt(m.get('mpjpe_outside_cm'))}",
+        ),
+        (
+            "bone orientation [deg]",
+            f"{_fmt(m.get('orientation_deg'))} (IMU bones {_fmt(m.get('orientation_imu_deg'))}), "
+            f"direction {_fmt(m.get('direction_deg'))}",
+        ),
+        ("jitter [mm]", f"{_fmt(m.get('jitter_mm'))} (truth's {_fmt(m.get('jitter_truth_mm'))})"),
+        (
+            "IMU mounting error [deg]",
+            f"{_fmt(m.get('imu_offset_5s_deg'))} at 5 s, {_fmt(m.get('imu_offset_end_deg'))} at the end",
+        ),
+        (
+            "ground penetration",
+            f"NGP<0mm {_fmt(m.get('ngp_0mm_pct'), ' %', 1)} of frames, NGP<5mm {_fmt(m.get('ngp_5mm_pct'), ' %', 1)}, "
+            f"AGP {_fmt(m.get('agp_mm'), ' mm')}",
+        ),
+        ("foot skate [mm/frame]", _fmt(m.get("foot_skate_mm_per_frame"))),
+        ("bone length error [cm]", _fmt(m.get("bone_length_cm"))),
+    ]
+    if frames_per_s is not None:
+        rows.append(("speed", f"{frames_per_s:.1f} frames/s"))
+    width = max(len(name) for name, _ in rows)
+    return "\n".join(f"  {name:<{width}}  {value}" for name, value in rows)
+
+
+def _json_safe(metrics: dict) -> dict:
+    """Metrics with non-finite floats as None (JSON has no NaN)."""
+    out = {}
+    for k, v in metrics.items():
+        if isinstance(v, (float, np.floating)):
+            v = float(v) if math.isfinite(v) else None
+        elif isinstance(v, np.integer):
+            v = int(v)
+        out[k] = v
+    return out
 
 
 def _describe(rec) -> str:
@@ -124,6 +290,9 @@ def _visibility_table(rec) -> str:
 
 # ---------------------------------------------------------------- parser
 
+DEMO_DURATION_S = 10.0
+"""Default length [s] of the demo's procedural motion."""
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="egograph", description=__doc__)
@@ -155,10 +324,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording", type=Path)
     p.set_defaults(func=cmd_info)
 
-    p = sub.add_parser("demo", help="procedural motion -> simulated device -> recording, with a summary")
+    p = sub.add_parser("smooth", help="offline smoothing of a whole recording (batch factor graph)")
+    p.add_argument("recording", type=Path, help="input MCAP (its truth, if any, is not used)")
+    p.add_argument("--out", required=True, type=Path, help="output MCAP: the input's streams plus the estimate")
+    p.add_argument("--bvh", type=Path, default=None, help="also write the estimated motion as BVH")
+    p.add_argument("--iterations", type=int, default=None, help="LM iterations at most (default: BatchConfig's)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_smooth)
+
+    p = sub.add_parser("eval", help="evaluate an estimate against a recording's truth")
+    p.add_argument("estimate", type=Path, help="MCAP with an /estimate")
+    p.add_argument("--truth", required=True, type=Path, help="MCAP with the /truth")
+    p.add_argument("--json", type=Path, default=None, help="write every metric as JSON")
+    p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("demo", help="procedural motion -> simulated device -> smoothed estimate, with accuracy")
     p.add_argument("--out", default="out/demo", help="output folder")
-    p.add_argument("--duration", type=float, default=10.0, help="motion length [s]")
+    p.add_argument("--duration", type=float, default=DEMO_DURATION_S, help="motion length [s]")
+    p.add_argument("--iterations", type=int, default=None, help="LM iterations at most (default: BatchConfig's)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demo)
     return parser
 

@@ -1,7 +1,11 @@
 """The command line end to end on small inputs, and its error reporting."""
 
+import json
+
 import numpy as np
 import pytest
+
+from egograph.body.model import NQ
 
 from egograph.cli import main
 from egograph.io.bvh import read_bvh
@@ -20,10 +24,73 @@ def test_simulate_info_and_variant(tmp_path, capsys):
     assert "imu l_thigh" in printed and "left/occluded" in printed
 
 
-def test_demo_writes_motion_and_recording(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--duration", "8"]) == 0
-    assert (tmp_path / "recording.mcap").is_file() and (tmp_path / "motion.bvh").is_file()
-    assert "simulated egovip device" in capsys.readouterr().out
+def test_demo_simulates_smooths_and_scores(tmp_path, capsys):
+    argv = ["demo", "--out", str(tmp_path), "--duration", "8", "--iterations", "2", "--no-progress"]
+    assert main(argv) == 0
+    for name in ("recording.mcap", "motion.bvh", "estimate.mcap", "estimate.bvh"):
+        assert (tmp_path / name).is_file(), name
+    printed = capsys.readouterr().out
+    assert "simulated egovip device" in printed
+    assert "2 iterations" in printed and "frames/s" in printed
+    for label in ("MPJPE [cm]", "occluded", "outside", "bone orientation", "jitter", "truth's", "IMU mounting", "NGP<0mm"):
+        assert label in printed, label
+
+
+@pytest.fixture(scope="module")
+def smoothed(tmp_path_factory):
+    """A small simulated recording and its smoothed estimate (2 iterations), via the CLI."""
+    folder = tmp_path_factory.mktemp("smooth")
+    rec, est, bvh = folder / "rec.mcap", folder / "est.mcap", folder / "est.bvh"
+    assert main(["simulate", "procedural:8", "--seed", "2", "--out", str(rec)]) == 0
+    argv = ["smooth", str(rec), "--out", str(est), "--bvh", str(bvh), "--iterations", "2", "--no-progress"]
+    assert main(argv) == 0
+    return rec, est, bvh
+
+
+def test_smooth_writes_the_estimate(smoothed):
+    rec_path, est_path, bvh_path = smoothed
+    rec, out = read_recording(rec_path), read_recording(est_path)
+    n = len(rec.keypoints["left"].stamps_ns)
+    assert out.estimate is not None and out.estimate.method == "egograph-batch"
+    assert out.estimate.q.shape == (n, NQ) and np.isfinite(out.estimate.q).all()
+    assert out.estimate.keypoints.shape == (n, 15, 3)
+    assert set(out.estimate.imu_mountings) == set(rec.imus)
+    # the device streams are carried over, and the truth because the input had it
+    assert set(out.keypoints) == set(rec.keypoints) and set(out.imus) == set(rec.imus)
+    np.testing.assert_array_equal(out.keypoints["left"].pixels, rec.keypoints["left"].pixels)
+    np.testing.assert_array_equal(out.truth.keypoints, rec.truth.keypoints)
+    motion = read_bvh(bvh_path, floor=False)
+    assert motion.family == "egograph" and motion.num_frames == n
+
+
+def test_smooth_without_truth_prints_no_accuracy(tmp_path, capsys):
+    from dataclasses import replace
+
+    from egograph.io.mcap import write_recording
+    from egograph.sim.profile import load_profile
+    from egograph.sim.simulate import load_motion, simulate
+
+    rec = simulate(load_motion("procedural:8"), load_profile(None), seed=4)
+    src, out = tmp_path / "device.mcap", tmp_path / "est.mcap"
+    write_recording(src, replace(rec, truth=None))
+    assert main(["smooth", str(src), "--out", str(out), "--iterations", "1", "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "frames/s" in printed and "MPJPE" not in printed
+    back = read_recording(out)
+    assert back.truth is None and back.estimate is not None
+
+
+def test_eval_prints_and_writes_json(smoothed, tmp_path, capsys):
+    rec_path, est_path, _ = smoothed
+    js = tmp_path / "m.json"
+    assert main(["eval", str(est_path), "--truth", str(rec_path), "--json", str(js)]) == 0
+    printed = capsys.readouterr().out
+    assert "MPJPE [cm]" in printed and "NGP<0mm" in printed
+    metrics = json.loads(js.read_text())
+    assert metrics["method"] == "egograph-batch" and metrics["num_frames"] == 240
+    assert 0.0 < metrics["mpjpe_cm"] < 50.0
+    assert "imu_offset_end_deg" in metrics and "jitter_truth_mm" in metrics
+    assert not list(tmp_path.glob(".m.json.*"))  # no temporary file left beside it
 
 
 def test_retarget_shared_clip(tmp_path, capsys):
@@ -57,6 +124,28 @@ def test_errors_are_one_line_messages(argv, message, capsys, tmp_path, monkeypat
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"egograph {argv[0]}: error:") and message in err and "Traceback" not in err
+
+
+def test_eval_needs_an_estimate_and_a_truth(smoothed, capsys):
+    rec_path, est_path, _ = smoothed
+    assert main(["eval", str(rec_path), "--truth", str(rec_path)]) == 2
+    assert "holds no /estimate" in capsys.readouterr().err
+
+
+def test_smooth_of_nothing_is_reported(tmp_path, capsys):
+    from dataclasses import replace
+
+    from egograph.io.mcap import write_recording
+    from egograph.sim.profile import load_profile
+    from egograph.sim.simulate import load_motion, simulate
+
+    rec = simulate(load_motion("procedural:8"), load_profile(None), seed=0)
+    imu_only = tmp_path / "imu_only.mcap"
+    write_recording(imu_only, replace(rec, keypoints={}, headset=None, truth=None))
+    assert main(["smooth", str(imu_only), "--out", str(tmp_path / "est.mcap"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("egograph smooth: error:") and "nothing anchors the body" in err
+    assert not (tmp_path / "est.mcap").exists()
 
 
 def test_corrupt_recording_is_reported(tmp_path, capsys):

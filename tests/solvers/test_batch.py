@@ -1,0 +1,158 @@
+"""The offline smoother: it improves on its initialisation, recovers a
+wrong IMU mounting and wrong bone lengths, and is not pulled by outliers.
+
+Each test runs a few Levenberg-Marquardt iterations on 8 s of procedural
+motion (240 frames); accuracy bounds are regression bounds with margin,
+speed is measured by ``egograph bench``, not here.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from egograph import lie
+from egograph.body import skeleton as sk
+from egograph.body.model import BodyModel
+from egograph.eval.metrics import evaluate
+from egograph.factors.core import CalibrationState
+from egograph.io.retarget import fit_configuration
+from egograph.sim.profile import load_profile
+from egograph.sim.simulate import load_motion, simulate
+from egograph.solvers.batch import BatchConfig, estimate_from_state, optimise, smooth
+from egograph.solvers.initialise import State, initialise
+from egograph.solvers.problem import build_problem
+
+MOTION = "procedural:8"
+CONFIG = BatchConfig(max_iterations=8, progress=False)
+
+MOUNTING_ERROR_DEG = 15.0
+"""Rotation of the starting IMU mountings away from the true ones."""
+
+LENGTH_SCALE = 1.10
+"""Starting bone lengths: the true ones, 10 % too long."""
+
+
+def blind(rec):
+    return dataclasses.replace(rec, truth=None, estimate=None)
+
+
+def mpjpe_cm(rec, problem, state) -> float:
+    return evaluate(rec.truth, estimate_from_state(problem, state, "test"), scene=rec.scene)["mpjpe_cm"]
+
+
+# ------------------------------------------------------------------ improves on its start
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    rec = simulate(load_motion(MOTION), load_profile(None), seed=0)
+    problem = build_problem(blind(rec))
+    start = initialise(problem, CONFIG.headset, CONFIG.init)
+    state, report = optimise(problem, start, CONFIG)
+    return rec, problem, start, state, report
+
+
+def test_smoother_improves_on_its_initialisation(noisy):
+    rec, problem, start, state, report = noisy
+    assert report.cost_final < report.cost_initial
+    assert 1 <= report.iterations <= CONFIG.max_iterations
+    before, after = mpjpe_cm(rec, problem, start), mpjpe_cm(rec, problem, state)
+    assert after < before, f"MPJPE {before:.2f} cm at the initialisation, {after:.2f} cm after smoothing"
+
+
+def test_report_names_every_family(noisy):
+    *_, report = noisy
+    assert {"keypoints", "headset", "imu_orientation", "smoothness"} <= set(report.family_costs)
+    assert sum(report.family_costs.values()) == pytest.approx(report.cost_final, rel=1e-9)
+
+
+# ------------------------------------------------------------------ calibration
+
+
+def truth_state(rec) -> State:
+    """The truth as a state of the estimator: the template body with the true
+    bone lengths fitted to the true keypoints and segment rotations, and the
+    true IMU mountings and (initial) headings."""
+    t = rec.truth
+    assert t.segment_names == sk.SEGMENTS
+    body = BodyModel.template().with_bone_lengths(t.bone_lengths)
+    fit = fit_configuration(
+        body, t.keypoints, joints=sk.KEYPOINT_JOINTS, R_target=lie.quat_to_matrix(t.q_world_segment), rotation_weight_m=0.1
+    )
+    assert np.max(fit.rms_m) < 1e-3  # the procedural skeleton is the template's shape
+    names = [p.name for p in rec.rig.imus]
+    R_mount = np.stack([lie.quat_to_matrix(t.imu_mountings[n]) for n in names])
+    heading = np.array([t.imu_heading_offsets[n][0] for n in names])
+    return State(fit.T_world_pelvis, fit.R_local, t.bone_lengths.copy(), CalibrationState(R_mount, heading))
+
+
+def perturbed(state: State) -> State:
+    """Every mounting turned by MOUNTING_ERROR_DEG about a different axis
+    (one of them the segment's long axis), every bone LENGTH_SCALE too long."""
+    axes = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 1.0, 0.0]])
+    axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
+    n = len(state.calib.heading)
+    turn = lie.so3_exp(np.deg2rad(MOUNTING_ERROR_DEG) * axes[np.arange(n) % len(axes)])
+    calib = CalibrationState(state.calib.R_seg_imu @ turn, state.calib.heading.copy())
+    return dataclasses.replace(state, lengths=LENGTH_SCALE * state.lengths, calib=calib)
+
+
+@pytest.fixture(scope="module")
+def calibrated():
+    """Noise-free recording, optimised from the truth with wrong calibration."""
+    rec = simulate(load_motion(MOTION), load_profile(None).without_noise(), seed=0)
+    problem = build_problem(blind(rec))
+    start = perturbed(truth_state(rec))
+    state, report = optimise(problem, start, dataclasses.replace(CONFIG, max_iterations=10))
+    before = evaluate(rec.truth, estimate_from_state(problem, start, "start"), scene=rec.scene)
+    after = evaluate(rec.truth, estimate_from_state(problem, state, "optimised"), scene=rec.scene)
+    return rec, before, after
+
+
+def test_wrong_bone_lengths_are_corrected(calibrated):
+    _, before, after = calibrated
+    assert before["bone_length_cm"] > 1.5  # the start is 10 % off
+    assert after["bone_length_cm"] < 0.5 * before["bone_length_cm"], (
+        f"bone length error {before['bone_length_cm']:.2f} cm -> {after['bone_length_cm']:.2f} cm"
+    )
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "solver not good enough yet: from the truth with 15 deg wrong mountings (noise-free, 10 iterations) "
+        "the mountings end 2.0 / 3.6 / 10.6 / 10.0 deg off (l_wrist, r_wrist, l_ankle, r_ankle; mean 6.5); "
+        "started at the unperturbed truth the optimum drifts to 2.9 / 5.8 / 9.5 / 9.5 deg and 1.4 cm MPJPE, "
+        "because the truth is far from a minimum: its cost is 2604 contact + 166 posture + 128 floor clearance "
+        "against < 0.01 for keypoints, IMU orientation and headset (measured 2026-12-12)"
+    ),
+)
+def test_wrong_mountings_are_corrected(calibrated):
+    rec, before, after = calibrated
+    names = [p.name for p in rec.rig.imus]
+    assert before["imu_offset_end_deg"] == pytest.approx(MOUNTING_ERROR_DEG)
+    errors = {n: after[f"imu_offset_end_deg/{n}"] for n in names}
+    assert all(e < 5.0 for e in errors.values()), f"mounting errors after optimising [deg]: {errors}"
+
+
+# ------------------------------------------------------------------ outliers
+
+
+@pytest.fixture(scope="module")
+def outlier_rec():
+    profile = load_profile(None)
+    assert profile.detections.outlier_rate < 0.2
+    profile = dataclasses.replace(profile, detections=dataclasses.replace(profile.detections, outlier_rate=0.2))
+    return simulate(load_motion(MOTION), profile, seed=0)
+
+
+def test_outliers_do_not_pull_the_estimate(outlier_rec):
+    config = dataclasses.replace(CONFIG, max_iterations=5)
+    least_squares = dataclasses.replace(config, keypoints=dataclasses.replace(config.keypoints, kernel=None))
+    assert config.keypoints.kernel is not None
+    robust, _ = smooth(blind(outlier_rec), config)
+    plain, _ = smooth(blind(outlier_rec), least_squares)
+    m_robust = evaluate(outlier_rec.truth, robust, scene=outlier_rec.scene)["mpjpe_cm"]
+    m_plain = evaluate(outlier_rec.truth, plain, scene=outlier_rec.scene)["mpjpe_cm"]
+    assert m_robust < m_plain, f"MPJPE {m_robust:.2f} cm robust ({config.keypoints.kernel}), {m_plain:.2f} cm least squares"

@@ -1,0 +1,142 @@
+"""Aligning a recording's streams to the estimator's frames, and the
+smoother's survival of degraded input (gaps, frames without detections)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from egograph.eval.metrics import evaluate
+from egograph.recording import HeadsetStream, KeypointStream
+from egograph.sim.profile import load_profile
+from egograph.sim.simulate import load_motion, simulate
+from egograph.solvers.batch import BatchConfig, smooth
+from egograph.solvers.problem import ProblemError, build_problem
+
+FAST = BatchConfig(max_iterations=3, progress=False)
+"""Few iterations: these tests check that smoothing runs and stays finite, not its accuracy."""
+
+GAP = slice(100, 130)
+"""30 camera frames (1 s at 30 Hz) dropped from both cameras and the headset."""
+
+SILENT_FRAME = 120
+"""A frame at which neither camera reports any keypoint."""
+
+
+@pytest.fixture(scope="module")
+def rec():
+    """8 s of procedural motion on the default egovip profile (with truth)."""
+    return simulate(load_motion("procedural:8"), load_profile(None), seed=0)
+
+
+def blind(rec):
+    """The recording as an estimator may see it: no truth."""
+    return dataclasses.replace(rec, truth=None, estimate=None)
+
+
+def _keep_keypoints(kp: KeypointStream, keep: np.ndarray) -> KeypointStream:
+    return KeypointStream(kp.camera, kp.stamps_ns[keep], kp.pixels[keep], kp.depth[keep], kp.confidence[keep], kp.visible[keep])
+
+
+def without_stamps(rec, drop_ns: np.ndarray):
+    """``rec`` (truth removed) with the camera frames and headset poses at ``drop_ns`` removed."""
+    keypoints = {name: _keep_keypoints(kp, ~np.isin(kp.stamps_ns, drop_ns)) for name, kp in rec.keypoints.items()}
+    h = rec.headset
+    keep = ~np.isin(h.stamps_ns, drop_ns)
+    headset = HeadsetStream(h.stamps_ns[keep], h.p_world_head[keep], h.q_world_head[keep])
+    return dataclasses.replace(blind(rec), keypoints=keypoints, headset=headset)
+
+
+def silenced(rec, frame: int):
+    """``rec`` (truth removed) with no keypoint reported at camera frame ``frame`` by any camera."""
+    keypoints = {}
+    for name, kp in rec.keypoints.items():
+        visible, pixels, depth, confidence = kp.visible.copy(), kp.pixels.copy(), kp.depth.copy(), kp.confidence.copy()
+        visible[frame] = False
+        pixels[frame] = np.nan
+        depth[frame] = np.nan
+        confidence[frame] = 0.0
+        keypoints[name] = KeypointStream(kp.camera, kp.stamps_ns, pixels, depth, confidence, visible)
+    return dataclasses.replace(blind(rec), keypoints=keypoints)
+
+
+# ------------------------------------------------------------------ alignment
+
+
+def test_build_problem_aligns_streams(rec):
+    problem = build_problem(blind(rec))
+    stamps = rec.keypoints["left"].stamps_ns
+    np.testing.assert_array_equal(problem.stamps_ns, stamps)  # frames = camera frames
+    assert problem.stamps_ns.dtype == np.int64
+    np.testing.assert_allclose(problem.dt_s, 1.0 / 30.0, rtol=1e-6)
+    assert [c.camera.name for c in problem.cameras] == list(rec.keypoints)
+    for cam, kp in zip(problem.cameras, rec.keypoints.values()):
+        np.testing.assert_array_equal(problem.stamps_ns[cam.frames], kp.stamps_ns)
+        assert cam.pixels.shape == (len(cam.frames), 15, 2) and cam.visible.dtype == bool
+    # headset poses sit on the frames of their own stamps (dropouts leave frames out)
+    np.testing.assert_array_equal(problem.stamps_ns[problem.headset_frames], rec.headset.stamps_ns)
+    assert problem.T_world_head.shape == (len(rec.headset.stamps_ns), 4, 4)
+    # each IMU: nearest sample within half its period, one per frame at most
+    assert [imu.name for imu in problem.imus] == [p.name for p in rec.rig.imus]
+    for imu in problem.imus:
+        stream = rec.imus[imu.name]
+        assert len(np.unique(imu.frames)) == len(imu.frames) >= problem.num_frames - 2
+        assert imu.R_world_sensor.shape == (len(imu.frames), 3, 3)
+        period = np.median(np.diff(stream.stamps_ns))
+        nearest = np.min(np.abs(stream.stamps_ns[None] - problem.stamps_ns[imu.frames, None]), axis=1)
+        assert np.all(nearest <= period // 2)
+
+
+def test_build_problem_reads_no_truth(rec):
+    """Same problem with and without the truth in the recording."""
+    with_truth, without = build_problem(rec), build_problem(blind(rec))
+    np.testing.assert_array_equal(with_truth.stamps_ns, without.stamps_ns)
+    np.testing.assert_array_equal(with_truth.T_world_head, without.T_world_head)
+
+
+def test_nothing_anchors_the_body(rec):
+    with pytest.raises(ProblemError, match="neither camera keypoints nor headset"):
+        build_problem(dataclasses.replace(blind(rec), keypoints={}, headset=None))
+
+
+# ------------------------------------------------------------------ degraded input
+
+
+@pytest.fixture(scope="module")
+def gap_rec(rec):
+    return without_stamps(rec, rec.keypoints["left"].stamps_ns[GAP])
+
+
+def test_camera_gap_leaves_a_gap_in_the_frames(rec, gap_rec):
+    problem = build_problem(gap_rec)
+    stamps = rec.keypoints["left"].stamps_ns
+    assert problem.num_frames == len(stamps) - (GAP.stop - GAP.start)
+    assert not np.isin(stamps[GAP], problem.stamps_ns).any()
+    dt = problem.dt_s
+    assert np.argmax(dt) == GAP.start - 1  # the one long interval bridges the gap
+    np.testing.assert_allclose(dt.max(), (stamps[GAP.stop] - stamps[GAP.start - 1]) * 1e-9)
+    assert np.sum(dt > 1.5 / 30.0) == 1
+
+
+def test_smoothing_across_a_camera_gap(rec, gap_rec):
+    est, report = smooth(gap_rec, FAST)
+    np.testing.assert_array_equal(est.stamps_ns, build_problem(gap_rec).stamps_ns)
+    assert np.isfinite(est.q).all() and np.isfinite(est.keypoints).all() and np.isfinite(est.bone_lengths).all()
+    assert np.isfinite(report.cost_final) and report.cost_final < report.cost_initial
+    # sanity, not a target: the frames beside the gap are still a body near the truth
+    m = evaluate(rec.truth, est, scene=rec.scene)
+    assert m["num_frames"] == len(est.stamps_ns) and m["mpjpe_cm"] < 15.0
+
+
+def test_frame_without_any_keypoint_is_survived(rec, caplog):
+    quiet = silenced(rec, SILENT_FRAME)
+    with caplog.at_level("INFO", logger="egograph.solvers.problem"):
+        problem = build_problem(quiet)
+    assert "report no keypoint" in caplog.text
+    assert problem.num_frames == len(rec.keypoints["left"].stamps_ns)  # the frame stays, on its priors
+    est, _ = smooth(quiet, FAST)
+    assert np.isfinite(est.q).all() and np.isfinite(est.keypoints).all()
+    # the silent frame is carried by its neighbours: its error is like theirs
+    err = np.linalg.norm(est.keypoints - rec.truth.keypoints, axis=-1).mean(axis=1)
+    neighbours = err[[SILENT_FRAME - 2, SILENT_FRAME - 1, SILENT_FRAME + 1, SILENT_FRAME + 2]]
+    assert err[SILENT_FRAME] < max(2.0 * neighbours.max(), 0.05)
