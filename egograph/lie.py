@@ -31,6 +31,7 @@ __all__ = [
     "matrix_to_quat",
     "check_unit_quaternions",
     "make_pose",
+    "se3_exp",
     "invert_pose",
     "rotation_angle",
     "rot_x",
@@ -294,3 +295,17 @@ def so3_right_jacobian_inverse(omega: np.ndarray) -> np.ndarray:
     safe = np.where(small, 1.0, theta)
     c = np.where(small, 1.0 / 12 + theta**2 / 720, 1 / safe**2 - (1 + np.cos(safe)) / (2 * safe * np.sin(safe)))
     return np.eye(3) + 0.5 * K + c * (K @ K)
+
+
+def se3_exp(xi: np.ndarray) -> np.ndarray:
+    """(N, 6) GTSAM-ordered tangent [omega, v] -> (N, 4, 4) SE(3) exponential
+    (the same map as ``gtsam.Pose3.Expmap``), vectorised."""
+    w, v = xi[:, 0:3], xi[:, 3:6]
+    theta = np.linalg.norm(w, axis=-1)[:, None, None]
+    K = skew(w)
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    b = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(safe)) / safe**2)
+    c = np.where(small, 1.0 / 6 - theta**2 / 120, (safe - np.sin(safe)) / safe**3)
+    V = np.eye(3) + b * K + c * (K @ K)
+    return make_pose(so3_exp(w), np.einsum("nij,nj->ni", V, v))

@@ -260,19 +260,5 @@ def retract_configuration(
     """Apply (N, 75) tangent increments: ``T <- T Exp([omega, v])`` (the
     SE(3) exponential, as GTSAM's Pose3 Expmap) and ``R_j <- R_j Exp(delta_j)``."""
     n = dx.shape[0]
-    xi = dx[:, 0:6]
-    dT = np.stack([gtsam.Pose3.Expmap(x).matrix() for x in xi]) if n < 8 else _se3_exp(xi)
+    dT = lie.se3_exp(dx[:, 0:6])
     return T_world_pelvis @ dT, R_local @ lie.so3_exp(dx[:, 6:].reshape(n, sk.NUM_BONES, 3))
-
-
-def _se3_exp(xi: np.ndarray) -> np.ndarray:
-    """(N, 6) [omega, v] -> (N, 4, 4) SE(3) exponential (vectorised)."""
-    w, v = xi[:, 0:3], xi[:, 3:6]
-    theta = np.linalg.norm(w, axis=-1)[:, None, None]
-    K = lie.skew(w)
-    small = theta < 1e-8
-    safe = np.where(small, 1.0, theta)
-    b = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(safe)) / safe**2)
-    c = np.where(small, 1.0 / 6 - theta**2 / 120, (safe - np.sin(safe)) / safe**3)
-    V = np.eye(3) + b * K + c * (K @ K)
-    return lie.make_pose(lie.so3_exp(w), np.einsum("nij,nj->ni", V, v))

@@ -17,6 +17,7 @@ the detections, then inverse kinematics of the template body.
 from __future__ import annotations
 
 import logging
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,7 +63,7 @@ class State:
 def detected_points(problem, config: InitConfig = InitConfig()) -> tuple[np.ndarray, np.ndarray]:
     """(T, 15, 3) world keypoints [m] from the detections, and (T, 15) weights."""
     T = problem.num_frames
-    acc = np.zeros((T, sk.KEYPOINTS.__len__(), 3))
+    acc = np.zeros((T, len(sk.KEYPOINTS), 3))
     wsum = np.zeros((T, len(sk.KEYPOINTS)))
     T_head = np.full((T, 4, 4), np.nan)
     T_head[problem.headset_frames] = problem.T_world_head
@@ -87,12 +88,9 @@ def _running_median(points: np.ndarray, window: int) -> np.ndarray:
     half = window // 2
     pad = np.pad(points, ((half, half), (0, 0), (0, 0)), constant_values=np.nan)
     stack = np.stack([pad[i:i + len(points)] for i in range(window)])
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            med = np.nanmedian(stack, axis=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows stay NaN
+        med = np.nanmedian(stack, axis=0)
     return np.where(np.isfinite(points), med, np.nan)
 
 

@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+import os
+
+# One BLAS thread: the solvers run many small batched products, which
+# OpenBLAS's threads slow down 20x as soon as another process holds a core.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from pathlib import Path  # noqa: E402
 
 import pytest
 

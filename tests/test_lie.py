@@ -83,3 +83,12 @@ def test_minimal_rotation_and_projection():
 def test_pose_inverse():
     T = lie.make_pose(random_rotations(5), rng.normal(size=(5, 3)))
     np.testing.assert_allclose(T @ lie.invert_pose(T), np.tile(np.eye(4), (5, 1, 1)), atol=1e-12)
+
+
+def test_se3_exp_matches_gtsam():
+    xi = rng.normal(size=(20, 6))
+    xi[0] = 0.0
+    xi[1, :3] = 1e-10
+    T = lie.se3_exp(xi)
+    for x, Ti in zip(xi, T):
+        np.testing.assert_allclose(Ti, gtsam.Pose3.Expmap(x).matrix(), atol=1e-10)

@@ -224,11 +224,7 @@ class FitResult:
 
 def _retract(T_root: np.ndarray, R_local: np.ndarray, dx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Apply (T, 75) tangent steps (module layout of body.model)."""
-    dT = lie.make_pose(lie.so3_exp(dx[:, 0:3]), dx[:, 3:6])
-    # GTSAM-style Pose3 retract to first order: rotation by Exp, translation in body frame
-    T_new = T_root @ dT
-    dR = lie.so3_exp(dx[:, 6:].reshape(-1, sk.NUM_BONES, 3))
-    return T_new, R_local @ dR
+    return T_root @ lie.se3_exp(dx[:, 0:6]), R_local @ lie.so3_exp(dx[:, 6:].reshape(-1, sk.NUM_BONES, 3))
 
 
 def fit_configuration(
