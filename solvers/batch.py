@@ -56,8 +56,10 @@ from egograph.solvers.problem import Problem, build_problem
 
 log = logging.getLogger(__name__)
 
-MIN_BONE_LENGTH_M = 0.005
-"""A step that makes a bone shorter than this [m] is rejected."""
+BONE_LENGTH_BOUNDS = (0.5, 1.6)
+"""Bone lengths stay within these factors of the template's at the headset
+height (projected after each step): adults' segment proportions vary far
+less, and a bone driven towards zero length would stall the solver."""
 
 
 @dataclass(frozen=True)
@@ -308,8 +310,9 @@ def elimination_ordering(problem: Problem, present: set[int]) -> gtsam.Ordering:
     return ordering
 
 
-def retract(problem: Problem, state: State, delta: gtsam.VectorValues) -> State:
-    """Apply a solved increment to every unknown (on the manifolds)."""
+def retract(problem: Problem, state: State, delta: gtsam.VectorValues, length_bounds: tuple[np.ndarray, np.ndarray]) -> State:
+    """Apply a solved increment to every unknown (on the manifolds); bone
+    lengths are projected into ``length_bounds`` (min, max) [m]."""
     T = problem.num_frames
     dx = np.zeros((T, NV))
     for t in range(T):
@@ -318,6 +321,7 @@ def retract(problem: Problem, state: State, delta: gtsam.VectorValues) -> State:
             dx[t] = delta.at(k)
     T_new, R_new = retract_configuration(state.T_world_pelvis, state.R_local, dx)
     lengths = state.lengths + (delta.at(keys.lengths()) if delta.exists(keys.lengths()) else 0.0)
+    lengths = np.clip(lengths, *length_bounds)
     R_mount = state.calib.R_seg_imu.copy()
     heading = state.calib.heading.copy()
     for i in range(len(heading)):
@@ -342,6 +346,8 @@ def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State
     re-evaluated with the new weights.
     """
     start = time.perf_counter()
+    template = problem_template_lengths(problem, config)
+    bounds = (template * BONE_LENGTH_BOUNDS[0], template * BONE_LENGTH_BOUNDS[1])
     weights = contact_beliefs(problem, state, config)
     lins = linearize_all(problem, state, weights, config)
     cost = total_cost(lins)
@@ -352,12 +358,9 @@ def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State
         ordering = elimination_ordering(problem, set(diag))
         while True:
             delta = _damp(graph, diag, lam).optimize(ordering)
-            candidate = retract(problem, state, delta)
-            if np.all(candidate.lengths > MIN_BONE_LENGTH_M):
-                cand_lins = linearize_all(problem, candidate, weights, config)
-                cand_cost = total_cost(cand_lins)
-            else:  # a step through zero bone length is no step
-                cand_lins, cand_cost = lins, np.inf
+            candidate = retract(problem, state, delta, bounds)
+            cand_lins = linearize_all(problem, candidate, weights, config)
+            cand_cost = total_cost(cand_lins)
             predicted = cost - graph.error(delta)
             rho = (cost - cand_cost) / predicted if predicted > 0 else -1.0
             log.debug("  lambda %.1e: predicted decrease %.4g, actual %.4g", lam, predicted, cost - cand_cost)
