@@ -25,7 +25,10 @@ takes the segment's rest direction onto its actual direction. Segments
 without a long axis (head, toes, fingers) keep their parent's correction.
 Twist about a bone is therefore measured from the pose at ``t0``. egograph's
 own skeleton (family "egograph") already carries its segment frames and
-keeps them (``C_seg = I``).
+keeps them (``C_seg = I``); a family whose rig has a known axis convention
+(:attr:`~egograph.io.skeletons.SkeletonFamily.segment_axes`) uses that
+constant correction instead, so that the twist about a bone means the same
+in every clip of that family.
 """
 
 from __future__ import annotations
@@ -165,7 +168,13 @@ def retarget(motion: Motion, family: SkeletonFamily | None = None, *, reference_
             G = R_src[t0, par] @ C[par]  # rigid with the parent at t0
         else:
             G = H
-        C[j] = np.eye(3) if family.canonical_frames else R_src[t0, j].T @ G
+        fixed = family.axes_matrix(sk.SEGMENTS[j]) if j in src else None
+        if family.canonical_frames:
+            C[j] = np.eye(3)
+        elif fixed is not None:
+            C[j] = fixed
+        else:
+            C[j] = R_src[t0, j].T @ G
     R_seg = R_src @ C
 
     # 3. skeleton-exact offsets and configuration

@@ -9,7 +9,9 @@ neighbours along the body's long axes, or rigidly on their parent segment.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from egograph.body import skeleton as sk
 
@@ -25,12 +27,33 @@ class SkeletonFamily:
             floor height.
         canonical_frames: the source's joint frames already are egograph's
             segment frames (egograph's own skeleton): retargeting keeps them.
+        segment_axes: egograph segment -> where egograph's segment axes x, y, z
+            lie in the source joint's local axes, e.g. "+z+y-x" (segment x =
+            local +z, ...): the rig's own axis convention, the same for every
+            clip. Segments not listed get their frame from the clip's first
+            frame (see :mod:`egograph.io.retarget`).
     """
 
     name: str
     joint_map: dict[str, str]
     foot_joints: tuple[str, ...]
     canonical_frames: bool = False
+    segment_axes: dict[str, str] = field(default_factory=dict)
+
+    def axes_matrix(self, segment: str) -> np.ndarray | None:
+        """(3, 3) ``R_srcjoint_segment`` from :attr:`segment_axes`, or None."""
+        spec = self.segment_axes.get(segment)
+        if spec is None:
+            return None
+        if len(spec) != 6:
+            raise ValueError(f"{self.name}: bad axis spec {spec!r} for {segment}")
+        M = np.zeros((3, 3))
+        for col in range(3):
+            sign, axis = spec[2 * col], spec[2 * col + 1]
+            M["xyz".index(axis), col] = 1.0 if sign == "+" else -1.0
+        if abs(np.linalg.det(M) - 1.0) > 1e-9:
+            raise ValueError(f"{self.name}: axis spec {spec!r} for {segment} is not a rotation")
+        return M
 
     def required_joints(self) -> set[str]:
         return set(self.joint_map.values())
@@ -60,6 +83,17 @@ BANDAI = SkeletonFamily(
         }, "_L", "_R"),
     },
     foot_joints=("Foot_L", "Foot_R", "Toes_L", "Toes_R"),
+    # The rig's joint axes: x along the bone (towards the child on the left
+    # and the centre, away from it on the right), y medio-lateral. Read off
+    # all 21 shared clips: each segment's first-frame frame lies within a
+    # median 4-30 deg of these (the spread is the actors' starting twist).
+    segment_axes={
+        "pelvis": "+z-y+x", "lower_spine": "+y+z+x", "mid_spine": "+y+z+x", "neck": "+y+z+x", "head": "+y+z+x",
+        "l_thigh": "+z+y-x", "l_shank": "+z+y-x", "l_foot": "+x+y+z", "l_toes": "+x+y+z",
+        "r_thigh": "-z+y+x", "r_shank": "-z+y+x", "r_foot": "-x+y-z", "r_toes": "-x+y-z",
+        "l_clavicle": "+z+x+y", "l_upper_arm": "+z+y-x", "l_forearm": "+z+y-x", "l_hand": "+z+y-x",
+        "r_clavicle": "-z+x-y", "r_upper_arm": "-z+y+x", "r_forearm": "-z+y+x", "r_hand": "-z+y+x",
+    },
 )
 
 XSENS = SkeletonFamily(

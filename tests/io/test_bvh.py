@@ -170,3 +170,34 @@ def test_shared_clips_present_or_skipped():
     if not shared_clips():
         pytest.skip("../shared/data/mocap not present")
     assert len(shared_clips()) == 21
+
+
+def test_family_axis_conventions_are_rotations():
+    from egograph.io.skeletons import FAMILIES
+
+    for family in FAMILIES.values():
+        for segment in family.segment_axes:
+            M = family.axes_matrix(segment)
+            np.testing.assert_allclose(M @ M.T, np.eye(3))
+            assert np.linalg.det(M) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("path", shared_clips(), ids=lambda p: p.stem)
+def test_bandai_segment_frames_follow_the_body(path):
+    """With the rig's axis convention the limb frames are anatomical in every
+    clip: long axis along the bone, y medio-lateral (the twist zero is the same
+    for all clips)."""
+    from egograph.body import skeleton as sk
+
+    rt = retarget(read_bvh(path))
+    P, R = rt.p_world_joint, rt.R_world_seg
+    for side in ("l", "r"):
+        for seg, child in (("thigh", "knee"), ("shank", "ankle"), ("upper_arm", "elbow"), ("forearm", "wrist")):
+            s = sk.SEGMENT_INDEX[f"{side}_{seg}"]
+            bone = P[:, sk.JOINT_INDEX[f"{side}_{child}"]] - P[:, s]
+            bone /= np.linalg.norm(bone, axis=-1, keepdims=True)
+            # the segment's -z is its long axis (rest: limbs hanging down)
+            assert np.min(np.sum(-R[:, s, :, 2] * bone, axis=-1)) > 0.99
+    # the hips' medio-lateral axis points from the right hip to the left one
+    left = P[:, sk.JOINT_INDEX["l_hip"]] - P[:, sk.JOINT_INDEX["r_hip"]]
+    assert np.median(np.sum(R[:, 0, :, 1] * left, axis=-1) / np.linalg.norm(left, axis=-1)) > 0.9
