@@ -193,8 +193,8 @@ def _linearize(
     if frames.shape != (n,) or R_meas.shape != (n, 3, 3):
         raise ValueError(f"imu_orientation: expected frames ({n},) and R_meas ({n}, 3, 3), got {frames.shape}, {R_meas.shape}")
     R_ws = batch.kin.R_world_seg[:, segment]
-    R_est = lie.rot_z(heading) @ R_ws @ R_seg_imu
-    raw = lie.so3_log(np.swapaxes(R_meas, -1, -2) @ R_est)
+    raw = imu_orientation_residual(R_meas, R_ws, R_seg_imu, heading)
+    R_est = lie.rot_z(heading) @ R_ws @ R_seg_imu  # for the heading Jacobian
     Jr_inv = lie.so3_right_jacobian_inverse(raw)  # (N, 3, 3)
     J_seg = batch.body.rotation_jacobians(batch.kin, np.array([segment]))[:, 0]  # (N, 3, 75)
     J_cfg = Jr_inv @ (R_seg_imu.T @ J_seg)

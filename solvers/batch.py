@@ -28,7 +28,6 @@ import numpy as np
 from tqdm import tqdm
 
 from egograph import keys, lie
-from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
 from egograph.factors.core import BodyBatch, CalibrationState, Linearization, retract_configuration
 from egograph.factors.bone_lengths import BoneLengthConfig, linearize_bone_length_prior, linearize_bone_symmetry
@@ -104,14 +103,22 @@ class SolveReport:
 # --------------------------------------------------------------------------
 
 
-def linearize_all(problem: Problem, state: State, contact_weights: np.ndarray, config: BatchConfig) -> list[Linearization]:
+def body_batch(state: State) -> BodyBatch:
+    """All frames of ``state`` on the template body with the state's bone lengths."""
+    return BodyBatch(BodyModel.template().with_bone_lengths(state.lengths), state.T_world_pelvis, state.R_local)
+
+
+def linearize_all(
+    problem: Problem, state: State, contact_weights: np.ndarray, template_lengths: np.ndarray, config: BatchConfig
+) -> list[Linearization]:
     """Every factor of the recording, linearised at ``state``.
 
     ``contact_weights`` (T, 2) are the current contact beliefs of the feet
-    (re-estimated by :func:`optimise` between iterations).
+    (re-estimated by :func:`optimise` between iterations);
+    ``template_lengths`` (23,) [m] the bone lengths' prior
+    (:func:`problem_template_lengths`).
     """
-    body = BodyModel.template().with_bone_lengths(state.lengths)
-    batch = BodyBatch(body, state.T_world_pelvis, state.R_local)
+    batch = body_batch(state)
     T = problem.num_frames
     frames = np.arange(T)
     out: list[Linearization] = []
@@ -133,7 +140,7 @@ def linearize_all(problem: Problem, state: State, contact_weights: np.ndarray, c
             )
     if problem.imus:
         out.append(linearize_calibration_prior(state.calib, config.calibration_prior))
-    out.append(linearize_bone_length_prior(state.lengths, problem_template_lengths(problem, config), config.bone_lengths))
+    out.append(linearize_bone_length_prior(state.lengths, template_lengths, config.bone_lengths))
     out.append(linearize_bone_symmetry(state.lengths, config.bone_lengths))
     out.append(linearize_joint_limits(batch, frames, config.joint_limits))
     out.append(linearize_posture(batch, frames, config.posture))
@@ -167,9 +174,7 @@ def problem_template_lengths(problem: Problem, config: BatchConfig) -> np.ndarra
 
 def contact_beliefs(problem: Problem, state: State, config: BatchConfig) -> np.ndarray:
     """(T, 2) contact weights of the feet inferred from ``state``."""
-    body = BodyModel.template().with_bone_lengths(state.lengths)
-    batch = BodyBatch(body, state.T_world_pelvis, state.R_local)
-    return infer_contacts_from_batch(batch, problem.stamps_ns, problem.scene, config.contacts, SOLE)
+    return infer_contacts_from_batch(body_batch(state), problem.stamps_ns, problem.scene, config.contacts, SOLE)
 
 
 # --------------------------------------------------------------------------
@@ -349,7 +354,7 @@ def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State
     template = problem_template_lengths(problem, config)
     bounds = (template * BONE_LENGTH_BOUNDS[0], template * BONE_LENGTH_BOUNDS[1])
     weights = contact_beliefs(problem, state, config)
-    lins = linearize_all(problem, state, weights, config)
+    lins = linearize_all(problem, state, weights, template, config)
     cost = total_cost(lins)
     cost0, lam, nu, it, accepted = cost, config.initial_lambda, 2.0, 0, 0
     bar = tqdm(total=config.max_iterations, desc="smoothing", unit="it", disable=not config.progress, leave=False)
@@ -359,7 +364,7 @@ def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State
         while True:
             delta = _damp(graph, diag, lam).optimize(ordering)
             candidate = retract(problem, state, delta, bounds)
-            cand_lins = linearize_all(problem, candidate, weights, config)
+            cand_lins = linearize_all(problem, candidate, weights, template, config)
             cand_cost = total_cost(cand_lins)
             predicted = cost - graph.error(delta)
             rho = (cost - cand_cost) / predicted if predicted > 0 else -1.0
@@ -381,8 +386,7 @@ def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State
         if accepted % config.contact_update_iterations == 0 and problem.num_frames >= 2:
             # re-infer the contacts on the current estimate (iteratively re-weighted)
             weights = contact_beliefs(problem, state, config)
-            body = BodyModel.template().with_bone_lengths(state.lengths)
-            contacts = _linearize_contacts(problem, BodyBatch(body, state.T_world_pelvis, state.R_local), weights, config)
+            contacts = _linearize_contacts(problem, body_batch(state), weights, config)
             lins = [contacts if lin.family == "contact" else lin for lin in lins]
             cost = total_cost(lins)
         bar.set_postfix(cost=f"{cost:.4g}")
@@ -405,8 +409,7 @@ def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State
 
 def estimate_from_state(problem: Problem, state: State, method: str) -> Estimate:
     """The :class:`Estimate` (configuration, keypoints, calibrations) of a state."""
-    body = BodyModel.template().with_bone_lengths(state.lengths)
-    kin = body.forward_kinematics(state.T_world_pelvis, state.R_local)
+    kin = body_batch(state).kin
     names = [p.name for p in problem.rig.imus]
     mountings = {n: lie.matrix_to_quat(state.calib.R_seg_imu[i]) for i, n in enumerate(names)}
     headings = {n: np.full(problem.num_frames, state.calib.heading[i]) for i, n in enumerate(names)}

@@ -185,21 +185,15 @@ def initial_calibration(problem, R_world_seg: np.ndarray) -> CalibrationState:
     return CalibrationState(R_mount, heading)
 
 
-def _fill_gaps(targets: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Forward- then backward-fill missing targets per joint, at a quarter weight."""
-    targets, w = targets.copy(), w.copy()
-    T, K = w.shape
-    for k in range(K):
-        seen = np.nonzero(w[:, k] > 0)[0]
-        if len(seen) == 0:
-            continue
-        idx = np.maximum.accumulate(np.where(w[:, k] > 0, np.arange(T), 0))
-        idx[: seen[0]] = seen[0]
-        missing = w[:, k] == 0
-        targets[missing, k] = targets[idx[missing], k]
-        w[missing, k] = 0.25 * w[idx[missing], k]
-    targets[~np.isfinite(targets)] = 0.0
-    return targets, w
+def _fill_from_nearest_known(values: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """(T, ...) ``values`` with each unknown row replaced by the last known
+    row before it (the first known row for a leading gap)."""
+    seen = np.nonzero(known)[0]
+    if len(seen) == 0:
+        return values
+    idx = np.maximum.accumulate(np.where(known, np.arange(len(known)), 0))
+    idx[: seen[0]] = seen[0]
+    return values[idx]
 
 
 def _initial_root(targets: np.ndarray, w: np.ndarray, problem, height: float) -> np.ndarray:
@@ -217,7 +211,7 @@ def _initial_root(targets: np.ndarray, w: np.ndarray, problem, height: float) ->
     if len(problem.headset_frames):
         fwd = np.full((n, 3), np.nan)
         fwd[problem.headset_frames] = problem.T_world_head[:, :3, 0]
-        fwd = _fill_gaps(fwd[:, None], np.isfinite(fwd[:, :1]).astype(float))[0][:, 0]
+        fwd = _fill_from_nearest_known(fwd, np.isfinite(fwd[:, 0]))
         yaw = np.arctan2(fwd[:, 1], fwd[:, 0])
     T[:, :3, :3] = lie.rot_z(np.nan_to_num(yaw))
     return T

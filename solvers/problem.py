@@ -19,7 +19,7 @@ import numpy as np
 
 from egograph import lie
 from egograph.body import skeleton as sk
-from egograph.factors.imu_orientation import nearest_samples
+from egograph.factors.imu_orientation import orientation_measurements, placement_segment
 from egograph.recording import FisheyeCamera, Recording, Rig, Scene
 
 log = logging.getLogger(__name__)
@@ -134,12 +134,13 @@ def build_problem(rec: Recording) -> Problem:
         if stream is None:
             log.warning("IMU %s is in the rig but has no stream: unused", placement.name)
             continue
-        if placement.segment not in sk.SEGMENT_INDEX:
-            raise ProblemError(f"IMU {placement.name}: unknown segment {placement.segment!r}")
-        period = np.median(np.diff(stream.stamps_ns)) if len(stream.stamps_ns) > 1 else 0
-        f_idx, s_idx = nearest_samples(grid, stream.stamps_ns, int(period // 2))
+        try:
+            segment = placement_segment(placement)
+        except ValueError as exc:
+            raise ProblemError(str(exc)) from None
+        # a lone sample matches only a frame at its own stamp
+        f_idx, R = orientation_measurements(grid, stream, None if len(stream.stamps_ns) > 1 else 0)
         if len(f_idx) < grid.size:
             log.info("IMU %s: %d of %d frames have no sample nearby", placement.name, grid.size - len(f_idx), grid.size)
-        R = lie.quat_to_matrix(stream.q_world_sensor[s_idx])
-        imus.append(ImuData(i, placement.name, sk.SEGMENT_INDEX[placement.segment], f_idx, R))
+        imus.append(ImuData(i, placement.name, segment, f_idx, R))
     return Problem(rec.rig, rec.scene, grid, h_frames, T_head, tuple(cameras), tuple(imus))
