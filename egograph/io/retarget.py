@@ -159,22 +159,13 @@ def retarget(motion: Motion, family: SkeletonFamily | None = None, *, reference_
         par = sk.PARENTS[j]
         if j in ends:
             P[:, j] = P[:, par] + np.einsum("tij,j->ti", R_src[:, par] @ C[par], template[j] * scale)
-        child = sk.PRIMARY_CHILD.get(j)
-        if child is not None and not np.isnan(P[t0, child]).any() and child not in ends:
-            d_actual = P[t0, child] - P[t0, j]
-            d_rest = template[child]
-            G = H @ lie.minimal_rotation(d_rest, H.T @ d_actual)
-        elif par >= 0:
-            G = R_src[t0, par] @ C[par]  # rigid with the parent at t0
-        else:
-            G = H
         fixed = family.axes_matrix(sk.SEGMENTS[j]) if j in src else None
         if family.canonical_frames:
             C[j] = np.eye(3)
         elif fixed is not None:
             C[j] = fixed
         else:
-            C[j] = R_src[t0, j].T @ G
+            C[j] = R_src[t0, j].T @ _reference_frame(j, P[t0], R_src[t0], C, H, ends, template)
     R_seg = R_src @ C
 
     # 3. skeleton-exact offsets and configuration
@@ -200,6 +191,21 @@ def retarget(motion: Motion, family: SkeletonFamily | None = None, *, reference_
         R_local=R_local,
         rigidity_m=rigidity,
     )
+
+
+def _reference_frame(
+    j: int, p0: np.ndarray, R_src0: np.ndarray, C: np.ndarray, H: np.ndarray, ends: list[int], template: np.ndarray
+) -> np.ndarray:
+    """Segment ``j``'s canonical frame at the reference frame (module
+    docstring): the heading frame turned by the smallest rotation onto the
+    segment's actual long axis, or rigid with its parent where it has none."""
+    child = sk.PRIMARY_CHILD.get(j)
+    par = sk.PARENTS[j]
+    if child is not None and not np.isnan(p0[child]).any() and child not in ends:
+        return H @ lie.minimal_rotation(template[child], H.T @ (p0[child] - p0[j]))
+    if par >= 0:
+        return R_src0[par] @ C[par]
+    return H
 
 
 def _height_scale(p: np.ndarray) -> float:
