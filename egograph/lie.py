@@ -273,6 +273,18 @@ def invert_pose(T: np.ndarray) -> np.ndarray:
     return make_pose(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
 
 
+def so3_right_jacobian(omega: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 3, 3) right Jacobian: ``Exp(w + d) = Exp(w) Exp(Jr(w) d)`` to first order in d."""
+    omega = np.asarray(omega, dtype=float)
+    theta = np.linalg.norm(omega, axis=-1)[..., None, None]
+    K = skew(omega)
+    small = theta < 1e-6
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(safe)) / safe**2)
+    b = np.where(small, 1.0 / 6 - theta**2 / 120, (safe - np.sin(safe)) / safe**3)
+    return np.eye(3) - a * K + b * (K @ K)
+
+
 def so3_right_jacobian_inverse(omega: np.ndarray) -> np.ndarray:
     """(..., 3) -> (..., 3, 3) inverse right Jacobian: ``Log(Exp(w) Exp(d)) = w + Jr^-1(w) d``."""
     omega = np.asarray(omega, dtype=float)

@@ -45,7 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from egograph import lie
-from egograph.body.limits import HINGE_LIMITS, HingeLimit, hinge_angles, limit_violation
+from egograph.body.limits import HINGE_LIMITS, HingeLimit, hinge_angles, hinge_excess, limit_violation
 from egograph.body.model import NV, BodyModel, joint_columns
 from egograph.factors.core import BodyBatch, Linearization, custom_factor
 
@@ -80,12 +80,13 @@ def joint_limit_residual(R_local: np.ndarray, limits: tuple[HingeLimit, ...] = H
 
 def hinge_angle_jacobians(R_local: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(..., 3) derivatives of (flexion, off_axis) of :func:`limits.hinge_angles`
-    w.r.t. the right perturbation of ``R_local`` (..., 3, 3); zero where the
+    w.r.t. the right perturbation of ``R_local`` (..., 3, 3) (``axis`` (3,) or
+    (..., 3), as there); zero where the
     decomposition is singular (see the module docstring)."""
     n = np.asarray(axis, dtype=float)
     q = lie.matrix_to_quat(R_local)
     w, v = q[..., 0:1], q[..., 1:]
-    a = v @ n
+    a = np.sum(v * n, axis=-1)
     v_perp = v - a[..., None] * n
     b = np.linalg.norm(v_perp, axis=-1)
     t = np.hypot(w[..., 0], a)
@@ -109,19 +110,19 @@ def linearize_joint_limits(batch: BodyBatch, frames: np.ndarray, config: JointLi
     if frames.shape != (n,):
         raise ValueError(f"joint_limits: expected frames ({n},), got {frames.shape}")
     L = len(config.limits)
-    raw = np.zeros((n, 2 * L))
     J = np.zeros((n, 2 * L, NV))
+    R = batch.R_local[:, [lim.joint - 1 for lim in config.limits]]  # (n, L, 3, 3)
+    axes = np.stack([np.asarray(lim.axis, dtype=float) for lim in config.limits])  # (L, 3)
+    flex, off = hinge_angles(R, axes)
+    d_flex, d_off = hinge_angle_jacobians(R, axes)
+    raw = np.concatenate([hinge_excess(flex[:, k], off[:, k], lim) for k, lim in enumerate(config.limits)], axis=-1)
     for k, lim in enumerate(config.limits):
-        R = batch.R_local[:, lim.joint - 1]
-        raw[:, 2 * k: 2 * k + 2] = limit_violation(R, lim)
-        flex, off = hinge_angles(R, lim.axis)
-        d_flex, d_off = hinge_angle_jacobians(R, lim.axis)
         # one-sided: -d flexion below the minimum, +d flexion above the maximum, 0 on and inside the limits
-        s_flex = (flex < lim.flexion_min_rad) * -1.0 + (flex > lim.flexion_max_rad) * 1.0
-        s_off = (off > lim.off_axis_max_rad) * 1.0
+        s_flex = (flex[:, k] < lim.flexion_min_rad) * -1.0 + (flex[:, k] > lim.flexion_max_rad) * 1.0
+        s_off = (off[:, k] > lim.off_axis_max_rad) * 1.0
         cols = joint_columns(lim.joint)
-        J[:, 2 * k, cols] = s_flex[:, None] * d_flex
-        J[:, 2 * k + 1, cols] = s_off[:, None] * d_off
+        J[:, 2 * k, cols] = s_flex[:, None] * d_flex[:, k]
+        J[:, 2 * k + 1, cols] = s_off[:, None] * d_off[:, k]
     s = config.sigma_rad
     return Linearization("joint_limits", frames[:, None], raw / s, {"frame0": J / s}, raw=raw)
 

@@ -54,12 +54,12 @@ def linearize_posture(batch: BodyBatch, frames: np.ndarray, config: PostureConfi
     joints = [sk.JOINT_INDEX[name] for name in config.twist_sigma_rad]
     sig = np.array(list(config.twist_sigma_rad.values()))
     axes = twist_axes(batch.body, joints)
-    raw = np.zeros((n, len(joints)))
+    R = batch.R_local[:, [j - 1 for j in joints]]  # (n, J, 3, 3)
+    raw = hinge_angles(R, axes)[0]
+    d_twist = hinge_angle_jacobians(R, axes)[0]
     J = np.zeros((n, len(joints), NV))
-    for k, (j, axis) in enumerate(zip(joints, axes)):
-        R = batch.R_local[:, j - 1]
-        raw[:, k] = hinge_angles(R, axis)[0]
-        J[:, k, joint_columns(j)] = hinge_angle_jacobians(R, axis)[0]
+    for k, j in enumerate(joints):
+        J[:, k, joint_columns(j)] = d_twist[:, k]
     return Linearization("posture", np.asarray(frames)[:, None], raw / sig, {"frame0": J / sig[None, :, None]}, raw=raw)
 
 

@@ -109,48 +109,69 @@ def body_batch(state: State) -> BodyBatch:
 
 
 def linearize_all(
-    problem: Problem, state: State, contact_weights: np.ndarray, template_lengths: np.ndarray, config: BatchConfig
+    problem: Problem,
+    state: State,
+    contact_weights: np.ndarray,
+    template_lengths: np.ndarray,
+    config: BatchConfig,
+    newest: np.ndarray | None = None,
+    static: bool = True,
 ) -> list[Linearization]:
     """Every factor of the recording, linearised at ``state``.
 
     ``contact_weights`` (T, 2) are the current contact beliefs of the feet
     (re-estimated by :func:`optimise` between iterations);
     ``template_lengths`` (23,) [m] the bone lengths' prior
-    (:func:`problem_template_lengths`).
+    (:func:`problem_template_lengths`). ``newest`` (frame indices) keeps
+    only the items whose latest frame is one of them (a sliding window adds
+    the factors of its new frames this way; default: every frame);
+    ``static`` adds the priors on the bone lengths and IMU calibrations.
     """
     batch = body_batch(state)
     T = problem.num_frames
-    frames = np.arange(T)
+    frames = np.arange(T) if newest is None else np.unique(np.asarray(newest, dtype=int))
+    keep = np.zeros(T, dtype=bool)
+    keep[frames] = True
     out: list[Linearization] = []
-    if len(problem.headset_frames):
-        hf = problem.headset_frames
-        out.append(linearize_headset(batch.take(hf), hf, problem.T_world_head, config.headset))
+    hf = problem.headset_frames[keep[problem.headset_frames]]
+    if len(hf):
+        out.append(linearize_headset(batch.take(hf), hf, problem.T_world_head[keep[problem.headset_frames]], config.headset))
     for cam in problem.cameras:
-        out.append(
-            linearize_keypoints(
-                batch.take(cam.frames), cam.frames, cam.pixels, cam.depth, cam.confidence, cam.visible, cam.camera, config.keypoints
-            )
-        )
-    for imu in problem.imus:
-        if len(imu.frames):
+        sel = keep[cam.frames]
+        if np.any(sel):
+            f = cam.frames[sel]
             out.append(
-                linearize_imu_orientation(
-                    batch.take(imu.frames), imu.frames, imu.R_world_sensor, imu.segment, imu.index, state.calib, config.imu
+                linearize_keypoints(
+                    batch.take(f), f, cam.pixels[sel], cam.depth[sel], cam.confidence[sel], cam.visible[sel], cam.camera, config.keypoints
                 )
             )
-    if problem.imus:
-        out.append(linearize_calibration_prior(state.calib, config.calibration_prior))
-    out.append(linearize_bone_length_prior(state.lengths, template_lengths, config.bone_lengths))
-    out.append(linearize_bone_symmetry(state.lengths, config.bone_lengths))
-    out.append(linearize_joint_limits(batch, frames, config.joint_limits))
-    out.append(linearize_posture(batch, frames, config.posture))
-    out.append(linearize_floor_clearance(batch, frames, problem.scene, config.contacts, SOLE))
-    if T >= 2:
-        out.append(_linearize_contacts(problem, batch, contact_weights, config))
-    if T >= 3:
-        f = np.stack([frames[:-2], frames[1:-1], frames[2:]], axis=1)
+    for imu in problem.imus:
+        sel = keep[imu.frames]
+        if np.any(sel):
+            f = imu.frames[sel]
+            out.append(
+                linearize_imu_orientation(batch.take(f), f, imu.R_world_sensor[sel], imu.segment, imu.index, state.calib, config.imu)
+            )
+    if static:
+        if problem.imus:
+            out.append(linearize_calibration_prior(state.calib, config.calibration_prior))
+        out.append(linearize_bone_length_prior(state.lengths, template_lengths, config.bone_lengths))
+        out.append(linearize_bone_symmetry(state.lengths, config.bone_lengths))
+    out.append(linearize_joint_limits(batch.take(frames), frames, config.joint_limits))
+    out.append(linearize_posture(batch.take(frames), frames, config.posture))
+    out.append(linearize_floor_clearance(batch.take(frames), frames, problem.scene, config.contacts, SOLE))
+    pairs = frames[frames >= 1]
+    if len(pairs):
+        out.append(_linearize_contacts(problem, batch, contact_weights, pairs, config))
+    triples = frames[frames >= 2]
+    if len(triples):
+        f = np.stack([triples - 2, triples - 1, triples], axis=1)
         dt = problem.dt_s
-        out.append(linearize_smoothness(batch.take(f[:, 0]), batch.take(f[:, 1]), batch.take(f[:, 2]), f, dt[:-1], dt[1:], config.smoothness))
+        out.append(
+            linearize_smoothness(
+                batch.take(f[:, 0]), batch.take(f[:, 1]), batch.take(f[:, 2]), f, dt[triples - 2], dt[triples - 1], config.smoothness
+            )
+        )
     return out
 
 
@@ -159,11 +180,14 @@ SOLE = sole_points_local(BodyModel.template())
 contact factors (their offsets do not follow the bone lengths)."""
 
 
-def _linearize_contacts(problem: Problem, batch: BodyBatch, contact_weights: np.ndarray, config: BatchConfig) -> Linearization:
-    frames = np.arange(problem.num_frames)
-    pairs = np.stack([frames[:-1], frames[1:]], axis=1)
+def _linearize_contacts(
+    problem: Problem, batch: BodyBatch, contact_weights: np.ndarray, newest: np.ndarray, config: BatchConfig
+) -> Linearization:
+    """Contact factors between each frame of ``newest`` (all >= 1) and the frame before it."""
+    pairs = np.stack([newest - 1, newest], axis=1)
     return linearize_contact(
-        batch.take(pairs[:, 0]), batch.take(pairs[:, 1]), pairs, problem.dt_s, contact_weights[1:], problem.scene, config.contacts, SOLE
+        batch.take(pairs[:, 0]), batch.take(pairs[:, 1]), pairs, problem.dt_s[newest - 1], contact_weights[newest],
+        problem.scene, config.contacts, SOLE,
     )
 
 
@@ -386,7 +410,7 @@ def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State
         if accepted % config.contact_update_iterations == 0 and problem.num_frames >= 2:
             # re-infer the contacts on the current estimate (iteratively re-weighted)
             weights = contact_beliefs(problem, state, config)
-            contacts = _linearize_contacts(problem, body_batch(state), weights, config)
+            contacts = _linearize_contacts(problem, body_batch(state), weights, np.arange(1, problem.num_frames), config)
             lins = [contacts if lin.family == "contact" else lin for lin in lins]
             cost = total_cost(lins)
         bar.set_postfix(cost=f"{cost:.4g}")

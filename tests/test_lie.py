@@ -92,3 +92,19 @@ def test_se3_exp_matches_gtsam():
     T = lie.se3_exp(xi)
     for x, Ti in zip(xi, T):
         np.testing.assert_allclose(Ti, gtsam.Pose3.Expmap(x).matrix(), atol=1e-10)
+
+
+def test_so3_right_jacobians_against_finite_differences_and_each_other():
+    rng = np.random.default_rng(3)
+    for omega in [rng.normal(size=3), np.array([1e-8, 0.0, 0.0]), np.array([0.0, 2.5, 0.5])]:
+        Jr = lie.so3_right_jacobian(omega)
+        eps = 1e-6
+        numeric = np.zeros((3, 3))
+        for k in range(3):
+            d = np.zeros(3)
+            d[k] = eps
+            plus = lie.so3_log(lie.so3_exp(omega).T @ lie.so3_exp(omega + d))
+            minus = lie.so3_log(lie.so3_exp(omega).T @ lie.so3_exp(omega - d))
+            numeric[:, k] = (plus - minus) / (2 * eps)
+        np.testing.assert_allclose(Jr, numeric, atol=1e-7)
+        np.testing.assert_allclose(Jr @ lie.so3_right_jacobian_inverse(omega), np.eye(3), atol=1e-9)

@@ -90,7 +90,7 @@ def hinge_angles(R_local: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.
 
     Args:
         R_local: (..., 3, 3) joint rotations, parent segment to child.
-        axis: (3,) unit hinge axis (parent frame at rest).
+        axis: (3,) unit hinge axis (parent frame at rest), or (..., 3) one per rotation.
 
     Returns:
         flexion: (...) twist angle [rad] in (-pi, pi]; 0 where the swing is
@@ -101,7 +101,7 @@ def hinge_angles(R_local: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.
     n = np.asarray(axis, dtype=float)
     w = q[..., 0]
     v = q[..., 1:]
-    vn = v @ n
+    vn = np.sum(v * n, axis=-1)
     twist_norm = np.hypot(w, vn)
     flexion = 2.0 * np.arctan2(vn, w)
     flexion = np.where(flexion <= -np.pi, flexion + 2.0 * np.pi, flexion)
@@ -118,7 +118,11 @@ def limit_violation(R_local: np.ndarray, limit: HingeLimit) -> np.ndarray:
     Args:
         R_local: (..., 3, 3) rotations of joint ``limit.joint``.
     """
-    flexion, off_axis = hinge_angles(R_local, limit.axis)
+    return hinge_excess(*hinge_angles(R_local, limit.axis), limit)
+
+
+def hinge_excess(flexion: np.ndarray, off_axis: np.ndarray, limit: HingeLimit) -> np.ndarray:
+    """(..., 2) :func:`limit_violation` from the hinge angles [rad] (:func:`hinge_angles`)."""
     flex_excess = np.maximum(limit.flexion_min_rad - flexion, 0.0) + np.maximum(flexion - limit.flexion_max_rad, 0.0)
     off_excess = np.maximum(off_axis - limit.off_axis_max_rad, 0.0)
     return np.stack([flex_excess, off_excess], axis=-1)

@@ -252,6 +252,15 @@ _POSE = _obj(
 _POSITIONS = _arr(_vec3("[m], world; null = NaN.", nullable=True), "Per keypoint, in the rig's keypoint_names order.")
 _NUMBERS = _arr(_num())
 _IMU_QUATERNIONS = _map(_quat("Per IMU name: R_segment_sensor or an alignment rotation."), "IMU name -> rotation.")
+_ESTIMATED_MOUNTINGS = _map(
+    {
+        "oneOf": [
+            _quat("R_segment_sensor, static."),
+            _arr(_quat("R_segment_sensor at one frame."), "Per frame (online estimators, whose calibration evolves)."),
+        ]
+    },
+    "IMU name -> estimated mounting, static or per frame.",
+)
 
 
 def _message_schema(
@@ -361,7 +370,7 @@ def _build_schemas() -> dict[str, dict[str, Any]]:
             {
                 "method": _STRING,
                 "bone_lengths": _arr(_num(), "[m], egograph's bones.", length=NUM_BONES),
-                "imu_mountings": _IMU_QUATERNIONS,
+                "imu_mountings": _ESTIMATED_MOUNTINGS,
                 "imu_heading_offsets": _map(_NUMBERS, "IMU name -> heading offset [rad] per frame."),
             },
             versioned=True,
@@ -707,7 +716,10 @@ def _validate_estimate(e: Estimate, rec: Recording) -> None:
         sigma = _finite(keypoints, "keypoint_sigma", e.keypoint_sigma, (n, k))
         _require(keypoints, "keypoint_sigma", sigma < 0, "is negative", sigma)
     _validate_bone_lengths(calibration, e.bone_lengths)
-    _validate_imu_rotations(calibration, rec.rig, "imu_mountings", e.imu_mountings)
+    for imu, q in e.imu_mountings.items():
+        _member(f"{calibration.topic} message 0: imu_mountings", "IMU", imu, [i.name for i in rec.rig.imus])
+        shape = (4,) if np.ndim(q) == 1 else (n, 4)
+        _quaternions(calibration, f"imu_mountings[{imu!r}]", q, shape, one_off=True)
     _validate_heading_offsets(calibration, rec.rig, e.imu_heading_offsets, lambda imu, a: n)
 
 
@@ -1300,6 +1312,15 @@ def _quaternion_value(where: _Where, name: str, value: Any) -> np.ndarray:
     return _one_object(where, name, value, _WXYZ)
 
 
+def _quaternion_value_or_track(where: _Where, name: str, value: Any) -> np.ndarray:
+    """One (w, x, y, z) object -> (4,), or a list of them (one per frame) -> (N, 4)."""
+    if isinstance(value, list):
+        q = _objects(where, name, value, _WXYZ)
+        _quaternions(where, name, q, q.shape, one_off=True)
+        return lie.check_unit_quaternions(q, name)
+    return _quaternion_value(where, name, value)
+
+
 # -- channels -> dataclasses --------------------------------------------------
 
 
@@ -1495,7 +1516,7 @@ def _decode_estimate(c: _Contents, rig: Rig, calibration: _Where, doc: dict[str,
         q=_field(where, messages, "q", (NQ,), _FLOAT),
         keypoints=_object_field(at_keypoints, keypoint_messages, "positions", _XYZ, (k,)),
         bone_lengths=_number_list(calibration, "bone_lengths", _get(calibration, doc, "bone_lengths", list)),
-        imu_mountings=_decode_map(calibration, doc, "imu_mountings", _quaternion_value),
+        imu_mountings=_decode_map(calibration, doc, "imu_mountings", _quaternion_value_or_track),
         imu_heading_offsets=_decode_map(calibration, doc, "imu_heading_offsets", _number_list),
         keypoint_sigma=None if sigma is None else _array(at_keypoints, "sigma", sigma, (k,), _FLOAT),
     )

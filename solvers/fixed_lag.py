@@ -1,0 +1,785 @@
+"""Real-time estimation: the offline smoother's factors in a sliding window
+over GTSAM's fixed-lag smoothers, one frame at a time.
+
+::
+
+    message --> FrameAssembler --> frame t --> predict x_t (constant velocity)
+        --> linearise the factors whose newest frame is t (batch.linearize_all)
+        --> LinearContainerFactors over  config(t-2) config(t-1) config(t)  lengths  imu_calibration(i)
+        --> IncrementalFixedLagSmoother (ISAM2) | BatchFixedLagSmoother  (lag, e.g. 1 s)
+        --> newest frame's estimate now; frames older than the lag: their smoothed estimate
+
+Why linear containers instead of Python ``CustomFactor`` s: GTSAM's
+optimisers hand every Python factor call a copy of the whole ``Values`` and
+call it once per factor, so the families' vectorised numpy linearisation
+(the same code as offline) runs here, once per frame and iteration, and
+GTSAM receives ``LinearContainerFactor`` s (a Hessian and its linearisation
+point) that it re-centres, eliminates and marginalises in C++. Each frame is
+relinearised ``iterations`` times while it is the newest (its previous
+linearisation is removed from the smoother and replaced): Gauss-Newton
+iterations on the newest frame; older frames keep their last linearisation.
+
+Variables. Each frame is one Vector(75) key ``config(t)``: an increment
+``delta`` on an anchor configuration fixed when the frame is created (its
+prediction): root ``R = R_a Exp(delta[0:3])``, ``p = p_a + delta[3:6]``
+(world), joints ``R_j = R_a,j Exp(delta_j)``. The families' Jacobians (right
+perturbations at the current estimate) are carried to these coordinates by
+the SO(3) right Jacobian of ``delta``. IMU calibrations are Vector(4) keys on
+an anchor likewise (mounting ``R_a Exp(d[0:3])``, heading ``h_a + d[3]``),
+the bone lengths a Vector(23) key. The static keys (lengths, calibrations)
+are re-stamped with the newest time on every update so the smoother never
+marginalises them; the information of the frames it marginalises stays on
+them through the marginal factors.
+
+Cold start without a T-pose: mountings start at identity and headings at 0,
+with the calibration prior's sigmas. While a calibration is uncertain, its
+IMU's factors are down-weighted by that uncertainty ("consider" covariance):
+the residual's covariance becomes ``I + J_c Sigma_c J_c^T`` (whitened units,
+``J_c`` the factor's Jacobian on the calibration, ``Sigma_c`` the
+calibration's current marginal covariance from the smoother, refreshed every
+``covariance_every`` frames). The weight grows as the calibration converges,
+not by a timer.
+
+Failures. Any exception of GTSAM during an update (indeterminate system,
+keys left behind, ...) is caught and logged; the smoother is rebuilt from the
+last good estimate (the newest good frame with a prior of
+``recovery_sigma``, the static unknowns with their last marginal
+covariances) and the frame is retried once; if that fails too it is skipped
+(its output is the prediction). The stream never dies.
+"""
+
+from __future__ import annotations
+
+import logging
+import resource
+import time
+from dataclasses import dataclass, field, replace
+
+import gtsam
+import numpy as np
+from tqdm import tqdm
+
+from egograph import keys, lie
+from egograph.body import skeleton as sk
+from egograph.body.model import NV, BodyModel
+from egograph.factors.core import CalibrationState, Linearization
+from egograph.factors.imu_orientation import placement_segment
+from egograph.messages import Message, messages_from_recording
+from egograph.recording import Estimate, Recording, Rig, Scene
+from egograph.solvers.batch import (
+    BONE_LENGTH_BOUNDS,
+    BatchConfig,
+    assemble,
+    contact_beliefs,
+    linearize_all,
+)
+from egograph.solvers.framing import FrameAssembler, FrameMeasurements
+from egograph.solvers.initialise import State, height_from_headset, initialise
+from egograph.solvers.problem import CameraData, ImuData, Problem, ProblemError
+
+log = logging.getLogger(__name__)
+
+BACKENDS = ("isam2", "batch")
+
+
+@dataclass(frozen=True)
+class FixedLagConfig:
+    """Settings of the streaming estimator.
+
+    Attributes:
+        factors: every family's noise and the initialiser (as offline).
+        lag_s: smoother lag [s]: frames older than this leave the window.
+        backend: "isam2" (IncrementalFixedLagSmoother) or "batch"
+            (BatchFixedLagSmoother, for comparison).
+        iterations: Gauss-Newton relinearisations of the newest frame per update.
+        covariance_every: frames between refreshes of the IMU calibrations'
+            marginal covariances (for the consider down-weighting).
+        first_frame_sigma: sigmas of the weak prior on the first frame's
+            configuration increment: (root rotation [rad], root position [m],
+            joint rotation [rad]); it only fixes what no sensor sees.
+        prediction_sigma: the same for the weak prior of every later frame
+            on its prediction (a random-walk motion prior that keeps the
+            joints no sensor sees determined before the constant-velocity
+            factors reach them).
+        damping_sigma: the same for the damping prior of each iteration
+            (the step's scale: Levenberg damping as a factor).
+        length_bound_sigma_m: sigma pulling a bone length back inside its
+            bounds (those of the offline smoother) [m].
+        recovery_sigma: the same for the prior that restarts a failed window.
+        imu_max_age_s: an IMU sample older than this is not used for a frame [s].
+        hold_after_gap_s: a gap longer than this between frames holds the
+            last pose as the prediction instead of extrapolating [s].
+    """
+
+    factors: BatchConfig = field(default_factory=lambda: BatchConfig(progress=False))
+    lag_s: float = 1.0
+    backend: str = "isam2"
+    iterations: int = 3
+    covariance_every: int = 10
+    first_frame_sigma: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    prediction_sigma: tuple[float, float, float] = (0.5, 0.3, 0.5)
+    damping_sigma: tuple[float, float, float] = (0.05, 0.05, 0.1)
+    length_bound_sigma_m: float = 0.001
+    recovery_sigma: tuple[float, float, float] = (0.02, 0.01, 0.05)
+    imu_max_age_s: float = 0.05
+    hold_after_gap_s: float = 0.25
+
+    def __post_init__(self):
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if not self.lag_s > 0:
+            raise ValueError(f"lag_s must be positive, got {self.lag_s}")
+        if self.iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+
+
+@dataclass(frozen=True)
+class FrameEstimate:
+    """The estimate of one frame.
+
+    Attributes:
+        frame: frame number in the stream (0, 1, ...); stamp_ns: its stamp.
+        T_world_pelvis: (4, 4); R_local: (23, 3, 3); keypoints: (15, 3) [m], world.
+        bone_lengths: (23,) [m].
+        R_seg_imu: (I, 3, 3) mountings and heading: (I,) [rad], in rig IMU order.
+        predicted: True when the frame was not solved (skipped after a failure).
+    """
+
+    frame: int
+    stamp_ns: int
+    T_world_pelvis: np.ndarray
+    R_local: np.ndarray
+    keypoints: np.ndarray
+    bone_lengths: np.ndarray
+    R_seg_imu: np.ndarray
+    heading: np.ndarray
+    predicted: bool = False
+
+
+@dataclass(frozen=True)
+class StreamOutput:
+    """What one completed frame produced.
+
+    Attributes:
+        newest: the causal estimate of the frame just completed.
+        finalised: frames that left the window at this update, with their
+            smoothed (fixed-lag) estimate, oldest first.
+        latency_s: wall time of the update [s] (from the completing message
+            to the estimate).
+        recovered: the smoother failed and was rebuilt during this update.
+    """
+
+    newest: FrameEstimate
+    finalised: list[FrameEstimate]
+    latency_s: float
+    recovered: bool = False
+
+
+class _Frame:
+    """A frame alive in the window: its anchor, increment (``delta``, (75,))
+    and measurements; its configuration is cached per increment."""
+
+    def __init__(self, index: int, stamp_ns: int, T_anchor: np.ndarray, R_anchor: np.ndarray, measurements: FrameMeasurements):
+        self.index, self.stamp_ns, self.measurements = index, stamp_ns, measurements
+        self.T_anchor, self.R_anchor = T_anchor, R_anchor
+        self.solved = False
+        self.delta = np.zeros(NV)
+
+    @property
+    def delta(self) -> np.ndarray:
+        return self._delta
+
+    @delta.setter
+    def delta(self, value: np.ndarray) -> None:
+        self._delta = np.asarray(value, dtype=float)
+        self._configuration = None
+
+    def configuration(self) -> tuple[np.ndarray, np.ndarray]:
+        """(T_world_pelvis (4, 4), R_local (23, 3, 3)) at the current increment."""
+        if self._configuration is None:
+            self._configuration = _anchored(self.T_anchor, self.R_anchor, self._delta)
+        return self._configuration
+
+
+def _anchored(T_anchor: np.ndarray, R_anchor: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Configuration at ``delta`` (75,) on an anchor (module docstring)."""
+    T = T_anchor.copy()
+    T[:3, :3] = T_anchor[:3, :3] @ lie.so3_exp(delta[0:3])
+    T[:3, 3] = T_anchor[:3, 3] + delta[3:6]
+    R = R_anchor @ lie.so3_exp(delta[6:].reshape(sk.NUM_BONES, 3))
+    return T, R
+
+
+class FixedLagEstimator:
+    """Streaming estimator (module docstring).
+
+    ``est = FixedLagEstimator(rig, body, config); for msg in stream: out = est.push(msg)``;
+    ``est.finish()`` at the end of the stream returns the last frame and
+    every frame still in the window.
+
+    Args:
+        rig: the device's nominal calibration.
+        body: prior body model (its bone lengths are the lengths' prior);
+            None: the template at the height implied by the first headset pose.
+        config: settings.
+        scene: floor and obstacles (default: floor at z = 0).
+    """
+
+    def __init__(self, rig: Rig, body: BodyModel | None = None, config: FixedLagConfig = FixedLagConfig(), scene: Scene = Scene()):
+        if list(rig.keypoint_names) != list(sk.KEYPOINTS):
+            raise ProblemError(f"rig keypoints {rig.keypoint_names} differ from the body's {sk.KEYPOINTS}")
+        self.rig = rig
+        self.config = config
+        self.scene = scene
+        self._prior_body = body
+        self._assembler = FrameAssembler(rig, int(config.imu_max_age_s * 1e9))
+        self._segments = [placement_segment(p) for p in rig.imus]
+        self._frames: list[_Frame] = []
+        self._next_index = 0
+        self._t0_ns: int | None = None
+        self._template: np.ndarray | None = None
+        self._lengths: np.ndarray | None = None
+        n_imu = len(rig.imus)
+        self._calib_anchor = CalibrationState(np.tile(np.eye(3), (n_imu, 1, 1)), np.zeros(n_imu))
+        self._calib_delta = np.zeros((n_imu, 4))
+        prior = config.factors.calibration_prior
+        sigma0 = np.array([prior.sigma_mounting_rad] * 3 + [prior.sigma_heading_rad])
+        self._calib_cov = np.tile(np.diag(sigma0**2), (n_imu, 1, 1))
+        self._lengths_cov: np.ndarray | None = None
+        self._smoother = None
+        self._damping: list[int] = []
+        self._updates = 0
+        self.recoveries = 0
+        self.skipped = 0
+
+    # ------------------------------------------------------------ public
+
+    @property
+    def dropped_messages(self):
+        """Counts of dropped messages by reason (see :mod:`egograph.solvers.framing`)."""
+        return self._assembler.counts
+
+    def push(self, message: Message, skip: bool = False) -> StreamOutput | None:
+        """Take one sensor message; returns the output of the frame it completed, if any.
+
+        ``skip``: a frame this message completes is not solved (a real-time
+        caller that has fallen behind drops the work): its output is the
+        prediction, marked ``predicted``, and it never enters the window.
+        """
+        start = time.perf_counter()
+        frame = self._assembler.push(message)
+        if frame is None:
+            return None
+        if skip and self._frames:
+            self.skipped += 1
+            predicted = self._new_frame(frame)
+            return StreamOutput(self._frame_estimate(predicted), [], time.perf_counter() - start)
+        return self._process(frame, start)
+
+    def finish(self) -> list[StreamOutput | FrameEstimate]:
+        """End of stream: the output of the last frame (if one was pending),
+        then the estimates of every frame still in the window."""
+        out: list = []
+        frame = self._assembler.finish()
+        if frame is not None:
+            out.append(self._process(frame, time.perf_counter()))
+        out += [self._frame_estimate(f) for f in self._frames]
+        self._frames = []
+        return out
+
+    def calibration(self) -> CalibrationState:
+        """The current IMU calibrations (rig IMU order)."""
+        R = self._calib_anchor.R_seg_imu @ lie.so3_exp(self._calib_delta[:, :3])
+        return CalibrationState(R, self._calib_anchor.heading + self._calib_delta[:, 3])
+
+    def calibration_sigma_rad(self) -> np.ndarray:
+        """(I, 4) marginal standard deviations of the calibrations [rad]
+        (mounting rotation vector, heading); the prior's until the first refresh."""
+        return np.sqrt(np.maximum(np.diagonal(self._calib_cov, axis1=1, axis2=2), 0.0))
+
+    # ------------------------------------------------------------ one frame
+
+    def _process(self, meas: FrameMeasurements, start: float) -> StreamOutput:
+        if self._t0_ns is None:
+            self._t0_ns = meas.stamp_ns
+        frame = self._new_frame(meas)
+        recovered = False
+        before = list(self._frames)
+        try:
+            self._solve(frame)
+        except (RuntimeError, ValueError, IndexError) as exc:
+            log.error("frame %d: smoother failed (%s: %s); rebuilding the window from the last good estimate",
+                      frame.index, type(exc).__name__, exc)
+            recovered = True
+            self.recoveries += 1
+            self._frames = before
+            self._restart()
+            frame = self._new_frame(meas, index=frame.index)
+            try:
+                self._solve(frame)
+            except (RuntimeError, ValueError, IndexError) as exc2:
+                log.error("frame %d: failed again after the restart (%s); output is the prediction, the window starts afresh", frame.index, exc2)
+                finalised = [self._frame_estimate(f) for f in self._frames if f is not frame]
+                self._frames, self._smoother, self._damping = [], None, []
+                return StreamOutput(replace(self._frame_estimate(frame), predicted=True), finalised, time.perf_counter() - start, True)
+        finalised = self._evict()
+        self._updates += 1
+        if self.rig.imus and self._updates % self.config.covariance_every == 0:
+            self._refresh_covariances()
+        return StreamOutput(self._frame_estimate(frame), finalised, time.perf_counter() - start, recovered)
+
+    def _new_frame(self, meas: FrameMeasurements, index: int | None = None) -> _Frame:
+        index = self._next_index if index is None else index
+        self._next_index = index + 1
+        T, R = self._predict(meas)
+        return _Frame(index, meas.stamp_ns, T, R, meas)
+
+    def _predict(self, meas: FrameMeasurements) -> tuple[np.ndarray, np.ndarray]:
+        """Anchor of a new frame: constant-velocity extrapolation of the last
+        two frames, the last pose after a long gap, or (first frame, or no
+        frame alive) the offline initialiser on this frame alone."""
+        alive = self._frames
+        if not alive:
+            return self._initial_configuration(meas)
+        b = alive[-1]
+        T_b, R_b = b.configuration()
+        dt = (meas.stamp_ns - b.stamp_ns) * 1e-9
+        if len(alive) < 2 or dt > self.config.hold_after_gap_s:
+            return T_b, R_b
+        a = alive[-2]
+        T_a, R_a = a.configuration()
+        s = min(dt / max((b.stamp_ns - a.stamp_ns) * 1e-9, 1e-6), 1.0)
+        T = T_b.copy()
+        T[:3, :3] = T_b[:3, :3] @ lie.so3_exp(s * lie.so3_log(T_a[:3, :3].T @ T_b[:3, :3]))
+        T[:3, 3] = T_b[:3, 3] + s * (T_b[:3, 3] - T_a[:3, 3])
+        R = R_b @ lie.so3_exp(s * lie.so3_log(np.swapaxes(R_a, -1, -2) @ R_b))
+        return T, R
+
+    def _initial_configuration(self, meas: FrameMeasurements) -> tuple[np.ndarray, np.ndarray]:
+        problem = self._window_problem([meas.stamp_ns], meas)
+        if self._template is None:
+            body = self._prior_body or BodyModel.template(height_from_headset(problem, self.config.factors.headset))
+            self._template = body.bone_lengths.copy()
+            self._lengths = body.bone_lengths.copy()
+        state = initialise(problem, self.config.factors.headset, self.config.factors.init)
+        return state.T_world_pelvis[0], state.R_local[0]
+
+    def _window_problem(self, stamps: list[int], meas: FrameMeasurements) -> Problem:
+        """A problem over ``stamps`` with the measurements ``meas`` of the last one."""
+        n = len(stamps)
+        last = np.array([n - 1])
+        cameras = tuple(
+            CameraData(self.rig.camera(name), last, m.pixels[None], m.depth[None], m.confidence[None], m.visible[None])
+            for name, m in meas.detections.items()
+        )
+        imus = tuple(
+            ImuData(i, p.name, self._segments[i], last, meas.R_world_sensor[p.name][None])
+            for i, p in enumerate(self.rig.imus)
+            if p.name in meas.R_world_sensor
+        )
+        if meas.T_world_head is not None:
+            h_frames, T_head = last, meas.T_world_head[None]
+        else:
+            h_frames, T_head = np.zeros(0, dtype=int), np.zeros((0, 4, 4))
+        return Problem(self.rig, self.scene, np.asarray(stamps, dtype=np.int64), h_frames, T_head, cameras, imus)
+
+    def _solve(self, frame: _Frame) -> None:
+        """Add ``frame`` to the smoother and relinearise it ``iterations`` times.
+
+        Each iteration replaces the frame's previous linearisation (every
+        factor of it touches the frame's key) and adds a
+        damping prior at the current estimate (Levenberg's, as a factor:
+        GTSAM sees only quadratic models and cannot control the step); the
+        last damping prior is removed at the next update."""
+        first = self._smoother is None
+        if first:
+            self._smoother = self._make_smoother()
+        window = (self._frames + [frame])[-3:]
+        problem = self._window_problem([f.stamp_ns for f in window], frame.measurements)
+        remove = list(self._damping)
+        now = (frame.stamp_ns - self._t0_ns) * 1e-9
+        for it in range(self.config.iterations):
+            factors = self._linearise(problem, window)
+            sigma = self.config.first_frame_sigma if first else self.config.prediction_sigma
+            factors.push_back(self._prediction_prior(frame, sigma))
+            factors.push_back(self._damping_factor(frame))
+            n_group = factors.size()
+            values = gtsam.Values()
+            if it == 0:
+                values.insert(keys.config(frame.index), frame.delta.copy())
+                if first:
+                    # the static priors: once, never relinearised (linear in
+                    # the lengths; the calibration prior is at its own mean)
+                    self._insert_static(values)
+                    static = self._linearise(problem, window, static=True)
+                    for i in range(static.size()):
+                        factors.push_back(static.at(i))
+            stamps = {k: now for k in [keys.config(frame.index)] + self._static_keys()}
+            before = self._frame_factor_slots(frame.index, remove) if self.config.backend == "batch" else None
+            self._smoother.update(factors, values, stamps, remove)
+            remove = self._new_factor_indices(before, frame.index)[:n_group]
+            self._damping = remove[-1:]
+            if it == 0:
+                self._frames.append(frame)
+            self._read_estimate()
+        frame.solved = True
+
+    def _linearise(self, problem: Problem, window: list[_Frame], static: bool = False) -> gtsam.NonlinearFactorGraph:
+        """The newest frame's factors (with ``static``: only the priors on the
+        bone lengths and calibrations instead), as linear containers in anchor
+        coordinates."""
+        T = np.stack([f.configuration()[0] for f in window])
+        R = np.stack([f.configuration()[1] for f in window])
+        state = State(T, R, self._lengths.copy(), self.calibration())
+        weights = contact_beliefs(problem, state, self.config.factors)
+        newest = np.array([len(window) - 1])
+        lins = linearize_all(problem, state, weights, self._template, self.config.factors, newest=newest, static=static)
+        lins = [lin for lin in lins if any(r.startswith("frame") for r in lin.jacobians) != static]
+        ids = np.array([f.index for f in window])
+        to_anchor = self._anchor_jacobians(window)
+        lins = [self._to_anchor_coordinates(self._consider(lin), to_anchor, ids) for lin in lins]
+        graph, _ = assemble(lins)
+        point = self._linearisation_point(window)
+        out = gtsam.NonlinearFactorGraph()
+        for i in range(graph.size()):
+            factor = graph.at(i)
+            lp = gtsam.Values()
+            for k in factor.keys():
+                lp.insert(k, point[k])
+            out.push_back(gtsam.LinearContainerFactor(factor, lp))
+        return out
+
+    def _consider(self, lin: Linearization) -> Linearization:
+        """IMU factors down-weighted by their calibration's uncertainty (module docstring)."""
+        if lin.family != "imu_orientation":
+            return lin
+        Jc = lin.jacobians["calibration"]  # (N, 3, 4), whitened
+        S = np.eye(3) + Jc @ self._calib_cov[lin.imu] @ np.swapaxes(Jc, 1, 2)
+        w, V = np.linalg.eigh(S)
+        W = V @ (np.swapaxes(V, 1, 2) / np.sqrt(w)[..., None])  # S^-1/2
+        jac = {role: W @ J for role, J in lin.jacobians.items()}
+        return replace(lin, residual=(W @ lin.residual[..., None])[..., 0], jacobians=jac)
+
+    def _anchor_jacobians(self, window: list[_Frame]) -> tuple[np.ndarray, ...]:
+        """Per window frame, the maps from anchored increments to right
+        perturbations at the current estimate: root rotation (F, 3, 3), root
+        position (F, 3, 3) (``R^T``), joints (F, 23, 3, 3); and per IMU the
+        mounting's (I, 3, 3)."""
+        d = np.stack([f.delta for f in window])
+        A_root = lie.so3_right_jacobian(d[:, 0:3])
+        Rt_root = np.stack([np.swapaxes(f.configuration()[0][:3, :3], 0, 1) for f in window])
+        A_joint = lie.so3_right_jacobian(d[:, 6:].reshape(len(window), sk.NUM_BONES, 3))
+        A_mount = lie.so3_right_jacobian(self._calib_delta[:, :3])
+        return A_root, Rt_root, A_joint, A_mount
+
+    @staticmethod
+    def _to_anchor_coordinates(lin: Linearization, to_anchor: tuple[np.ndarray, ...], ids: np.ndarray) -> Linearization:
+        """Jacobians from right perturbations at the current estimate to the
+        anchored increments of the keys (:meth:`_anchor_jacobians`); frame
+        roles renumbered from window positions to stream frames ``ids``."""
+        A_root, Rt_root, A_joint, A_mount = to_anchor
+        jac = {}
+        for role, J in lin.jacobians.items():
+            J = J.copy()
+            if role.startswith("frame"):
+                f = lin.frames[:, int(role[-1])]
+                J[:, :, 0:3] = J[:, :, 0:3] @ A_root[f]
+                J[:, :, 3:6] = J[:, :, 3:6] @ Rt_root[f]
+                n, m = J.shape[:2]
+                Jj = J[:, :, 6:].reshape(n, m, sk.NUM_BONES, 3)
+                J[:, :, 6:] = np.einsum("nmjk,njkl->nmjl", Jj, A_joint[f]).reshape(n, m, -1)
+            elif role == "calibration":
+                J[:, :, 0:3] = J[:, :, 0:3] @ A_mount[lin.imu]
+            jac[role] = J
+        return replace(lin, frames=ids[lin.frames], jacobians=jac)
+
+    def _linearisation_point(self, window: list[_Frame]) -> dict[int, np.ndarray]:
+        point = {keys.config(f.index): f.delta for f in window}
+        point[keys.lengths()] = self._lengths
+        for i in range(len(self.rig.imus)):
+            point[keys.imu_calibration(i)] = self._calib_delta[i]
+        return point
+
+    # ------------------------------------------------------------ smoother plumbing
+
+    def _make_smoother(self):
+        if self.config.backend == "isam2":
+            # every factor is a linear container: relinearising in GTSAM
+            # only recomputes the same quadratic, so it is switched off
+            params = gtsam.ISAM2Params()
+            params.enableRelinearization = False
+            return gtsam.IncrementalFixedLagSmoother(self.config.lag_s, params)
+        return gtsam.BatchFixedLagSmoother(self.config.lag_s)
+
+    def _static_keys(self) -> list[int]:
+        return [keys.lengths()] + [keys.imu_calibration(i) for i in range(len(self.rig.imus))]
+
+    def _insert_static(self, values: gtsam.Values) -> None:
+        values.insert(keys.lengths(), self._lengths.copy())
+        for i in range(len(self.rig.imus)):
+            values.insert(keys.imu_calibration(i), self._calib_delta[i].copy())
+
+    @staticmethod
+    def _sigmas(sigma: tuple[float, float, float]) -> np.ndarray:
+        """(75,) sigmas of a configuration increment from (root rotation [rad], root position [m], joints [rad])."""
+        return np.concatenate([np.full(3, sigma[0]), np.full(3, sigma[1]), np.full(NV - 6, sigma[2])])
+
+    def _prediction_prior(self, frame: _Frame, sigma: tuple[float, float, float]) -> gtsam.NonlinearFactor:
+        """Prior on the frame's increment at its anchor (zero increment)."""
+        noise = gtsam.noiseModel.Diagonal.Sigmas(self._sigmas(sigma))
+        return gtsam.PriorFactorVector(keys.config(frame.index), np.zeros(NV), noise)
+
+    def _damping_factor(self, frame: _Frame) -> gtsam.NonlinearFactor:
+        """Levenberg damping of this iteration's step (a prior on the frame's
+        increment at its current value, ``damping_sigma``) and the bone
+        lengths' bounds (those outside ``BONE_LENGTH_BOUNDS`` times the
+        prior, pulled to the bound with sigma ``length_bound_sigma_m``), as
+        one linear container over (config(t), lengths); it is a Jacobian
+        container, which tells it apart from the families' Hessian ones."""
+        w = 1.0 / self._sigmas(self.config.damping_sigma)
+        lo, hi = self._template * BONE_LENGTH_BOUNDS[0], self._template * BONE_LENGTH_BOUNDS[1]
+        out = np.nonzero((self._lengths < lo) | (self._lengths > hi))[0]
+        A_cfg = np.vstack([np.diag(w), np.zeros((len(out), NV))])
+        A_len = np.zeros((NV + len(out), sk.NUM_BONES))
+        A_len[NV + np.arange(len(out)), out] = 1.0 / self.config.length_bound_sigma_m
+        b = np.zeros(NV + len(out))
+        b[NV:] = -(self._lengths[out] - np.clip(self._lengths[out], lo[out], hi[out])) / self.config.length_bound_sigma_m
+        k_cfg, k_len = keys.config(frame.index), keys.lengths()
+        factor = gtsam.JacobianFactor(k_cfg, A_cfg, k_len, A_len, b, gtsam.noiseModel.Unit.Create(len(b)))
+        point = gtsam.Values()
+        point.insert(k_cfg, frame.delta.copy())
+        point.insert(k_len, self._lengths.copy())
+        return gtsam.LinearContainerFactor(factor, point)
+
+    def _configuration_prior(self, frame: _Frame, sigma: tuple[float, float, float]) -> gtsam.NonlinearFactor:
+        """Prior on the frame's increment at its current value."""
+        noise = gtsam.noiseModel.Diagonal.Sigmas(self._sigmas(sigma))
+        return gtsam.PriorFactorVector(keys.config(frame.index), frame.delta.copy(), noise)
+
+    def _frame_factor_slots(self, index: int, removing: list[int] = ()) -> set[int]:
+        """Slots of the (batch) smoother's factors on frame ``index``, but those in ``removing``."""
+        graph = self._smoother.getFactors()
+        key, gone = keys.config(index), set(removing)
+        return {i for i in range(graph.size()) if i not in gone and graph.exists(i) and key in graph.at(i).keys()}
+
+    def _new_factor_indices(self, before: set[int] | None, index: int) -> list[int]:
+        """Indices of the factors on frame ``index`` just added: in the order
+        added (ISAM2's own report), or (batch: those not there ``before``,
+        freed slots being reused) with the damping factor, the new Jacobian
+        container, last."""
+        if before is None:
+            return list(self._smoother.getISAM2Result().getNewFactorsIndices())
+        graph = self._smoother.getFactors()
+        new = sorted(self._frame_factor_slots(index) - before)
+
+        def is_damping(i: int) -> bool:
+            f = graph.at(i)
+            return isinstance(f, gtsam.LinearContainerFactor) and f.isJacobian()
+
+        return sorted(new, key=is_damping)
+
+    def _read_estimate(self) -> None:
+        est = self._smoother.calculateEstimate()
+        for f in self._frames:
+            k = keys.config(f.index)
+            if est.exists(k):
+                f.delta = np.asarray(est.atVector(k), dtype=float)
+        self._lengths = np.asarray(est.atVector(keys.lengths()), dtype=float)
+        for i in range(len(self.rig.imus)):
+            self._calib_delta[i] = np.asarray(est.atVector(keys.imu_calibration(i)), dtype=float)
+
+    def _evict(self) -> list[FrameEstimate]:
+        """Frames the smoother marginalised: their final (smoothed) estimates."""
+        stamps = self._smoother.timestamps()
+        out, alive = [], []
+        for f in self._frames:
+            (alive if keys.config(f.index) in stamps else out).append(f)
+        self._frames = alive
+        return [self._frame_estimate(f) for f in out]
+
+    def _refresh_covariances(self) -> None:
+        """Marginal covariances of the static unknowns (ISAM2's own, or, for
+        the batch backend, from the window's graph)."""
+        static = self._static_keys()
+        try:
+            if self.config.backend == "isam2":
+                covs = [self._smoother.marginalCovariance(k) for k in static]
+            else:
+                marginals = gtsam.Marginals(self._smoother.getFactors(), self._smoother.calculateEstimate())
+                covs = [marginals.marginalCovariance(k) for k in static]
+        except (RuntimeError, ValueError, IndexError) as exc:
+            log.warning("marginal covariance of the static unknowns failed (%s); keeping the previous one", exc)
+            return
+        self._lengths_cov = np.asarray(covs[0])
+        self._calib_cov = np.stack(covs[1:])
+
+    def _restart(self) -> None:
+        """A fresh smoother holding the newest good frame and the static
+        unknowns, each with a prior at its last estimate."""
+        good = [f for f in self._frames if f.solved]
+        self._frames = good[-1:]
+        self._damping = []
+        self._smoother = self._make_smoother()
+        graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
+        now = ((good[-1].stamp_ns if good else self._t0_ns) - self._t0_ns) * 1e-9
+        self._insert_static(values)
+        for k in self._static_keys():
+            stamps[k] = now
+        graph.push_back(self._static_prior(keys.lengths(), self._lengths, self._lengths_cov, 0.05))
+        for i in range(len(self.rig.imus)):
+            graph.push_back(self._static_prior(keys.imu_calibration(i), self._calib_delta[i], self._calib_cov[i], 0.0))
+        for f in self._frames:
+            values.insert(keys.config(f.index), f.delta.copy())
+            stamps[keys.config(f.index)] = now
+            graph.push_back(self._configuration_prior(f, self.config.recovery_sigma))
+        self._smoother.update(graph, values, stamps, [])
+
+    @staticmethod
+    def _static_prior(key: int, value: np.ndarray, cov: np.ndarray | None, sigma: float) -> gtsam.NonlinearFactor:
+        if cov is None:
+            noise = gtsam.noiseModel.Isotropic.Sigma(len(value), sigma)
+        else:
+            noise = gtsam.noiseModel.Gaussian.Covariance(cov + 1e-9 * np.eye(len(value)))
+        return gtsam.PriorFactorVector(key, value.copy(), noise)
+
+    # ------------------------------------------------------------ output
+
+    def _frame_estimate(self, f: _Frame) -> FrameEstimate:
+        T, R = f.configuration()
+        body = BodyModel.template().with_bone_lengths(self._lengths)
+        kp = body.forward_kinematics(T[None], R[None]).keypoints()[0]
+        calib = self.calibration()
+        return FrameEstimate(f.index, f.stamp_ns, T, R, kp, self._lengths.copy(), calib.R_seg_imu, calib.heading.copy(), not f.solved)
+
+
+# --------------------------------------------------------------------------
+# replaying a recording
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StreamStats:
+    """What a replay measured.
+
+    Attributes:
+        frames: frames output; skipped: frames not solved (real time, behind);
+        recoveries: smoother restarts; dropped_messages: by reason.
+        latency_ms: per-frame update latency (median, p99, max) [ms].
+        wall_s: wall time of the whole replay [s]; peak_rss_mb: peak resident memory [MB].
+    """
+
+    frames: int
+    skipped: int
+    recoveries: int
+    dropped_messages: dict[str, int]
+    latency_ms: dict[str, float]
+    wall_s: float
+    peak_rss_mb: float
+
+
+def estimate_from_frames(frames: list[FrameEstimate], rig: Rig, method: str) -> Estimate:
+    """An :class:`Estimate` (per-frame calibrations) from frame estimates."""
+    if not frames:
+        raise ValueError("no frames to make an estimate of")
+    frames = sorted(frames, key=lambda f: f.frame)
+    q = BodyModel.to_q(np.stack([f.T_world_pelvis for f in frames]), np.stack([f.R_local for f in frames]))
+    R_mount = np.stack([f.R_seg_imu for f in frames])  # (N, I, 3, 3)
+    heading = np.stack([f.heading for f in frames])  # (N, I)
+    return Estimate(
+        method=method,
+        stamps_ns=np.array([f.stamp_ns for f in frames], dtype=np.int64),
+        q=q,
+        keypoints=np.stack([f.keypoints for f in frames]),
+        bone_lengths=frames[-1].bone_lengths.copy(),
+        imu_mountings={p.name: lie.matrix_to_quat(R_mount[:, i]) for i, p in enumerate(rig.imus)},
+        imu_heading_offsets={p.name: heading[:, i].copy() for i, p in enumerate(rig.imus)},
+    )
+
+
+def stream_recording(
+    rec: Recording,
+    config: FixedLagConfig = FixedLagConfig(),
+    realtime: bool = False,
+    progress: bool = False,
+    on_output=None,
+) -> tuple[Estimate, Estimate, StreamStats]:
+    """Replay ``rec``'s device messages (never its truth) through a
+    :class:`FixedLagEstimator`.
+
+    Returns the causal estimate (each frame as output when it was newest),
+    the fixed-lag smoothed one (each frame as it left the window), and the
+    replay's statistics. ``realtime`` replays at the recording's own clock:
+    a frame whose message comes in later than one frame interval behind
+    schedule is skipped (:meth:`FixedLagEstimator.push`) rather than letting
+    the estimator fall further behind. ``on_output(StreamOutput)`` is called
+    after every frame (e.g. the live viewer).
+    """
+    device = replace(rec, truth=None, estimate=None)
+    est = FixedLagEstimator(device.rig, None, config, device.scene)
+    causal: list[FrameEstimate] = []
+    smoothed: list[FrameEstimate] = []
+    latencies: list[float] = []
+    period_s = _frame_period_s(device)
+    messages = list(messages_from_recording(device))
+    t0_stamp = messages[0].stamp_ns if messages else 0
+    wall0 = time.perf_counter()
+    bar = tqdm(total=len(messages), desc="streaming", unit="msg", disable=not progress, leave=False)
+    for message in messages:
+        skip = False
+        if realtime:
+            due = wall0 + (message.stamp_ns - t0_stamp) * 1e-9
+            behind = time.perf_counter() - due
+            if behind < 0:
+                time.sleep(-behind)
+            skip = behind > period_s
+        out = est.push(message, skip=skip)
+        bar.update(1)
+        if out is not None:
+            causal.append(out.newest)
+            smoothed += out.finalised
+            latencies.append(out.latency_s)
+            if on_output is not None:
+                on_output(out)
+    bar.close()
+    for item in est.finish():
+        if isinstance(item, StreamOutput):
+            causal.append(item.newest)
+            smoothed += item.finalised
+            latencies.append(item.latency_s)
+            if on_output is not None:
+                on_output(item)
+        else:
+            smoothed.append(item)
+    lat = np.asarray(latencies) * 1e3
+    stats = StreamStats(
+        frames=len(causal),
+        skipped=est.skipped,
+        recoveries=est.recoveries,
+        dropped_messages=dict(vars(est.dropped_messages)),
+        latency_ms={
+            "median": float(np.median(lat)) if lat.size else float("nan"),
+            "p99": float(np.percentile(lat, 99)) if lat.size else float("nan"),
+            "max": float(lat.max()) if lat.size else float("nan"),
+        },
+        wall_s=time.perf_counter() - wall0,
+        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    )
+    log.info(
+        "streamed %d frames in %.1f s: latency median %.1f ms, p99 %.1f ms, max %.1f ms; %d skipped, %d recoveries",
+        stats.frames, stats.wall_s, stats.latency_ms["median"], stats.latency_ms["p99"], stats.latency_ms["max"],
+        stats.skipped, stats.recoveries,
+    )
+    solved = [f for f in smoothed if not f.predicted] or smoothed
+    return (
+        estimate_from_frames(causal, device.rig, "egograph-fixedlag"),
+        estimate_from_frames(solved, device.rig, "egograph-fixedlag-smoothed"),
+        stats,
+    )
+
+
+def _frame_period_s(rec: Recording) -> float:
+    """Median interval [s] between camera frames (1/30 s without cameras)."""
+    stamps = [kp.stamps_ns for kp in rec.keypoints.values() if len(kp.stamps_ns) > 1]
+    if not stamps:
+        return 1.0 / 30.0
+    return float(np.median(np.diff(np.unique(np.concatenate(stamps))))) * 1e-9

@@ -1,0 +1,163 @@
+"""Live messages grouped into the estimator's frames.
+
+The estimator's frames are the stamps of the camera images and headset poses
+(as offline, :mod:`egograph.solvers.problem`). Messages arrive in stamp
+order; a frame is complete when the first message with a later stamp
+arrives (or when the stream ends: :meth:`FrameAssembler.finish`).
+
+IMU samples (60 Hz against 30 Hz frames) are folded into the frame that
+follows them: each frame carries, per IMU, its latest sample at or before the
+frame's stamp, if that is at most ``imu_max_age_ns`` old. One update per
+frame, never one per sample.
+
+Bad messages never stop the stream; each is dropped with a logged warning:
+a message older than the last completed frame (out of order), a second
+message of one sensor at one stamp (duplicate), an IMU sample older than that
+IMU's last, a sensor the rig does not have, a quaternion that is not finite
+or not of unit norm (within :data:`egograph.lie.UNIT_QUATERNION_TOLERANCE`),
+detections whose shapes do not match the rig's keypoints.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from egograph import lie
+from egograph.messages import HeadsetMessage, ImuMessage, KeypointMessage, Message
+from egograph.recording import Rig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class FrameMeasurements:
+    """What the device reported for one frame.
+
+    Attributes:
+        stamp_ns: frame stamp.
+        T_world_head: (4, 4) headset pose, or None.
+        detections: camera name -> its detections at this stamp.
+        R_world_sensor: IMU name -> (3, 3) orientation of its latest sample.
+    """
+
+    stamp_ns: int
+    T_world_head: np.ndarray | None = None
+    detections: dict[str, KeypointMessage] = field(default_factory=dict)
+    R_world_sensor: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass
+class AssemblerCounts:
+    """Messages dropped, by reason."""
+
+    out_of_order: int = 0
+    duplicate: int = 0
+    invalid: int = 0
+    unknown_sensor: int = 0
+
+
+class FrameAssembler:
+    """Groups a time-ordered message stream into :class:`FrameMeasurements`."""
+
+    def __init__(self, rig: Rig, imu_max_age_ns: int = 50_000_000):
+        self.rig = rig
+        self.imu_max_age_ns = int(imu_max_age_ns)
+        self.counts = AssemblerCounts()
+        self._cameras = {c.name for c in rig.cameras}
+        self._imus = {p.name for p in rig.imus}
+        self._pending: FrameMeasurements | None = None
+        self._last_closed_ns: int | None = None
+        self._imu_last: dict[str, tuple[int, np.ndarray]] = {}
+
+    def push(self, message: Message) -> FrameMeasurements | None:
+        """Take one message; returns the frame it completed, if any."""
+        stamp = int(message.stamp_ns)
+        if self._last_closed_ns is not None and stamp <= self._last_closed_ns:
+            self._drop("out_of_order", message, f"stamp {stamp} ns is not after the last completed frame ({self._last_closed_ns} ns)")
+            return None
+        done = None
+        if self._pending is not None and stamp > self._pending.stamp_ns:
+            done = self._close()
+        if isinstance(message, ImuMessage):
+            self._take_imu(message)
+        elif isinstance(message, HeadsetMessage):
+            self._take_headset(message)
+        elif isinstance(message, KeypointMessage):
+            self._take_keypoints(message)
+        else:
+            raise TypeError(f"not a sensor message: {type(message).__name__}")
+        return done
+
+    def finish(self) -> FrameMeasurements | None:
+        """The last frame, at the end of the stream."""
+        return self._close() if self._pending is not None else None
+
+    # ------------------------------------------------------------------
+
+    def _frame(self, stamp: int) -> FrameMeasurements:
+        if self._pending is None:
+            self._pending = FrameMeasurements(stamp)
+        return self._pending
+
+    def _close(self) -> FrameMeasurements:
+        frame, self._pending = self._pending, None
+        for name, (stamp, R) in self._imu_last.items():
+            if frame.stamp_ns - stamp <= self.imu_max_age_ns:
+                frame.R_world_sensor[name] = R
+        self._last_closed_ns = frame.stamp_ns
+        return frame
+
+    def _take_imu(self, m: ImuMessage) -> None:
+        if m.sensor not in self._imus:
+            self._drop("unknown_sensor", m, f"the rig has no IMU {m.sensor!r}")
+            return
+        last = self._imu_last.get(m.sensor)
+        if last is not None and m.stamp_ns <= last[0]:
+            self._drop("out_of_order" if m.stamp_ns < last[0] else "duplicate", m, f"not after its previous sample ({last[0]} ns)")
+            return
+        try:
+            q = lie.check_unit_quaternions(m.q_world_sensor, f"IMU {m.sensor} q_world_sensor")
+        except lie.QuaternionError as exc:
+            self._drop("invalid", m, str(exc))
+            return
+        # a sample after the pending frame's stamp belongs to the next frame:
+        # the pending frame was closed before this call took it
+        self._imu_last[m.sensor] = (int(m.stamp_ns), lie.quat_to_matrix(q))
+
+    def _take_headset(self, m: HeadsetMessage) -> None:
+        try:
+            q = lie.check_unit_quaternions(m.q_world_head, "headset q_world_head")
+        except lie.QuaternionError as exc:
+            self._drop("invalid", m, str(exc))
+            return
+        p = np.asarray(m.p_world_head, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            self._drop("invalid", m, f"headset position {p} is not a finite 3-vector")
+            return
+        frame = self._frame(int(m.stamp_ns))
+        if frame.T_world_head is not None:
+            self._drop("duplicate", m, "a second headset pose at this stamp")
+            return
+        frame.T_world_head = lie.make_pose(lie.quat_to_matrix(q), p)
+
+    def _take_keypoints(self, m: KeypointMessage) -> None:
+        if m.camera not in self._cameras:
+            self._drop("unknown_sensor", m, f"the rig has no camera {m.camera!r}")
+            return
+        K = len(self.rig.keypoint_names)
+        shapes = (np.shape(m.pixels), np.shape(m.depth), np.shape(m.confidence), np.shape(m.visible))
+        if shapes != ((K, 2), (K,), (K,), (K,)):
+            self._drop("invalid", m, f"detection shapes {shapes} do not match the rig's {K} keypoints")
+            return
+        frame = self._frame(int(m.stamp_ns))
+        if m.camera in frame.detections:
+            self._drop("duplicate", m, f"a second image of camera {m.camera} at this stamp")
+            return
+        frame.detections[m.camera] = m
+
+    def _drop(self, reason: str, m: Message, why: str) -> None:
+        setattr(self.counts, reason, getattr(self.counts, reason) + 1)
+        log.warning("dropped %s message at %d ns (%s): %s", type(m).__name__, m.stamp_ns, reason.replace("_", " "), why)

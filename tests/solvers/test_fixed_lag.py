@@ -1,0 +1,174 @@
+"""The streaming fixed-lag estimator: causal, bounded, survives failures.
+
+Accuracy bounds are regression bounds with margin on short procedural
+clips; latency and long-stream memory are measured by ``egograph bench``
+and ``egograph stream --stats``, not asserted here.
+"""
+
+import dataclasses
+import logging
+
+import gtsam
+import numpy as np
+import pytest
+
+from egograph import keys
+from egograph.eval.metrics import evaluate
+from egograph.messages import messages_from_recording
+from egograph.sim.profile import load_profile
+from egograph.sim.simulate import load_motion, simulate
+from egograph.solvers.batch import BatchConfig, smooth
+from egograph.solvers.fixed_lag import FixedLagConfig, FixedLagEstimator, stream_recording
+
+FACTORS = BatchConfig(progress=False)
+
+
+SECONDS = 4.0
+"""Device streams are cut to the first seconds of the 8 s procedural clip
+(the truth is kept whole: evaluation matches frames by stamp)."""
+
+
+@pytest.fixture(scope="module")
+def rec():
+    full = simulate(load_motion("procedural:8"), load_profile(None), seed=0)
+    return first_seconds(full, SECONDS)
+
+
+def first_seconds(rec, seconds):
+    t0 = rec.headset.stamps_ns[0]
+
+    def cut(stream):
+        keep = (stream.stamps_ns - t0) * 1e-9 < seconds
+        fields = {f.name: getattr(stream, f.name) for f in dataclasses.fields(stream)}
+        return dataclasses.replace(stream, **{k: v[keep] for k, v in fields.items() if isinstance(v, np.ndarray)})
+
+    return dataclasses.replace(
+        rec,
+        headset=cut(rec.headset),
+        keypoints={k: cut(v) for k, v in rec.keypoints.items()},
+        imus={k: cut(v) for k, v in rec.imus.items()},
+    )
+
+
+@pytest.fixture(scope="module")
+def streamed(rec):
+    return stream_recording(rec, FixedLagConfig(lag_s=1.0))
+
+
+def mpjpe(rec, est) -> float:
+    return evaluate(rec.truth, est, scene=rec.scene)["mpjpe_cm"]
+
+
+def test_stream_outputs_every_frame_causally_and_smoothed(rec, streamed):
+    causal, smoothed, stats = streamed
+    n = len(np.unique(np.concatenate([rec.headset.stamps_ns] + [k.stamps_ns for k in rec.keypoints.values()])))
+    assert stats.frames == n and len(causal.stamps_ns) == n and len(smoothed.stamps_ns) == n
+    assert stats.recoveries == 0 and stats.skipped == 0
+    assert causal.imu_mountings["l_wrist"].shape == (n, 4)
+    assert mpjpe(rec, causal) < 8.0
+    # the window's smoothing improves on the causal estimate
+    assert mpjpe(rec, smoothed) < mpjpe(rec, causal)
+    assert stats.latency_ms["median"] > 0
+
+
+def test_isam2_and_batch_backends_agree_and_match_offline_when_the_lag_covers_the_clip(rec):
+    short = first_seconds(rec, 1.0)
+    whole = 10.0
+    c1, s1, _ = stream_recording(short, FixedLagConfig(lag_s=whole, backend="isam2"))
+    c2, s2, _ = stream_recording(short, FixedLagConfig(lag_s=whole, backend="batch"))
+    # the same linear containers, eliminated incrementally or in batch
+    np.testing.assert_allclose(c1.keypoints, c2.keypoints, atol=1e-4)
+    np.testing.assert_allclose(s1.keypoints, s2.keypoints, atol=1e-4)
+    # older frames keep their last linearisation, so the window's optimum is
+    # not the offline one point by point, but it is as accurate
+    offline, _ = smooth(short, dataclasses.replace(FACTORS, max_iterations=15))
+    assert mpjpe(rec, s1) < 1.2 * mpjpe(rec, offline) + 0.5
+
+
+def test_static_keys_survive_ten_times_the_lag(rec):
+    lag = 0.2
+    est = FixedLagEstimator(rec.rig, None, FixedLagConfig(lag_s=lag))
+    first_stamp = None
+    for m in messages_from_recording(dataclasses.replace(rec, truth=None)):
+        out = est.push(m)
+        if out is not None:
+            first_stamp = first_stamp or out.newest.stamp_ns
+            last = out.newest.stamp_ns
+    assert (last - first_stamp) * 1e-9 > 10 * lag
+    stamps = est._smoother.timestamps()
+    for k in [keys.lengths()] + [keys.imu_calibration(i) for i in range(len(rec.rig.imus))]:
+        assert k in stamps
+    frames_alive = [k for k in stamps if gtsam.Symbol(k).chr() == gtsam.Symbol(keys.config(0)).chr()]
+    assert 0 < len(frames_alive) <= int(lag * 30) + 2  # the window stays bounded
+    assert est.recoveries == 0
+
+
+def test_a_failed_update_rebuilds_the_window_and_the_stream_goes_on(rec, caplog):
+    est = FixedLagEstimator(rec.rig, None, FixedLagConfig(lag_s=1.0))
+    outputs = []
+    messages = list(messages_from_recording(dataclasses.replace(rec, truth=None)))
+    provoked = False
+    with caplog.at_level(logging.ERROR, logger="egograph.solvers.fixed_lag"):
+        for m in messages:
+            out = est.push(m)
+            if out is not None:
+                outputs.append(out)
+                if len(outputs) == 30 and not provoked:
+                    # real GTSAM state the estimator did not make: every
+                    # frame is marginalised behind its back (keys left behind)
+                    far = 1e6
+                    est._smoother.update(gtsam.NonlinearFactorGraph(), gtsam.Values(),
+                                         {k: far for k in est._static_keys()}, [])
+                    provoked = True
+    assert est.recoveries >= 1
+    assert any("rebuilding the window" in r.message for r in caplog.records)
+    assert len(outputs) == len({o.newest.frame for o in outputs}) >= 100
+    late = [o for o in outputs[40:] if not o.newest.predicted]
+    assert late, "frames after the restart are solved again"
+    err = np.mean([np.linalg.norm(o.newest.keypoints - rec.truth.keypoints[o.newest.frame], axis=-1).mean() for o in late])
+    assert err < 0.08
+
+
+def test_a_stream_that_starts_with_nothing_in_view_recovers_when_the_body_appears(rec):
+    blind_s = 1.0
+    t0 = rec.headset.stamps_ns[0]
+
+    def hide(kp):
+        early = (kp.stamps_ns - t0) * 1e-9 < blind_s
+        return dataclasses.replace(
+            kp,
+            pixels=np.where(early[:, None, None], np.nan, kp.pixels),
+            depth=np.where(early[:, None], np.nan, kp.depth),
+            confidence=np.where(early[:, None], 0.0, kp.confidence),
+            visible=np.where(early[:, None], False, kp.visible),
+        )
+
+    looking_up = dataclasses.replace(rec, keypoints={k: hide(v) for k, v in rec.keypoints.items()})
+    causal, _, stats = stream_recording(looking_up, FixedLagConfig())
+    assert stats.recoveries == 0
+    t = (causal.stamps_ns - t0) * 1e-9
+    n = len(t)
+    err = np.linalg.norm(causal.keypoints - rec.truth.keypoints[:n], axis=-1).mean(axis=1)
+    blind, late = err[(t > 0.3) & (t < blind_s)].mean(), err[t > blind_s + 1.5].mean()
+    # measured 2026-12-12: 19.7 cm blind, 7-9 cm 1.5 s after (5-6 cm when seen throughout)
+    assert late < 0.6 * blind and late < 0.10, (blind, late)
+
+
+def test_config_is_validated():
+    with pytest.raises(ValueError, match="backend"):
+        FixedLagConfig(backend="kalman")
+    with pytest.raises(ValueError, match="lag"):
+        FixedLagConfig(lag_s=0.0)
+
+
+def test_causal_estimate_with_per_frame_calibration_round_trips_through_mcap(rec, streamed, tmp_path):
+    from egograph.io.mcap import read_recording, write_recording
+
+    causal = streamed[0]
+    path = tmp_path / "stream.mcap"
+    write_recording(path, dataclasses.replace(rec, estimate=causal))
+    back = read_recording(path).estimate
+    for name, q in causal.imu_mountings.items():
+        assert back.imu_mountings[name].shape == q.shape == (len(causal.stamps_ns), 4)
+        np.testing.assert_allclose(back.imu_mountings[name], q, atol=1e-9)
+    np.testing.assert_allclose(back.keypoints, causal.keypoints, atol=1e-9)

@@ -1,0 +1,68 @@
+"""Messages from a recording, grouped into frames; bad messages dropped with a warning."""
+
+import dataclasses
+import logging
+
+import numpy as np
+import pytest
+
+from egograph.messages import HeadsetMessage, ImuMessage, KeypointMessage, messages_from_recording
+from egograph.sim.profile import load_profile
+from egograph.sim.simulate import load_motion, simulate
+from egograph.solvers.framing import FrameAssembler
+
+
+@pytest.fixture(scope="module")
+def rec():
+    return simulate(load_motion("procedural:8"), load_profile(None), seed=1)
+
+
+def frames_of(assembler, messages):
+    out = [f for m in messages if (f := assembler.push(m)) is not None]
+    last = assembler.finish()
+    return out + ([last] if last is not None else [])
+
+
+def test_messages_are_time_ordered_and_complete(rec):
+    msgs = list(messages_from_recording(rec))
+    stamps = [m.stamp_ns for m in msgs]
+    assert stamps == sorted(stamps)
+    n_expected = len(rec.headset.stamps_ns) + sum(len(k.stamps_ns) for k in rec.keypoints.values())
+    n_expected += sum(len(s.stamps_ns) for s in rec.imus.values())
+    assert len(msgs) == n_expected
+
+
+def test_one_frame_per_camera_stamp_with_the_imu_sample_before_it(rec):
+    frames = frames_of(FrameAssembler(rec.rig), messages_from_recording(rec))
+    grid = np.unique(np.concatenate([rec.headset.stamps_ns] + [k.stamps_ns for k in rec.keypoints.values()]))
+    assert [f.stamp_ns for f in frames] == list(grid)
+    f = frames[10]
+    assert set(f.detections) == {c.name for c in rec.rig.cameras}
+    assert f.T_world_head is not None
+    for name, stream in rec.imus.items():
+        # folded: the latest sample at or before the frame's stamp
+        i = np.searchsorted(stream.stamps_ns, f.stamp_ns, side="right") - 1
+        from egograph import lie
+
+        np.testing.assert_allclose(f.R_world_sensor[name], lie.quat_to_matrix(stream.q_world_sensor[i]), atol=1e-9)
+
+
+def test_out_of_order_duplicate_and_invalid_messages_are_dropped_with_a_warning(rec, caplog):
+    msgs = list(messages_from_recording(rec))
+    cam = next(m for m in msgs[200:] if isinstance(m, KeypointMessage))
+    imu = next(m for m in msgs[200:] if isinstance(m, ImuMessage))
+    k = msgs.index(cam)
+    bad = msgs[: k + 1] + [cam]  # duplicate image
+    bad += [dataclasses.replace(msgs[5], stamp_ns=msgs[5].stamp_ns)]  # far in the past: out of order
+    bad += [dataclasses.replace(imu, stamp_ns=cam.stamp_ns, q_world_sensor=np.array([np.nan, 0, 0, 1.0]))]
+    bad += [HeadsetMessage(cam.stamp_ns, np.zeros(3), np.array([2.0, 0, 0, 0]))]  # not unit
+    bad += [dataclasses.replace(cam, camera="third")]
+    bad += msgs[k + 1:]
+    assembler = FrameAssembler(rec.rig)
+    with caplog.at_level(logging.WARNING, logger="egograph.solvers.framing"):
+        frames = frames_of(assembler, bad)
+    good = frames_of(FrameAssembler(rec.rig), msgs)
+    assert [f.stamp_ns for f in frames] == [f.stamp_ns for f in good]
+    c = assembler.counts
+    assert (c.duplicate, c.out_of_order, c.invalid, c.unknown_sensor) == (1, 1, 2, 1)
+    assert sum("dropped" in r.message for r in caplog.records) == 5
