@@ -166,7 +166,7 @@ def test_causal_estimate_with_per_frame_calibration_round_trips_through_mcap(rec
 
     causal = streamed[0]
     path = tmp_path / "stream.mcap"
-    write_recording(path, dataclasses.replace(rec, estimate=causal))
+    write_recording(path, dataclasses.replace(rec, truth=None, estimate=causal))
     back = read_recording(path).estimate
     for name, q in causal.imu_mountings.items():
         assert back.imu_mountings[name].shape == q.shape == (len(causal.stamps_ns), 4)
