@@ -239,6 +239,7 @@ class FixedLagEstimator:
         self._t0_ns: int | None = None
         self._template: np.ndarray | None = None
         self._lengths: np.ndarray | None = None
+        self._lengths_raw: np.ndarray | None = None
         n_imu = len(rig.imus)
         self._calib_anchor = CalibrationState(np.tile(np.eye(3), (n_imu, 1, 1)), np.zeros(n_imu))
         self._calib_delta = np.zeros((n_imu, 4))
@@ -360,7 +361,7 @@ class FixedLagEstimator:
         if self._template is None:
             body = self._prior_body or BodyModel.template(height_from_headset(problem, self.config.factors.headset))
             self._template = body.bone_lengths.copy()
-            self._lengths = body.bone_lengths.copy()
+            self._set_lengths(body.bone_lengths)
         state = initialise(problem, self.config.factors.headset, self.config.factors.init)
         return state.T_world_pelvis[0], state.R_local[0]
 
@@ -515,7 +516,7 @@ class FixedLagEstimator:
         return [keys.lengths()] + [keys.imu_calibration(i) for i in range(len(self.rig.imus))]
 
     def _insert_static(self, values: gtsam.Values) -> None:
-        values.insert(keys.lengths(), self._lengths.copy())
+        values.insert(keys.lengths(), self._lengths_raw.copy())
         for i in range(len(self.rig.imus)):
             values.insert(keys.imu_calibration(i), self._calib_delta[i].copy())
 
@@ -532,24 +533,38 @@ class FixedLagEstimator:
     def _damping_factor(self, frame: _Frame) -> gtsam.NonlinearFactor:
         """Levenberg damping of this iteration's step (a prior on the frame's
         increment at its current value, ``damping_sigma``) and the bone
-        lengths' bounds (those outside ``BONE_LENGTH_BOUNDS`` times the
-        prior, pulled to the bound with sigma ``length_bound_sigma_m``), as
-        one linear container over (config(t), lengths); it is a Jacobian
-        container, which tells it apart from the families' Hessian ones."""
-        w = 1.0 / self._sigmas(self.config.damping_sigma)
-        lo, hi = self._template * BONE_LENGTH_BOUNDS[0], self._template * BONE_LENGTH_BOUNDS[1]
-        out = np.nonzero((self._lengths < lo) | (self._lengths > hi))[0]
-        A_cfg = np.vstack([np.diag(w), np.zeros((len(out), NV))])
-        A_len = np.zeros((NV + len(out), sk.NUM_BONES))
+        lengths' bounds (the smoother's lengths outside ``BONE_LENGTH_BOUNDS``
+        times the prior, pulled back to the bound with sigma
+        ``length_bound_sigma_m``), as one linear container over (config(t),
+        lengths); it is a Jacobian container, which tells it apart from the
+        families' Hessian ones."""
+        raw = self._lengths_raw
+        lo, hi = self._length_bounds()
+        out = np.nonzero((raw < lo) | (raw > hi))[0]
+        rows = NV + len(out)
+        A_cfg = np.zeros((rows, NV))
+        A_cfg[:NV] = np.diag(1.0 / self._sigmas(self.config.damping_sigma))
+        A_len = np.zeros((rows, sk.NUM_BONES))
         A_len[NV + np.arange(len(out)), out] = 1.0 / self.config.length_bound_sigma_m
-        b = np.zeros(NV + len(out))
-        b[NV:] = -(self._lengths[out] - np.clip(self._lengths[out], lo[out], hi[out])) / self.config.length_bound_sigma_m
+        b = np.zeros(rows)
+        b[NV:] = -(raw[out] - np.clip(raw[out], lo[out], hi[out])) / self.config.length_bound_sigma_m
         k_cfg, k_len = keys.config(frame.index), keys.lengths()
-        factor = gtsam.JacobianFactor(k_cfg, A_cfg, k_len, A_len, b, gtsam.noiseModel.Unit.Create(len(b)))
+        factor = gtsam.JacobianFactor(k_cfg, A_cfg, k_len, A_len, b, gtsam.noiseModel.Unit.Create(rows))
         point = gtsam.Values()
         point.insert(k_cfg, frame.delta.copy())
-        point.insert(k_len, self._lengths.copy())
+        point.insert(k_len, raw.copy())
         return gtsam.LinearContainerFactor(factor, point)
+
+    def _length_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) (23,) [m]: the offline smoother's bounds around the prior."""
+        return self._template * BONE_LENGTH_BOUNDS[0], self._template * BONE_LENGTH_BOUNDS[1]
+
+    def _set_lengths(self, raw: np.ndarray) -> None:
+        """The smoother's lengths estimate; the lengths used (linearisation,
+        output) are it projected into the bounds (a bound factor pulls the
+        smoother's own value back)."""
+        self._lengths_raw = np.asarray(raw, dtype=float).copy()
+        self._lengths = np.clip(self._lengths_raw, *self._length_bounds())
 
     def _configuration_prior(self, frame: _Frame, sigma: tuple[float, float, float]) -> gtsam.NonlinearFactor:
         """Prior on the frame's increment at its current value."""
@@ -584,7 +599,7 @@ class FixedLagEstimator:
             k = keys.config(f.index)
             if est.exists(k):
                 f.delta = np.asarray(est.atVector(k), dtype=float)
-        self._lengths = np.asarray(est.atVector(keys.lengths()), dtype=float)
+        self._set_lengths(est.atVector(keys.lengths()))
         for i in range(len(self.rig.imus)):
             self._calib_delta[i] = np.asarray(est.atVector(keys.imu_calibration(i)), dtype=float)
 
@@ -620,6 +635,7 @@ class FixedLagEstimator:
         self._frames = good[-1:]
         self._damping = []
         self._smoother = self._make_smoother()
+        self._set_lengths(self._lengths)  # restart inside the bounds
         graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
         now = ((good[-1].stamp_ns if good else self._t0_ns) - self._t0_ns) * 1e-9
         self._insert_static(values)
