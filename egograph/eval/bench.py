@@ -1,0 +1,307 @@
+"""The benchmark (``../shared/bench/README.md``): every method on the same
+simulated recordings of real mocap, evaluated side by side.
+
+::
+
+    clip x seed (x sweep level) --simulate--> recording --strip truth--> method --> Estimate
+                                                  '---------------- truth ----------> evaluate --> row
+
+One task is one (clip, profile, seed, sweep level, method): it simulates the
+recording (deterministic per seed, cheap), runs the method on the device
+streams only, evaluates against the truth and returns one JSON row with
+every metric of the protocol plus the method's speed: wall seconds,
+frames per second, the fixed-lag latency median/p99 where it applies and the
+task's peak resident memory. Tasks run in worker processes, one task per
+process (``maxtasksperchild=1``) so that ``peak_rss_mb`` is that method's own.
+
+Robustness sweeps (rows with ``sweep`` and ``sweep_value`` set) change one
+profile parameter at a time: the outlier rate (0 to 20 %), the pixel noise
+(1 to 8 px) and the IMU mounting offset (0 to 30 deg, every IMU exactly that
+far from its nominal mounting), on a subset of the clips.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import multiprocessing
+import os
+import resource
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+log = logging.getLogger(__name__)
+
+OURS = ("egograph-batch", "egograph-fixedlag")
+BASELINE_METHODS = ("triangulate", "filtered", "kmeans-calib", "pd-physics")
+METHODS = BASELINE_METHODS + OURS
+"""Methods ``egograph bench`` runs by default, in table order."""
+
+UNAVAILABLE = {
+    "egograph-physics": "the optimal-control physics stage (solvers/physics.py) is not built yet",
+}
+"""Methods of the protocol that this version cannot run, and why."""
+
+SWEEPS: dict[str, tuple[float, ...]] = {
+    "outlier_rate": (0.0, 0.05, 0.10, 0.20),
+    "pixel_sigma": (1.0, 2.0, 4.0, 8.0),
+    "mounting_offset_deg": (0.0, 10.0, 20.0, 30.0),
+}
+"""Robustness sweeps: profile parameter -> levels."""
+
+SWEEP_METHODS = ("filtered", "kmeans-calib", "egograph-batch")
+
+
+class BenchError(ValueError):
+    """A benchmark request that cannot be run (unknown method, no clips)."""
+
+
+@dataclass(frozen=True)
+class BenchTask:
+    """One run: a method on one simulated recording.
+
+    Attributes:
+        clip: BVH path; profile: profile YAML path (None: the packaged egovip);
+        variant: profile variant (e.g. "egovip8") or None; seed: simulation seed;
+        method: method name; sweep: (parameter, value) of a robustness sweep or None.
+    """
+
+    clip: Path
+    profile: Path | None
+    variant: str | None
+    seed: int
+    method: str
+    sweep: tuple[str, float] | None = None
+
+
+def motion_type(clip: Path) -> str:
+    """The motion type of a clip from its file name ("dataset-1_walk_normal_001" -> "walk")."""
+    parts = clip.stem.split("_")
+    return parts[1] if len(parts) >= 3 else clip.stem
+
+
+def swept_profile(profile, sweep: tuple[str, float] | None):
+    """``profile`` with one sweep parameter set."""
+    if sweep is None:
+        return profile
+    name, value = sweep
+    if name in ("outlier_rate", "pixel_sigma"):
+        return dataclasses.replace(profile, detections=dataclasses.replace(profile.detections, **{name: float(value)}))
+    if name == "mounting_offset_deg":
+        return dataclasses.replace(profile, imus=dataclasses.replace(profile.imus, mounting_offset_deg=(float(value), float(value))))
+    raise BenchError(f"unknown sweep {name!r} (known: {sorted(SWEEPS)})")
+
+
+def run_method(method: str, rec) -> tuple[object, dict]:
+    """``method``'s estimate of ``rec`` (whose truth is already removed) and
+    its method-specific speed fields."""
+    if rec.truth is not None:
+        raise BenchError("a method must never see the truth")
+    if method == "egograph-batch":
+        from egograph.solvers.batch import BatchConfig, smooth
+
+        est, _ = smooth(rec, BatchConfig(progress=False))
+        return est, {}
+    if method == "egograph-fixedlag":
+        from egograph.solvers.fixed_lag import FixedLagConfig, stream_recording
+
+        causal, _, stats = stream_recording(rec, FixedLagConfig(lag_s=1.0))
+        return causal, {
+            "latency_median_ms": stats.latency_ms["median"],
+            "latency_p99_ms": stats.latency_ms["p99"],
+            "latency_max_ms": stats.latency_ms["max"],
+            "recoveries": stats.recoveries,
+        }
+    from egograph.eval.baselines import BASELINES
+
+    if method not in BASELINES:
+        raise BenchError(f"unknown method {method!r}")
+    return BASELINES[method](rec), {}
+
+
+def run_task(task: BenchTask) -> dict:
+    """Simulate, estimate, evaluate: one JSON row (module docstring)."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    from egograph.eval.metrics import evaluate
+    from egograph.sim.profile import load_profile
+    from egograph.sim.simulate import load_motion, simulate
+
+    profile = swept_profile(load_profile(task.profile, variant=task.variant), task.sweep)
+    rec = simulate(load_motion(str(task.clip)), profile, seed=task.seed)
+    row = {
+        "method": task.method,
+        "clip": task.clip.stem,
+        "motion": motion_type(task.clip),
+        "profile": profile.name if task.variant is None else task.variant,
+        "seed": task.seed,
+        "sweep": None if task.sweep is None else task.sweep[0],
+        "sweep_value": None if task.sweep is None else task.sweep[1],
+    }
+    start = time.perf_counter()
+    try:
+        est, speed = run_method(task.method, dataclasses.replace(rec, truth=None, estimate=None))
+    except Exception as exc:  # one failed method must not lose the whole benchmark
+        log.exception("%s on %s (seed %d) failed", task.method, task.clip.stem, task.seed)
+        row.update(error=f"{type(exc).__name__}: {exc}")
+        return row
+    seconds = time.perf_counter() - start
+    row.update(evaluate(rec.truth, est, scene=rec.scene))
+    row["method"] = task.method  # the protocol name, whatever the estimate calls itself
+    frames = len(est.stamps_ns)
+    row.update(
+        seconds=seconds,
+        frames_per_s=frames / seconds if seconds > 0 else None,
+        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        latency_median_ms=None,
+        latency_p99_ms=None,
+    )
+    row.update(speed)
+    return row
+
+
+def bench_tasks(
+    clips: Sequence[Path],
+    profile: Path | None,
+    seeds: Sequence[int],
+    methods: Sequence[str],
+    variant: str | None = None,
+    sweep_clips: int = 0,
+) -> list[BenchTask]:
+    """Every task of a benchmark run: all clips x seeds x methods, then the
+    sweeps on the first ``sweep_clips`` clips (seed 0, :data:`SWEEP_METHODS`)."""
+    check_methods(methods)
+    if not clips:
+        raise BenchError("no motion clips (.bvh) to benchmark")
+    tasks = [BenchTask(c, profile, variant, s, m) for c in clips for s in seeds for m in methods]
+    for name, levels in SWEEPS.items():
+        for c in clips[:sweep_clips]:
+            for value in levels:
+                tasks += [BenchTask(c, profile, variant, seeds[0], m, (name, value)) for m in SWEEP_METHODS]
+    return tasks
+
+
+def run_bench(tasks: Sequence[BenchTask], jobs: int | None = None, progress: bool = True) -> list[dict]:
+    """Run ``tasks`` on ``jobs`` worker processes (default: every core), one
+    task per process; rows in task order."""
+    jobs = jobs or os.cpu_count() or 1
+    # the heaviest tasks first, so the pool does not end on one long task
+    order = sorted(range(len(tasks)), key=lambda i: tasks[i].method not in OURS)
+    rows: list[dict | None] = [None] * len(tasks)
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(jobs, maxtasksperchild=1) as pool:
+        it = pool.imap_unordered(_indexed, [(i, tasks[i]) for i in order])
+        for i, row in tqdm(it, total=len(tasks), desc="bench", unit="run", disable=not progress):
+            rows[i] = row
+    return [r for r in rows if r is not None]
+
+
+def _indexed(item: tuple[int, BenchTask]) -> tuple[int, dict]:
+    i, task = item
+    return i, run_task(task)
+
+
+# --------------------------------------------------------------------------
+# the summary
+# --------------------------------------------------------------------------
+
+SUMMARY_COLUMNS = {
+    "method": "method",
+    "num_rows": "runs",
+    "mpjpe_cm": "MPJPE [cm]",
+    "mpjpe_visible_cm": "visible",
+    "mpjpe_occluded_cm": "occluded",
+    "mpjpe_outside_cm": "outside",
+    "orientation_deg": "orient. [deg]",
+    "orientation_imu_deg": "IMU bones",
+    "direction_deg": "direction",
+    "jitter_mm": "jitter [mm]",
+    "jitter_truth_mm": "truth jitter",
+    "agp_mm": "AGP [mm]",
+    "ngp_0mm_pct": "NGP<0 [%]",
+    "foot_skate_mm_per_frame": "skate [mm/fr]",
+    "imu_offset_end_deg": "IMU offset end [deg]",
+    "bone_length_cm": "bone len. [cm]",
+    "frames_per_s": "frames/s",
+    "latency_median_ms": "lat. med [ms]",
+    "latency_p99_ms": "lat. p99 [ms]",
+    "peak_rss_mb": "peak MB",
+}
+
+DISSERTATION = (
+    "The dissertation's own figures, for reference only (measured on its own data, not this data): "
+    "EgoVIP MPJPE 3.33 cm total, 2.46 visible, 5.60 occluded, 5.50 outside; orientation 11.28 deg; "
+    "jitter 4.90 mm (truth 1.24); PhysEgo jitter 1.29 mm, AGP 5.16 mm, NGP(<0 mm) 90.48 %; "
+    "37 frames/s end to end."
+)
+
+
+def summary_markdown(rows: Sequence[dict], columns: dict[str, str] | None = None) -> str:
+    """Markdown summary of bench rows: means over clips and seeds per method,
+    per motion type, and the sweeps (module docstring)."""
+    from egograph.eval.metrics import markdown_table, summarise
+
+    columns = dict(SUMMARY_COLUMNS if columns is None else columns)
+    main = [r for r in rows if r.get("sweep") is None and "error" not in r]
+    present = [k for k in columns if k in ("method", "num_rows") or any(r.get(k) is not None for r in main)]
+    cols = {k: columns[k] for k in present}
+    order = {m: i for i, m in enumerate(METHODS)}
+    by_method = sorted(summarise(main, ("method",)), key=lambda r: order.get(r["method"], 99))
+    out = ["### All clips and seeds (means)", "", markdown_table(by_method, cols)]
+    motion_cols = {"motion": "motion", "method": "method", "num_rows": "runs", "mpjpe_cm": "MPJPE [cm]",
+                   "orientation_deg": "orient. [deg]", "jitter_mm": "jitter [mm]"}
+    by_motion = sorted(summarise(main, ("motion", "method")), key=lambda r: (r["motion"], order.get(r["method"], 99)))
+    out += ["### Per motion type", "", markdown_table(by_motion, motion_cols)]
+    sweeps = [r for r in rows if r.get("sweep") is not None and "error" not in r]
+    if sweeps:
+        sweep_cols = {"sweep": "parameter", "sweep_value": "value", "method": "method", "num_rows": "runs",
+                      "mpjpe_cm": "MPJPE [cm]", "orientation_imu_deg": "IMU bones [deg]", "imu_offset_end_deg": "IMU offset end [deg]"}
+        by_level = summarise(sweeps, ("sweep", "sweep_value", "method"), ignore=("seed",))
+        out += ["### Robustness sweeps", "", markdown_table(by_level, sweep_cols)]
+    failed = [r for r in rows if "error" in r]
+    if failed:
+        out += ["### Failed runs", ""] + [f"- {r['method']} on {r['clip']} (seed {r['seed']}): {r['error']}" for r in failed] + [""]
+    out += [DISSERTATION, ""]
+    return "\n".join(out)
+
+
+README_BEGIN = "<!-- bench:begin (generated by `egograph report`; do not edit by hand) -->"
+README_END = "<!-- bench:end -->"
+
+
+def update_readme(readme: Path, rows: Sequence[dict], source: str) -> None:
+    """Replace the README's generated results section (between the markers) with the summary of ``rows``."""
+    from egograph.io.atomic import atomic_output
+
+    text = readme.read_text()
+    if README_BEGIN not in text or README_END not in text:
+        raise BenchError(f"{readme} has no results section markers ({README_BEGIN!r} ... {README_END!r})")
+    head, rest = text.split(README_BEGIN, 1)
+    _, tail = rest.split(README_END, 1)
+    body = f"{README_BEGIN}\n\nFrom `{source}`:\n\n{summary_markdown(rows)}\n{README_END}"
+    with atomic_output(readme, "w") as f:
+        f.write(head + body + tail)
+
+
+def clips_in(directory: Path) -> list[Path]:
+    """Every ``.bvh`` under ``directory`` (recursively), sorted."""
+    return sorted(Path(directory).rglob("*.bvh"))
+
+
+def parse_list(text: str | None, cast: Callable = str) -> list | None:
+    """ "a,b,c" -> [a, b, c] (None stays None)."""
+    if text is None:
+        return None
+    return [cast(x.strip()) for x in text.split(",") if x.strip()]
+
+
+def check_methods(methods: Iterable[str]) -> None:
+    """Raise :class:`BenchError` for a method this version cannot run."""
+    for m in methods:
+        if m in UNAVAILABLE:
+            raise BenchError(f"method {m!r} cannot run in this version: {UNAVAILABLE[m]}")
+        if m not in METHODS:
+            raise BenchError(f"unknown method {m!r} (known: {', '.join(METHODS)})")

@@ -1,0 +1,81 @@
+"""The benchmark runner: tasks, rows, sweeps, summary and README section."""
+
+import json
+
+import numpy as np
+import pytest
+
+from egograph.eval import bench
+from egograph.io.bvh import write_bvh
+from egograph.sim.procedural import procedural_motion
+from egograph.sim.profile import load_profile
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    path = tmp_path_factory.mktemp("motions") / "dataset-9_walk_normal_001.bvh"
+    write_bvh(path, procedural_motion(duration_s=8.0))
+    return path
+
+
+def test_tasks_cover_clips_seeds_methods_and_sweeps(clip):
+    tasks = bench.bench_tasks([clip], None, [0, 1], ["triangulate", "egograph-batch"], sweep_clips=1)
+    main = [t for t in tasks if t.sweep is None]
+    assert len(main) == 4
+    sweeps = [t for t in tasks if t.sweep is not None]
+    assert len(sweeps) == sum(len(v) for v in bench.SWEEPS.values()) * len(bench.SWEEP_METHODS)
+    assert {t.seed for t in sweeps} == {0}
+
+
+def test_unknown_or_unavailable_methods_are_refused(clip):
+    with pytest.raises(bench.BenchError, match="not built yet"):
+        bench.bench_tasks([clip], None, [0], ["egograph-physics"])
+    with pytest.raises(bench.BenchError, match="unknown method"):
+        bench.bench_tasks([clip], None, [0], ["magic"])
+    with pytest.raises(bench.BenchError, match="no motion clips"):
+        bench.bench_tasks([], None, [0], ["triangulate"])
+
+
+def test_sweeps_change_exactly_one_profile_parameter():
+    p = load_profile(None)
+    q = bench.swept_profile(p, ("outlier_rate", 0.2))
+    assert q.detections.outlier_rate == 0.2 and q.detections.pixel_sigma == p.detections.pixel_sigma
+    q = bench.swept_profile(p, ("mounting_offset_deg", 30.0))
+    assert q.imus.mounting_offset_deg == (30.0, 30.0) and q.detections == p.detections
+    with pytest.raises(bench.BenchError):
+        bench.swept_profile(p, ("gravity", 1.0))
+
+
+def test_a_task_row_has_every_protocol_metric_and_its_speed(clip):
+    row = bench.run_task(bench.BenchTask(clip, None, None, 0, "triangulate"))
+    assert "error" not in row, row.get("error")
+    assert row["method"] == "triangulate" and row["motion"] == "walk" and row["clip"] == clip.stem
+    for key in ["mpjpe_cm", "mpjpe_visible_cm", "orientation_deg", "jitter_mm", "jitter_truth_mm", "ngp_0mm_pct",
+                "foot_skate_mm_per_frame", "frames_per_s", "peak_rss_mb", "seconds"]:
+        assert key in row, key
+    assert 0 < row["mpjpe_cm"] < 30 and row["frames_per_s"] > 0
+    json.dumps(row, allow_nan=True)
+
+
+def test_summary_and_readme_section(tmp_path):
+    rows = [
+        {"method": m, "clip": c, "motion": c.split("_")[1], "seed": s, "sweep": None, "sweep_value": None,
+         "mpjpe_cm": v + s, "jitter_mm": 1.0}
+        for m, v in [("filtered", 5.0), ("egograph-batch", 3.0)] for c in ["d_walk_1", "d_run_1"] for s in (0, 1)
+    ]
+    rows.append({"method": "egograph-batch", "clip": "d_walk_1", "motion": "walk", "seed": 0, "sweep": "pixel_sigma",
+                 "sweep_value": 8.0, "mpjpe_cm": 4.0})
+    rows.append({"method": "filtered", "clip": "d_run_1", "motion": "run", "seed": 2, "error": "ValueError: boom"})
+    md = bench.summary_markdown(rows)
+    assert "| egograph-batch | 4 | 3.50 |" in md and "| filtered | 4 | 5.50 |" in md
+    assert md.index("| filtered |") < md.index("| egograph-batch |")  # protocol order
+    assert "Robustness sweeps" in md and "Failed runs" in md and "boom" in md
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\n{bench.README_BEGIN}\nold\n{bench.README_END}\n\nafter\n")
+    bench.update_readme(readme, rows, "results.json")
+    text = readme.read_text()
+    assert "old" not in text and "| egograph-batch | 4 | 3.50 |" in text and text.endswith("after\n")
+    readme.write_text("no markers")
+    with pytest.raises(bench.BenchError, match="markers"):
+        bench.update_readme(readme, rows, "results.json")
+    assert np.isfinite(rows[0]["mpjpe_cm"])
