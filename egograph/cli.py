@@ -1,5 +1,5 @@
 """The ``egograph`` command line: simulate, import, retarget, inspect,
-smooth, evaluate, demo.
+smooth, evaluate, view, demo.
 
 Estimation never sees truth: ``smooth`` hands the smoother a copy of the
 recording with its ``/truth`` removed and uses the truth only afterwards, to
@@ -9,6 +9,7 @@ print the accuracy against it (and to copy it into the output file).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import logging
@@ -97,11 +98,126 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     if args.bvh is not None:
         _write_estimate_bvh(args.bvh, est, Path(args.recording).stem)
         outputs.append(str(args.bvh))
+    if args.rrd is not None:
+        from egograph.viz import write_rrd
+
+        write_rrd(args.rrd, rec, est)
+        outputs.append(str(args.rrd))
     print(f"{args.recording} -> {', '.join(outputs)}: {_solve_summary(est, report, seconds)}")
     if rec.truth is not None:
         metrics = evaluate(rec.truth, est, scene=rec.scene)
         print("accuracy against the recording's own truth (not used by the smoother):")
         print(_metrics_table(metrics))
+    return 0
+
+
+def cmd_stream(args: argparse.Namespace) -> int:
+    from egograph.eval.metrics import evaluate
+    from egograph.io.atomic import atomic_output
+    from egograph.io.mcap import read_recording, write_recording
+    from egograph.solvers.fixed_lag import FixedLagConfig, stream_recording
+
+    rec = read_recording(args.recording, include_estimate=False)
+    config = FixedLagConfig(lag_s=args.lag, backend=args.backend)
+    live = args.rrd is not None or args.spawn or args.connect is not None
+    with contextlib.ExitStack() as stack:
+        on_output = stack.enter_context(_live_viewer(rec, args)) if live else None
+        causal, smoothed, stats = stream_recording(
+            rec, config, realtime=args.realtime, progress=not args.no_progress, on_output=on_output
+        )
+    write_recording(args.out, dataclasses.replace(rec, estimate=causal))
+    outputs = [str(args.out)] + ([str(args.rrd)] if args.rrd is not None else [])
+    if args.stats is not None:
+        with atomic_output(args.stats, "w") as f:
+            json.dump(_json_safe(dataclasses.asdict(stats)), f, indent=2, allow_nan=False)
+            f.write("\n")
+        outputs.append(str(args.stats))
+    lat = stats.latency_ms
+    print(
+        f"{args.recording} -> {', '.join(outputs)}: {stats.frames} frames in {stats.wall_s:.1f} s "
+        f"({'real time' if args.realtime else 'as fast as possible'}, {config.backend}, lag {config.lag_s:g} s); "
+        f"latency median {lat['median']:.1f} ms, p99 {lat['p99']:.1f} ms, max {lat['max']:.1f} ms; "
+        f"peak memory {stats.peak_rss_mb:.0f} MB; {stats.skipped} frames skipped, {stats.recoveries} recoveries"
+    )
+    if rec.truth is not None:
+        print("accuracy of the causal estimate against the recording's own truth (not used by the estimator):")
+        print(_metrics_table(evaluate(rec.truth, causal, scene=rec.scene)))
+        smoothed_mpjpe = evaluate(rec.truth, smoothed, scene=rec.scene)["mpjpe_cm"]
+        print(f"  (the fixed-lag smoothed estimate, each frame as it left the window: MPJPE {_fmt(smoothed_mpjpe, ' cm')})")
+    return 0
+
+
+@contextlib.contextmanager
+def _live_viewer(rec, args: argparse.Namespace):
+    """A callback that logs each streamed frame to the viewer, live (the
+    truth, when present, goes to the viewer only, never to the estimator)."""
+    from egograph.solvers.fixed_lag import estimate_from_frames
+    from egograph.solvers.problem import build_problem
+    from egograph.viz import open_viewer
+
+    problem = build_problem(dataclasses.replace(rec, truth=None, estimate=None))
+    with open_viewer(
+        rec.rig, args.rrd, spawn=args.spawn, connect=args.connect is not None, url=args.connect or None,
+        recording_name=Path(args.recording).stem,
+    ) as viewer:
+        viewer.log_static(rec)
+        if rec.truth is not None:
+            viewer.log_truth(problem, rec.truth)
+
+        def on_output(out, estimator) -> None:
+            newest = out.newest
+            if newest.frame >= problem.num_frames or problem.stamps_ns[newest.frame] != newest.stamp_ns:
+                return  # a frame the offline problem does not have (never for a replayed recording)
+            lins = [] if newest.predicted else estimator.last_linearizations
+            viewer.log_frame(problem, newest.frame, estimate_from_frames([newest], rec.rig, "egograph-fixedlag"),
+                             lins, truth=rec.truth)
+
+        yield on_output
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from egograph.eval import bench
+    from egograph.io.atomic import atomic_output
+
+    if not args.motions.is_dir():
+        raise CliError(f"--motions {args.motions} is not a directory")
+    methods = bench.parse_list(args.methods) or list(bench.METHODS)
+    seeds = bench.parse_list(args.seeds, int) or [0, 1, 2]
+    clips = bench.clips_in(args.motions)
+    if args.limit is not None:
+        clips = clips[: args.limit]
+    try:
+        tasks = bench.bench_tasks(clips, args.profile, seeds, methods, args.variant, sweep_clips=args.sweep_clips)
+    except bench.BenchError as exc:
+        raise CliError(str(exc)) from None
+    print(f"bench: {len(clips)} clips x {len(seeds)} seeds x {len(methods)} methods"
+          f" + {len(tasks) - len(clips) * len(seeds) * len(methods)} sweep runs on {args.jobs or os.cpu_count()} processes")
+    start = time.perf_counter()
+    rows = bench.run_bench(tasks, jobs=args.jobs, progress=not args.no_progress)
+    with atomic_output(args.out, "w") as f:
+        json.dump([_json_safe(r) for r in rows], f, indent=1, allow_nan=False)
+        f.write("\n")
+    table = bench.summary_markdown(rows)
+    md = args.out.with_suffix(".md")
+    with atomic_output(md, "w") as f:
+        f.write(table)
+    print(table)
+    print(f"{len(rows)} rows -> {args.out}, summary -> {md} ({time.perf_counter() - start:.0f} s)")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from egograph.eval import bench
+
+    rows = json.loads(args.results.read_text())
+    if args.readme is not None:
+        try:
+            bench.update_readme(args.readme, rows, str(args.results))
+        except bench.BenchError as exc:
+            raise CliError(str(exc)) from None
+        print(f"{args.readme}: results section regenerated from {args.results}")
+    else:
+        print(bench.summary_markdown(rows))
     return 0
 
 
@@ -124,6 +240,27 @@ def cmd_eval(args: argparse.Namespace) -> int:
             json.dump(_json_safe(metrics), f, indent=2, allow_nan=False)
             f.write("\n")
         print(f"all {len(metrics)} metrics -> {args.json}")
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from egograph.io.mcap import read_estimate, read_recording
+    from egograph.viz import ViewerConfig, open_viewer
+
+    rec = read_recording(args.recording)
+    estimate = read_estimate(args.estimate) if args.estimate is not None else rec.estimate
+    config = ViewerConfig(capsules=args.capsules)
+    start = time.perf_counter()
+    connect = args.connect is not None
+    with open_viewer(
+        rec.rig, args.rrd, spawn=args.spawn, connect=connect, url=args.connect or None, config=config,
+        recording_name=Path(args.recording).stem,
+    ) as viewer:
+        viewer.log_static(rec)
+        frames = viewer.log_batch(rec, estimate)
+    target = args.rrd if args.rrd is not None else ("the spawned viewer" if args.spawn else "the viewer")
+    what = f"estimate {estimate.method} and its residuals" if estimate is not None else "no estimate"
+    print(f"{args.recording} -> {target}: {frames} frames, {what}, in {time.perf_counter() - start:.1f} s")
     return 0
 
 
@@ -249,10 +386,12 @@ def _metrics_table(m: dict, frames_per_s: float | None = None) -> str:
 
 
 def _json_safe(metrics: dict) -> dict:
-    """Metrics with non-finite floats as None (JSON has no NaN)."""
+    """Metrics (nested dicts too) with non-finite floats as None (JSON has no NaN)."""
     out = {}
     for k, v in metrics.items():
-        if isinstance(v, (float, np.floating)):
+        if isinstance(v, dict):
+            v = _json_safe(v)
+        elif isinstance(v, (float, np.floating)):
             v = float(v) if math.isfinite(v) else None
         elif isinstance(v, np.integer):
             v = int(v)
@@ -328,15 +467,58 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording", type=Path, help="input MCAP (its truth, if any, is not used)")
     p.add_argument("--out", required=True, type=Path, help="output MCAP: the input's streams plus the estimate")
     p.add_argument("--bvh", type=Path, default=None, help="also write the estimated motion as BVH")
+    p.add_argument("--rrd", type=Path, default=None, help="also write the rerun viewer's recording (residuals included)")
     p.add_argument("--iterations", type=int, default=None, help="LM iterations at most (default: BatchConfig's)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_smooth)
+
+    p = sub.add_parser("stream", help="real-time fixed-lag estimation, replaying a recording message by message")
+    p.add_argument("recording", type=Path, help="input MCAP (its truth, if any, is not used)")
+    p.add_argument("--out", required=True, type=Path, help="output MCAP: the input's streams plus the causal estimate")
+    p.add_argument("--realtime", action="store_true", help="replay at the recording's clock, skipping frames when behind")
+    p.add_argument("--stats", type=Path, default=None, help="write latency, memory and drop counts as JSON")
+    p.add_argument("--lag", type=float, default=1.0, help="smoother lag [s] (default 1)")
+    p.add_argument("--backend", choices=["isam2", "batch"], default="isam2", help="GTSAM fixed-lag smoother")
+    sink = p.add_mutually_exclusive_group()
+    sink.add_argument("--rrd", type=Path, default=None, help="log to the viewer, frame by frame, into an .rrd file")
+    sink.add_argument("--spawn", action="store_true", help="log live to a newly spawned viewer")
+    sink.add_argument("--connect", nargs="?", const="", default=None, metavar="URL", help="log live to a running viewer")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_stream)
+
+    p = sub.add_parser("bench", help="the benchmark: every method on simulated recordings of real mocap, side by side")
+    p.add_argument("--motions", required=True, type=Path, help="directory of BVH clips (searched recursively)")
+    p.add_argument("--profile", type=Path, default=None, help="sensor profile YAML (default: packaged egovip)")
+    p.add_argument("--variant", default=None, help='profile variant, e.g. "egovip8"')
+    p.add_argument("--seeds", default="0,1,2", help="comma-separated simulation seeds (default 0,1,2)")
+    p.add_argument("--methods", default=None, help="comma-separated methods (default: all that this version runs)")
+    p.add_argument("--sweep-clips", type=int, default=2, help="clips of the robustness sweeps (0: none; default 2)")
+    p.add_argument("--limit", type=int, default=None, help="only the first N clips")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: every core)")
+    p.add_argument("--out", required=True, type=Path, help="JSON rows; the Markdown summary goes beside it (.md)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("report", help="the Markdown summary of bench results, or regenerate the README's results section")
+    p.add_argument("results", type=Path, help="JSON rows written by 'egograph bench'")
+    p.add_argument("--readme", type=Path, default=None, help="rewrite this README's generated results section")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("eval", help="evaluate an estimate against a recording's truth")
     p.add_argument("estimate", type=Path, help="MCAP with an /estimate")
     p.add_argument("--truth", required=True, type=Path, help="MCAP with the /truth")
     p.add_argument("--json", type=Path, default=None, help="write every metric as JSON")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("view", help="the rerun viewer: body, sensors, calibration and every factor's residual")
+    p.add_argument("recording", type=Path, help="MCAP recording (its own /estimate is shown unless --estimate)")
+    p.add_argument("--estimate", type=Path, default=None, help="MCAP holding the estimate to show")
+    sink = p.add_mutually_exclusive_group(required=True)
+    sink.add_argument("--rrd", type=Path, default=None, help="write an .rrd file")
+    sink.add_argument("--spawn", action="store_true", help="send to a newly spawned viewer")
+    sink.add_argument("--connect", nargs="?", const="", default=None, metavar="URL", help="send to a running viewer")
+    p.add_argument("--capsules", action="store_true", help="also show the body's capsules")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("demo", help="procedural motion -> simulated device -> smoothed estimate, with accuracy")
     p.add_argument("--out", default="out/demo", help="output folder")

@@ -101,6 +101,11 @@ class FixedLagConfig:
             on its prediction (a random-walk motion prior that keeps the
             joints no sensor sees determined before the constant-velocity
             factors reach them).
+        prediction_velocity_scale: the prediction extrapolates this share of
+            the last frames' velocity (1: constant velocity; less damps the
+            runaway of joints that no sensor sees; measured on the Bandai
+            walk clip, seed 0, 2 iterations: causal MPJPE 10.8 cm with 0.5,
+            13.2 cm with 0).
         damping_sigma: the same for the damping prior of each iteration
             (the step's scale: Levenberg damping as a factor).
         length_bound_sigma_m: sigma pulling a bone length back inside its
@@ -114,10 +119,11 @@ class FixedLagConfig:
     factors: BatchConfig = field(default_factory=lambda: BatchConfig(progress=False))
     lag_s: float = 1.0
     backend: str = "isam2"
-    iterations: int = 3
+    iterations: int = 2
     covariance_every: int = 10
     first_frame_sigma: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    prediction_sigma: tuple[float, float, float] = (0.5, 0.3, 0.5)
+    prediction_sigma: tuple[float, float, float] = (0.3, 0.1, 0.2)
+    prediction_velocity_scale: float = 0.5
     damping_sigma: tuple[float, float, float] = (0.05, 0.05, 0.1)
     length_bound_sigma_m: float = 0.001
     recovery_sigma: tuple[float, float, float] = (0.02, 0.01, 0.05)
@@ -252,6 +258,9 @@ class FixedLagEstimator:
         self._updates = 0
         self.recoveries = 0
         self.skipped = 0
+        self.last_linearizations: list[Linearization] = []
+        """The newest frame's factors at its last linearisation (whitened and
+        raw residuals, frames numbered as the stream's), e.g. for the viewer."""
 
     # ------------------------------------------------------------ public
 
@@ -336,9 +345,10 @@ class FixedLagEstimator:
         return _Frame(index, meas.stamp_ns, T, R, meas)
 
     def _predict(self, meas: FrameMeasurements) -> tuple[np.ndarray, np.ndarray]:
-        """Anchor of a new frame: constant-velocity extrapolation of the last
-        two frames, the last pose after a long gap, or (first frame, or no
-        frame alive) the offline initialiser on this frame alone."""
+        """Anchor of a new frame: extrapolation of the last two frames (a
+        share ``prediction_velocity_scale`` of their velocity), the last pose
+        after a long gap, or (first frame, or no frame alive) the offline
+        initialiser on this frame alone."""
         alive = self._frames
         if not alive:
             return self._initial_configuration(meas)
@@ -349,7 +359,7 @@ class FixedLagEstimator:
             return T_b, R_b
         a = alive[-2]
         T_a, R_a = a.configuration()
-        s = min(dt / max((b.stamp_ns - a.stamp_ns) * 1e-9, 1e-6), 1.0)
+        s = self.config.prediction_velocity_scale * min(dt / max((b.stamp_ns - a.stamp_ns) * 1e-9, 1e-6), 1.0)
         T = T_b.copy()
         T[:3, :3] = T_b[:3, :3] @ lie.so3_exp(s * lie.so3_log(T_a[:3, :3].T @ T_b[:3, :3]))
         T[:3, 3] = T_b[:3, 3] + s * (T_b[:3, 3] - T_a[:3, 3])
@@ -388,10 +398,13 @@ class FixedLagEstimator:
         """Add ``frame`` to the smoother and relinearise it ``iterations`` times.
 
         Each iteration replaces the frame's previous linearisation (every
-        factor of it touches the frame's key) and adds a
-        damping prior at the current estimate (Levenberg's, as a factor:
+        factor of it touches the frame's key) and adds the transient factor
+        (:meth:`_transient_factor`: Levenberg damping as a factor, since
         GTSAM sees only quadratic models and cannot control the step); the
-        last damping prior is removed at the next update."""
+        last one is removed at the next update. The prediction prior stays:
+        measured on the Bandai walk and bow clips, removing it once the frame
+        is no longer the newest made both the causal and the smoothed
+        estimates worse (walk 10.8 -> 13.9 cm, bow 4.3 -> 6.0 cm causal)."""
         first = self._smoother is None
         if first:
             self._smoother = self._make_smoother()
@@ -403,7 +416,7 @@ class FixedLagEstimator:
             factors = self._linearise(problem, window)
             sigma = self.config.first_frame_sigma if first else self.config.prediction_sigma
             factors.push_back(self._prediction_prior(frame, sigma))
-            factors.push_back(self._damping_factor(frame))
+            factors.push_back(self._transient_factor(frame))
             n_group = factors.size()
             values = gtsam.Values()
             if it == 0:
@@ -437,6 +450,8 @@ class FixedLagEstimator:
         lins = linearize_all(problem, state, weights, self._template, self.config.factors, newest=newest, static=static)
         lins = [lin for lin in lins if any(r.startswith("frame") for r in lin.jacobians) != static]
         ids = np.array([f.index for f in window])
+        if not static:
+            self.last_linearizations = [replace(lin, frames=ids[lin.frames]) for lin in lins]
         to_anchor = self._anchor_jacobians(window)
         lins = [self._to_anchor_coordinates(self._consider(lin), to_anchor, ids) for lin in lins]
         graph, _ = assemble(lins)
@@ -530,14 +545,18 @@ class FixedLagEstimator:
         noise = gtsam.noiseModel.Diagonal.Sigmas(self._sigmas(sigma))
         return gtsam.PriorFactorVector(keys.config(frame.index), np.zeros(NV), noise)
 
-    def _damping_factor(self, frame: _Frame) -> gtsam.NonlinearFactor:
-        """Levenberg damping of this iteration's step (a prior on the frame's
-        increment at its current value, ``damping_sigma``) and the bone
-        lengths' bounds (the smoother's lengths outside ``BONE_LENGTH_BOUNDS``
-        times the prior, pulled back to the bound with sigma
-        ``length_bound_sigma_m``), as one linear container over (config(t),
-        lengths); it is a Jacobian container, which tells it apart from the
-        families' Hessian ones."""
+    def _transient_factor(self, frame: _Frame) -> gtsam.NonlinearFactor:
+        """What holds only while the frame is the newest, as one linear
+        container over (config(t), lengths), removed at the next update (it
+        is a Jacobian container, which tells it apart from the families'
+        Hessian ones):
+
+        * Levenberg damping of this iteration's step: a prior on the frame's
+          increment at its current value, ``damping_sigma``;
+        * the bone lengths' bounds: the smoother's lengths outside
+          ``BONE_LENGTH_BOUNDS`` times the prior, pulled back to the bound with
+          sigma ``length_bound_sigma_m``.
+        """
         raw = self._lengths_raw
         lo, hi = self._length_bounds()
         out = np.nonzero((raw < lo) | (raw > hi))[0]
@@ -727,8 +746,8 @@ def stream_recording(
     replay's statistics. ``realtime`` replays at the recording's own clock:
     a frame whose message comes in later than one frame interval behind
     schedule is skipped (:meth:`FixedLagEstimator.push`) rather than letting
-    the estimator fall further behind. ``on_output(StreamOutput)`` is called
-    after every frame (e.g. the live viewer).
+    the estimator fall further behind. ``on_output(StreamOutput, estimator)``
+    is called after every frame (e.g. the live viewer).
     """
     device = replace(rec, truth=None, estimate=None)
     est = FixedLagEstimator(device.rig, None, config, device.scene)
@@ -755,7 +774,7 @@ def stream_recording(
             smoothed += out.finalised
             latencies.append(out.latency_s)
             if on_output is not None:
-                on_output(out)
+                on_output(out, est)
     bar.close()
     for item in est.finish():
         if isinstance(item, StreamOutput):
@@ -763,7 +782,7 @@ def stream_recording(
             smoothed += item.finalised
             latencies.append(item.latency_s)
             if on_output is not None:
-                on_output(item)
+                on_output(item, est)
         else:
             smoothed.append(item)
     lat = np.asarray(latencies) * 1e3

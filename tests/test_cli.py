@@ -153,3 +153,42 @@ def test_corrupt_recording_is_reported(tmp_path, capsys):
     bad.write_bytes(b"not an mcap file at all")
     assert main(["info", str(bad)]) == 2
     assert "bad.mcap" in capsys.readouterr().err
+
+
+def test_stream_writes_causal_estimate_stats_and_live_rrd(smoothed, tmp_path, capsys):
+    rec_path = smoothed[0]
+    out, stats, rrd = tmp_path / "stream.mcap", tmp_path / "stats.json", tmp_path / "stream.rrd"
+    argv = ["stream", str(rec_path), "--out", str(out), "--stats", str(stats), "--rrd", str(rrd), "--no-progress"]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "latency median" in printed and "MPJPE [cm]" in printed
+    est = read_recording(out).estimate
+    assert est.method == "egograph-fixedlag" and est.q.shape[1] == NQ
+    s = json.loads(stats.read_text())
+    assert s["frames"] == len(est.stamps_ns) and s["latency_ms"]["p99"] >= s["latency_ms"]["median"] > 0
+    assert s["peak_rss_mb"] > 0 and s["recoveries"] == 0
+    assert rrd.stat().st_size > 10_000
+
+
+def test_bench_and_report_end_to_end(tmp_path, capsys):
+    from egograph.eval import bench
+    from egograph.io.bvh import write_bvh
+    from egograph.sim.procedural import procedural_motion
+
+    motions = tmp_path / "motions"
+    motions.mkdir()
+    write_bvh(motions / "d_walk_1.bvh", procedural_motion(duration_s=8.0))
+    out = tmp_path / "results.json"
+    argv = ["bench", "--motions", str(motions), "--seeds", "0", "--methods", "triangulate,filtered",
+            "--sweep-clips", "0", "--jobs", "1", "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    rows = json.loads(out.read_text())
+    assert [r["method"] for r in rows] == ["triangulate", "filtered"] and all("error" not in r for r in rows)
+    assert "| filtered | 1 |" in out.with_suffix(".md").read_text()
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{bench.README_BEGIN}\n{bench.README_END}\n")
+    assert main(["report", str(out), "--readme", str(readme)]) == 0
+    assert "| triangulate | 1 |" in readme.read_text()
+    capsys.readouterr()
+    assert main(["bench", "--motions", str(motions), "--methods", "egograph-physics", "--out", str(out)]) == 2
+    assert "not built yet" in capsys.readouterr().err
