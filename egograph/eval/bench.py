@@ -11,8 +11,10 @@ recording (deterministic per seed, cheap), runs the method on the device
 streams only, evaluates against the truth and returns one JSON row with
 every metric of the protocol plus the method's speed: wall seconds,
 frames per second, the fixed-lag latency median/p99 where it applies and the
-task's peak resident memory. Tasks run in worker processes, one task per
-process (``maxtasksperchild=1``) so that ``peak_rss_mb`` is that method's own.
+task's peak resident memory. Tasks run in worker processes forked from the
+runner (modules imported once), one task per process
+(``maxtasksperchild=1``) so that ``peak_rss_mb`` is that task's own (it
+includes the pages inherited from the runner, about 250 MB of imports).
 
 Robustness sweeps (rows with ``sweep`` and ``sweep_value`` set) change one
 profile parameter at a time: the outlier rate (0 to 20 %), the pixel noise
@@ -191,7 +193,13 @@ def run_bench(tasks: Sequence[BenchTask], jobs: int | None = None, progress: boo
     # the heaviest tasks first, so the pool does not end on one long task
     order = sorted(range(len(tasks)), key=lambda i: tasks[i].method not in OURS)
     rows: list[dict | None] = [None] * len(tasks)
-    ctx = multiprocessing.get_context("spawn")
+    # fork after importing the heavy modules: each fresh worker starts in
+    # milliseconds instead of re-importing GTSAM and Pinocchio
+    import egograph.eval.baselines  # noqa: F401
+    import egograph.solvers.batch  # noqa: F401
+    import egograph.solvers.fixed_lag  # noqa: F401
+
+    ctx = multiprocessing.get_context("fork")
     with ctx.Pool(jobs, maxtasksperchild=1) as pool:
         it = pool.imap_unordered(_indexed, [(i, tasks[i]) for i in order])
         for i, row in tqdm(it, total=len(tasks), desc="bench", unit="run", disable=not progress):
