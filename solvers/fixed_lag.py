@@ -3,7 +3,7 @@ over GTSAM's fixed-lag smoothers, one frame at a time.
 
 ::
 
-    message --> FrameAssembler --> frame t --> predict x_t (constant velocity)
+    message --> FrameAssembler --> frame t --> predict x_t (damped constant velocity)
         --> linearise the factors whose newest frame is t (batch.linearize_all)
         --> LinearContainerFactors over  config(t-2) config(t-1) config(t)  lengths  imu_calibration(i)
         --> IncrementalFixedLagSmoother (ISAM2) | BatchFixedLagSmoother  (lag, e.g. 1 s)
@@ -17,7 +17,11 @@ GTSAM receives ``LinearContainerFactor`` s (a Hessian and its linearisation
 point) that it re-centres, eliminates and marginalises in C++. Each frame is
 relinearised ``iterations`` times while it is the newest (its previous
 linearisation is removed from the smoother and replaced): Gauss-Newton
-iterations on the newest frame; older frames keep their last linearisation.
+iterations on the newest frame, damped by a transient prior at the current
+estimate (GTSAM sees only quadratic models and cannot control the step);
+older frames keep their last linearisation. Each frame also keeps a weak
+prior on its prediction (``prediction_sigma``), which determines the joints
+no sensor sees before the constant-velocity factors reach them.
 
 Variables. Each frame is one Vector(75) key ``config(t)``: an increment
 ``delta`` on an anchor configuration fixed when the frame is created (its
@@ -313,7 +317,7 @@ class FixedLagEstimator:
         if self._t0_ns is None:
             self._t0_ns = meas.stamp_ns
         frame = self._new_frame(meas)
-        recovered = False
+        recovered, dropped = False, []
         before = list(self._frames)
         try:
             self._solve(frame)
@@ -323,16 +327,17 @@ class FixedLagEstimator:
             recovered = True
             self.recoveries += 1
             self._frames = before
-            self._restart()
-            frame = self._new_frame(meas, index=frame.index)
             try:
+                dropped = self._restart()
+                frame = self._new_frame(meas, index=frame.index)
                 self._solve(frame)
             except (RuntimeError, ValueError, IndexError) as exc2:
-                log.error("frame %d: failed again after the restart (%s); output is the prediction, the window starts afresh", frame.index, exc2)
-                finalised = [self._frame_estimate(f) for f in self._frames if f is not frame]
+                log.error("frame %d: failed again after the restart (%s); output is the prediction, the window starts afresh",
+                          frame.index, exc2)
+                dropped += [self._frame_estimate(f) for f in self._frames if f is not frame]
                 self._frames, self._smoother, self._damping = [], None, []
-                return StreamOutput(replace(self._frame_estimate(frame), predicted=True), finalised, time.perf_counter() - start, True)
-        finalised = self._evict()
+                return StreamOutput(replace(self._frame_estimate(frame), predicted=True), dropped, time.perf_counter() - start, True)
+        finalised = dropped + self._evict()
         self._updates += 1
         if self.rig.imus and self._updates % self.config.covariance_every == 0:
             self._refresh_covariances()
@@ -647,10 +652,12 @@ class FixedLagEstimator:
         self._lengths_cov = np.asarray(covs[0])
         self._calib_cov = np.stack(covs[1:])
 
-    def _restart(self) -> None:
+    def _restart(self) -> list[FrameEstimate]:
         """A fresh smoother holding the newest good frame and the static
-        unknowns, each with a prior at its last estimate."""
+        unknowns, each with a prior at its last estimate; returns the final
+        estimates of the frames it drops from the window."""
         good = [f for f in self._frames if f.solved]
+        dropped = [self._frame_estimate(f) for f in self._frames if f not in good[-1:]]
         self._frames = good[-1:]
         self._damping = []
         self._smoother = self._make_smoother()
@@ -668,6 +675,7 @@ class FixedLagEstimator:
             stamps[keys.config(f.index)] = now
             graph.push_back(self._configuration_prior(f, self.config.recovery_sigma))
         self._smoother.update(graph, values, stamps, [])
+        return dropped
 
     @staticmethod
     def _static_prior(key: int, value: np.ndarray, cov: np.ndarray | None, sigma: float) -> gtsam.NonlinearFactor:
