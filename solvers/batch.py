@@ -18,6 +18,7 @@ are re-estimated from the current estimate's sole heights and speeds.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -28,6 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 from egograph import keys, lie
+from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
 from egograph.factors.core import BodyBatch, CalibrationState, Linearization, retract_configuration
 from egograph.factors.bone_lengths import BoneLengthConfig, linearize_bone_length_prior, linearize_bone_symmetry
@@ -63,7 +65,12 @@ less, and a bone driven towards zero length would stall the solver."""
 
 @dataclass(frozen=True)
 class BatchConfig:
-    """Settings of the offline smoother; every family's noise in its own config."""
+    """Settings of the offline smoother; every family's noise in its own config.
+
+    A recording longer than ``window_frames`` frames is solved in windows of
+    that many frames overlapping by ``window_overlap_frames`` (:func:`smooth`),
+    which bounds the memory and the linear solves' size.
+    """
 
     headset: HeadsetConfig = field(default_factory=HeadsetConfig)
     keypoints: KeypointConfig = field(default_factory=KeypointConfig)
@@ -79,7 +86,15 @@ class BatchConfig:
     initial_lambda: float = 1e-4
     contact_update_iterations: int = 5
     relative_tolerance: float = 1e-5
+    window_frames: int = 900
+    window_overlap_frames: int = 90
     progress: bool = True
+
+    def __post_init__(self):
+        if not 0 <= 2 * self.window_overlap_frames < self.window_frames:
+            raise ValueError(
+                f"window_overlap_frames ({self.window_overlap_frames}) must be >= 0 and under half of window_frames ({self.window_frames})"
+            )
 
 
 @dataclass(frozen=True)
@@ -449,8 +464,76 @@ def estimate_from_state(problem: Problem, state: State, method: str) -> Estimate
 
 
 def smooth(rec: Recording, config: BatchConfig = BatchConfig()) -> tuple[Estimate, SolveReport]:
-    """Offline estimate of a whole recording (reads no truth)."""
+    """Offline estimate of a whole recording (reads no truth).
+
+    Up to ``config.window_frames`` frames: one Levenberg-Marquardt solve over
+    every frame. Longer: consecutive windows of ``window_frames`` frames,
+    each starting where the last one's kept part ends minus the overlap;
+    each window starts from the initialiser, with the previous window's
+    solution on the frames they share and its bone lengths and IMU
+    calibrations; each keeps its frames away from its edges (half the
+    overlap on each side), so every frame is estimated with at least half
+    the overlap of context on both sides. The calibration of each frame is
+    that of its window (the estimate's mountings are then per frame)."""
     problem = build_problem(rec)
-    state = initialise(problem, config.headset, config.init)
-    state, report = optimise(problem, state, config)
-    return estimate_from_state(problem, state, "egograph-batch"), report
+    if problem.num_frames <= config.window_frames:
+        state = initialise(problem, config.headset, config.init)
+        state, report = optimise(problem, state, config)
+        return estimate_from_state(problem, state, "egograph-batch"), report
+    return _smooth_in_windows(problem, config)
+
+
+def window_bounds(num_frames: int, window: int, overlap: int) -> list[tuple[int, int, int, int]]:
+    """(start, stop, keep_start, keep_stop) of each window: solve frames
+    ``[start, stop)`` and keep ``[keep_start, keep_stop)``; the kept parts
+    tile ``[0, num_frames)``."""
+    out, keep_start = [], 0
+    while keep_start < num_frames:
+        start = max(0, keep_start - overlap // 2)
+        stop = min(num_frames, start + window)
+        keep_stop = num_frames if stop == num_frames else stop - overlap // 2
+        out.append((start, stop, keep_start, keep_stop))
+        keep_start = keep_stop
+    return out
+
+
+def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate, SolveReport]:
+    bounds = window_bounds(problem.num_frames, config.window_frames, config.window_overlap_frames)
+    log.info("%d frames: solved in %d windows of %d frames", problem.num_frames, len(bounds), config.window_frames)
+    inner = dataclasses.replace(config, progress=False)
+    T, n_imu = problem.num_frames, len(problem.rig.imus)
+    T_world_pelvis, R_local = np.zeros((T, 4, 4)), np.zeros((T, sk.NUM_BONES, 3, 3))
+    R_mount, heading = np.zeros((T, n_imu, 3, 3)), np.zeros((T, n_imu))
+    previous: tuple[int, State] | None = None
+    iterations, cost0, cost, seconds, families = 0, 0.0, 0.0, 0.0, {}
+    for start, stop, keep_start, keep_stop in tqdm(bounds, desc="smoothing", unit="window", disable=not config.progress):
+        sub = problem.window(start, stop)
+        state = initialise(sub, config.headset, config.init)
+        if previous is not None:
+            prev_start, prev = previous
+            shared = np.arange(start, prev_start + prev.T_world_pelvis.shape[0])
+            state.T_world_pelvis[shared - start] = prev.T_world_pelvis[shared - prev_start]
+            state.R_local[shared - start] = prev.R_local[shared - prev_start]
+            state = dataclasses.replace(state, lengths=prev.lengths.copy(), calib=prev.calib)
+        state, report = optimise(sub, state, inner)
+        keep = np.arange(keep_start, keep_stop)
+        T_world_pelvis[keep], R_local[keep] = state.T_world_pelvis[keep - start], state.R_local[keep - start]
+        R_mount[keep], heading[keep] = state.calib.R_seg_imu, state.calib.heading
+        iterations += report.iterations
+        cost0, cost, seconds = cost0 + report.cost_initial, cost + report.cost_final, seconds + report.seconds
+        for k, v in report.family_costs.items():
+            families[k] = families.get(k, 0.0) + v
+        previous = (start, state)
+    final = previous[1]
+    kin = BodyBatch(BodyModel.template().with_bone_lengths(final.lengths), T_world_pelvis, R_local).kin
+    names = [p.name for p in problem.rig.imus]
+    estimate = Estimate(
+        method="egograph-batch",
+        stamps_ns=problem.stamps_ns,
+        q=BodyModel.to_q(T_world_pelvis, R_local),
+        keypoints=kin.keypoints(),
+        bone_lengths=final.lengths.copy(),
+        imu_mountings={n: lie.matrix_to_quat(R_mount[:, i]) for i, n in enumerate(names)},
+        imu_heading_offsets={n: heading[:, i].copy() for i, n in enumerate(names)},
+    )
+    return estimate, SolveReport(iterations, cost0, cost, families, seconds)

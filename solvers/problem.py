@@ -5,13 +5,25 @@ of every keypoint stream and of the headset. Every measurement is attached
 to a frame by its stamp (exact for cameras and headset, nearest sample
 within half an IMU period for IMUs). Nothing from ``/truth`` is read.
 
+IMU-only recordings (no keypoint stream and no headset, e.g. a real IMU
+suit) are estimated when an IMU sits on the root segment (the pelvis): it
+measures the root's orientation, the other IMUs their segments', and the
+floor contacts carry the body's position. Their frames are the stamps of
+that root IMU (the first one in rig order if there are several); every other
+IMU is attached by the same nearest-sample rule. To estimate at a lower
+rate, subsample the streams before (the frames follow the root IMU's
+samples). Without a root IMU nothing measures the pelvis and nothing anchors
+the body: :class:`ProblemError`.
+
 Degradations, each logged: a frame without any detection keeps only its
 priors; a camera stream with frames whose keypoints are all unreported
-contributes nothing there; an IMU sample with no frame near it is unused.
+contributes nothing there; an IMU sample with no frame near it is unused;
+an IMU-only recording has no camera and no headset term at all.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 
@@ -92,11 +104,44 @@ class Problem:
         """(T-1,) intervals between consecutive frames [s]."""
         return np.diff(self.stamps_ns).astype(float) * 1e-9
 
+    def window(self, start: int, stop: int) -> "Problem":
+        """The measurements of frames ``[start, stop)``, re-indexed from 0."""
+
+        def keep(frames: np.ndarray) -> np.ndarray:
+            return (frames >= start) & (frames < stop)
+
+        cams = []
+        for c in self.cameras:
+            m = keep(c.frames)
+            cams.append(CameraData(c.camera, c.frames[m] - start, c.pixels[m], c.depth[m], c.confidence[m], c.visible[m]))
+        imus = []
+        for i in self.imus:
+            m = keep(i.frames)
+            imus.append(ImuData(i.index, i.name, i.segment, i.frames[m] - start, i.R_world_sensor[m]))
+        h = keep(self.headset_frames)
+        return dataclasses.replace(
+            self,
+            stamps_ns=self.stamps_ns[start:stop],
+            headset_frames=self.headset_frames[h] - start,
+            T_world_head=self.T_world_head[h],
+            cameras=tuple(cams),
+            imus=tuple(imus),
+        )
+
 
 def _index_of(grid: np.ndarray, stamps: np.ndarray) -> np.ndarray:
     idx = np.searchsorted(grid, stamps)
     assert np.all(grid[idx] == stamps)
     return idx
+
+
+def root_imu(rec: Recording) -> str | None:
+    """Name of the first rig IMU on the root segment that has samples (None if none)."""
+    for placement in rec.rig.imus:
+        stream = rec.imus.get(placement.name)
+        if placement.segment == sk.SEGMENTS[0] and stream is not None and len(stream.stamps_ns) > 0:
+            return placement.name
+    return None
 
 
 def build_problem(rec: Recording) -> Problem:
@@ -106,9 +151,22 @@ def build_problem(rec: Recording) -> Problem:
     parts = [kp.stamps_ns for kp in rec.keypoints.values()]
     if rec.headset is not None:
         parts.append(rec.headset.stamps_ns)
-    if not parts or sum(len(p) for p in parts) == 0:
-        raise ProblemError("recording has neither camera keypoints nor headset poses: nothing anchors the body")
-    grid = np.unique(np.concatenate(parts)).astype(np.int64)
+    imu_only = not parts or sum(len(p) for p in parts) == 0
+    if imu_only:
+        root = root_imu(rec)
+        if root is None:
+            raise ProblemError(
+                "recording has neither camera keypoints nor headset poses, nor an IMU on the root segment "
+                f"({sk.SEGMENTS[0]}): nothing anchors the body"
+            )
+        grid = np.unique(rec.imus[root].stamps_ns).astype(np.int64)
+        log.warning(
+            "IMU-only recording (no camera, no headset): %d frames at the stamps of root IMU %s; "
+            "the body's position rests on the floor contacts alone",
+            grid.size, root,
+        )
+    else:
+        grid = np.unique(np.concatenate(parts)).astype(np.int64)
 
     cameras = []
     for name, kp in rec.keypoints.items():
@@ -125,7 +183,8 @@ def build_problem(rec: Recording) -> Problem:
         if missing:
             log.warning("headset: %d of %d frames have no pose (dropouts)", missing, grid.size)
     else:
-        log.warning("recording has no headset stream: the head pose rests on the cameras alone")
+        if not imu_only:
+            log.warning("recording has no headset stream: the head pose rests on the cameras alone")
         h_frames, T_head = np.zeros(0, dtype=int), np.zeros((0, 4, 4))
 
     imus = []

@@ -37,7 +37,7 @@ from egograph.factors.keypoints import NUM_KEYPOINTS, RESIDUAL_DIM, KeypointConf
 from egograph.recording import Estimate, FisheyeCamera, Rig
 from egograph.solvers.batch import BatchConfig, contact_beliefs, linearize_all, problem_template_lengths
 from egograph.solvers.initialise import State
-from egograph.solvers.problem import CameraData, ImuData, Problem
+from egograph.solvers.problem import Problem
 from egograph.viz import entities as ent
 
 log = logging.getLogger(__name__)
@@ -103,31 +103,6 @@ def check_on_frames(problem: Problem, estimate: Estimate, frames: np.ndarray) ->
 # --------------------------------------------------------------------------
 
 
-def problem_window(problem: Problem, start: int, stop: int) -> Problem:
-    """The measurements of frames ``[start, stop)``, re-indexed from 0."""
-
-    def keep(frames: np.ndarray) -> np.ndarray:
-        return (frames >= start) & (frames < stop)
-
-    cams = []
-    for c in problem.cameras:
-        m = keep(c.frames)
-        cams.append(CameraData(c.camera, c.frames[m] - start, c.pixels[m], c.depth[m], c.confidence[m], c.visible[m]))
-    imus = []
-    for i in problem.imus:
-        m = keep(i.frames)
-        imus.append(ImuData(i.index, i.name, i.segment, i.frames[m] - start, i.R_world_sensor[m]))
-    h = keep(problem.headset_frames)
-    return dataclasses.replace(
-        problem,
-        stamps_ns=problem.stamps_ns[start:stop],
-        headset_frames=problem.headset_frames[h] - start,
-        T_world_head=problem.T_world_head[h],
-        cameras=tuple(cams),
-        imus=tuple(imus),
-    )
-
-
 def _windows(R_mount: np.ndarray, heading: np.ndarray, max_frames: int) -> list[tuple[int, int]]:
     """[start, stop) runs of frames with one calibration, at most ``max_frames`` long."""
     n = len(heading)
@@ -165,7 +140,7 @@ def linearize_estimate(
     weights = contact_beliefs(problem, state_from_estimate(estimate, problem.rig), config)
     for a, b in _windows(R_mount, heading, window_frames):
         a0, b0 = max(a - 1, 0), min(b + 1, T)
-        sub = problem_window(problem, a0, b0)
+        sub = problem.window(a0, b0)
         state = state_from_estimate(estimate, problem.rig, slice(a0, b0), calibration_row=a)
         lins = linearize_all(sub, state, weights[a0:b0], template, config)
         yield np.arange(a, b), [_shifted(lin, a0) for lin in lins], weights[a:b]

@@ -156,3 +156,25 @@ def test_outliers_do_not_pull_the_estimate(outlier_rec):
     m_robust = evaluate(outlier_rec.truth, robust, scene=outlier_rec.scene)["mpjpe_cm"]
     m_plain = evaluate(outlier_rec.truth, plain, scene=outlier_rec.scene)["mpjpe_cm"]
     assert m_robust < m_plain, f"MPJPE {m_robust:.2f} cm robust ({config.keypoints.kernel}), {m_plain:.2f} cm least squares"
+
+
+def test_long_recordings_are_solved_in_overlapping_windows(noisy):
+    from egograph.eval.metrics import jitter_terms
+    from egograph.solvers.batch import window_bounds
+
+    rec, problem, _, state, _ = noisy
+    whole = estimate_from_state(problem, state, "whole")
+    config = dataclasses.replace(CONFIG, window_frames=100, window_overlap_frames=30)
+    windowed, report = smooth(blind(rec), config)
+    n = len(rec.truth.stamps_ns)
+    bounds = window_bounds(n, 100, 30)
+    assert len(bounds) == 3 and report.iterations >= 3
+    assert windowed.imu_mountings["l_wrist"].shape == (n, 4)  # each frame carries its window's calibration
+    m_whole = evaluate(rec.truth, whole, scene=rec.scene)["mpjpe_cm"]
+    m_windowed = evaluate(rec.truth, windowed, scene=rec.scene)["mpjpe_cm"]
+    assert m_windowed < 1.25 * m_whole + 0.5, (m_windowed, m_whole)
+    # no jump at the seams: the second difference there is like anywhere else
+    jitter = jitter_terms(windowed.keypoints).mean(axis=-1)  # (n,), NaN at both ends
+    seams = np.array([b[2] for b in bounds[1:]])
+    around = np.concatenate([seams - 1, seams])
+    assert np.all(jitter[around] < 5 * np.nanmedian(jitter) + 0.01), (jitter[around], np.nanmedian(jitter))
