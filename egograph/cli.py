@@ -164,15 +164,23 @@ def _live_viewer(rec, args: argparse.Namespace):
         if rec.truth is not None:
             viewer.log_truth(problem, rec.truth)
 
+        spent = {"viewer_s": 0.0, "update_s": 0.0}
+
         def on_output(out, estimator) -> None:
+            start = time.perf_counter()
             newest = out.newest
             if newest.frame >= problem.num_frames or problem.stamps_ns[newest.frame] != newest.stamp_ns:
                 return  # a frame the offline problem does not have (never for a replayed recording)
             lins = [] if newest.predicted else estimator.last_linearizations
             viewer.log_frame(problem, newest.frame, estimate_from_frames([newest], rec.rig, "egograph-fixedlag"),
                              lins, truth=rec.truth)
+            spent["viewer_s"] += time.perf_counter() - start
+            spent["update_s"] += out.latency_s
 
         yield on_output
+        if spent["update_s"] > 0:
+            print(f"live viewer logging: {100 * spent['viewer_s'] / spent['update_s']:.1f} % of the estimator's update time "
+                  f"({spent['viewer_s']:.2f} s against {spent['update_s']:.2f} s)")
 
 
 def cmd_bench(args: argparse.Namespace) -> int:

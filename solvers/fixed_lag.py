@@ -707,7 +707,7 @@ class StreamStats:
     Attributes:
         frames: frames output; skipped: frames not solved (real time, behind);
         recoveries: smoother restarts; dropped_messages: by reason.
-        latency_ms: per-frame update latency (median, p99, max) [ms].
+        latency_ms: update latency of the solved frames (median, p99, max) [ms].
         wall_s: wall time of the whole replay [s]; peak_rss_mb: peak resident memory [MB].
     """
 
@@ -763,13 +763,15 @@ def stream_recording(
     smoothed: list[FrameEstimate] = []
     latencies: list[float] = []
     period_s = _frame_period_s(device)
-    messages = list(messages_from_recording(device))
-    t0_stamp = messages[0].stamp_ns if messages else 0
+    total = sum(len(k.stamps_ns) for k in device.keypoints.values()) + sum(len(i.stamps_ns) for i in device.imus.values())
+    total += 0 if device.headset is None else len(device.headset.stamps_ns)
+    t0_stamp = None
     wall0 = time.perf_counter()
-    bar = tqdm(total=len(messages), desc="streaming", unit="msg", disable=not progress, leave=False)
-    for message in messages:
+    bar = tqdm(total=total, desc="streaming", unit="msg", disable=not progress, leave=False)
+    for message in messages_from_recording(device):
         skip = False
         if realtime:
+            t0_stamp = message.stamp_ns if t0_stamp is None else t0_stamp
             due = wall0 + (message.stamp_ns - t0_stamp) * 1e-9
             behind = time.perf_counter() - due
             if behind < 0:
@@ -780,7 +782,8 @@ def stream_recording(
         if out is not None:
             causal.append(out.newest)
             smoothed += out.finalised
-            latencies.append(out.latency_s)
+            if not out.newest.predicted:
+                latencies.append(out.latency_s)
             if on_output is not None:
                 on_output(out, est)
     bar.close()
@@ -788,7 +791,8 @@ def stream_recording(
         if isinstance(item, StreamOutput):
             causal.append(item.newest)
             smoothed += item.finalised
-            latencies.append(item.latency_s)
+            if not item.newest.predicted:
+                latencies.append(item.latency_s)
             if on_output is not None:
                 on_output(item, est)
         else:

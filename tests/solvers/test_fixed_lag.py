@@ -165,3 +165,19 @@ def test_causal_estimate_with_per_frame_calibration_round_trips_through_mcap(rec
         assert back.imu_mountings[name].shape == q.shape == (len(causal.stamps_ns), 4)
         np.testing.assert_allclose(back.imu_mountings[name], q, atol=1e-9)
     np.testing.assert_allclose(back.keypoints, causal.keypoints, atol=1e-9)
+
+
+def test_skipped_frames_output_the_prediction_and_never_enter_the_window(rec):
+    est = FixedLagEstimator(rec.rig, None, FixedLagConfig())
+    outputs = []
+    for m in messages_from_recording(dataclasses.replace(rec, truth=None)):
+        out = est.push(m, skip=len(outputs) % 3 == 2)  # drop every third frame's work
+        if out is not None:
+            outputs.append(out)
+    skipped = [o for o in outputs if o.newest.predicted]
+    assert est.skipped == len(skipped) > 0
+    alive = {f.index for f in est._frames}
+    assert not alive & {o.newest.frame for o in skipped}
+    solved = [o for o in outputs[60:] if not o.newest.predicted]
+    err = np.mean([np.linalg.norm(o.newest.keypoints - rec.truth.keypoints[o.newest.frame], axis=-1).mean() for o in solved])
+    assert err < 0.10
