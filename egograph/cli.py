@@ -115,7 +115,8 @@ def cmd_stream(args: argparse.Namespace) -> int:
     from egograph.eval.metrics import evaluate
     from egograph.io.atomic import atomic_output
     from egograph.io.mcap import read_recording, write_recording
-    from egograph.solvers.fixed_lag import FixedLagConfig, stream_recording
+    from egograph.solvers.fixed_lag import FixedLagConfig
+    from egograph.solvers.replay import stream_recording
 
     rec = read_recording(args.recording, include_estimate=False)
     config = FixedLagConfig(lag_s=args.lag, backend=args.backend)
@@ -151,7 +152,7 @@ def cmd_stream(args: argparse.Namespace) -> int:
 def _live_viewer(rec, args: argparse.Namespace):
     """A callback that logs each streamed frame to the viewer, live (the
     truth, when present, goes to the viewer only, never to the estimator)."""
-    from egograph.solvers.fixed_lag import estimate_from_frames
+    from egograph.solvers.replay import estimate_from_frames
     from egograph.solvers.problem import build_problem
     from egograph.viz import open_viewer
 

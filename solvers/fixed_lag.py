@@ -55,21 +55,19 @@ covariances) and the frame is retried once; if that fails too it is skipped
 from __future__ import annotations
 
 import logging
-import resource
 import time
 from dataclasses import dataclass, field, replace
 
 import gtsam
 import numpy as np
-from tqdm import tqdm
 
 from egograph import keys, lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
 from egograph.factors.core import CalibrationState, Linearization
 from egograph.factors.imu_orientation import placement_segment
-from egograph.messages import Message, messages_from_recording
-from egograph.recording import Estimate, Recording, Rig, Scene
+from egograph.messages import Message
+from egograph.recording import Rig, Scene
 from egograph.solvers.batch import (
     BONE_LENGTH_BOUNDS,
     BatchConfig,
@@ -693,140 +691,3 @@ class FixedLagEstimator:
         kp = body.forward_kinematics(T[None], R[None]).keypoints()[0]
         calib = self.calibration()
         return FrameEstimate(f.index, f.stamp_ns, T, R, kp, self._lengths.copy(), calib.R_seg_imu, calib.heading.copy(), not f.solved)
-
-
-# --------------------------------------------------------------------------
-# replaying a recording
-# --------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class StreamStats:
-    """What a replay measured.
-
-    Attributes:
-        frames: frames output; skipped: frames not solved (real time, behind);
-        recoveries: smoother restarts; dropped_messages: by reason.
-        latency_ms: update latency of the solved frames (median, p99, max) [ms].
-        wall_s: wall time of the whole replay [s]; peak_rss_mb: peak resident memory [MB].
-    """
-
-    frames: int
-    skipped: int
-    recoveries: int
-    dropped_messages: dict[str, int]
-    latency_ms: dict[str, float]
-    wall_s: float
-    peak_rss_mb: float
-
-
-def estimate_from_frames(frames: list[FrameEstimate], rig: Rig, method: str) -> Estimate:
-    """An :class:`Estimate` (per-frame calibrations) from frame estimates."""
-    if not frames:
-        raise ValueError("no frames to make an estimate of")
-    frames = sorted(frames, key=lambda f: f.frame)
-    q = BodyModel.to_q(np.stack([f.T_world_pelvis for f in frames]), np.stack([f.R_local for f in frames]))
-    R_mount = np.stack([f.R_seg_imu for f in frames])  # (N, I, 3, 3)
-    heading = np.stack([f.heading for f in frames])  # (N, I)
-    return Estimate(
-        method=method,
-        stamps_ns=np.array([f.stamp_ns for f in frames], dtype=np.int64),
-        q=q,
-        keypoints=np.stack([f.keypoints for f in frames]),
-        bone_lengths=frames[-1].bone_lengths.copy(),
-        imu_mountings={p.name: lie.matrix_to_quat(R_mount[:, i]) for i, p in enumerate(rig.imus)},
-        imu_heading_offsets={p.name: heading[:, i].copy() for i, p in enumerate(rig.imus)},
-    )
-
-
-def stream_recording(
-    rec: Recording,
-    config: FixedLagConfig = FixedLagConfig(),
-    realtime: bool = False,
-    progress: bool = False,
-    on_output=None,
-) -> tuple[Estimate, Estimate, StreamStats]:
-    """Replay ``rec``'s device messages (never its truth) through a
-    :class:`FixedLagEstimator`.
-
-    Returns the causal estimate (each frame as output when it was newest),
-    the fixed-lag smoothed one (each frame as it left the window), and the
-    replay's statistics. ``realtime`` replays at the recording's own clock:
-    a frame whose message comes in later than one frame interval behind
-    schedule is skipped (:meth:`FixedLagEstimator.push`) rather than letting
-    the estimator fall further behind. ``on_output(StreamOutput, estimator)``
-    is called after every frame (e.g. the live viewer).
-    """
-    device = replace(rec, truth=None, estimate=None)
-    est = FixedLagEstimator(device.rig, None, config, device.scene)
-    causal: list[FrameEstimate] = []
-    smoothed: list[FrameEstimate] = []
-    latencies: list[float] = []
-    period_s = _frame_period_s(device)
-    total = sum(len(k.stamps_ns) for k in device.keypoints.values()) + sum(len(i.stamps_ns) for i in device.imus.values())
-    total += 0 if device.headset is None else len(device.headset.stamps_ns)
-    t0_stamp = None
-    wall0 = time.perf_counter()
-    bar = tqdm(total=total, desc="streaming", unit="msg", disable=not progress, leave=False)
-    for message in messages_from_recording(device):
-        skip = False
-        if realtime:
-            t0_stamp = message.stamp_ns if t0_stamp is None else t0_stamp
-            due = wall0 + (message.stamp_ns - t0_stamp) * 1e-9
-            behind = time.perf_counter() - due
-            if behind < 0:
-                time.sleep(-behind)
-            skip = behind > period_s
-        out = est.push(message, skip=skip)
-        bar.update(1)
-        if out is not None:
-            causal.append(out.newest)
-            smoothed += out.finalised
-            if not out.newest.predicted:
-                latencies.append(out.latency_s)
-            if on_output is not None:
-                on_output(out, est)
-    bar.close()
-    for item in est.finish():
-        if isinstance(item, StreamOutput):
-            causal.append(item.newest)
-            smoothed += item.finalised
-            if not item.newest.predicted:
-                latencies.append(item.latency_s)
-            if on_output is not None:
-                on_output(item, est)
-        else:
-            smoothed.append(item)
-    lat = np.asarray(latencies) * 1e3
-    stats = StreamStats(
-        frames=len(causal),
-        skipped=est.skipped,
-        recoveries=est.recoveries,
-        dropped_messages=dict(vars(est.dropped_messages)),
-        latency_ms={
-            "median": float(np.median(lat)) if lat.size else float("nan"),
-            "p99": float(np.percentile(lat, 99)) if lat.size else float("nan"),
-            "max": float(lat.max()) if lat.size else float("nan"),
-        },
-        wall_s=time.perf_counter() - wall0,
-        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-    )
-    log.info(
-        "streamed %d frames in %.1f s: latency median %.1f ms, p99 %.1f ms, max %.1f ms; %d skipped, %d recoveries",
-        stats.frames, stats.wall_s, stats.latency_ms["median"], stats.latency_ms["p99"], stats.latency_ms["max"],
-        stats.skipped, stats.recoveries,
-    )
-    solved = [f for f in smoothed if not f.predicted] or smoothed
-    return (
-        estimate_from_frames(causal, device.rig, "egograph-fixedlag"),
-        estimate_from_frames(solved, device.rig, "egograph-fixedlag-smoothed"),
-        stats,
-    )
-
-
-def _frame_period_s(rec: Recording) -> float:
-    """Median interval [s] between camera frames (1/30 s without cameras)."""
-    stamps = [kp.stamps_ns for kp in rec.keypoints.values() if len(kp.stamps_ns) > 1]
-    if not stamps:
-        return 1.0 / 30.0
-    return float(np.median(np.diff(np.unique(np.concatenate(stamps))))) * 1e-9

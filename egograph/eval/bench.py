@@ -109,7 +109,8 @@ def run_method(method: str, rec) -> tuple[object, dict]:
         est, _ = smooth(rec, BatchConfig(progress=False))
         return est, {}
     if method == "egograph-fixedlag":
-        from egograph.solvers.fixed_lag import FixedLagConfig, stream_recording
+        from egograph.solvers.fixed_lag import FixedLagConfig
+        from egograph.solvers.replay import stream_recording
 
         causal, _, stats = stream_recording(rec, FixedLagConfig(lag_s=1.0))
         return causal, {
@@ -197,7 +198,7 @@ def run_bench(tasks: Sequence[BenchTask], jobs: int | None = None, progress: boo
     # milliseconds instead of re-importing GTSAM and Pinocchio
     import egograph.eval.baselines  # noqa: F401
     import egograph.solvers.batch  # noqa: F401
-    import egograph.solvers.fixed_lag  # noqa: F401
+    import egograph.solvers.replay  # noqa: F401
 
     ctx = multiprocessing.get_context("fork")
     with ctx.Pool(jobs, maxtasksperchild=1) as pool:

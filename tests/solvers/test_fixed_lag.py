@@ -17,7 +17,8 @@ from egograph.eval.metrics import evaluate
 from egograph.messages import messages_from_recording
 from egograph.sim.profile import load_profile
 from egograph.sim.simulate import load_motion, simulate
-from egograph.solvers.fixed_lag import FixedLagConfig, FixedLagEstimator, stream_recording
+from egograph.solvers.fixed_lag import FixedLagConfig, FixedLagEstimator
+from egograph.solvers.replay import stream_recording
 
 SECONDS = 4.0
 """Device streams are cut to the first seconds of the 8 s procedural clip
