@@ -188,21 +188,33 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from egograph.eval import bench
     from egograph.io.atomic import atomic_output
 
-    if not args.motions.is_dir():
-        raise CliError(f"--motions {args.motions} is not a directory")
-    methods = bench.parse_list(args.methods) or list(bench.METHODS)
-    seeds = bench.parse_list(args.seeds, int) or [0, 1, 2]
-    clips = bench.clips_in(args.motions)
-    if args.limit is not None:
-        clips = clips[: args.limit]
-    try:
-        tasks = bench.bench_tasks(clips, args.profile, seeds, methods, args.variant, sweep_clips=args.sweep_clips)
-    except bench.BenchError as exc:
-        raise CliError(str(exc)) from None
-    print(f"bench: {len(clips)} clips x {len(seeds)} seeds x {len(methods)} methods"
-          f" + {len(tasks) - len(clips) * len(seeds) * len(methods)} sweep runs on {args.jobs or os.cpu_count()} processes")
+    if args.motions is None and args.real is None:
+        raise CliError("give --motions (the simulated benchmark) and/or --real gaittoolbox (the real IMU trial)")
     start = time.perf_counter()
-    rows = bench.run_bench(tasks, jobs=args.jobs, progress=not args.no_progress)
+    rows: list[dict] = []
+    if args.motions is not None:
+        if not args.motions.is_dir():
+            raise CliError(f"--motions {args.motions} is not a directory")
+        methods = bench.parse_list(args.methods) or list(bench.METHODS)
+        seeds = bench.parse_list(args.seeds, int) or [0, 1, 2]
+        clips = bench.clips_in(args.motions)
+        if args.limit is not None:
+            clips = clips[: args.limit]
+        try:
+            tasks = bench.bench_tasks(clips, args.profile, seeds, methods, args.variant, sweep_clips=args.sweep_clips)
+        except bench.BenchError as exc:
+            raise CliError(str(exc)) from None
+        print(f"bench: {len(clips)} clips x {len(seeds)} seeds x {len(methods)} methods"
+              f" + {len(tasks) - len(clips) * len(seeds) * len(methods)} sweep runs on {args.jobs or os.cpu_count()} processes")
+        rows += bench.run_bench(tasks, jobs=args.jobs, progress=not args.no_progress)
+    if args.real is not None:
+        # --methods picks among the real methods only when no simulated benchmark runs beside it
+        real_methods = bench.parse_list(args.methods) if args.motions is None else None
+        print(f"bench: real IMU trial {args.real} from {args.data}")
+        try:
+            rows += bench.run_real(args.real, args.data, real_methods)
+        except bench.BenchError as exc:
+            raise CliError(str(exc)) from None
     with atomic_output(args.out, "w") as f:
         json.dump([_json_safe(r) for r in rows], f, indent=1, allow_nan=False)
         f.write("\n")
@@ -442,6 +454,10 @@ DEMO_DURATION_S = 10.0
 """Default length [s] of the demo's procedural motion."""
 
 
+SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+"""The shared real data beside the repository (``egograph bench --data`` default)."""
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="egograph", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -496,7 +512,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_stream)
 
     p = sub.add_parser("bench", help="the benchmark: every method on simulated recordings of real mocap, side by side")
-    p.add_argument("--motions", required=True, type=Path, help="directory of BVH clips (searched recursively)")
+    p.add_argument("--motions", type=Path, default=None, help="directory of BVH clips (searched recursively); needed unless --real")
+    p.add_argument("--real", choices=("gaittoolbox",), default=None,
+                   help="also (or, without --motions, only) the real IMU trial: lower body from pelvis + ankle IMUs against Vicon")
+    p.add_argument("--data", type=Path, default=SHARED_DATA,
+                   help="the shared data folder holding imu/gaittoolbox-s02-walk (default: ../shared/data beside the repository)")
     p.add_argument("--profile", type=Path, default=None, help="sensor profile YAML (default: packaged egovip)")
     p.add_argument("--variant", default=None, help='profile variant, e.g. "egovip8"')
     p.add_argument("--seeds", default="0,1,2", help="comma-separated simulation seeds (default 0,1,2)")

@@ -12,6 +12,33 @@ the detections, then inverse kinematics of the template body.
    safer start than a stale or false detection.
 4. :func:`egograph.io.retarget.fit_configuration` fits the template body
    (bone lengths scaled to the height implied by the headset) to the points.
+
+Without any detection or headset pose but with an IMU on the root segment
+(an IMU-only recording, :mod:`egograph.solvers.problem`),
+:func:`initialise_from_imus` makes the first guess from the IMUs alone:
+
+1. every IMU's orientation through its nominal mounting (identity: the
+   sensor frame is the segment frame) gives its segment's rotation; the root
+   IMU's world is the estimate's world (its heading 0);
+2. each other IMU's heading relative to the root is the circular mean over
+   the frames of the yaw between its segment's forward (x) axis and the
+   pelvis's, both projected on the floor: in the rest pose every segment
+   faces the pelvis's way, and walking swings the legs in the pelvis's
+   sagittal plane;
+3. a segment without an IMU takes the midpoint rotation between its parent
+   and its primary child when the child has one (a thigh between pelvis and
+   shank), otherwise its parent's (rest relative to the parent);
+4. the root position follows the feet (legged odometry): in each frame the
+   stance foot stands still on the floor, which moves the root
+   horizontally, and the lowest sole point touches the floor, which sets its
+   height; the walk starts at the world origin. The stance foot is the one
+   whose leg turns slower, by the angular speed of the most distal IMU on
+   each leg (foot, shank or thigh): in walking the swinging shank turns
+   several times faster than the one in stance, the classic gyroscope gait
+   event cue. The kinematics alone would be a poor judge: which sole is
+   lower depends on millimetres of leg length, which the nominal mountings'
+   tilt errors change by more. Without an IMU on both legs, the lower sole
+   is taken.
 """
 
 from __future__ import annotations
@@ -120,6 +147,8 @@ def height_from_headset(problem, headset: HeadsetConfig, default_m: float = sk.T
 
 def initialise(problem, headset: HeadsetConfig, config: InitConfig = InitConfig()) -> State:
     """First guess of every unknown (module docstring)."""
+    if root_imu_data(problem) is not None and not problem.cameras and len(problem.headset_frames) == 0:
+        return initialise_from_imus(problem, headset)
     height = height_from_headset(problem, headset)
     body = BodyModel.template(height)
     points, weights = detected_points(problem, config)
@@ -215,3 +244,147 @@ def _initial_root(targets: np.ndarray, w: np.ndarray, problem, height: float) ->
         yaw = np.arctan2(fwd[:, 1], fwd[:, 0])
     T[:, :3, :3] = lie.rot_z(np.nan_to_num(yaw))
     return T
+
+
+# --------------------------------------------------------------------------
+# IMU-only recordings
+# --------------------------------------------------------------------------
+
+
+def root_imu_data(problem):
+    """The first IMU of ``problem`` on the root segment with samples (None if none)."""
+    for imu in problem.imus:
+        if imu.segment == 0 and len(imu.frames) > 0:
+            return imu
+    return None
+
+
+def _imu_rotations_on_all_frames(problem, imu) -> np.ndarray:
+    """(T, 3, 3) measured ``R_world_sensor`` of ``imu``; frames without a
+    sample take the nearest earlier one (the first for a leading gap)."""
+    R = np.tile(np.eye(3), (problem.num_frames, 1, 1))
+    known = np.zeros(problem.num_frames, dtype=bool)
+    R[imu.frames] = imu.R_world_sensor
+    known[imu.frames] = True
+    return _fill_from_nearest_known(R, known)
+
+
+def _floor_yaw(R_world_seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T,) yaw [rad] of the segments' x axes projected on the floor, and (T,)
+    the length of that projection (0 where x is vertical)."""
+    x = R_world_seg[:, :, 0]
+    return np.arctan2(x[:, 1], x[:, 0]), np.hypot(x[:, 0], x[:, 1])
+
+
+def relative_heading(R_world_seg: np.ndarray, R_world_root: np.ndarray) -> float:
+    """Heading [rad] of segment rotations (T, 3, 3) relative to the root's
+    (T, 3, 3): circular mean over frames of the difference of their floor
+    yaws, each frame weighted by how horizontal both x axes are."""
+    yaw_s, w_s = _floor_yaw(R_world_seg)
+    yaw_r, w_r = _floor_yaw(R_world_root)
+    w = w_s * w_r
+    d = yaw_s - yaw_r
+    return float(np.arctan2(np.sum(w * np.sin(d)), np.sum(w * np.cos(d))))
+
+
+def _midpoint(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) geodesic midpoint of rotations ``R_a`` and ``R_b`` (T, 3, 3)."""
+    return R_a @ lie.so3_exp(0.5 * lie.so3_log(np.swapaxes(R_a, -1, -2) @ R_b))
+
+
+def _segment_rotations_from_imus(problem) -> tuple[np.ndarray, dict[int, float], set[int]]:
+    """(T, 24, 3, 3) world segment rotations from the IMUs (module docstring,
+    steps 1 to 3), the heading [rad] found for each IMU index used, and the
+    segments that have an IMU."""
+    root = root_imu_data(problem)
+    R_root = _imu_rotations_on_all_frames(problem, root)
+    measured: dict[int, np.ndarray] = {0: R_root}
+    headings = {root.index: 0.0}
+    for imu in problem.imus:
+        if imu.segment in measured or len(imu.frames) == 0:
+            continue  # one IMU per segment: the first in rig order
+        R = _imu_rotations_on_all_frames(problem, imu)
+        h = relative_heading(R, R_root)
+        measured[imu.segment] = lie.rot_z(-h) @ R
+        headings[imu.index] = h
+    R_world_seg = np.empty((problem.num_frames, sk.NUM_JOINTS, 3, 3))
+    for j in range(sk.NUM_JOINTS):  # parents come before their children
+        if j in measured:
+            R_world_seg[:, j] = measured[j]
+            continue
+        R_parent = R_world_seg[:, sk.PARENTS[j]]
+        child = sk.PRIMARY_CHILD.get(j)
+        R_world_seg[:, j] = _midpoint(R_parent, measured[child]) if child in measured else R_parent
+    return R_world_seg, headings, set(measured)
+
+
+LEG_SEGMENTS: tuple[tuple[str, ...], tuple[str, ...]] = (("l_foot", "l_shank", "l_thigh"), ("r_foot", "r_shank", "r_thigh"))
+"""Segments of the left and right leg, distal first: the stance cue uses the first with an IMU."""
+
+
+def stance_from_imus(problem, R_world_seg: np.ndarray, measured: set[int]) -> np.ndarray | None:
+    """(T,) index (0 left, 1 right) of the stance foot in each frame: the leg
+    whose most distal IMU turns slower (module docstring, step 4); None
+    without an IMU on each leg or with a single frame."""
+    cue = [next((sk.SEGMENT_INDEX[s] for s in leg if sk.SEGMENT_INDEX[s] in measured), None) for leg in LEG_SEGMENTS]
+    if None in cue or problem.num_frames < 2:
+        return None
+    speed = []
+    for seg in cue:
+        R = R_world_seg[:, seg]
+        w = lie.rotation_angle(np.swapaxes(R[:-1], -1, -2) @ R[1:]) / problem.dt_s  # (T-1,) [rad/s]
+        speed.append(np.concatenate([w[:1], w]))  # frame t: the interval (t-1, t); frame 0 the first
+    return (speed[1] < speed[0]).astype(int)
+
+
+def _legged_odometry(
+    problem, body: BodyModel, R_world_pelvis: np.ndarray, R_local: np.ndarray, stance: np.ndarray | None
+) -> np.ndarray:
+    """(T, 3) root positions [m] that keep the stance foot still on the floor
+    (module docstring, step 4); ``stance`` (T,) the stance foot of each
+    frame, or None for the foot with the lowest sole point."""
+    from egograph.factors.contacts import ground_plane, sole_points_local
+
+    n = problem.num_frames
+    segments, p_seg = sole_points_local(body)
+    kin = body.forward_kinematics(lie.make_pose(R_world_pelvis, np.zeros((n, 3))), R_local)
+    p_rel = kin.points(segments, p_seg).reshape(n, 2, -1, 3)  # sole points with the root at the origin
+    normal, offset = ground_plane(problem.scene)
+    height = p_rel @ normal  # (T, 2, P) relative to the root
+    if stance is None:
+        stance = np.argmin(height.min(axis=-1), axis=1)
+    centre = p_rel[np.arange(n), stance].mean(axis=1)  # (T, 3) that foot's sole centre
+    p_root = np.zeros((n, 3))
+    if n > 1:
+        # the stance foot of frame t stands still from t-1 to t
+        prev = p_rel[np.arange(n - 1), stance[1:]].mean(axis=1)
+        step = -(centre[1:] - prev)
+        step -= (step @ normal)[:, None] * normal
+        p_root[1:] = np.cumsum(step, axis=0)
+    p_root += (offset - height.min(axis=(1, 2)))[:, None] * normal
+    return p_root
+
+
+def initialise_from_imus(problem, headset: HeadsetConfig) -> State:
+    """First guess of an IMU-only recording (module docstring): the template
+    body at the default height (no headset to scale it), segment rotations
+    from the IMUs, root positions by legged odometry, then the IMU
+    calibrations that explain the measured orientations (:func:`initial_calibration`)."""
+    height = height_from_headset(problem, headset)
+    body = BodyModel.template(height)
+    R_world_seg, headings, measured = _segment_rotations_from_imus(problem)
+    parents = np.array(sk.PARENTS[1:])
+    R_local = np.swapaxes(R_world_seg[:, parents], -1, -2) @ R_world_seg[:, 1:]
+    R_root = R_world_seg[:, 0]
+    p_root = _legged_odometry(problem, body, R_root, R_local, stance_from_imus(problem, R_world_seg, measured))
+    T_world_pelvis = lie.make_pose(R_root, p_root)
+    span = np.linalg.norm(p_root[-1, :2] - p_root[0, :2])
+    log.info(
+        "initialised %d frames from the IMUs alone: height %.2f m, headings relative to the root %s deg, "
+        "odometry %.2f m from start to end",
+        problem.num_frames, height,
+        ", ".join(f"{problem.rig.imus[i].name} {np.rad2deg(h):.0f}" for i, h in headings.items()), span,
+    )
+    kin = body.forward_kinematics(T_world_pelvis, R_local)
+    calib = initial_calibration(problem, kin.R_world_seg)
+    return State(T_world_pelvis, R_local, body.bone_lengths, calib)

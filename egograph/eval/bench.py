@@ -58,6 +58,10 @@ SWEEPS: dict[str, tuple[float, ...]] = {
 SWEEP_METHODS = ("filtered", "kmeans-calib", "egograph-batch")
 
 
+REAL_DATASETS: dict[str, str] = {"gaittoolbox": "imu/gaittoolbox-s02-walk"}
+"""Real recordings of ``egograph bench --real NAME``: name -> folder under the shared data folder."""
+
+
 class BenchError(ValueError):
     """A benchmark request that cannot be run (unknown method, no clips)."""
 
@@ -187,6 +191,25 @@ def bench_tasks(
     return tasks
 
 
+def run_real(name: str, data_dir: Path, methods: Sequence[str] | None = None) -> list[dict]:
+    """The real-IMU rows of dataset ``name`` found under ``data_dir`` (the
+    shared data folder), one per method (default: every method of
+    :data:`egograph.eval.real_imu.REAL_METHODS`); see :mod:`egograph.eval.real_imu`."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    from egograph.eval import real_imu
+
+    if name not in REAL_DATASETS:
+        raise BenchError(f"unknown real dataset {name!r} (known: {', '.join(REAL_DATASETS)})")
+    methods = list(methods or real_imu.REAL_METHODS)
+    unknown = [m for m in methods if m not in real_imu.REAL_METHODS]
+    if unknown:
+        raise BenchError(f"methods {unknown} do not run on the real IMU trial (known: {', '.join(real_imu.REAL_METHODS)})")
+    directory = Path(data_dir) / REAL_DATASETS[name]
+    if not directory.is_dir():
+        raise BenchError(f"real IMU data not found at {directory}")
+    return real_imu.gaittoolbox_rows(directory, methods=methods)
+
+
 def run_bench(tasks: Sequence[BenchTask], jobs: int | None = None, progress: bool = True) -> list[dict]:
     """Run ``tasks`` on ``jobs`` worker processes (default: every core), one
     task per process; rows in task order."""
@@ -254,16 +277,24 @@ def summary_markdown(rows: Sequence[dict], columns: dict[str, str] | None = None
     from egograph.eval.metrics import markdown_table, summarise
 
     columns = dict(SUMMARY_COLUMNS if columns is None else columns)
+    real = [r for r in rows if r.get("dataset") is not None and "error" not in r]
+    rows = [r for r in rows if r.get("dataset") is None]
     main = [r for r in rows if r.get("sweep") is None and "error" not in r]
-    present = [k for k in columns if k in ("method", "num_rows") or any(r.get(k) is not None for r in main)]
-    cols = {k: columns[k] for k in present}
+    out = []
     order = {m: i for i, m in enumerate(METHODS)}
-    by_method = sorted(summarise(main, ("method",)), key=lambda r: order.get(r["method"], 99))
-    out = ["### All clips and seeds (means)", "", markdown_table(by_method, cols)]
-    motion_cols = {"motion": "motion", "method": "method", "num_rows": "runs", "mpjpe_cm": "MPJPE [cm]",
-                   "orientation_deg": "orient. [deg]", "jitter_mm": "jitter [mm]"}
-    by_motion = sorted(summarise(main, ("motion", "method")), key=lambda r: (r["motion"], order.get(r["method"], 99)))
-    out += ["### Per motion type", "", markdown_table(by_motion, motion_cols)]
+    if main:
+        present = [k for k in columns if k in ("method", "num_rows") or any(r.get(k) is not None for r in main)]
+        cols = {k: columns[k] for k in present}
+        by_method = sorted(summarise(main, ("method",)), key=lambda r: order.get(r["method"], 99))
+        out += ["### All clips and seeds (means)", "", markdown_table(by_method, cols)]
+        motion_cols = {"motion": "motion", "method": "method", "num_rows": "runs", "mpjpe_cm": "MPJPE [cm]",
+                       "orientation_deg": "orient. [deg]", "jitter_mm": "jitter [mm]"}
+        by_motion = sorted(summarise(main, ("motion", "method")), key=lambda r: (r["motion"], order.get(r["method"], 99)))
+        out += ["### Per motion type", "", markdown_table(by_motion, motion_cols)]
+    if real:
+        from egograph.eval.real_imu import real_summary_markdown
+
+        out += [real_summary_markdown(real)]
     sweeps = [r for r in rows if r.get("sweep") is not None and "error" not in r]
     if sweeps:
         sweep_cols = {"sweep": "parameter", "sweep_value": "value", "method": "method", "num_rows": "runs",

@@ -88,10 +88,35 @@ IMU placement (``along``, nominal)
     of points along its segment: thighs 0.5, ankle sensors ``L/R_LowLeg``
     0.8 (the publisher: "slightly above the ankle"), shank sensors
     ``L/R_LowLeg2`` 0.3, feet 0.6 of ankle->ball, pelvis 0.0 (sacrum).
+
+Nominal mountings (:data:`NOMINAL_R_SEGMENT_SENSOR`)
+    egograph's rig has no mounting rotation: a sensor's frame is nominally
+    its segment's (x forward, y left, z up). The MTx frames are not: each
+    sensor lies flat on a face of its segment with its z axis out of the skin
+    and its x axis along the segment, towards the proximal joint. The faces:
+    pelvis on the sacrum ("pelvis backside", publisher), feet on the instep
+    ("w/ shoes", publisher), thighs and mid-shanks ``L/R_LowLeg2`` on the
+    front; the ankle sensors ``L/R_LowLeg`` on the lateral side (not
+    documented; read from the IMUs alone: their x axis carries gravity while
+    standing and their z axis is the main axis of their angular velocity
+    while walking, so z is medio-lateral). These are 90-degree placements;
+    the true mountings differ by 10 to 30 deg (strap, tissue, pelvic tilt),
+    which the estimator has to find. :func:`nominal_sensor_frames`
+    re-expresses the streams in those nominal frames, so that egograph's
+    identity mounting is the nominal one.
+
+Truth mountings (``Truth.imu_mountings``)
+    For the five sensors with a yaw fix, ``R_segment_sensor`` is the chordal
+    mean over the trial of ``R_world_seg^T R_fix R_world_sensor`` (Vicon
+    segment, fixed sensor orientation); its spread over the trial (soft
+    tissue, marker noise) is 4 deg (pelvis) to 9 deg (ankles) on average,
+    and it inherits the yaw fix's own error (2-3 deg, above). The other four
+    sensors have no known world alignment and no truth mounting.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import logging
 import re
@@ -106,7 +131,14 @@ from egograph.recording import ImuPlacement, ImuStream, Recording, Rig, Truth
 
 log = logging.getLogger(__name__)
 
-__all__ = ["load_gaittoolbox", "SENSORS", "FOOT_FLAT_PITCH_RAD", "R_VICONFOOT_FOOT"]
+__all__ = [
+    "load_gaittoolbox",
+    "nominal_sensor_frames",
+    "SENSORS",
+    "NOMINAL_R_SEGMENT_SENSOR",
+    "FOOT_FLAT_PITCH_RAD",
+    "R_VICONFOOT_FOOT",
+]
 
 DEFAULT_TRIAL = "S02-Trial-Walk-1"
 
@@ -135,6 +167,30 @@ SENSORS: tuple[_Sensor, ...] = (
 """The nine IMUs: ``L/R_LowLeg`` sit just above the ankle, ``L/R_LowLeg2`` mid-shank."""
 
 _SENSOR_BY_SOURCE = {s.source: s for s in SENSORS}
+
+
+def _on_face(x_seg: tuple[float, float, float], z_seg: tuple[float, float, float]) -> np.ndarray:
+    """(3, 3) ``R_segment_sensor`` of a sensor whose x and z axes point along
+    ``x_seg`` and ``z_seg`` in the segment frame (y completes the right hand)."""
+    x, z = np.array(x_seg, dtype=float), np.array(z_seg, dtype=float)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+_UP, _DOWN, _FORWARD, _BACK, _LEFT, _RIGHT = (0, 0, 1), (0, 0, -1), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0)
+
+NOMINAL_R_SEGMENT_SENSOR: dict[str, np.ndarray] = {
+    "pelvis": _on_face(_UP, _BACK),
+    "l_thigh": _on_face(_UP, _FORWARD),
+    "r_thigh": _on_face(_UP, _FORWARD),
+    "l_shank": _on_face(_UP, _LEFT),
+    "r_shank": _on_face(_UP, _RIGHT),
+    "l_shank2": _on_face(_UP, _FORWARD),
+    "r_shank2": _on_face(_UP, _FORWARD),
+    "l_foot": _on_face(_BACK, _UP),
+    "r_foot": _on_face(_BACK, _UP),
+}
+"""Sensor id -> (3, 3) nominal ``R_segment_sensor`` (module docstring): x
+along the segment towards the proximal joint, z out of the skin."""
 
 VICON_KEYPOINTS: dict[str, str] = {
     "pelvis": "PELV",
@@ -323,6 +379,26 @@ def _world_alignment(calib: dict[str, np.ndarray], path: Path) -> dict[str, np.n
     return out
 
 
+def _true_mountings(
+    imus: dict[str, np.ndarray], alignment: dict[str, np.ndarray], segments: dict[str, np.ndarray]
+) -> dict[str, np.ndarray]:
+    """Sensor id -> (4,) R_segment_sensor (w, x, y, z) of the sensors with a
+    world alignment: chordal mean over the samples (module docstring).
+
+    Args:
+        imus: sensor id -> (N, 4) q_world_sensor; alignment: sensor id -> (4,)
+        yaw fix; segments: segment name -> (N, 3, 3) Vicon R_world_seg.
+    """
+    out = {}
+    for s in SENSORS:
+        if s.name not in alignment or s.segment not in segments:
+            continue
+        R_fix = lie.quat_to_matrix(alignment[s.name])
+        M = np.swapaxes(segments[s.segment], -1, -2) @ R_fix @ lie.quat_to_matrix(imus[s.name])
+        out[s.name] = lie.matrix_to_quat(lie.project_to_rotation(M.mean(axis=0)))
+    return out
+
+
 def _contacts(steps: _Table) -> np.ndarray:
     flags = steps.values[:, [steps.columns.index(c) for c in _STEP_COLUMNS]]
     if not np.all(np.isin(flags, (0.0, 1.0))):
@@ -348,8 +424,11 @@ def load_gaittoolbox(directory: str | Path, trial: str = DEFAULT_TRIAL) -> Recor
         :data:`SENSORS`) at the files' rate (100 Hz, int64 ns stamps from 0);
         truth at the same stamps: keypoints (N, 15, 3) [m] (lower body only,
         the rest NaN), pelvis/thigh/shank/foot orientations in egograph's
-        segment convention, contacts (N, 2) (left, right; foot-flat), and
-        per-sensor yaw alignment of the IMU worlds to the Vicon world.
+        segment convention, contacts (N, 2) (left, right; foot-flat),
+        per-sensor yaw alignment of the IMU worlds to the Vicon world, and
+        the mountings of the sensors that have one (module docstring). The
+        IMU streams are in the sensors' own (MTx) frames; see
+        :func:`nominal_sensor_frames`.
 
     Raises:
         ValueError: a file is missing or malformed (wrong columns, NaN,
@@ -369,13 +448,16 @@ def load_gaittoolbox(directory: str | Path, trial: str = DEFAULT_TRIAL) -> Recor
     stamps_ns = np.arange(vicon.num_rows, dtype=np.int64) * _sample_period_ns(tables)
 
     segment_names, q_world_segment = _segment_orientations(vicon)
+    alignment = _world_alignment(calib, calib_path)
+    R_world_segment = {n: lie.quat_to_matrix(q_world_segment[:, i]) for i, n in enumerate(segment_names)}
     truth = Truth(
         stamps_ns=stamps_ns,
         keypoints=_keypoints(vicon),
         segment_names=segment_names,
         q_world_segment=q_world_segment,
+        imu_mountings=_true_mountings({s.name: _quaternions(t, "ori") for s, t in imus.items()}, alignment, R_world_segment),
         contacts=_contacts(steps),
-        imu_world_alignment=_world_alignment(calib, calib_path),
+        imu_world_alignment=alignment,
     )
     rig = Rig(
         cameras=(),
@@ -397,3 +479,40 @@ def load_gaittoolbox(directory: str | Path, trial: str = DEFAULT_TRIAL) -> Recor
             "sensor_sources": ",".join(f"{s.name}={s.source}" for s in SENSORS),
         },
     )
+
+
+def nominal_sensor_frames(rec: Recording) -> Recording:
+    """``rec`` with every IMU stream re-expressed in its nominal segment-aligned
+    frame (:data:`NOMINAL_R_SEGMENT_SENSOR`), so that egograph's identity
+    mounting is the nominal placement.
+
+    With ``R_n = NOMINAL_R_SEGMENT_SENSOR[name]`` the new sensor frame ``v``
+    has ``R_segment_v = I`` when the sensor sits as nominal:
+    ``R_world_v = R_world_sensor R_n^T``; specific force and angular velocity
+    become ``R_n a``; the truth mountings ``R_segment_v = R_segment_sensor R_n^T``.
+    Streams of sensors without a nominal mounting are left unchanged (logged).
+    """
+    imus = {}
+    for name, st in rec.imus.items():
+        R_n = NOMINAL_R_SEGMENT_SENSOR.get(name)
+        if R_n is None:
+            log.warning("IMU %s has no nominal mounting: left in its own frame", name)
+            imus[name] = st
+            continue
+        R = lie.quat_to_matrix(st.q_world_sensor) @ R_n.T
+        imus[name] = ImuStream(
+            name=st.name,
+            stamps_ns=st.stamps_ns,
+            q_world_sensor=lie.matrix_to_quat(R),
+            specific_force=st.specific_force @ R_n.T,
+            angular_velocity=st.angular_velocity @ R_n.T,
+        )
+    truth = rec.truth
+    if truth is not None and truth.imu_mountings:
+        mountings = {
+            n: lie.matrix_to_quat(lie.quat_to_matrix(q) @ NOMINAL_R_SEGMENT_SENSOR[n].T)
+            if n in NOMINAL_R_SEGMENT_SENSOR else q
+            for n, q in truth.imu_mountings.items()
+        }
+        truth = dataclasses.replace(truth, imu_mountings=mountings)
+    return dataclasses.replace(rec, imus=imus, truth=truth)

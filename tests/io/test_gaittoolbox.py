@@ -10,7 +10,7 @@ import pytest
 
 from egograph import lie
 from egograph.body import skeleton as sk
-from egograph.io.gaittoolbox import SENSORS, load_gaittoolbox
+from egograph.io.gaittoolbox import NOMINAL_R_SEGMENT_SENSOR, SENSORS, load_gaittoolbox, nominal_sensor_frames
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "imu" / "gaittoolbox-s02-walk"
 TRIAL = "S02-Trial-Walk-1"
@@ -160,6 +160,45 @@ def test_world_alignment_matches_vicon_acceleration(rec):
     rms_raw = np.sqrt(np.mean((a_world - a_vicon)[:, :2] ** 2))
     rms_fixed = np.sqrt(np.mean((a_world @ lie.quat_to_matrix(q_fix).T - a_vicon)[:, :2] ** 2))
     assert rms_fixed < 0.6 * rms_raw
+
+
+def test_truth_mountings_explain_the_sensors(rec):
+    """Vicon segment @ truth mounting reproduces each aligned sensor orientation
+    (to soft-tissue motion), for the five sensors with a yaw fix only."""
+    truth = rec.truth
+    assert set(truth.imu_mountings) == set(truth.imu_world_alignment)
+    R_seg = {n: lie.quat_to_matrix(truth.q_world_segment[:, i]) for i, n in enumerate(truth.segment_names)}
+    segment = {s.name: s.segment for s in SENSORS}
+    for name, q in truth.imu_mountings.items():
+        R_meas = lie.quat_to_matrix(truth.imu_world_alignment[name]) @ lie.quat_to_matrix(rec.imus[name].q_world_sensor)
+        R_model = R_seg[segment[name]] @ lie.quat_to_matrix(q)
+        err = np.degrees(lie.rotation_angle(np.swapaxes(R_meas, -1, -2) @ R_model))
+        assert np.median(err) < 12.0, (name, np.median(err))
+
+
+def test_nominal_sensor_frames(rec):
+    nominal = nominal_sensor_frames(rec)
+    assert set(NOMINAL_R_SEGMENT_SENSOR) == {s.name for s in SENSORS}
+    for R in NOMINAL_R_SEGMENT_SENSOR.values():
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+    for name, s in nominal.imus.items():
+        raw = rec.imus[name]
+        R_v, R_s = lie.quat_to_matrix(s.q_world_sensor), lie.quat_to_matrix(raw.q_world_sensor)
+        # the same physical motion: world-frame specific force and angular velocity are unchanged
+        np.testing.assert_allclose(np.einsum("nij,nj->ni", R_v, s.specific_force),
+                                   np.einsum("nij,nj->ni", R_s, raw.specific_force), atol=1e-9)
+        np.testing.assert_allclose(np.einsum("nij,nj->ni", R_v, s.angular_velocity),
+                                   np.einsum("nij,nj->ni", R_s, raw.angular_velocity), atol=1e-9)
+        # the nominal frame is segment-like: gravity along its z at the start (the pelvis sensor sits
+        # on the sloping sacrum, so it is the furthest off)
+        g = s.specific_force[:10].mean(axis=0)
+        assert np.degrees(np.arccos(g[2] / np.linalg.norm(g))) < 35.0, name
+    # the truth mountings follow: R_segment_v = R_segment_sensor R_n^T, within tens of degrees of identity
+    for name, q in nominal.truth.imu_mountings.items():
+        R = lie.quat_to_matrix(q)
+        np.testing.assert_allclose(R, lie.quat_to_matrix(rec.truth.imu_mountings[name]) @ NOMINAL_R_SEGMENT_SENSOR[name].T, atol=1e-9)
+        assert np.degrees(lie.rotation_angle(R)) < 35.0, name
 
 
 # ---------------------------------------------------------------- bad input

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from egograph.eval.metrics import evaluate
-from egograph.recording import HeadsetStream, KeypointStream
+from egograph import lie
+from egograph.recording import HeadsetStream, ImuPlacement, ImuStream, KeypointStream
 from egograph.sim.profile import load_profile
 from egograph.sim.simulate import load_motion, simulate
 from egograph.solvers.batch import BatchConfig, smooth
@@ -97,6 +98,50 @@ def test_build_problem_reads_no_truth(rec):
 def test_nothing_anchors_the_body(rec):
     with pytest.raises(ProblemError, match="neither camera keypoints nor headset"):
         build_problem(dataclasses.replace(blind(rec), keypoints={}, headset=None))
+
+
+def imu_only(rec):
+    """``rec`` (truth removed) without cameras and headset, plus a pelvis IMU
+    that reports the true pelvis orientation at the truth's 30 Hz stamps."""
+    pelvis = rec.truth.segment_names.index("pelvis")
+    stamps = rec.truth.stamps_ns
+    q = rec.truth.q_world_segment[:, pelvis]
+    zeros = np.zeros((len(stamps), 3))
+    stream = ImuStream("pelvis_imu", stamps, q, zeros + [0.0, 0.0, 9.81], zeros)
+    rig = dataclasses.replace(rec.rig, imus=rec.rig.imus + (ImuPlacement("pelvis_imu", "pelvis", 0.0),))
+    return dataclasses.replace(blind(rec), rig=rig, keypoints={}, headset=None, imus={**rec.imus, "pelvis_imu": stream})
+
+
+def test_imu_only_recording_runs_on_the_root_imu_clock(rec):
+    problem = build_problem(imu_only(rec))
+    np.testing.assert_array_equal(problem.stamps_ns, rec.truth.stamps_ns)  # the pelvis IMU's stamps
+    assert problem.cameras == () and len(problem.headset_frames) == 0
+    assert [imu.name for imu in problem.imus] == [p.name for p in rec.rig.imus] + ["pelvis_imu"]
+    assert all(len(imu.frames) > 0.9 * problem.num_frames for imu in problem.imus)  # 60 Hz IMUs: a sample near almost every frame
+
+
+def test_imu_only_first_guess_follows_the_imus_and_stands_on_the_floor(rec):
+    from egograph.body.model import BodyModel
+    from egograph.factors.contacts import sole_points_local
+    from egograph.factors.headset import HeadsetConfig
+    from egograph.solvers.initialise import initialise
+
+    problem = build_problem(imu_only(rec))
+    state = initialise(problem, HeadsetConfig())
+    root = problem.imus[-1]
+    # the root turns exactly as its IMU says (nominal mounting, heading 0)
+    np.testing.assert_allclose(state.T_world_pelvis[:, :3, :3], root.R_world_sensor, atol=1e-9)
+    assert np.all(np.isfinite(state.T_world_pelvis)) and np.all(np.isfinite(state.R_local))
+    # every IMU's segment follows it, up to the constant heading and mounting found
+    kin = BodyModel.template().with_bone_lengths(state.lengths).forward_kinematics(state.T_world_pelvis, state.R_local)
+    for imu in problem.imus:
+        R_est = lie.rot_z(state.calib.heading[imu.index]) @ kin.R_world_seg[imu.frames, imu.segment] @ state.calib.R_seg_imu[imu.index]
+        err = np.degrees(lie.rotation_angle(np.swapaxes(imu.R_world_sensor, -1, -2) @ R_est))
+        assert np.median(err) < 5.0, imu.name
+    # the lowest sole point touches the floor in every frame
+    segments, p_seg = sole_points_local(BodyModel.template().with_bone_lengths(state.lengths))
+    lowest = kin.points(segments, p_seg)[..., 2].min(axis=1)
+    np.testing.assert_allclose(lowest, 0.0, atol=1e-9)
 
 
 # ------------------------------------------------------------------ degraded input
