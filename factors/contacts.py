@@ -8,15 +8,15 @@ estimate (:func:`infer_contacts`) and re-evaluated between solver iterations.
         frame0 (t) --FK--> 8 sole points p_world_sole --> height h = n . p - offset
                                                      residual (8): max(0, -h) / sigma_clearance
 
-    contact (one frame pair, both feet, each scaled by sqrt(w_foot))
+    contact (one frame pair, both feet; each sole point scaled by sqrt(w_point))
         frame0 (t-1) --FK--> p_world_sole(t-1) --+
                                                  +--> (p(t) - p(t-1)) / dt / sigma_velocity   (24)
-        frame1 (t)   --FK--> p_world_sole(t)   --+--> soft-lowest height(t) / sigma_height    (2)
+        frame1 (t)   --FK--> p_world_sole(t)   --+--> soft-lowest height(t) / sigma_height    (2, scaled by sqrt(max w_point))
         lengths: both frames
 
     iteratively re-weighted contact (the solver's loop)
         estimate --sole_heights_and_speeds--> (T, 2, 4) heights, speeds
-                 --infer_contacts--> w (T, 2) in [0, 1] --> contact factors of the next solve
+                 --infer_contacts--> w (T, 2, 4) in [0, 1] --> contact factors of the next solve
 
 The floor is the scene's ground plane ``normal . p = offset`` [m] (normalised
 here, so any positive multiple of the normal works). The sole points are the
@@ -35,12 +35,17 @@ Choices:
   unlike a hard minimum or a "points below a margin" selection, whose
   discontinuities would upset Gauss-Newton. Floor clearance keeps every
   point from sinking in, so together they place the lowest point on the floor.
-* The velocity term asks all four sole points of the foot (3D) to stand
-  still over the interval: a rigidly planted foot.
-* Weights come from the caller, one per foot per frame pair, and scale the
-  residuals by ``sqrt(w)`` so that each foot's cost is ``w`` times its
-  (robust) cost. They are not hand weights but the contact probability of
-  the current estimate (iteratively re-weighted least squares).
+* The velocity term asks each sole point in contact (3D) to stand still
+  over the interval, each with its own weight: a flat foot has all four
+  points planted, a rolling foot (heel-off, toe pivot) only those on the
+  floor. One weight per foot would ask a rolling foot's rising heel to stand
+  still (measured on the procedural walk at its truth: contact cost 2604
+  with one weight per foot).
+* Weights come from the caller, one per sole point per frame pair, and
+  scale the residuals by ``sqrt(w)`` so that each point's cost is ``w``
+  times its (robust) cost; a foot's height term takes the largest weight of
+  its points. They are not hand weights but the contact probability of the
+  current estimate (iteratively re-weighted least squares).
 * The foot geometry (sole points in the foot frames) is taken from the body
   the factor is built with and held fixed: :meth:`BodyBatch.points` holds a
   point's segment offset fixed when bone lengths change, and
@@ -85,9 +90,9 @@ class ContactConfig:
         kernel: robust kernel of the contact terms ("huber", "cauchy" or None);
             per sole point velocity and per foot height.
         kernel_threshold: kernel width [sigmas].
-        contact_height_m: min sole height at which a foot is half in contact [m].
+        contact_height_m: sole point height at which the point is half in contact [m].
         contact_height_width_m: width (logistic scale) of that decision [m].
-        contact_speed_mps: mean horizontal sole speed at which a foot is
+        contact_speed_mps: horizontal sole point speed at which the point is
             half in contact [m/s].
         contact_speed_width_mps: width (logistic scale) of that decision [m/s].
     """
@@ -234,13 +239,15 @@ def linearize_contact(
         batch_prev, batch: configurations at t-1 (role frame0) and t (frame1).
         frames: (N, 2) frame indices (t-1, t).
         dt_s: (N,) intervals [s], from the stamps.
-        weights: (N, 2) contact weight of the left and right foot in [0, 1].
+        weights: (N, 2, 4) contact weight of each sole point in [0, 1]
+            ((N, 2): one per foot, for all its points).
         sole: the sole points (:func:`sole_points_local`), held fixed;
             default those of ``batch.body``.
 
     Residual rows (:data:`CONTACT_DIM`): 24 sole velocity components
     (left 4 points x xyz, then right), then the 2 contact heights, each
-    whitened, robustified and scaled by ``sqrt(w)`` of its foot. ``raw``
+    whitened, robustified and scaled by ``sqrt(w)`` of its point (heights:
+    of the foot's largest). ``raw``
     (N, 26) holds the same rows in [m/s] and [m], unweighted.
     """
     dt_s = np.asarray(dt_s, dtype=float)
@@ -248,8 +255,10 @@ def linearize_contact(
     n_items = batch.num_frames
     if dt_s.shape != (n_items,) or not np.all(dt_s > 0):
         raise ValueError(f"dt_s must be ({n_items},) positive seconds, got {dt_s}")
-    if weights.shape != (n_items, NUM_FEET) or not np.all((weights >= 0) & (weights <= 1)):
-        raise ValueError(f"weights must be ({n_items}, 2) in [0, 1], got {weights}")
+    if weights.shape == (n_items, NUM_FEET):
+        weights = np.repeat(weights[..., None], POINTS_PER_FOOT, axis=-1)
+    if weights.shape != (n_items, NUM_FEET, POINTS_PER_FOOT) or not np.all((weights >= 0) & (weights <= 1)):
+        raise ValueError(f"weights must be ({n_items}, 2, {POINTS_PER_FOOT}) in [0, 1], got {weights}")
     segments, p_seg = _sole(batch, sole)
     p0, J0, L0 = batch_prev.points(segments, p_seg)
     p1, J1, L1 = batch.points(segments, p_seg)
@@ -277,8 +286,9 @@ def linearize_contact(
     )
     J_h["frame0"] = np.zeros((n_items, NUM_FEET, NV))
 
-    sw = np.sqrt(weights)
-    scale = np.concatenate([np.repeat(sw, POINTS_PER_FOOT * 3, axis=1), sw], axis=1)
+    sw_point = np.sqrt(weights).reshape(n_items, NUM_SOLE_POINTS)
+    sw_foot = np.sqrt(foot_contact_weights(weights))
+    scale = np.concatenate([np.repeat(sw_point, 3, axis=1), sw_foot], axis=1)
     residual = np.concatenate([r_v, r_h], axis=1) * scale
     jac = {role: np.concatenate([J_v[role], J_h[role]], axis=1) * scale[..., None] for role in ("frame0", "frame1", "lengths")}
     raw = np.concatenate([v.reshape(n_items, -1), h], axis=1)
@@ -326,14 +336,14 @@ def sole_heights_and_speeds(
 
 
 def infer_contacts(sole_heights_m: np.ndarray, sole_speeds_mps: np.ndarray, config: ContactConfig) -> np.ndarray:
-    """(T, 2) soft contact weight in [0, 1] of each foot in each frame.
+    """(T, 2, P) soft contact weight in [0, 1] of each sole point in each frame.
 
-    ``w = sigmoid((h0 - min_i h_i) / dh) * sigmoid((v0 - mean_i v_i) / dv)``
-    with the thresholds ``h0 = contact_height_m``, ``v0 =
-    contact_speed_mps`` and widths ``dh, dv`` of ``config``: a foot is in
-    contact when its lowest sole point is near the floor and its sole is
-    slow. Smooth, so re-evaluating it on each new estimate (iteratively
-    re-weighted least squares) changes the weights gradually.
+    ``w_i = sigmoid((h0 - h_i) / dh) * sigmoid((v0 - v_i) / dv)`` with the
+    thresholds ``h0 = contact_height_m``, ``v0 = contact_speed_mps`` and
+    widths ``dh, dv`` of ``config``: a sole point is in contact when it is
+    near the floor and slow. Smooth, so re-evaluating it on each new estimate
+    (iteratively re-weighted least squares) changes the weights gradually.
+    :func:`foot_contact_weights` gives each foot's.
 
     Args:
         sole_heights_m: (T, 2, P) sole point heights [m] above the floor.
@@ -341,11 +351,16 @@ def infer_contacts(sole_heights_m: np.ndarray, sole_speeds_mps: np.ndarray, conf
             (:func:`sole_heights_and_speeds`); with those, ``w[t]`` is the
             weight of the contact factor of frame pair (t-1, t).
     """
-    h = np.min(np.asarray(sole_heights_m, dtype=float), axis=-1)
-    v = np.mean(np.asarray(sole_speeds_mps, dtype=float), axis=-1)
+    h = np.asarray(sole_heights_m, dtype=float)
+    v = np.asarray(sole_speeds_mps, dtype=float)
     near = _sigmoid((config.contact_height_m - h) / config.contact_height_width_m)
     slow = _sigmoid((config.contact_speed_mps - v) / config.contact_speed_width_mps)
     return near * slow
+
+
+def foot_contact_weights(point_weights: np.ndarray) -> np.ndarray:
+    """(..., 2) contact weight of each foot: the largest of its sole points' (..., 2, P)."""
+    return np.max(np.asarray(point_weights, dtype=float), axis=-1)
 
 
 def infer_contacts_from_batch(
@@ -355,7 +370,7 @@ def infer_contacts_from_batch(
     config: ContactConfig,
     sole: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
-    """(T, 2) contact weights (:func:`infer_contacts`) of the T consecutive
+    """(T, 2, P) contact weights (:func:`infer_contacts`) of the T consecutive
     frames of ``batch`` (stamps ``stamps_ns`` (T,) [ns]), e.g. the current
     estimate between solver iterations."""
     segments, p_seg = _sole(batch, sole)
@@ -384,14 +399,14 @@ def make_contact_factor(
 ):
     """Nonlinear contact factor of frame pair (``t_prev``, ``t``) (keys: both
     frames, bone lengths): interval ``dt`` [s] from the stamps, ``weights``
-    (2,) the left and right contact weights in [0, 1], the sole points of
-    ``body`` held fixed."""
+    (2, 4) the sole points' contact weights in [0, 1] ((2,): one per foot),
+    the sole points of ``body`` held fixed."""
     sole = sole_points_local(body)
     fr = np.array([[t_prev, t]])
     dt_s = np.array([float(dt)])
     w = np.asarray(weights, dtype=float)
-    if w.shape != (NUM_FEET,) or not np.all((w >= 0) & (w <= 1)) or not dt > 0:
-        raise ValueError(f"need weights (2,) in [0, 1] and dt > 0 [s], got {w} and {dt}")
+    if w.shape not in ((NUM_FEET,), (NUM_FEET, POINTS_PER_FOOT)) or not np.all((w >= 0) & (w <= 1)) or not dt > 0:
+        raise ValueError(f"need weights (2,) or (2, {POINTS_PER_FOOT}) in [0, 1] and dt > 0 [s], got {w} and {dt}")
     w = w[None]
 
     def one(batches, lengths, calib):

@@ -134,7 +134,7 @@ def linearize_all(
 ) -> list[Linearization]:
     """Every factor of the recording, linearised at ``state``.
 
-    ``contact_weights`` (T, 2) are the current contact beliefs of the feet
+    ``contact_weights`` (T, 2, 4) are the current contact beliefs of the sole points
     (re-estimated by :func:`optimise` between iterations);
     ``template_lengths`` (23,) [m] the bone lengths' prior
     (:func:`problem_template_lengths`). ``newest`` (frame indices) keeps
@@ -212,7 +212,7 @@ def problem_template_lengths(problem: Problem, config: BatchConfig) -> np.ndarra
 
 
 def contact_beliefs(problem: Problem, state: State, config: BatchConfig) -> np.ndarray:
-    """(T, 2) contact weights of the feet inferred from ``state``."""
+    """(T, 2, 4) contact weights of the sole points inferred from ``state``."""
     return infer_contacts_from_batch(body_batch(state), problem.stamps_ns, problem.scene, config.contacts, SOLE)
 
 

@@ -85,6 +85,7 @@ from egograph.body.model import BodyModel
 from egograph.eval.metrics import match_stamps, rotation_errors_deg
 from egograph.factors.core import CalibrationState
 from egograph.factors.imu_orientation import ImuOrientationConfig
+from egograph.factors.contacts import foot_contact_weights
 from egograph.io.gaittoolbox import DEFAULT_TRIAL, load_gaittoolbox, nominal_sensor_frames
 from egograph.recording import Estimate, ImuStream, Recording, Truth
 from egograph.solvers.batch import BatchConfig, contact_beliefs, estimate_from_state, smooth
@@ -229,7 +230,7 @@ def _state_of(est: Estimate) -> State:
 def _run_batch(device: Recording, config: RealImuConfig) -> RealRun:
     est, report = smooth(device, config.batch)
     problem = build_problem(device)
-    contacts = contact_beliefs(problem, _state_of(est), config.batch)
+    contacts = foot_contact_weights(contact_beliefs(problem, _state_of(est), config.batch))
     extra = {"iterations": report.iterations, "cost_initial": report.cost_initial, "cost_final": report.cost_final}
     return RealRun(est, contacts, True, extra)
 
@@ -238,7 +239,7 @@ def _run_init(device: Recording, config: RealImuConfig) -> RealRun:
     problem = build_problem(device)
     state = initialise(problem, config.batch.headset, config.batch.init)
     est = estimate_from_state(problem, state, "egograph-init")
-    return RealRun(est, contact_beliefs(problem, state, config.batch), True, {})
+    return RealRun(est, foot_contact_weights(contact_beliefs(problem, state, config.batch)), True, {})
 
 
 def _run_direct(device: Recording, config: RealImuConfig) -> RealRun:

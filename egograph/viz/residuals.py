@@ -33,6 +33,7 @@ from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.factors.core import BodyBatch, CalibrationState, Linearization
 from egograph.factors.headset import head_frame
+from egograph.factors.contacts import foot_contact_weights
 from egograph.factors.keypoints import NUM_KEYPOINTS, RESIDUAL_DIM, KeypointConfig, keypoint_residual
 from egograph.recording import Estimate, FisheyeCamera, Rig
 from egograph.solvers.batch import BatchConfig, contact_beliefs, linearize_all, problem_template_lengths
@@ -130,7 +131,7 @@ def linearize_estimate(
     Yields ``(frames, linearizations, contact_weights)``: the window's frame
     indices (F,), the linearisations whose frames are problem frame indices
     (they may include a context frame either side; :func:`residuals_at`
-    keeps what counts at ``frames``), and the (F, 2) contact weights.
+    keeps what counts at ``frames``), and the (F, 2) contact weights of the feet.
     The estimate must be on the problem's frames.
     """
     T = problem.num_frames
@@ -143,7 +144,7 @@ def linearize_estimate(
         sub = problem.window(a0, b0)
         state = state_from_estimate(estimate, problem.rig, slice(a0, b0), calibration_row=a)
         lins = linearize_all(sub, state, weights[a0:b0], template, config)
-        yield np.arange(a, b), [_shifted(lin, a0) for lin in lins], weights[a:b]
+        yield np.arange(a, b), [_shifted(lin, a0) for lin in lins], foot_contact_weights(weights[a:b])
 
 
 # --------------------------------------------------------------------------

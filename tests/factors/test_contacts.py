@@ -10,6 +10,7 @@ from egograph.factors.contacts import (
     CONTACT_DIM,
     NUM_SOLE_POINTS,
     ContactConfig,
+    foot_contact_weights,
     infer_contacts,
     infer_contacts_from_batch,
     linearize_contact,
@@ -213,12 +214,30 @@ def test_infer_contacts():
     zero = np.zeros((3, 2, 4))
     heights = zero.copy()
     heights[1, 0] = 0.10  # frame 1: left foot 10 cm up
+    heights[2, 0, 0] = 0.10  # frame 2: left heel up (rolling onto the toes)
     speeds = zero.copy()
     speeds[2, 1] = 1.0  # frame 2: right foot sliding at 1 m/s
     w = infer_contacts(heights, speeds, cfg)
-    assert w.shape == (3, 2) and np.all((w >= 0) & (w <= 1))
-    assert np.all(w[0] > 0.98) and w[1, 1] > 0.98 and w[2, 0] > 0.98
-    assert w[1, 0] < 1e-3 and w[2, 1] < 1e-3
+    assert w.shape == (3, 2, 4) and np.all((w >= 0) & (w <= 1))
+    assert np.all(w[0] > 0.98) and np.all(w[1, 1] > 0.98)
+    assert np.all(w[1, 0] < 1e-3) and np.all(w[2, 1] < 1e-3)
+    assert w[2, 0, 0] < 1e-3 and np.all(w[2, 0, 1:] > 0.98)  # only the heel is off the floor
+    np.testing.assert_allclose(foot_contact_weights(w)[2], [w[2, 0, 1:].max(), w[2, 1].max()])
+
+
+def test_a_rolling_foot_pins_only_its_points_on_the_floor():
+    body = BodyModel.template()
+    cfg = ContactConfig()
+    T, R = _rest(body, 2)
+    batch = BodyBatch(body, T, R)
+    w = np.ones((1, 2, 4))
+    w[0, 0, 0] = 0.0  # left heel free
+    lin = linearize_contact(batch.take([0]), batch.take([1]), np.array([[0, 1]]), np.array([DT]), w, FLOOR, cfg)
+    rows = np.abs(lin.jacobians["frame1"][0]).sum(axis=1)
+    assert np.all(rows[0:3] == 0) and np.all(rows[3:24] > 0)  # the left heel's velocity rows are off
+    same = linearize_contact(batch.take([0]), batch.take([1]), np.array([[0, 1]]), np.array([DT]), np.ones((1, 2)), FLOOR, cfg)
+    full = linearize_contact(batch.take([0]), batch.take([1]), np.array([[0, 1]]), np.array([DT]), np.ones((1, 2, 4)), FLOOR, cfg)
+    np.testing.assert_array_equal(same.jacobians["frame1"], full.jacobians["frame1"])  # (N, 2): one weight per foot
 
 
 def test_infer_contacts_from_the_estimate():

@@ -122,10 +122,10 @@ def test_wrong_bone_lengths_are_corrected(calibrated):
     strict=True,
     reason=(
         "solver not good enough yet: from the truth with 15 deg wrong mountings (noise-free, 10 iterations) "
-        "the mountings end 2.0 / 3.6 / 10.6 / 10.0 deg off (l_wrist, r_wrist, l_ankle, r_ankle; mean 6.5); "
-        "started at the unperturbed truth the optimum drifts to 2.9 / 5.8 / 9.5 / 9.5 deg and 1.4 cm MPJPE, "
-        "because the truth is far from a minimum: its cost is 2604 contact + 166 posture + 128 floor clearance "
-        "against < 0.01 for keypoints, IMU orientation and headset (measured 2026-12-12)"
+        "the mountings end 0.5 / 1.5 / 6.3 / 5.0 deg off (l_wrist, r_wrist, l_ankle, r_ankle) with per-point "
+        "contacts (2.0 / 3.6 / 10.6 / 10.0 with one contact weight per foot); the truth is still not a minimum: "
+        "its cost is 1297 contact (2604 before) + 128 floor clearance against < 0.01 for keypoints, IMU "
+        "orientation and headset (measured 2026-12-12)"
     ),
 )
 def test_wrong_mountings_are_corrected(calibrated):
