@@ -104,10 +104,11 @@ class FixedLagConfig:
             joints no sensor sees determined before the constant-velocity
             factors reach them).
         prediction_velocity_scale: the prediction extrapolates this share of
-            the last frames' velocity (1: constant velocity; less damps the
-            runaway of joints that no sensor sees; measured on the Bandai
-            walk clip, seed 0, 2 iterations: causal MPJPE 10.8 cm with 0.5,
-            13.2 cm with 0).
+            the last frames' velocity (1: constant velocity, 0: the last
+            pose). Extrapolating lets the joints that no sensor sees run
+            away (the legs fold up within a few frames); measured on the 21
+            Bandai clips, seed 0: causal MPJPE 9.45 cm with 0, 11.79 cm with
+            0.5, worse with 1.
         damping_sigma: the same for the damping prior of each iteration
             (the step's scale: Levenberg damping as a factor).
         length_bound_sigma_m: sigma pulling a bone length back inside its
@@ -125,7 +126,7 @@ class FixedLagConfig:
     covariance_every: int = 10
     first_frame_sigma: tuple[float, float, float] = (1.0, 1.0, 1.0)
     prediction_sigma: tuple[float, float, float] = (0.3, 0.1, 0.2)
-    prediction_velocity_scale: float = 0.5
+    prediction_velocity_scale: float = 0.0
     damping_sigma: tuple[float, float, float] = (0.05, 0.05, 0.1)
     length_bound_sigma_m: float = 0.001
     recovery_sigma: tuple[float, float, float] = (0.02, 0.01, 0.05)
