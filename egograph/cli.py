@@ -152,14 +152,18 @@ def cmd_stream(args: argparse.Namespace) -> int:
 def _live_viewer(rec, args: argparse.Namespace):
     """A callback that logs each streamed frame to the viewer, live (the
     truth, when present, goes to the viewer only, never to the estimator)."""
-    from egograph.solvers.replay import estimate_from_frames
     from egograph.solvers.problem import build_problem
-    from egograph.viz import open_viewer
+    from egograph.solvers.replay import estimate_from_frames
+    from egograph.viz import ViewerConfig, open_viewer
 
     problem = build_problem(dataclasses.replace(rec, truth=None, estimate=None))
+    # the streaming estimate's bone lengths change a little every frame: a
+    # block of frames is drawn with its newest lengths when they differ by at
+    # most 5 mm, so the block is built in one vectorised pass (residuals stay exact)
+    config = ViewerConfig(live_length_tolerance_m=0.005)
     with open_viewer(
         rec.rig, args.rrd, spawn=args.spawn, connect=args.connect is not None, url=args.connect or None,
-        recording_name=Path(args.recording).stem,
+        config=config, recording_name=Path(args.recording).stem,
     ) as viewer:
         viewer.log_static(rec)
         if rec.truth is not None:
