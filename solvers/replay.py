@@ -90,6 +90,15 @@ def stream_recording(
     smoothed: list[FrameEstimate] = []
     latencies: list[float] = []
     period_s = _frame_period_s(device)
+
+    def take(out: StreamOutput) -> None:
+        causal.append(out.newest)
+        smoothed.extend(out.finalised)
+        if not out.newest.predicted:
+            latencies.append(out.latency_s)
+        if on_output is not None:
+            on_output(out, est)
+
     total = sum(len(k.stamps_ns) for k in device.keypoints.values()) + sum(len(i.stamps_ns) for i in device.imus.values())
     total += 0 if device.headset is None else len(device.headset.stamps_ns)
     t0_stamp = None
@@ -107,21 +116,11 @@ def stream_recording(
         out = est.push(message, skip=skip)
         bar.update(1)
         if out is not None:
-            causal.append(out.newest)
-            smoothed += out.finalised
-            if not out.newest.predicted:
-                latencies.append(out.latency_s)
-            if on_output is not None:
-                on_output(out, est)
+            take(out)
     bar.close()
     for item in est.finish():
         if isinstance(item, StreamOutput):
-            causal.append(item.newest)
-            smoothed += item.finalised
-            if not item.newest.predicted:
-                latencies.append(item.latency_s)
-            if on_output is not None:
-                on_output(item, est)
+            take(item)
         else:
             smoothed.append(item)
     lat = np.asarray(latencies) * 1e3
