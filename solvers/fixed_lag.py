@@ -257,7 +257,7 @@ class FixedLagEstimator:
         self._calib_cov = np.tile(np.diag(sigma0**2), (n_imu, 1, 1))
         self._lengths_cov: np.ndarray | None = None
         self._smoother = None
-        self._damping: list[int] = []
+        self._transient: list[int] = []
         self._updates = 0
         self.recoveries = 0
         self.skipped = 0
@@ -334,7 +334,7 @@ class FixedLagEstimator:
                 log.error("frame %d: failed again after the restart (%s); output is the prediction, the window starts afresh",
                           frame.index, exc2)
                 dropped += [self._frame_estimate(f) for f in self._frames if f is not frame]
-                self._frames, self._smoother, self._damping = [], None, []
+                self._frames, self._smoother, self._transient = [], None, []
                 return StreamOutput(replace(self._frame_estimate(frame), predicted=True), dropped, time.perf_counter() - start, True)
         finalised = dropped + self._evict()
         self._updates += 1
@@ -406,15 +406,16 @@ class FixedLagEstimator:
         (:meth:`_transient_factor`: Levenberg damping as a factor, since
         GTSAM sees only quadratic models and cannot control the step); the
         last one is removed at the next update. The prediction prior stays:
-        measured on the Bandai walk and bow clips, removing it once the frame
-        is no longer the newest made both the causal and the smoothed
-        estimates worse (walk 10.8 -> 13.9 cm, bow 4.3 -> 6.0 cm causal)."""
+        measured on the Bandai walk and bow clips (prediction velocity scale
+        0.5), removing it once the frame is no longer the newest made both
+        the causal and the smoothed estimates worse (walk 10.8 -> 13.9 cm,
+        bow 4.3 -> 6.0 cm causal)."""
         first = self._smoother is None
         if first:
             self._smoother = self._make_smoother()
         window = (self._frames + [frame])[-3:]
         problem = self._window_problem([f.stamp_ns for f in window], frame.measurements)
-        remove = list(self._damping)
+        remove = list(self._transient)
         now = (frame.stamp_ns - self._t0_ns) * 1e-9
         for it in range(self.config.iterations):
             factors = self._linearise(problem, window)
@@ -436,7 +437,7 @@ class FixedLagEstimator:
             before = self._frame_factor_slots(frame.index, remove) if self.config.backend == "batch" else None
             self._smoother.update(factors, values, stamps, remove)
             remove = self._new_factor_indices(before, frame.index)[:n_group]
-            self._damping = remove[-1:]
+            self._transient = remove[-1:]
             if it == 0:
                 self._frames.append(frame)
             self._read_estimate()
@@ -658,7 +659,7 @@ class FixedLagEstimator:
         good = [f for f in self._frames if f.solved]
         dropped = [self._frame_estimate(f) for f in self._frames if f not in good[-1:]]
         self._frames = good[-1:]
-        self._damping = []
+        self._transient = []
         self._smoother = self._make_smoother()
         self._set_lengths(self._lengths)  # restart inside the bounds
         graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
