@@ -5,7 +5,7 @@ over GTSAM's fixed-lag smoothers, one frame at a time.
 
     message --> FrameAssembler --> frame t --> predict x_t (damped constant velocity)
         --> linearise the factors whose newest frame is t (batch.linearize_all)
-        --> LinearContainerFactors over  config(t-2) config(t-1) config(t)  lengths  imu_calibration(i)
+        --> one LinearContainerFactor over  config(t-2) config(t-1) config(t)  lengths  imu_calibration(i)
         --> IncrementalFixedLagSmoother (ISAM2) | BatchFixedLagSmoother  (lag, e.g. 1 s)
         --> newest frame's estimate now; frames older than the lag: their smoothed estimate
 
@@ -460,14 +460,17 @@ class FixedLagEstimator:
         to_anchor = self._anchor_jacobians(window)
         lins = [self._to_anchor_coordinates(self._consider(lin), to_anchor, ids) for lin in lins]
         graph, _ = assemble(lins)
-        point = self._linearisation_point(window)
         out = gtsam.NonlinearFactorGraph()
-        for i in range(graph.size()):
-            factor = graph.at(i)
-            lp = gtsam.Values()
-            for k in factor.keys():
-                lp.insert(k, point[k])
-            out.push_back(gtsam.LinearContainerFactor(factor, lp))
+        if graph.size() == 0:
+            return out
+        # one Hessian over every key the frame's factors touch: one smoother
+        # slot per iteration (ISAM2 never reuses the slots of removed factors)
+        factor = gtsam.HessianFactor(graph)
+        point = self._linearisation_point(window)
+        lp = gtsam.Values()
+        for k in factor.keys():
+            lp.insert(k, point[k])
+        out.push_back(gtsam.LinearContainerFactor(factor, lp))
         return out
 
     def _consider(self, lin: Linearization) -> Linearization:
