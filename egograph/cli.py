@@ -462,6 +462,14 @@ SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 """The shared real data beside the repository (``egograph bench --data`` default)."""
 
 
+def _add_viewer_sinks(p: argparse.ArgumentParser, required: bool) -> None:
+    """The viewer's sinks, one at most (``required``: exactly one): an .rrd file, a spawned or a running viewer."""
+    sink = p.add_mutually_exclusive_group(required=required)
+    sink.add_argument("--rrd", type=Path, default=None, help="log to the viewer into an .rrd file")
+    sink.add_argument("--spawn", action="store_true", help="log to a newly spawned viewer")
+    sink.add_argument("--connect", nargs="?", const="", default=None, metavar="URL", help="log to a running viewer")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="egograph", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -508,10 +516,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stats", type=Path, default=None, help="write latency, memory and drop counts as JSON")
     p.add_argument("--lag", type=float, default=1.0, help="smoother lag [s] (default 1)")
     p.add_argument("--backend", choices=["isam2", "batch"], default="isam2", help="GTSAM fixed-lag smoother")
-    sink = p.add_mutually_exclusive_group()
-    sink.add_argument("--rrd", type=Path, default=None, help="log to the viewer, frame by frame, into an .rrd file")
-    sink.add_argument("--spawn", action="store_true", help="log live to a newly spawned viewer")
-    sink.add_argument("--connect", nargs="?", const="", default=None, metavar="URL", help="log live to a running viewer")
+    _add_viewer_sinks(p, required=False)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_stream)
 
@@ -546,10 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("view", help="the rerun viewer: body, sensors, calibration and every factor's residual")
     p.add_argument("recording", type=Path, help="MCAP recording (its own /estimate is shown unless --estimate)")
     p.add_argument("--estimate", type=Path, default=None, help="MCAP holding the estimate to show")
-    sink = p.add_mutually_exclusive_group(required=True)
-    sink.add_argument("--rrd", type=Path, default=None, help="write an .rrd file")
-    sink.add_argument("--spawn", action="store_true", help="send to a newly spawned viewer")
-    sink.add_argument("--connect", nargs="?", const="", default=None, metavar="URL", help="send to a running viewer")
+    _add_viewer_sinks(p, required=True)
     p.add_argument("--capsules", action="store_true", help="also show the body's capsules")
     p.set_defaults(func=cmd_view)
 
