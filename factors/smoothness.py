@@ -14,7 +14,8 @@ A white-noise acceleration of power spectral density ``q`` changes the
 velocity by a random amount of variance ``q * (dt0 + dt1) / 2`` between the
 two intervals' midpoints, so the sigma of each part is
 ``sqrt(q * (dt0 + dt1) / 2)``: gaps in time (dropped frames) weaken the
-prior exactly as they should.
+prior exactly as they should. A robust kernel (:class:`SmoothnessConfig`)
+acts on each of the 25 whitened 3-vectors.
 """
 
 from __future__ import annotations
@@ -26,22 +27,48 @@ import numpy as np
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
-from egograph.factors.core import BodyBatch, Linearization, custom_factor
+from egograph.factors.core import KERNELS, BodyBatch, Linearization, custom_factor, robust_whiten
 
 
 @dataclass(frozen=True)
 class SmoothnessConfig:
-    """Acceleration power spectral densities of the white-noise prior.
+    """Acceleration power spectral densities of the white-noise prior, and
+    its robust kernel.
+
+    Human joint accelerations are heavy-tailed: smooth most of the time, with
+    short bursts (a kick, a punch, a heel strike) far beyond their typical
+    size. A Gaussian prior loose enough for the bursts lets detection noise
+    through everywhere else; one tight enough for the rest smears the bursts
+    and, measured on the benchmark's kick, drags the visible keypoints 8 cm
+    off. So the prior is tight (``q_joint``) with a Huber kernel at 1 sigma
+    on each 3-vector (root rotation, root translation, each joint): beyond
+    it the cost grows linearly, which keeps sudden changes of velocity
+    (nearly piecewise-constant velocity) while noise is smoothed. Measured
+    on 6 benchmark clips (seed 0, offline): Gaussian q_joint 600 (the
+    previous default) MPJPE 5.76 cm and jitter 15.0 mm; Gaussian 60: 6.46 cm,
+    10.5 mm; Huber at 1 sigma with 60: 3.96 cm, 6.6 mm (truth 4.1 mm).
 
     Attributes:
         q_root_rot: root angular acceleration PSD [rad^2/s^3].
         q_root_trans: root linear acceleration PSD [m^2/s^3].
         q_joint: joint angular acceleration PSD [rad^2/s^3].
+        kernel: robust kernel per 3-vector ("huber", "cauchy") or None.
+        kernel_threshold: kernel width [sigmas].
     """
 
     q_root_rot: float = 40.0
     q_root_trans: float = 10.0
-    q_joint: float = 600.0
+    q_joint: float = 60.0
+    kernel: str | None = "huber"
+    kernel_threshold: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (self.q_root_rot > 0 and self.q_root_trans > 0 and self.q_joint > 0):
+            raise ValueError("SmoothnessConfig: the acceleration PSDs must be > 0")
+        if self.kernel is not None and self.kernel not in KERNELS:
+            raise ValueError(f"unknown robust kernel {self.kernel!r}; use one of {KERNELS} or None")
+        if self.kernel is not None and not self.kernel_threshold > 0:
+            raise ValueError("SmoothnessConfig.kernel_threshold must be > 0")
 
 
 def _log_between(Ra: np.ndarray, Rb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -89,8 +116,12 @@ def linearize_smoothness(
             s = slice(6 + 3 * j, 9 + 3 * j)
             Jk[:, s, s] = rot_blocks[k][:, j + 1]
         J.append(Jk / sig[:, :, None])
-    r = raw / sig
-    jac = {"frame0": J[0], "frame1": J[1], "frame2": J[2]}
+    # the kernel acts on each 3-vector: root rotation, root translation, each joint
+    e = (raw / sig).reshape(n, NV // 3, 3)
+    r, jac = robust_whiten(
+        e, {role: Jk.reshape(n, NV // 3, 3, NV) for role, Jk in zip(("frame0", "frame1", "frame2"), J)},
+        config.kernel, config.kernel_threshold,
+    )
     return Linearization("smoothness", np.asarray(frames), r, jac, raw=raw)
 
 

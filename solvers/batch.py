@@ -480,7 +480,7 @@ def smooth(rec: Recording, config: BatchConfig = BatchConfig()) -> tuple[Estimat
     that of its window (the estimate's mountings are then per frame)."""
     problem = build_problem(rec)
     if problem.num_frames <= config.window_frames:
-        state = initialise(problem, config.headset, config.init)
+        state = initialise(problem, config.headset, config.init, config.calibration_prior)
         state, report = optimise(problem, state, config)
         return estimate_from_state(problem, state, "egograph-batch"), report
     return _smooth_in_windows(problem, config)
@@ -511,7 +511,7 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
     iterations, cost0, cost, seconds, families = 0, 0.0, 0.0, 0.0, {}
     for start, stop, keep_start, keep_stop in tqdm(bounds, desc="smoothing", unit="window", disable=not config.progress):
         sub = problem.window(start, stop)
-        state = initialise(sub, config.headset, config.init)
+        state = initialise(sub, config.headset, config.init, config.calibration_prior)
         if previous is not None:
             prev_start, prev = previous
             shared = np.arange(start, prev_start + prev.T_world_pelvis.shape[0])

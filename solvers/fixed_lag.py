@@ -66,6 +66,7 @@ from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
 from egograph.factors.core import CalibrationState, Linearization
 from egograph.factors.imu_orientation import placement_segment
+from egograph.factors.smoothness import SmoothnessConfig
 from egograph.messages import Message
 from egograph.recording import Rig, Scene
 from egograph.solvers.batch import (
@@ -83,13 +84,23 @@ log = logging.getLogger(__name__)
 
 BACKENDS = ("isam2", "batch")
 
+CAUSAL_SMOOTHNESS = SmoothnessConfig(q_joint=600.0, kernel=None)
+"""The constant-velocity prior of the streaming estimator: Gaussian and
+loose, unlike the offline default. The causal estimate of the newest frame
+has no later frame to balance a tight prior, so a tight one makes it lag
+behind its measurements; measured (causal MPJPE, 1 s lag, seed 0): on the
+8 s procedural motion 5.13 cm with this, 9.52 cm with the offline default
+(Huber at 1 sigma, q_joint 60) and 5.44 cm with Huber at q_joint 600; on 6
+Bandai clips 9.57 against 9.19 cm with the offline default."""
+
 
 @dataclass(frozen=True)
 class FixedLagConfig:
     """Settings of the streaming estimator.
 
     Attributes:
-        factors: every family's noise and the initialiser (as offline).
+        factors: every family's noise and the initialiser (as offline,
+            but with the :data:`CAUSAL_SMOOTHNESS` prior).
         lag_s: smoother lag [s]: frames older than this leave the window.
         backend: "isam2" (IncrementalFixedLagSmoother) or "batch"
             (BatchFixedLagSmoother, for comparison).
@@ -119,7 +130,7 @@ class FixedLagConfig:
             last pose as the prediction instead of extrapolating [s].
     """
 
-    factors: BatchConfig = field(default_factory=lambda: BatchConfig(progress=False))
+    factors: BatchConfig = field(default_factory=lambda: BatchConfig(progress=False, smoothness=CAUSAL_SMOOTHNESS))
     lag_s: float = 1.0
     backend: str = "isam2"
     iterations: int = 2
@@ -376,7 +387,7 @@ class FixedLagEstimator:
             body = self._prior_body or BodyModel.template(height_from_headset(problem, self.config.factors.headset))
             self._template = body.bone_lengths.copy()
             self._set_lengths(body.bone_lengths)
-        state = initialise(problem, self.config.factors.headset, self.config.factors.init)
+        state = initialise(problem, self.config.factors.headset, self.config.factors.init, self.config.factors.calibration_prior)
         return state.T_world_pelvis[0], state.R_local[0]
 
     def _window_problem(self, stamps: list[int], meas: FrameMeasurements) -> Problem:

@@ -55,6 +55,7 @@ from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.factors.core import CalibrationState
 from egograph.factors.headset import HeadsetConfig
+from egograph.factors.imu_orientation import CalibrationPriorConfig
 from egograph.io.retarget import fit_configuration
 
 log = logging.getLogger(__name__)
@@ -145,10 +146,16 @@ def height_from_headset(problem, headset: HeadsetConfig, default_m: float = sk.T
     return height
 
 
-def initialise(problem, headset: HeadsetConfig, config: InitConfig = InitConfig()) -> State:
-    """First guess of every unknown (module docstring)."""
+def initialise(
+    problem,
+    headset: HeadsetConfig,
+    config: InitConfig = InitConfig(),
+    calibration_prior: CalibrationPriorConfig = CalibrationPriorConfig(),
+) -> State:
+    """First guess of every unknown (module docstring); ``calibration_prior``
+    is the solver's, which :func:`initial_calibration` leans on."""
     if root_imu_data(problem) is not None and not problem.cameras and len(problem.headset_frames) == 0:
-        return initialise_from_imus(problem, headset)
+        return initialise_from_imus(problem, headset, calibration_prior)
     height = height_from_headset(problem, headset)
     body = BodyModel.template(height)
     points, weights = detected_points(problem, config)
@@ -171,7 +178,7 @@ def initialise(problem, headset: HeadsetConfig, config: InitConfig = InitConfig(
     )
     log.info("initialised %d frames: height %.2f m, IK RMS %.1f cm", problem.num_frames, height, 100 * np.nanmedian(fit.rms_m))
     kin = body.forward_kinematics(fit.T_world_pelvis, fit.R_local)
-    calib = initial_calibration(problem, kin.R_world_seg)
+    calib = initial_calibration(problem, kin.R_world_seg, calibration_prior)
     return State(fit.T_world_pelvis, fit.R_local, body.bone_lengths, calib)
 
 
@@ -183,15 +190,31 @@ HEADING_GRID = np.deg2rad(np.arange(-60.0, 61.0, 2.5))
 IMUs' headings are reset at start-up (dissertation eq. 2.15), leaving errors
 of tens of degrees, not arbitrary ones."""
 
+INITIAL_SEGMENT_SIGMA_RAD = float(np.deg2rad(10.0))
+"""Typical error [rad] of the first guess's segment rotations (IK on
+triangulated keypoints, no twist information): the scale of the misfit term
+in :func:`initial_calibration`."""
 
-def initial_calibration(problem, R_world_seg: np.ndarray) -> CalibrationState:
+
+def initial_calibration(
+    problem, R_world_seg: np.ndarray, prior: CalibrationPriorConfig = CalibrationPriorConfig()
+) -> CalibrationState:
     """IMU mountings and headings that best explain the measured orientations
     given the initial segment rotations (T, 24, 3, 3).
 
-    For each candidate heading h, the mounting is the chordal mean of
-    ``R_world_seg^T Rz(-h) R_world_sensor`` over frames; the heading whose
-    mean has the largest norm (least spread) wins. Mountings start at
-    identity for IMUs without samples.
+    For each candidate heading h the mounting ``M_h`` is the chordal mean of
+    ``R_world_seg^T Rz(-h) R_world_sensor`` over frames, and the candidate
+    scores
+
+        misfit(h) / INITIAL_SEGMENT_SIGMA_RAD^2 + angle(M_h)^2 / sigma_mounting^2 + h^2 / sigma_heading^2
+
+    with ``misfit`` the mean squared angle [rad^2] of the frames about
+    ``M_h`` (``(3 - ||mean||_F^2) / 2`` for small angles) and the sigmas of
+    the calibration prior; the lowest score wins. The prior terms decide
+    where the data cannot: a vertical shank turned about itself is
+    indistinguishable from a heading offset (``Rz(h) R = R Rz(h)``), so
+    without them the choice along that valley would be arbitrary, tens of
+    degrees from the truth. Mountings start at identity for IMUs without samples.
     """
     n_imu = len(problem.rig.imus)
     R_mount = np.tile(np.eye(3), (n_imu, 1, 1))
@@ -203,10 +226,16 @@ def initial_calibration(problem, R_world_seg: np.ndarray) -> CalibrationState:
         Rz = lie.rot_z(-HEADING_GRID)  # (H, 3, 3)
         M = np.swapaxes(R_seg, -1, -2)[None] @ Rz[:, None] @ imu.R_world_sensor[None]  # (H, F, 3, 3)
         mean = M.mean(axis=1)
-        spread = np.linalg.norm(mean.reshape(len(HEADING_GRID), -1), axis=1)
-        best = int(np.argmax(spread))
+        misfit = np.maximum(3.0 - np.sum(mean.reshape(len(HEADING_GRID), -1) ** 2, axis=1), 0.0) / 2.0
+        candidates = lie.project_to_rotation(mean)
+        score = (
+            misfit / INITIAL_SEGMENT_SIGMA_RAD**2
+            + lie.rotation_angle(candidates) ** 2 / prior.sigma_mounting_rad**2
+            + HEADING_GRID**2 / prior.sigma_heading_rad**2
+        )
+        best = int(np.argmin(score))
         heading[imu.index] = HEADING_GRID[best]
-        R_mount[imu.index] = lie.project_to_rotation(mean[best])
+        R_mount[imu.index] = candidates[best]
         log.info(
             "IMU %s: initial heading %.0f deg, mounting %.1f deg from nominal",
             imu.name, np.rad2deg(heading[imu.index]), np.rad2deg(lie.rotation_angle(R_mount[imu.index])),
@@ -365,7 +394,9 @@ def _legged_odometry(
     return p_root
 
 
-def initialise_from_imus(problem, headset: HeadsetConfig) -> State:
+def initialise_from_imus(
+    problem, headset: HeadsetConfig, calibration_prior: CalibrationPriorConfig = CalibrationPriorConfig()
+) -> State:
     """First guess of an IMU-only recording (module docstring): the template
     body at the default height (no headset to scale it), segment rotations
     from the IMUs, root positions by legged odometry, then the IMU
@@ -386,5 +417,5 @@ def initialise_from_imus(problem, headset: HeadsetConfig) -> State:
         ", ".join(f"{problem.rig.imus[i].name} {np.rad2deg(h):.0f}" for i, h in headings.items()), span,
     )
     kin = body.forward_kinematics(T_world_pelvis, R_local)
-    calib = initial_calibration(problem, kin.R_world_seg)
+    calib = initial_calibration(problem, kin.R_world_seg, calibration_prior)
     return State(T_world_pelvis, R_local, body.bone_lengths, calib)

@@ -237,7 +237,7 @@ def _run_batch(device: Recording, config: RealImuConfig) -> RealRun:
 
 def _run_init(device: Recording, config: RealImuConfig) -> RealRun:
     problem = build_problem(device)
-    state = initialise(problem, config.batch.headset, config.batch.init)
+    state = initialise(problem, config.batch.headset, config.batch.init, config.batch.calibration_prior)
     est = estimate_from_state(problem, state, "egograph-init")
     return RealRun(est, foot_contact_weights(contact_beliefs(problem, state, config.batch)), True, {})
 

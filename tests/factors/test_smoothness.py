@@ -1,6 +1,7 @@
 import numpy as np
 
 from egograph import lie
+from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.factors.core import BodyBatch
 from egograph.factors.smoothness import SmoothnessConfig, linearize_smoothness, make_smoothness_factor
@@ -11,7 +12,13 @@ from jacobian_check import assert_factor_jacobians, random_values
 def jacobian_cases(rng):
     body = BodyModel.template()
     values = random_values(rng, [4, 5, 7], body)
-    return [("smoothness", make_smoothness_factor((4, 5, 7), 1 / 30, 2 / 30, body, SmoothnessConfig()), values)]
+    # random configurations are far from smooth: a threshold of 0.5 sigma puts
+    # every 3-vector in the kernel's linear (robust) part
+    robust = SmoothnessConfig(kernel="huber", kernel_threshold=0.5)
+    return [
+        ("smoothness", make_smoothness_factor((4, 5, 7), 1 / 30, 2 / 30, body, SmoothnessConfig(kernel=None)), values),
+        ("smoothness_huber", make_smoothness_factor((4, 5, 7), 1 / 30, 2 / 30, body, robust), values),
+    ]
 
 
 def test_smoothness_jacobians():
@@ -54,3 +61,23 @@ def test_gap_weakens_the_prior():
     sigma_long = long.raw[0, 3] / long.residual[0, 3]
     np.testing.assert_allclose(sigma_short, np.sqrt(cfg.q_root_trans * 0.05))
     np.testing.assert_allclose(sigma_long, np.sqrt(cfg.q_root_trans * 0.25))
+
+
+def test_kernel_caps_a_burst_of_acceleration():
+    """One joint's sudden acceleration (a kick) costs linearly, not quadratically,
+    beyond the threshold; the other parts are untouched."""
+    rng = np.random.default_rng(4)
+    body = BodyModel.template()
+    T, R = _constant_velocity(3, 1 / 30, rng)
+    knee = sk.JOINT_INDEX["l_knee"]
+    R[2, knee - 1] = R[2, knee - 1] @ lie.so3_exp(np.array([0.0, 0.4, 0.0]))  # 0.4 rad in one frame
+    b = BodyBatch(body, T, R)
+    f = np.array([[0, 1, 2]])
+    args = (b.take([0]), b.take([1]), b.take([2]), f, np.array([1 / 30]), np.array([1 / 30]))
+    plain = linearize_smoothness(*args, SmoothnessConfig(q_joint=100.0, kernel=None))
+    robust = linearize_smoothness(*args, SmoothnessConfig(q_joint=100.0, kernel="huber", kernel_threshold=3.0))
+    s = np.linalg.norm(plain.residual[0].reshape(25, 3), axis=1)  # root rotation, root translation, joints
+    g = knee + 1
+    assert s[g] > 3.0 and np.all(np.delete(s, g) < 1e-9)
+    np.testing.assert_allclose(robust.cost[0], 3.0 * s[g] - 4.5, rtol=1e-9)  # Huber: k s - k^2 / 2
+    np.testing.assert_allclose(plain.cost[0], 0.5 * s[g] ** 2, rtol=1e-9)

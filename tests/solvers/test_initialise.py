@@ -1,0 +1,61 @@
+"""The first guess of the IMU calibrations (solvers.initialise.initial_calibration)."""
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from egograph import lie
+from egograph.body import skeleton as sk
+from egograph.factors.imu_orientation import CalibrationPriorConfig
+from egograph.solvers.initialise import HEADING_GRID, initial_calibration
+from egograph.solvers.problem import ImuData
+
+SHANK = sk.SEGMENT_INDEX["l_shank"]
+
+
+def _problem(R_world_seg: np.ndarray, R_seg_imu: np.ndarray, heading: float):
+    """One ankle IMU whose reports follow the model exactly: Rz(h) R_world_seg R_seg_imu."""
+    frames = np.arange(len(R_world_seg))
+    R_meas = lie.rot_z(heading) @ R_world_seg[:, SHANK] @ R_seg_imu
+    imu = ImuData(0, "l_ankle", SHANK, frames, R_meas)
+    return SimpleNamespace(rig=SimpleNamespace(imus=(SimpleNamespace(name="l_ankle"),)), imus=(imu,))
+
+
+def _segments(R_shank: np.ndarray) -> np.ndarray:
+    R = np.tile(np.eye(3), (len(R_shank), sk.NUM_JOINTS, 1, 1))
+    R[:, SHANK] = R_shank
+    return R
+
+
+def test_a_segment_turning_about_the_vertical_takes_the_prior_split():
+    """A vertical shank turning about itself cannot tell a heading offset from
+    a mounting twist (Rz(h) R = R Rz(h)): the guess splits the turn by the
+    prior's spreads instead of picking an arbitrary point of the valley."""
+    yaw = np.linspace(0.0, 1.5, 60)
+    R_world_seg = _segments(lie.rot_z(yaw))
+    h_true, twist_true = np.deg2rad(15.0), np.deg2rad(10.0)
+    calib = initial_calibration(_problem(R_world_seg, lie.rot_z(twist_true), h_true), R_world_seg)
+    prior = CalibrationPriorConfig()
+    total = h_true + twist_true
+    expected_h = total * prior.sigma_heading_rad**2 / (prior.sigma_heading_rad**2 + prior.sigma_mounting_rad**2)
+    step = HEADING_GRID[1] - HEADING_GRID[0]
+    assert abs(calib.heading[0] - expected_h) <= step
+    # whatever the split, the guess explains the measurements
+    R_pred = lie.rot_z(calib.heading[0]) @ R_world_seg[:, SHANK] @ calib.R_seg_imu[0]
+    R_meas = lie.rot_z(h_true) @ R_world_seg[:, SHANK] @ lie.rot_z(twist_true)
+    assert np.degrees(lie.rotation_angle(np.swapaxes(R_meas, -1, -2) @ R_pred)).max() < 0.5
+
+
+def test_an_excited_segment_gives_its_heading_even_far_from_zero():
+    """A shank that swings forward and sideways separates heading and mounting:
+    the data outweigh the prior, a 40 deg heading and 15 deg mounting are found
+    to within a step of the heading grid (the prior leans a first guess
+    towards zero by up to a step; the smoother refines it)."""
+    t = np.linspace(0.0, 4.0, 120)
+    R_shank = lie.rot_z(0.4 * np.sin(t)) @ lie.so3_exp(np.stack([0.3 * np.sin(2.1 * t), 0.6 * np.sin(1.3 * t), 0 * t], axis=1))
+    R_world_seg = _segments(R_shank)
+    R_seg_imu = lie.so3_exp(np.deg2rad(15.0) * np.array([0.6, 0.0, 0.8]))
+    calib = initial_calibration(_problem(R_world_seg, R_seg_imu, np.deg2rad(40.0)), R_world_seg)
+    step = HEADING_GRID[1] - HEADING_GRID[0]
+    assert abs(calib.heading[0] - np.deg2rad(40.0)) <= step + 1e-12
+    assert np.degrees(lie.rotation_angle(calib.R_seg_imu[0].T @ R_seg_imu)) < 3.0
