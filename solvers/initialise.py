@@ -52,6 +52,7 @@ import numpy as np
 from egograph import camera as cam
 from egograph import lie
 from egograph.body import skeleton as sk
+from egograph.body.limits import hinge_angles
 from egograph.body.model import BodyModel
 from egograph.factors.core import CalibrationState
 from egograph.factors.headset import HeadsetConfig
@@ -179,7 +180,40 @@ def initialise(
     log.info("initialised %d frames: height %.2f m, IK RMS %.1f cm", problem.num_frames, height, 100 * np.nanmedian(fit.rms_m))
     kin = body.forward_kinematics(fit.T_world_pelvis, fit.R_local)
     calib = initial_calibration(problem, kin.R_world_seg, calibration_prior)
-    return State(fit.T_world_pelvis, fit.R_local, body.bone_lengths, calib)
+    R_local = twist_segments_to_imus(problem, body, fit.R_local, kin.R_world_seg, calib)
+    kin = body.forward_kinematics(fit.T_world_pelvis, R_local)
+    calib = initial_calibration(problem, kin.R_world_seg, calibration_prior)
+    return State(fit.T_world_pelvis, R_local, body.bone_lengths, calib)
+
+
+def twist_segments_to_imus(
+    problem, body: BodyModel, R_local: np.ndarray, R_world_seg: np.ndarray, calib: CalibrationState
+) -> np.ndarray:
+    """(T, 23, 3, 3) joint rotations with each IMU segment turned about its
+    own long axis to the IMU's twist.
+
+    Keypoints do not see a forearm's or shank's turn about itself (the wrist
+    and ankle lie on the axis), so the IK leaves it arbitrary, and the first
+    mountings absorbed it: measured on the benchmark clips, first wrist
+    mountings of 20-178 deg for true ones of 5-20 deg, which the smoother
+    could not undo. Here, in each frame with a sample, the segment takes the
+    twist of the IMU's orientation through an identity mounting (the prior's
+    centre) and the first heading: ``R_world_seg <- R_world_seg Exp(a tau)``
+    with ``a`` the segment's long axis and ``tau`` the twist of
+    ``R_world_seg^T Rz(-h) R_world_sensor`` about it. Its direction (from the
+    keypoints) is kept; the children turn with it. Root IMUs are left alone
+    (the root's heading comes from the headset).
+    """
+    R_local = R_local.copy()
+    for imu in problem.imus:
+        if imu.segment == 0 or len(imu.frames) == 0:
+            continue
+        axis = body.bone_directions[sk.PRIMARY_CHILD[imu.segment] - 1]
+        R_target = lie.rot_z(-calib.heading[imu.index]) @ imu.R_world_sensor
+        R_rel = np.swapaxes(R_world_seg[imu.frames, imu.segment], -1, -2) @ R_target
+        tau = hinge_angles(R_rel, axis)[0]
+        R_local[imu.frames, imu.segment - 1] = R_local[imu.frames, imu.segment - 1] @ lie.so3_exp(tau[:, None] * axis)
+    return R_local
 
 
 HEAD_ROTATION_WEIGHT_M = 0.3

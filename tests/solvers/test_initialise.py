@@ -6,8 +6,10 @@ import numpy as np
 
 from egograph import lie
 from egograph.body import skeleton as sk
+from egograph.body.model import BodyModel
+from egograph.factors.core import CalibrationState
 from egograph.factors.imu_orientation import CalibrationPriorConfig
-from egograph.solvers.initialise import HEADING_GRID, initial_calibration
+from egograph.solvers.initialise import HEADING_GRID, initial_calibration, twist_segments_to_imus
 from egograph.solvers.problem import ImuData
 
 SHANK = sk.SEGMENT_INDEX["l_shank"]
@@ -59,3 +61,34 @@ def test_an_excited_segment_gives_its_heading_even_far_from_zero():
     step = HEADING_GRID[1] - HEADING_GRID[0]
     assert abs(calib.heading[0] - np.deg2rad(40.0)) <= step + 1e-12
     assert np.degrees(lie.rotation_angle(calib.R_seg_imu[0].T @ R_seg_imu)) < 3.0
+
+
+def test_segments_take_the_imus_twist_and_keep_their_direction():
+    """The IK cannot see a forearm turn about itself: a first guess 90 deg off
+    in twist is turned to the IMU's twist (through an identity mounting), its
+    direction and the wrist stay where the keypoints put them."""
+    body = BodyModel.template()
+    forearm = sk.SEGMENT_INDEX["l_forearm"]
+    axis = body.bone_directions[sk.PRIMARY_CHILD[forearm] - 1]
+    rng = np.random.default_rng(3)
+    n = 40
+    R_local = lie.so3_exp(rng.normal(scale=0.3, size=(n, sk.NUM_BONES, 3)))
+    T = np.tile(np.eye(4), (n, 1, 1))
+    kin = body.forward_kinematics(T, R_local)
+    heading = np.deg2rad(12.0)
+    R_true_seg = kin.R_world_seg[:, forearm] @ lie.so3_exp(np.deg2rad(90.0) * axis)  # the IK is 90 deg off in twist
+    R_meas = lie.rot_z(heading) @ R_true_seg  # identity mounting
+    imu = ImuData(0, "l_wrist", forearm, np.arange(n), R_meas)
+    problem = SimpleNamespace(rig=SimpleNamespace(imus=(SimpleNamespace(name="l_wrist"),)), imus=(imu,))
+    calib = CalibrationState(np.eye(3)[None], np.array([heading]))
+    fixed = body.forward_kinematics(T, twist_segments_to_imus(problem, body, R_local, kin.R_world_seg, calib))
+    err = lie.rotation_angle(np.swapaxes(fixed.R_world_seg[:, forearm], -1, -2) @ R_true_seg)
+    assert np.degrees(err).max() < 1e-6
+    wrist = sk.JOINT_INDEX["l_wrist"]
+    np.testing.assert_allclose(fixed.p_world_joint[:, wrist], kin.p_world_joint[:, wrist], atol=1e-12)
+    turned = {forearm}
+    for j in range(1, sk.NUM_JOINTS):  # parents come before their children
+        if sk.PARENTS[j] in turned:
+            turned.add(j)
+    others = [j for j in range(sk.NUM_JOINTS) if j not in turned]
+    np.testing.assert_allclose(fixed.R_world_seg[:, others], kin.R_world_seg[:, others], atol=1e-12)
