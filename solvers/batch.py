@@ -380,17 +380,27 @@ def retract(problem: Problem, state: State, delta: gtsam.VectorValues, length_bo
     return State(T_new, R_new, lengths, CalibrationState(R_mount, heading))
 
 
+def _without_lengths(lin: Linearization) -> Linearization:
+    """``lin`` with the bone lengths held: their Jacobians dropped (a family
+    that only has them then adds nothing to the linear system)."""
+    return dataclasses.replace(lin, jacobians={r: J for r, J in lin.jacobians.items() if r != "lengths"})
+
+
 def total_cost(lins: list[Linearization]) -> float:
     return float(sum(np.sum(lin.cost) for lin in lins))
 
 
-def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State, SolveReport]:
+def optimise(
+    problem: Problem, state: State, config: BatchConfig, hold_lengths: bool = False, max_iterations: int | None = None
+) -> tuple[State, SolveReport]:
     """Levenberg-Marquardt from ``state`` (module docstring).
 
     The damping follows Nielsen's rule (scaled by the gain ratio of actual to
     predicted decrease). Contacts are re-inferred every
     ``config.contact_update_iterations`` accepted steps; the cost is then
-    re-evaluated with the new weights.
+    re-evaluated with the new weights. ``hold_lengths`` keeps the bone
+    lengths at ``state.lengths`` (they leave the linear system);
+    ``max_iterations`` overrides the config's.
     """
     start = time.perf_counter()
     template = problem_template_lengths(problem, config)
@@ -399,9 +409,10 @@ def optimise(problem: Problem, state: State, config: BatchConfig) -> tuple[State
     lins = linearize_all(problem, state, weights, template, config)
     cost = total_cost(lins)
     cost0, lam, nu, it, accepted = cost, config.initial_lambda, 2.0, 0, 0
-    bar = tqdm(total=config.max_iterations, desc="smoothing", unit="it", disable=not config.progress, leave=False)
-    for it in range(1, config.max_iterations + 1):
-        graph, diag = assemble(lins)
+    max_iterations = config.max_iterations if max_iterations is None else max_iterations
+    bar = tqdm(total=max_iterations, desc="smoothing", unit="it", disable=not config.progress, leave=False)
+    for it in range(1, max_iterations + 1):
+        graph, diag = assemble([_without_lengths(lin) for lin in lins] if hold_lengths else lins)
         ordering = elimination_ordering(problem, set(diag))
         while True:
             delta = _damp(graph, diag, lam).optimize(ordering)
@@ -477,7 +488,10 @@ def smooth(rec: Recording, config: BatchConfig = BatchConfig()) -> tuple[Estimat
     calibrations; each keeps its frames away from its edges (half the
     overlap on each side), so every frame is estimated with at least half
     the overlap of context on both sides. The calibration of each frame is
-    that of its window (the estimate's mountings are then per frame)."""
+    that of its window (the estimate's mountings are then per frame). Then
+    every window but the last is solved again with the last window's bone
+    lengths held, so that every frame's configuration goes with the
+    estimate's one set of lengths (:func:`_smooth_in_windows`)."""
     problem = build_problem(rec)
     if problem.num_frames <= config.window_frames:
         state = initialise(problem, config.headset, config.init, config.calibration_prior)
@@ -501,6 +515,13 @@ def window_bounds(num_frames: int, window: int, overlap: int) -> list[tuple[int,
 
 
 def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate, SolveReport]:
+    """Windows in time order, each started from the previous one's solution
+    and calibration; then every window but the last once more with the last
+    window's bone lengths held. The estimate has one set of bone lengths, so
+    each frame's configuration must be the one solved with them: measured on
+    the 358-frame kick clip (two windows), the first window's frames
+    re-read with the second window's lengths put the soles 30 mm under the
+    floor in 75 % of its frames."""
     bounds = window_bounds(problem.num_frames, config.window_frames, config.window_overlap_frames)
     log.info("%d frames: solved in %d windows of %d frames", problem.num_frames, len(bounds), config.window_frames)
     inner = dataclasses.replace(config, progress=False)
@@ -508,8 +529,16 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
     T_world_pelvis, R_local = np.zeros((T, 4, 4)), np.zeros((T, sk.NUM_BONES, 3, 3))
     R_mount, heading = np.zeros((T, n_imu, 3, 3)), np.zeros((T, n_imu))
     previous: tuple[int, State] | None = None
-    iterations, cost0, cost, seconds, families = 0, 0.0, 0.0, 0.0, {}
-    for start, stop, keep_start, keep_stop in tqdm(bounds, desc="smoothing", unit="window", disable=not config.progress):
+    calibs: list[CalibrationState] = []
+    reports: list[SolveReport] = []
+
+    def keep(state: State, start: int, keep_start: int, keep_stop: int) -> None:
+        k = np.arange(keep_start, keep_stop)
+        T_world_pelvis[k], R_local[k] = state.T_world_pelvis[k - start], state.R_local[k - start]
+        R_mount[k], heading[k] = state.calib.R_seg_imu, state.calib.heading
+
+    windows = tqdm(total=2 * len(bounds) - 1, desc="smoothing", unit="window", disable=not config.progress)
+    for start, stop, keep_start, keep_stop in bounds:
         sub = problem.window(start, stop)
         state = initialise(sub, config.headset, config.init, config.calibration_prior)
         if previous is not None:
@@ -519,15 +548,24 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
             state.R_local[shared - start] = prev.R_local[shared - prev_start]
             state = dataclasses.replace(state, lengths=prev.lengths.copy(), calib=prev.calib)
         state, report = optimise(sub, state, inner)
-        keep = np.arange(keep_start, keep_stop)
-        T_world_pelvis[keep], R_local[keep] = state.T_world_pelvis[keep - start], state.R_local[keep - start]
-        R_mount[keep], heading[keep] = state.calib.R_seg_imu, state.calib.heading
-        iterations += report.iterations
-        cost0, cost, seconds = cost0 + report.cost_initial, cost + report.cost_final, seconds + report.seconds
+        keep(state, start, keep_start, keep_stop)
+        calibs.append(state.calib)
+        reports.append(report)
+        previous = (start, state)
+        windows.update(1)
+    final = previous[1]
+    for (start, stop, keep_start, keep_stop), calib in zip(bounds[:-1], calibs[:-1]):
+        state = State(T_world_pelvis[start:stop].copy(), R_local[start:stop].copy(), final.lengths.copy(), calib)
+        state, report = optimise(problem.window(start, stop), state, inner, hold_lengths=True)
+        keep(state, start, keep_start, keep_stop)
+        reports.append(report)
+        windows.update(1)
+    windows.close()
+    first_pass, final_reports = reports[: len(bounds)], reports[len(bounds):] + [reports[len(bounds) - 1]]
+    families: dict[str, float] = {}
+    for report in final_reports:  # the last solve of each window
         for k, v in report.family_costs.items():
             families[k] = families.get(k, 0.0) + v
-        previous = (start, state)
-    final = previous[1]
     kin = BodyBatch(BodyModel.template().with_bone_lengths(final.lengths), T_world_pelvis, R_local).kin
     names = [p.name for p in problem.rig.imus]
     estimate = Estimate(
@@ -539,4 +577,11 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
         imu_mountings={n: lie.matrix_to_quat(R_mount[:, i]) for i, n in enumerate(names)},
         imu_heading_offsets={n: heading[:, i].copy() for i, n in enumerate(names)},
     )
-    return estimate, SolveReport(iterations, cost0, cost, families, seconds)
+    report = SolveReport(
+        sum(r.iterations for r in reports),
+        sum(r.cost_initial for r in first_pass),
+        sum(r.cost_final for r in final_reports),
+        families,
+        sum(r.seconds for r in reports),
+    )
+    return estimate, report

@@ -178,3 +178,20 @@ def test_long_recordings_are_solved_in_overlapping_windows(noisy):
     seams = np.array([b[2] for b in bounds[1:]])
     around = np.concatenate([seams - 1, seams])
     assert np.all(jitter[around] < 5 * np.nanmedian(jitter) + 0.01), (jitter[around], np.nanmedian(jitter))
+
+
+def test_windowed_frames_go_with_the_estimates_bone_lengths(noisy):
+    """Every window is solved with the bone lengths the estimate reports: its
+    keypoints are the forward kinematics of its configurations with them, and
+    the soles stay on the floor in every window (the first window re-read
+    with later lengths put them 30 mm under the floor on the kick clip)."""
+    from egograph.eval.metrics import plane_heights, sole_points
+
+    rec, _, _, _, _ = noisy
+    est, report = smooth(blind(rec), dataclasses.replace(CONFIG, window_frames=100, window_overlap_frames=30))
+    body = BodyModel.template().with_bone_lengths(est.bone_lengths)
+    kin = body.forward_kinematics(*BodyModel.from_q(est.q))
+    np.testing.assert_allclose(kin.keypoints(), est.keypoints, atol=1e-9)
+    lowest = plane_heights(sole_points(body, kin)).reshape(len(est.q), -1).min(axis=1)
+    assert lowest.min() > -0.01, lowest.min()
+    assert set(report.family_costs) >= {"keypoints", "imu_orientation", "smoothness"}
