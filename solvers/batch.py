@@ -390,17 +390,14 @@ def total_cost(lins: list[Linearization]) -> float:
     return float(sum(np.sum(lin.cost) for lin in lins))
 
 
-def optimise(
-    problem: Problem, state: State, config: BatchConfig, hold_lengths: bool = False, max_iterations: int | None = None
-) -> tuple[State, SolveReport]:
+def optimise(problem: Problem, state: State, config: BatchConfig, hold_lengths: bool = False) -> tuple[State, SolveReport]:
     """Levenberg-Marquardt from ``state`` (module docstring).
 
     The damping follows Nielsen's rule (scaled by the gain ratio of actual to
     predicted decrease). Contacts are re-inferred every
     ``config.contact_update_iterations`` accepted steps; the cost is then
     re-evaluated with the new weights. ``hold_lengths`` keeps the bone
-    lengths at ``state.lengths`` (they leave the linear system);
-    ``max_iterations`` overrides the config's.
+    lengths at ``state.lengths`` (they leave the linear system).
     """
     start = time.perf_counter()
     template = problem_template_lengths(problem, config)
@@ -409,9 +406,8 @@ def optimise(
     lins = linearize_all(problem, state, weights, template, config)
     cost = total_cost(lins)
     cost0, lam, nu, it, accepted = cost, config.initial_lambda, 2.0, 0, 0
-    max_iterations = config.max_iterations if max_iterations is None else max_iterations
-    bar = tqdm(total=max_iterations, desc="smoothing", unit="it", disable=not config.progress, leave=False)
-    for it in range(1, max_iterations + 1):
+    bar = tqdm(total=config.max_iterations, desc="smoothing", unit="it", disable=not config.progress, leave=False)
+    for it in range(1, config.max_iterations + 1):
         graph, diag = assemble([_without_lengths(lin) for lin in lins] if hold_lengths else lins)
         ordering = elimination_ordering(problem, set(diag))
         while True:

@@ -12,6 +12,10 @@ the detections, then inverse kinematics of the template body.
    safer start than a stale or false detection.
 4. :func:`egograph.io.retarget.fit_configuration` fits the template body
    (bone lengths scaled to the height implied by the headset) to the points.
+5. Each IMU segment takes the twist about its own axis of its IMU (which
+   the keypoints cannot see; :func:`twist_segments_to_imus`), and the IMU
+   mountings and headings are the ones that best explain the measured
+   orientations under the calibration prior (:func:`initial_calibration`).
 
 Without any detection or headset pose but with an IMU on the root segment
 (an IMU-only recording, :mod:`egograph.solvers.problem`),
