@@ -526,7 +526,7 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
     R_mount, heading = np.zeros((T, n_imu, 3, 3)), np.zeros((T, n_imu))
     previous: tuple[int, State] | None = None
     calibs: list[CalibrationState] = []
-    reports: list[SolveReport] = []
+    first_pass: list[SolveReport] = []
 
     def keep(state: State, start: int, keep_start: int, keep_stop: int) -> None:
         k = np.arange(keep_start, keep_stop)
@@ -546,20 +546,20 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
         state, report = optimise(sub, state, inner)
         keep(state, start, keep_start, keep_stop)
         calibs.append(state.calib)
-        reports.append(report)
+        first_pass.append(report)
         previous = (start, state)
         windows.update(1)
     final = previous[1]
+    final_solves = [first_pass[-1]]  # the last solve of each window
     for (start, stop, keep_start, keep_stop), calib in zip(bounds[:-1], calibs[:-1]):
         state = State(T_world_pelvis[start:stop].copy(), R_local[start:stop].copy(), final.lengths.copy(), calib)
         state, report = optimise(problem.window(start, stop), state, inner, hold_lengths=True)
         keep(state, start, keep_start, keep_stop)
-        reports.append(report)
+        final_solves.append(report)
         windows.update(1)
     windows.close()
-    first_pass, final_reports = reports[: len(bounds)], reports[len(bounds):] + [reports[len(bounds) - 1]]
     families: dict[str, float] = {}
-    for report in final_reports:  # the last solve of each window
+    for report in final_solves:
         for k, v in report.family_costs.items():
             families[k] = families.get(k, 0.0) + v
     kin = BodyBatch(BodyModel.template().with_bone_lengths(final.lengths), T_world_pelvis, R_local).kin
@@ -573,11 +573,12 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
         imu_mountings={n: lie.matrix_to_quat(R_mount[:, i]) for i, n in enumerate(names)},
         imu_heading_offsets={n: heading[:, i].copy() for i, n in enumerate(names)},
     )
+    solves = first_pass + final_solves[1:]
     report = SolveReport(
-        sum(r.iterations for r in reports),
+        sum(r.iterations for r in solves),
         sum(r.cost_initial for r in first_pass),
-        sum(r.cost_final for r in final_reports),
+        sum(r.cost_final for r in final_solves),
         families,
-        sum(r.seconds for r in reports),
+        sum(r.seconds for r in solves),
     )
     return estimate, report

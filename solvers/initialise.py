@@ -183,10 +183,12 @@ def initialise(
     )
     log.info("initialised %d frames: height %.2f m, IK RMS %.1f cm", problem.num_frames, height, 100 * np.nanmedian(fit.rms_m))
     kin = body.forward_kinematics(fit.T_world_pelvis, fit.R_local)
+    # the first calibration only gives the headings the twists are taken with
     calib = initial_calibration(problem, kin.R_world_seg, calibration_prior)
     R_local = twist_segments_to_imus(problem, body, fit.R_local, kin.R_world_seg, calib)
     kin = body.forward_kinematics(fit.T_world_pelvis, R_local)
     calib = initial_calibration(problem, kin.R_world_seg, calibration_prior)
+    _log_calibration(problem, calib)
     return State(fit.T_world_pelvis, R_local, body.bone_lengths, calib)
 
 
@@ -274,11 +276,16 @@ def initial_calibration(
         best = int(np.argmin(score))
         heading[imu.index] = HEADING_GRID[best]
         R_mount[imu.index] = candidates[best]
-        log.info(
-            "IMU %s: initial heading %.0f deg, mounting %.1f deg from nominal",
-            imu.name, np.rad2deg(heading[imu.index]), np.rad2deg(lie.rotation_angle(R_mount[imu.index])),
-        )
     return CalibrationState(R_mount, heading)
+
+
+def _log_calibration(problem, calib: CalibrationState) -> None:
+    for imu in problem.imus:
+        if len(imu.frames):
+            log.info(
+                "IMU %s: initial heading %.0f deg, mounting %.1f deg from nominal",
+                imu.name, np.rad2deg(calib.heading[imu.index]), np.rad2deg(lie.rotation_angle(calib.R_seg_imu[imu.index])),
+            )
 
 
 def _fill_from_nearest_known(values: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -456,4 +463,5 @@ def initialise_from_imus(
     )
     kin = body.forward_kinematics(T_world_pelvis, R_local)
     calib = initial_calibration(problem, kin.R_world_seg, calibration_prior)
+    _log_calibration(problem, calib)
     return State(T_world_pelvis, R_local, body.bone_lengths, calib)
