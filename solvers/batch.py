@@ -41,6 +41,7 @@ from egograph.factors.contacts import (
     sole_points_local,
 )
 from egograph.factors.headset import HeadsetConfig, linearize_headset
+from egograph.factors.imu_acceleration import ImuAccelerationConfig, linearize_imu_acceleration
 from egograph.factors.imu_orientation import (
     CalibrationPriorConfig,
     ImuOrientationConfig,
@@ -78,6 +79,7 @@ class BatchConfig:
     headset: HeadsetConfig = field(default_factory=HeadsetConfig)
     keypoints: KeypointConfig = field(default_factory=KeypointConfig)
     imu: ImuOrientationConfig = field(default_factory=ImuOrientationConfig)
+    imu_acceleration: ImuAccelerationConfig | None = field(default_factory=ImuAccelerationConfig)
     calibration_prior: CalibrationPriorConfig = field(default_factory=CalibrationPriorConfig)
     bone_lengths: BoneLengthConfig = field(default_factory=BoneLengthConfig)
     joint_limits: JointLimitConfig = field(default_factory=JointLimitConfig)
@@ -86,6 +88,8 @@ class BatchConfig:
     smoothness: SmoothnessConfig = field(default_factory=SmoothnessConfig)
     init: InitConfig = field(default_factory=InitConfig)
     max_iterations: int = 40
+    acceleration_start_iteration: int = 20
+    acceleration_lengths_held_iterations: int = 10
     initial_lambda: float = 1e-4
     contact_update_iterations: int = 5
     relative_tolerance: float = 1e-5
@@ -170,6 +174,17 @@ def linearize_all(
             out.append(
                 linearize_imu_orientation(batch.take(f), f, imu.R_world_sensor[sel], imu.segment, imu.index, state.calib, config.imu)
             )
+        if config.imu_acceleration is not None and imu.point is not None:
+            sel = keep[np.minimum(imu.accel_frames + 1, T - 1)]  # the item's latest frame is t + 1
+            if np.any(sel):
+                t = imu.accel_frames[sel]
+                f = np.stack([t - 1, t, t + 1], axis=1)
+                out.append(
+                    linearize_imu_acceleration(
+                        tuple(batch.take(f[:, k]) for k in range(3)), f, problem.dt_s[t - 1], problem.dt_s[t],
+                        imu.v_world[sel], imu.point, imu.index, state.calib, config.imu_acceleration,
+                    )
+                )
     if static:
         if problem.imus:
             out.append(linearize_calibration_prior(state.calib, config.calibration_prior))
@@ -254,26 +269,47 @@ def _key(kind: str, ident: int) -> int:
 def assemble(lins: list[Linearization]) -> tuple[gtsam.GaussianFactorGraph, dict[int, np.ndarray]]:
     """The Gauss-Newton system of all linearisations as GTSAM HessianFactors.
 
-    Items (of any family) that touch the same unknowns are stacked row-wise
-    and summed into one ``HessianFactor`` (``G = J^T J``, ``g = -J^T r``,
-    ``f = r^T r``), so the graph has a few factors per frame and GTSAM
-    eliminates it by Cholesky. Items with no Jacobian (inactive hinges) are
-    skipped. Also returns, per key, the diagonal of its ``G`` block (for
-    Marquardt damping).
+    Items (of any family) with up to three roles that touch the same
+    unknowns are stacked row-wise and summed into one ``HessianFactor``
+    (``G = J^T J``, ``g = -J^T r``, ``f = r^T r``), so the graph has a few
+    factors per frame and GTSAM eliminates it by Cholesky. A wider item (the
+    accelerometer's: three frames, the bone lengths, an IMU calibration) is
+    split by blocks, each counted once: its frame rows join the items of the
+    same frames (their frame blocks, gradients and constant), and its other
+    blocks (frame x static, static x static, static gradients) are summed
+    over the items per pair of unknowns and added as two-key factors with
+    zero diagonal blocks and one-key factors for the static diagonals.
+    Items with no Jacobian (inactive hinges) are skipped. Also returns, per
+    key, the diagonal of its ``G`` block (for Marquardt damping).
     """
     # pattern (role kinds) -> list of (ids (N, m), jacobians [(N, rows, dim)], b (N, rows))
     classes: dict[tuple[str, ...], list] = {}
+    wide = _BlockSums()
     for lin in lins:
         roles = list(lin.jacobians)
-        if len(roles) > 3:
-            raise ValueError(f"{lin.family}: a factor takes at most 3 keys here, got roles {roles}")
         active = np.zeros(lin.residual.shape[0], dtype=bool)
         for role in roles:
             active |= np.any(lin.jacobians[role] != 0, axis=(1, 2))
-        if np.any(active):
-            pattern = tuple("frame" if r.startswith("frame") else r for r in roles)
-            part = (_item_ids(lin, roles)[active], [lin.jacobians[r][active] for r in roles], -lin.residual[active])
-            classes.setdefault(pattern, []).append(part)
+        if not np.any(active):
+            continue
+        kinds = tuple("frame" if r.startswith("frame") else r for r in roles)
+        ids, Js, b = _item_ids(lin, roles)[active], [lin.jacobians[r][active] for r in roles], -lin.residual[active]
+        if len(roles) <= 3:
+            classes.setdefault(kinds, []).append((ids, Js, b))
+            continue
+        frame = [a for a, k in enumerate(kinds) if k == "frame"]
+        static = [a for a, k in enumerate(kinds) if k != "frame"]
+        if not 1 <= len(frame) <= 3:
+            raise ValueError(f"{lin.family}: a wide factor needs 1 to 3 frame roles, got roles {roles}")
+        classes.setdefault(("frame",) * len(frame), []).append((ids[:, frame], [Js[a] for a in frame], b))
+        role_keys = [np.array([_key(kinds[a], i) for i in ids[:, a]], dtype=np.uint64) for a in range(len(roles))]
+        for n, a in enumerate(static):
+            Jt = np.swapaxes(Js[a], 1, 2)
+            wide.add_diagonal(role_keys[a], Jt @ Js[a], (Jt @ b[..., None])[..., 0])
+            for c in static[n + 1:]:
+                wide.add_pair(role_keys[a], role_keys[c], Jt @ Js[c])
+            for f in frame:
+                wide.add_pair(role_keys[f], role_keys[a], np.swapaxes(Js[f], 1, 2) @ Js[a])
 
     graph = gtsam.GaussianFactorGraph()
     diag: dict[int, np.ndarray] = {}
@@ -283,8 +319,7 @@ def assemble(lins: list[Linearization]) -> tuple[gtsam.GaussianFactorGraph, dict
         for u, row in enumerate(uniq):
             k = [_key(kind, ident) for kind, ident in zip(pattern, row)]
             for a in range(m):
-                d = np.diag(G[(a, a)][u])
-                diag[k[a]] = diag[k[a]] + d if k[a] in diag else d.copy()
+                _add_diagonal(diag, k[a], G[(a, a)][u])
             if m == 1:
                 factor = gtsam.HessianFactor(k[0], G[(0, 0)][u], g[0][u], f[u])
             elif m == 2:
@@ -296,7 +331,54 @@ def assemble(lins: list[Linearization]) -> tuple[gtsam.GaussianFactorGraph, dict
                     G[(1, 1)][u], G[(1, 2)][u], g[1][u], G[(2, 2)][u], g[2][u], f[u],
                 )
             graph.push_back(factor)
+    wide.add_to(graph, diag)
     return graph, diag
+
+
+def _add_diagonal(diag: dict[int, np.ndarray], key: int, G: np.ndarray) -> None:
+    d = np.diag(G)
+    diag[key] = diag[key] + d if key in diag else d.copy()
+
+
+class _BlockSums:
+    """Blocks of the normal equations summed by unknown and by pair of
+    unknowns (keys of one dimension per list: the caller's role kinds)."""
+
+    def __init__(self) -> None:
+        self._diagonal: dict[int, list] = {}  # dim -> [(keys (U,), G (U, d, d), g (U, d))]
+        self._pairs: dict[tuple[int, int], list] = {}  # dims -> [(keys a, keys c, G_ac (U, da, dc))]
+
+    def add_diagonal(self, k: np.ndarray, G: np.ndarray, g: np.ndarray) -> None:
+        self._diagonal.setdefault(G.shape[1], []).append((k, G, g))
+
+    def add_pair(self, ka: np.ndarray, kc: np.ndarray, G: np.ndarray) -> None:
+        self._pairs.setdefault(G.shape[1:], []).append((ka, kc, G))
+
+    def add_to(self, graph: gtsam.GaussianFactorGraph, diag: dict[int, np.ndarray]) -> None:
+        """Sum the blocks and add them to ``graph`` (and their diagonals to ``diag``)."""
+        for entries in self._diagonal.values():
+            uniq, inv = np.unique(np.concatenate([e[0] for e in entries]), return_inverse=True)
+            G = _sum_by(inv, len(uniq), np.concatenate([e[1] for e in entries]))
+            g = _sum_by(inv, len(uniq), np.concatenate([e[2] for e in entries]))
+            for u, key in enumerate(uniq.tolist()):
+                _add_diagonal(diag, key, G[u])
+                graph.push_back(gtsam.HessianFactor(key, G[u], g[u], 0.0))
+        for entries in self._pairs.values():
+            pairs = np.stack([np.concatenate([e[0] for e in entries]), np.concatenate([e[1] for e in entries])], axis=1)
+            uniq, inv = np.unique(pairs, axis=0, return_inverse=True)
+            G = _sum_by(inv.reshape(-1), len(uniq), np.concatenate([e[2] for e in entries]))
+            da, dc = G.shape[1:]
+            Za, Zc, za, zc = np.zeros((da, da)), np.zeros((dc, dc)), np.zeros(da), np.zeros(dc)
+            for u, (ka, kc) in enumerate(uniq.tolist()):
+                graph.push_back(gtsam.HessianFactor(ka, kc, Za, G[u], za, Zc, zc, 0.0))
+
+
+def _sum_by(inverse: np.ndarray, n: int, values: np.ndarray) -> np.ndarray:
+    """(n, ...) sums of ``values`` rows grouped by ``inverse`` (every group
+    0..n-1 non-empty, as ``np.unique``'s inverse), as sorted segment sums."""
+    order = np.argsort(inverse, kind="stable")
+    starts = np.searchsorted(inverse[order], np.arange(n))
+    return np.add.reduceat(values[order], starts, axis=0)
 
 
 def _stacked_normal_equations(parts: list) -> tuple[dict, list, np.ndarray, np.ndarray]:
@@ -391,23 +473,76 @@ def total_cost(lins: list[Linearization]) -> float:
 
 
 def optimise(problem: Problem, state: State, config: BatchConfig, hold_lengths: bool = False) -> tuple[State, SolveReport]:
-    """Levenberg-Marquardt from ``state`` (module docstring).
+    """Levenberg-Marquardt from ``state`` (module docstring), in stages when
+    the accelerometers are used (:func:`solve_stages`). ``hold_lengths``
+    keeps the bone lengths at ``state.lengths`` throughout (they leave the
+    linear system)."""
+    start = time.perf_counter()
+    template = problem_template_lengths(problem, config)
+    cost0 = total_cost(linearize_all(problem, state, contact_beliefs(problem, state, config), template, config))
+    iterations = 0
+    for stage_config, n, hold in solve_stages(config):
+        state, lins, cost, it = _levenberg_marquardt(problem, state, stage_config, template, n, hold or hold_lengths)
+        iterations += it
+    families: dict[str, float] = {}
+    for lin in lins:
+        families[lin.family] = families.get(lin.family, 0.0) + float(np.sum(lin.cost))
+    report = SolveReport(iterations, cost0, cost, families, time.perf_counter() - start)
+    log.info("LM: %d iterations, cost %.4g -> %.4g in %.2f s", iterations, cost0, cost, report.seconds)
+    return state, report
+
+
+def solve_stages(config: BatchConfig) -> list[tuple[BatchConfig, int, bool]]:
+    """(families, iterations, bone lengths held) of each stage of a solve.
+
+    Without accelerometers, one stage of ``max_iterations``. With them:
+    ``acceleration_start_iteration`` iterations without them, then
+    ``acceleration_lengths_held_iterations`` with them and the bone lengths
+    held, then the rest with everything free. Measured on the benchmark's
+    clips (seed 0), reasons for each stage:
+
+    * a second difference of the initialiser's per-frame poses is far from
+      any accelerometer reading (procedural clip: median residual 8 m/s^2 at
+      the wrists and 110 m/s^2 at the unseen ankles, 0.2 at the truth); from
+      there the accelerometers dragged the whole estimate away (MPJPE 6.9 ->
+      11.9 cm in 8 iterations);
+    * after the first stage the legs still jitter with the IMUs' orientation
+      noise (standing still in wave-both-hands: mean second difference of
+      the ankle 10.5 mm per frame, truth 0.15); when the accelerometers then
+      removed it with the lengths free, the length split of the legs
+      absorbed it (thigh 0.36 -> 0.18 m, at its bound; MPJPE 2.94 -> 4.55
+      cm); held for 10 iterations and freed after: 2.61 cm, while a walk
+      keeps the accelerometers' gain (5.04 -> 2.99 cm).
+    """
+    first = min(config.acceleration_start_iteration, config.max_iterations)
+    if config.imu_acceleration is None or first == 0:
+        return [(config, config.max_iterations, False)]
+    held = min(config.acceleration_lengths_held_iterations, config.max_iterations - first)
+    return [
+        (dataclasses.replace(config, imu_acceleration=None), first, False),
+        (config, held, True),
+        (config, config.max_iterations - first - held, False),
+    ]
+
+
+def _levenberg_marquardt(
+    problem: Problem, state: State, config: BatchConfig, template: np.ndarray, iterations: int, hold_lengths: bool
+) -> tuple[State, list[Linearization], float, int]:
+    """Up to ``iterations`` LM steps; returns the state, its linearisations,
+    its cost and the iterations run.
 
     The damping follows Nielsen's rule (scaled by the gain ratio of actual to
     predicted decrease). Contacts are re-inferred every
     ``config.contact_update_iterations`` accepted steps; the cost is then
-    re-evaluated with the new weights. ``hold_lengths`` keeps the bone
-    lengths at ``state.lengths`` (they leave the linear system).
+    re-evaluated with the new weights.
     """
-    start = time.perf_counter()
-    template = problem_template_lengths(problem, config)
     bounds = (template * BONE_LENGTH_BOUNDS[0], template * BONE_LENGTH_BOUNDS[1])
     weights = contact_beliefs(problem, state, config)
     lins = linearize_all(problem, state, weights, template, config)
     cost = total_cost(lins)
-    cost0, lam, nu, it, accepted = cost, config.initial_lambda, 2.0, 0, 0
-    bar = tqdm(total=config.max_iterations, desc="smoothing", unit="it", disable=not config.progress, leave=False)
-    for it in range(1, config.max_iterations + 1):
+    lam, nu, it, accepted = config.initial_lambda, 2.0, 0, 0
+    bar = tqdm(total=iterations, desc="smoothing", unit="it", disable=not config.progress, leave=False)
+    for it in range(1, iterations + 1):
         graph, diag = assemble([_without_lengths(lin) for lin in lins] if hold_lengths else lins)
         ordering = elimination_ordering(problem, set(diag))
         while True:
@@ -443,12 +578,7 @@ def optimise(problem: Problem, state: State, config: BatchConfig, hold_lengths: 
         if improvement < config.relative_tolerance:
             break
     bar.close()
-    families: dict[str, float] = {}
-    for lin in lins:
-        families[lin.family] = families.get(lin.family, 0.0) + float(np.sum(lin.cost))
-    report = SolveReport(it, cost0, cost, families, time.perf_counter() - start)
-    log.info("LM: %d iterations, cost %.4g -> %.4g in %.2f s", it, cost0, cost, report.seconds)
-    return state, report
+    return state, lins, cost, it
 
 
 # --------------------------------------------------------------------------

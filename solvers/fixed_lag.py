@@ -65,6 +65,7 @@ from egograph import keys, lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
 from egograph.factors.core import CalibrationState, Linearization
+from egograph.factors.imu_acceleration import hat_averages, imu_point
 from egograph.factors.imu_orientation import placement_segment
 from egograph.factors.smoothness import SmoothnessConfig
 from egograph.messages import Message
@@ -100,7 +101,17 @@ class FixedLagConfig:
 
     Attributes:
         factors: every family's noise and the initialiser (as offline,
-            but with the :data:`CAUSAL_SMOOTHNESS` prior).
+            but with the :data:`CAUSAL_SMOOTHNESS` prior and without the
+            accelerometer factor: set ``imu_acceleration`` to use it, the
+            window then carries each IMU's specific force at its middle
+            frame). Measured (causal MPJPE, 1 s lag, 8 s procedural motion,
+            seed 0): 5.16 cm without, 9.57 cm with sigma 1 m/s^2, 9.08 cm
+            with 3 m/s^2 (occluded 12.9 -> 25.7 cm), median latency 24 ->
+            40 ms. A frame's factors are relinearised only while it is the
+            newest (linear containers after), and the accelerometer couples
+            three frames' rotations strongly and nonlinearly; offline, where
+            every factor is relinearised at every iteration, it halves the
+            error of the unseen legs.
         lag_s: smoother lag [s]: frames older than this leave the window.
         backend: "isam2" (IncrementalFixedLagSmoother) or "batch"
             (BatchFixedLagSmoother, for comparison).
@@ -130,7 +141,9 @@ class FixedLagConfig:
             last pose as the prediction instead of extrapolating [s].
     """
 
-    factors: BatchConfig = field(default_factory=lambda: BatchConfig(progress=False, smoothness=CAUSAL_SMOOTHNESS))
+    factors: BatchConfig = field(
+        default_factory=lambda: BatchConfig(progress=False, smoothness=CAUSAL_SMOOTHNESS, imu_acceleration=None)
+    )
     lag_s: float = 1.0
     backend: str = "isam2"
     iterations: int = 2
@@ -254,6 +267,7 @@ class FixedLagEstimator:
         self._prior_body = body
         self._assembler = FrameAssembler(rig, int(config.imu_max_age_s * 1e9))
         self._segments = [placement_segment(p) for p in rig.imus]
+        self._points = [imu_point(p) for p in rig.imus]
         self._frames: list[_Frame] = []
         self._next_index = 0
         self._t0_ns: int | None = None
@@ -382,7 +396,7 @@ class FixedLagEstimator:
         return T, R
 
     def _initial_configuration(self, meas: FrameMeasurements) -> tuple[np.ndarray, np.ndarray]:
-        problem = self._window_problem([meas.stamp_ns], meas)
+        problem = self._window_problem([meas])
         if self._template is None:
             body = self._prior_body or BodyModel.template(height_from_headset(problem, self.config.factors.headset))
             self._template = body.bone_lengths.copy()
@@ -390,24 +404,35 @@ class FixedLagEstimator:
         state = initialise(problem, self.config.factors.headset, self.config.factors.init, self.config.factors.calibration_prior)
         return state.T_world_pelvis[0], state.R_local[0]
 
-    def _window_problem(self, stamps: list[int], meas: FrameMeasurements) -> Problem:
-        """A problem over ``stamps`` with the measurements ``meas`` of the last one."""
-        n = len(stamps)
-        last = np.array([n - 1])
+    def _window_problem(self, window: list[FrameMeasurements]) -> Problem:
+        """A problem over the window's stamps (up to 3 frames) with the
+        newest frame's measurements, and each IMU's specific force at the
+        middle frame of a full window (the samples of the last two frames)."""
+        stamps = np.array([f.stamp_ns for f in window], dtype=np.int64)
+        meas = window[-1]
+        last = np.array([len(window) - 1])
         cameras = tuple(
             CameraData(self.rig.camera(name), last, m.pixels[None], m.depth[None], m.confidence[None], m.visible[None])
             for name, m in meas.detections.items()
         )
-        imus = tuple(
-            ImuData(i, p.name, self._segments[i], last, meas.R_world_sensor[p.name][None])
-            for i, p in enumerate(self.rig.imus)
-            if p.name in meas.R_world_sensor
-        )
+        imus = []
+        for i, p in enumerate(self.rig.imus):
+            if p.name not in meas.R_world_sensor:
+                continue
+            accel_frames, v = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+            parts = [f.specific_force[p.name] for f in window[1:] if p.name in f.specific_force]
+            if len(window) == 3 and parts:
+                s = np.concatenate([st for st, _ in parts])
+                if len(s) >= 2:
+                    accel_frames, v = hat_averages(stamps, s, np.concatenate([v for _, v in parts]), float(np.median(np.diff(s))))
+            imus.append(
+                ImuData(i, p.name, self._segments[i], last, meas.R_world_sensor[p.name][None], self._points[i], accel_frames, v)
+            )
         if meas.T_world_head is not None:
             h_frames, T_head = last, meas.T_world_head[None]
         else:
             h_frames, T_head = np.zeros(0, dtype=int), np.zeros((0, 4, 4))
-        return Problem(self.rig, self.scene, np.asarray(stamps, dtype=np.int64), h_frames, T_head, cameras, imus)
+        return Problem(self.rig, self.scene, stamps, h_frames, T_head, cameras, tuple(imus))
 
     def _solve(self, frame: _Frame) -> None:
         """Add ``frame`` to the smoother and relinearise it ``iterations`` times.
@@ -425,7 +450,7 @@ class FixedLagEstimator:
         if first:
             self._smoother = self._make_smoother()
         window = (self._frames + [frame])[-3:]
-        problem = self._window_problem([f.stamp_ns for f in window], frame.measurements)
+        problem = self._window_problem([f.measurements for f in window])
         remove = list(self._transient)
         now = (frame.stamp_ns - self._t0_ns) * 1e-9
         for it in range(self.config.iterations):

@@ -7,8 +7,10 @@ arrives (or when the stream ends: :meth:`FrameAssembler.finish`).
 
 IMU samples (60 Hz against 30 Hz frames) are folded into the frame that
 follows them: each frame carries, per IMU, its latest sample at or before the
-frame's stamp, if that is at most ``imu_max_age_ns`` old. One update per
-frame, never one per sample.
+frame's stamp, if that is at most ``imu_max_age_ns`` old, and every sample's
+specific force since the previous frame (rotated by its reported
+orientation, for the accelerometer factor). One update per frame, never one
+per sample.
 
 Bad messages never stop the stream; each is dropped with a logged warning:
 a message older than the last completed frame (out of order), a second
@@ -41,12 +43,16 @@ class FrameMeasurements:
         T_world_head: (4, 4) headset pose, or None.
         detections: camera name -> its detections at this stamp.
         R_world_sensor: IMU name -> (3, 3) orientation of its latest sample.
+        specific_force: IMU name -> (stamps (n,) int64 [ns], ``R_meas f``
+            (n, 3) [m/s^2]) of the samples after the previous frame's stamp
+            up to this one's (those with a finite specific force).
     """
 
     stamp_ns: int
     T_world_head: np.ndarray | None = None
     detections: dict[str, KeypointMessage] = field(default_factory=dict)
     R_world_sensor: dict[str, np.ndarray] = field(default_factory=dict)
+    specific_force: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
 
 @dataclass
@@ -71,6 +77,7 @@ class FrameAssembler:
         self._pending: FrameMeasurements | None = None
         self._last_closed_ns: int | None = None
         self._imu_last: dict[str, tuple[int, np.ndarray]] = {}
+        self._forces: dict[str, list[tuple[int, np.ndarray]]] = {}
 
     def push(self, message: Message) -> FrameMeasurements | None:
         """Take one message; returns the frame it completed, if any."""
@@ -107,6 +114,12 @@ class FrameAssembler:
         for name, (stamp, R) in self._imu_last.items():
             if frame.stamp_ns - stamp <= self.imu_max_age_ns:
                 frame.R_world_sensor[name] = R
+        for name, samples in self._forces.items():
+            if samples:
+                frame.specific_force[name] = (
+                    np.array([st for st, _ in samples], dtype=np.int64), np.stack([v for _, v in samples])
+                )
+        self._forces = {}
         self._last_closed_ns = frame.stamp_ns
         return frame
 
@@ -125,7 +138,14 @@ class FrameAssembler:
             return
         # a sample after the pending frame's stamp belongs to the next frame:
         # the pending frame was closed before this call took it
-        self._imu_last[m.sensor] = (int(m.stamp_ns), lie.quat_to_matrix(q))
+        R = lie.quat_to_matrix(q)
+        self._imu_last[m.sensor] = (int(m.stamp_ns), R)
+        if m.specific_force is not None:
+            f = np.asarray(m.specific_force, dtype=float)
+            if f.shape == (3,) and np.all(np.isfinite(f)):
+                self._forces.setdefault(m.sensor, []).append((int(m.stamp_ns), R @ f))
+            else:
+                log.warning("IMU %s sample at %d ns: specific force %s is not a finite 3-vector; orientation only", m.sensor, m.stamp_ns, f)
 
     def _take_headset(self, m: HeadsetMessage) -> None:
         try:

@@ -18,6 +18,9 @@ the body: :class:`ProblemError`.
 Degradations, each logged: a frame without any detection keeps only its
 priors; a camera stream with frames whose keypoints are all unreported
 contributes nothing there; an IMU sample with no frame near it is unused;
+a frame whose span (previous to next frame) has a gap in an IMU's samples
+gets no specific force from it; samples with a non-finite specific force
+are left out;
 an IMU-only recording has no camera and no headset term at all.
 """
 
@@ -25,12 +28,13 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from egograph import lie
 from egograph.body import skeleton as sk
+from egograph.factors.imu_acceleration import ImuPoint, acceleration_measurements, imu_point
 from egograph.factors.imu_orientation import orientation_measurements, placement_segment
 from egograph.recording import FisheyeCamera, Recording, Rig, Scene
 
@@ -61,12 +65,16 @@ class CameraData:
 
 @dataclass(frozen=True)
 class ImuData:
-    """One IMU's orientations on the estimator's frames.
+    """One IMU's measurements on the estimator's frames.
 
     Attributes:
         index: position of the IMU in the rig.
         name: sensor name; segment: body segment index.
         frames: (F,) frame indices; R_world_sensor: (F, 3, 3) measured orientation.
+        point: where the sensor sits on the body (for its accelerations).
+        accel_frames: (A,) interior frames t with a specific-force measurement
+            over (t-1, t+1); v_world: (A, 3) its hat-weighted ``R_meas f``
+            [m/s^2] (:func:`~egograph.factors.imu_acceleration.acceleration_measurements`).
     """
 
     index: int
@@ -74,6 +82,9 @@ class ImuData:
     segment: int
     frames: np.ndarray
     R_world_sensor: np.ndarray
+    point: ImuPoint | None = None
+    accel_frames: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    v_world: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 @dataclass(frozen=True)
@@ -117,7 +128,11 @@ class Problem:
         imus = []
         for i in self.imus:
             m = keep(i.frames)
-            imus.append(ImuData(i.index, i.name, i.segment, i.frames[m] - start, i.R_world_sensor[m]))
+            a = (i.accel_frames >= start + 1) & (i.accel_frames < stop - 1)  # both neighbours inside
+            imus.append(dataclasses.replace(
+                i, frames=i.frames[m] - start, R_world_sensor=i.R_world_sensor[m],
+                accel_frames=i.accel_frames[a] - start, v_world=i.v_world[a],
+            ))
         h = keep(self.headset_frames)
         return dataclasses.replace(
             self,
@@ -201,5 +216,14 @@ def build_problem(rec: Recording) -> Problem:
         f_idx, R = orientation_measurements(grid, stream, None if len(stream.stamps_ns) > 1 else 0)
         if len(f_idx) < grid.size:
             log.info("IMU %s: %d of %d frames have no sample nearby", placement.name, grid.size - len(f_idx), grid.size)
-        imus.append(ImuData(i, placement.name, segment, f_idx, R))
+        a_idx, v = acceleration_measurements(grid, stream)
+        bad_force = int(np.sum(~np.all(np.isfinite(stream.specific_force), axis=1)))
+        if bad_force:
+            log.warning("IMU %s: %d samples with a non-finite specific force left out", placement.name, bad_force)
+        if grid.size > 2 and len(a_idx) < grid.size - 2:
+            log.info(
+                "IMU %s: %d of %d interior frames have no specific-force measurement (gaps in its samples)",
+                placement.name, grid.size - 2 - len(a_idx), grid.size - 2,
+            )
+        imus.append(ImuData(i, placement.name, segment, f_idx, R, imu_point(placement), a_idx, v))
     return Problem(rec.rig, rec.scene, grid, h_frames, T_head, tuple(cameras), tuple(imus))

@@ -122,6 +122,7 @@ FAMILY_SERIES: dict[str, tuple[str, ...]] = {
     "headset": ("whitened", "rotation_deg", "position_m"),
     "keypoints": ("whitened", "pixel_px", "range_m", "weight"),
     "imu_orientation": ("whitened", "angle_deg"),
+    "imu_acceleration": ("whitened", "error_m_s2"),
     "calibration_prior": ("whitened", "mounting_deg", "heading_deg"),
     "bone_length_prior": ("whitened", "error_m"),
     "bone_symmetry": ("whitened", "difference_m"),
@@ -132,8 +133,9 @@ FAMILY_SERIES: dict[str, tuple[str, ...]] = {
     "smoothness": ("whitened", "root_rotation_deg_s", "root_position_m_s", "joints_deg_s"),
 }
 """The residual series of each factor family, under ``/residuals/<family>``
-(per camera for keypoints). Columns: keypoints per keypoint; imu_orientation
-and calibration_prior per IMU; bone_length_prior per bone; bone_symmetry per
+(per camera for keypoints). Columns: keypoints per keypoint; imu_orientation,
+imu_acceleration (the error's norm, counted at the middle frame) and
+calibration_prior per IMU; bone_length_prior per bone; bone_symmetry per
 left/right pair; joint_limits per limited joint; posture per twisted joint;
 floor_clearance, contact per foot (penetration: the deepest sole point;
 velocity: the mean sole-point speed; height: the soft-lowest sole height);

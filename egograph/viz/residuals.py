@@ -46,7 +46,7 @@ log = logging.getLogger(__name__)
 WINDOW_FRAMES = 1000
 """Frames linearised at once by :func:`linearize_estimate` (about 0.5 GB of Jacobians)."""
 
-ATTRIBUTED_ROLE = {"smoothness": 1, "contact": 1}
+ATTRIBUTED_ROLE = {"smoothness": 1, "contact": 1, "imu_acceleration": 1}
 """Which of a multi-frame factor's frames it counts at (default: its first)."""
 
 
@@ -335,6 +335,14 @@ def _imu_orientation(family, group, rows, F, rig, config, cameras):
     ]
 
 
+def _imu_acceleration(family, group, rows, F, rig, config, cameras):
+    labels, n = tuple(p.name for p in rig.imus), len(rig.imus)
+    return [
+        Series(ent.residual_series(family, "whitened"), labels, _imu_columns(group, rows, [_whitened(g) for g in group], n, F)),
+        Series(ent.residual_series(family, "error_m_s2"), labels, _imu_columns(group, rows, [_norm(g.raw)[:, None] for g in group], n, F)),
+    ]
+
+
 def _calibration_prior(family, group, rows, F, rig, config, cameras):
     labels, n = tuple(p.name for p in rig.imus), len(rig.imus)
 
@@ -397,13 +405,14 @@ def _smoothness(family, group, rows, F, rig, config, cameras):
     ])
 
 
-_PER_SENSOR = frozenset({"keypoints", "imu_orientation", "calibration_prior"})
+_PER_SENSOR = frozenset({"keypoints", "imu_orientation", "imu_acceleration", "calibration_prior"})
 """Families with one linearisation per camera or IMU (or over all IMUs)."""
 
 _BUILDERS = {
     "headset": _headset,
     "keypoints": _keypoints,
     "imu_orientation": _imu_orientation,
+    "imu_acceleration": _imu_acceleration,
     "calibration_prior": _calibration_prior,
     "bone_length_prior": _bone_length_prior,
     "bone_symmetry": _bone_symmetry,

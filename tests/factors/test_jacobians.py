@@ -12,7 +12,7 @@ import pytest
 import egograph.factors
 from jacobian_check import assert_factor_jacobians
 
-FAMILY_TESTS = ("bone_lengths", "contacts", "headset", "imu_orientation", "joint_limits", "keypoints", "posture", "smoothness")
+FAMILY_TESTS = ("bone_lengths", "contacts", "headset", "imu_acceleration", "imu_orientation", "joint_limits", "keypoints", "posture", "smoothness")
 
 
 def _cases():

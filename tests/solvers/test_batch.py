@@ -8,10 +8,11 @@ speed is measured by ``egograph bench``, not here.
 
 import dataclasses
 
+import gtsam
 import numpy as np
 import pytest
 
-from egograph import lie
+from egograph import keys, lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.eval.metrics import evaluate
@@ -195,3 +196,88 @@ def test_windowed_frames_go_with_the_estimates_bone_lengths(noisy):
     lowest = plane_heights(sole_points(body, kin)).reshape(len(est.q), -1).min(axis=1)
     assert lowest.min() > -0.01, lowest.min()
     assert set(report.family_costs) >= {"keypoints", "imu_orientation", "smoothness"}
+
+
+# ------------------------------------------------------------------ assembly
+
+
+def _random_linearization(rng, family, roles, frames, n=4, rows=3, imu=None):
+    from egograph.factors.core import ROLE_DIMS, Linearization
+
+    jac = {r: rng.normal(size=(n, rows, ROLE_DIMS[r])) for r in roles}
+    return Linearization(family, frames, rng.normal(size=(n, rows)), jac, imu=imu)
+
+
+def test_assembly_of_wide_and_narrow_items_is_the_dense_normal_equations():
+    """A five-role item (three frames, lengths, calibration: the accelerometer's
+    shape) split by blocks sums to the same Hessian and gradient as the dense
+    stacked Jacobian, next to three-role items over the same frames."""
+    from egograph.factors.core import ROLE_DIMS
+    from egograph.solvers.batch import assemble
+
+    rng = np.random.default_rng(4)
+    triples = np.array([[0, 1, 2], [1, 2, 3], [0, 1, 2], [2, 3, 4]])
+    wide = _random_linearization(rng, "wide", ["frame0", "frame1", "frame2", "lengths", "calibration"], triples,
+                                 imu=np.array([0, 1, 1, 0]))
+    narrow = _random_linearization(rng, "narrow", ["frame0", "frame1", "frame2"], triples[:2], n=2, rows=5)
+    unary = _random_linearization(rng, "unary", ["frame0", "calibration"], np.array([[4]]), n=1, imu=np.array([1]))
+    graph, diag = assemble([wide, narrow, unary])
+
+    ordered = [keys.config(t) for t in range(5)] + [keys.lengths(), keys.imu_calibration(0), keys.imu_calibration(1)]
+    dims = [75] * 5 + [ROLE_DIMS["lengths"], 4, 4]
+    offset = dict(zip(ordered, np.cumsum([0] + dims[:-1])))
+    J_rows, b_rows = [], []
+    for lin in (wide, narrow, unary):
+        for i in range(lin.residual.shape[0]):
+            J = np.zeros((lin.residual.shape[1], sum(dims)))
+            for role, Jr in lin.jacobians.items():
+                if role.startswith("frame"):
+                    k = keys.config(lin.frames[i, int(role[-1])])
+                elif role == "lengths":
+                    k = keys.lengths()
+                else:
+                    k = keys.imu_calibration(lin.imu[i])
+                J[:, offset[k]:offset[k] + Jr.shape[2]] += Jr[i]
+            J_rows.append(J)
+            b_rows.append(-lin.residual[i])
+    J, b = np.concatenate(J_rows), np.concatenate(b_rows)
+    ordering = gtsam.Ordering()
+    for k in ordered:
+        ordering.push_back(k)
+    H, eta = graph.hessian(ordering)
+    np.testing.assert_allclose(H, J.T @ J, atol=1e-9)
+    np.testing.assert_allclose(eta, J.T @ b, atol=1e-9)
+    zero = gtsam.VectorValues()
+    for k, d in zip(ordered, dims):
+        zero.insert(k, np.zeros(d))
+    assert graph.error(zero) == pytest.approx(0.5 * b @ b)
+    for k in ordered:
+        np.testing.assert_allclose(diag[k], np.diag(J.T @ J)[offset[k]:offset[k] + dims[ordered.index(k)]], atol=1e-9)
+
+
+# ------------------------------------------------------------------ accelerometers
+
+
+def test_solve_stages_bring_in_the_accelerometers_after_the_other_families():
+    from egograph.solvers.batch import solve_stages
+
+    config = BatchConfig(max_iterations=40, acceleration_start_iteration=20, acceleration_lengths_held_iterations=10)
+    stages = solve_stages(config)
+    assert [(c.imu_acceleration is not None, n, held) for c, n, held in stages] == [(False, 20, False), (True, 10, True), (True, 10, False)]
+    assert solve_stages(dataclasses.replace(config, imu_acceleration=None)) == [(dataclasses.replace(config, imu_acceleration=None), 40, False)]
+
+
+def test_accelerometers_steady_the_unseen_joints(noisy):
+    """With the accelerometer factor the keypoints no camera sees are closer
+    to the truth and jitter less than with the same iterations without it."""
+    rec, problem, start, _, _ = noisy
+    config = BatchConfig(max_iterations=24, acceleration_start_iteration=12, acceleration_lengths_held_iterations=4, progress=False)
+    with_acc, report = optimise(problem, start, config)
+    without, _ = optimise(problem, start, dataclasses.replace(config, imu_acceleration=None))
+    m_with = evaluate(rec.truth, estimate_from_state(problem, with_acc, "with"), scene=rec.scene)
+    m_without = evaluate(rec.truth, estimate_from_state(problem, without, "without"), scene=rec.scene)
+    assert "imu_acceleration" in report.family_costs
+    # measured: occluded 5.7 against 9.1 cm, all 2.7 against 3.2, jitter 5.2 against 5.8 mm
+    assert m_with["mpjpe_occluded_cm"] < 0.8 * m_without["mpjpe_occluded_cm"]
+    assert m_with["mpjpe_cm"] < m_without["mpjpe_cm"]
+    assert m_with["jitter_mm"] < m_without["jitter_mm"]

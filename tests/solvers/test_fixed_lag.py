@@ -182,3 +182,25 @@ def test_skipped_frames_output_the_prediction_and_never_enter_the_window(rec):
     solved = [o for o in outputs[60:] if not o.newest.predicted]
     err = np.mean([np.linalg.norm(o.newest.keypoints - rec.truth.keypoints[o.newest.frame], axis=-1).mean() for o in solved])
     assert err < 0.10
+
+
+def test_accelerometers_enter_the_window_when_enabled(rec):
+    from egograph.factors.imu_acceleration import ImuAccelerationConfig
+    from egograph.solvers.batch import BatchConfig
+    from egograph.solvers.fixed_lag import CAUSAL_SMOOTHNESS
+
+    factors = BatchConfig(progress=False, smoothness=CAUSAL_SMOOTHNESS, imu_acceleration=ImuAccelerationConfig())
+    est = FixedLagEstimator(rec.rig, None, FixedLagConfig(factors=factors))
+    outputs = 0
+    for m in messages_from_recording(dataclasses.replace(rec, truth=None)):
+        if est.push(m) is not None:
+            outputs += 1
+            if outputs == 5:
+                break
+    acc = [lin for lin in est.last_linearizations if lin.family == "imu_acceleration"]
+    assert len(acc) == len(rec.rig.imus)
+    newest = est._frames[-1].index
+    for lin in acc:
+        np.testing.assert_array_equal(lin.frames, [[newest - 2, newest - 1, newest]])
+        assert set(lin.jacobians) == {"frame0", "frame1", "frame2", "lengths", "calibration"}
+    assert FixedLagConfig().factors.imu_acceleration is None  # off by default (FixedLagConfig docstring)

@@ -66,3 +66,30 @@ def test_out_of_order_duplicate_and_invalid_messages_are_dropped_with_a_warning(
     c = assembler.counts
     assert (c.duplicate, c.out_of_order, c.invalid, c.unknown_sensor) == (1, 1, 2, 1)
     assert sum("dropped" in r.message for r in caplog.records) == 5
+
+
+def test_each_frame_carries_the_rotated_specific_force_since_the_previous_frame(rec):
+    from egograph import lie
+
+    frames = frames_of(FrameAssembler(rec.rig), messages_from_recording(rec))
+    prev, f = frames[9], frames[10]
+    for name, stream in rec.imus.items():
+        stamps, v = f.specific_force[name]
+        sel = (stream.stamps_ns > prev.stamp_ns) & (stream.stamps_ns <= f.stamp_ns)
+        np.testing.assert_array_equal(stamps, stream.stamps_ns[sel])
+        R = lie.quat_to_matrix(stream.q_world_sensor[sel])
+        np.testing.assert_allclose(v, np.einsum("nij,nj->ni", R, stream.specific_force[sel]), atol=1e-9)
+
+
+def test_a_sample_without_a_finite_specific_force_keeps_its_orientation(rec, caplog):
+    stream = rec.imus["l_wrist"]
+    i = 21
+    bad = ImuMessage("l_wrist", int(stream.stamps_ns[i]), stream.q_world_sensor[i], np.array([np.nan, 0.0, 9.8]))
+    msgs = [m for m in messages_from_recording(rec) if not (isinstance(m, ImuMessage) and m.sensor == "l_wrist" and m.stamp_ns == stream.stamps_ns[i])]
+    at = next(k for k, m in enumerate(msgs) if m.stamp_ns >= stream.stamps_ns[i])
+    with caplog.at_level(logging.WARNING):
+        frames = frames_of(FrameAssembler(rec.rig), msgs[:at] + [bad] + msgs[at:])
+    assert any("not a finite 3-vector" in r.message for r in caplog.records)
+    owner = next(f for f in frames if f.stamp_ns >= stream.stamps_ns[i])
+    assert stream.stamps_ns[i] not in owner.specific_force["l_wrist"][0]
+    assert "l_wrist" in owner.R_world_sensor

@@ -185,3 +185,29 @@ def test_frame_without_any_keypoint_is_survived(rec, caplog):
     err = np.linalg.norm(est.keypoints - rec.truth.keypoints, axis=-1).mean(axis=1)
     neighbours = err[[SILENT_FRAME - 2, SILENT_FRAME - 1, SILENT_FRAME + 1, SILENT_FRAME + 2]]
     assert err[SILENT_FRAME] < max(2.0 * neighbours.max(), 0.05)
+
+
+def test_specific_force_is_attached_to_interior_frames_and_windows_keep_whole_spans(rec, caplog):
+    import logging
+
+    force = rec.imus["l_ankle"].specific_force.copy()
+    force[51] = np.nan  # between frames 25 and 26 (60 Hz samples, 30 Hz frames)
+    broken = dataclasses.replace(rec, imus={**rec.imus, "l_ankle": dataclasses.replace(rec.imus["l_ankle"], specific_force=force)})
+    with caplog.at_level(logging.WARNING):
+        problem = build_problem(blind(broken))
+    assert any("non-finite specific force" in r.message for r in caplog.records)
+    T = problem.num_frames
+    for imu in problem.imus:
+        assert imu.accel_frames.min() >= 1 and imu.accel_frames.max() <= T - 2
+        assert imu.v_world.shape == (len(imu.accel_frames), 3) and np.all(np.isfinite(imu.v_world))
+        # at rest the average is about gravity, up: |v| within the body's accelerations of 9.81
+        assert 5.0 < np.median(np.linalg.norm(imu.v_world, axis=1)) < 15.0
+    ankle = next(i for i in problem.imus if i.name == "l_ankle")
+    after = int(np.searchsorted(problem.stamps_ns, rec.imus["l_ankle"].stamps_ns[51]))
+    # the interval (25, 26) lost its middle sample, a gap of two periods: both frames on it lose theirs
+    assert after - 1 not in ankle.accel_frames and after not in ankle.accel_frames
+    assert after - 2 in ankle.accel_frames and after + 1 in ankle.accel_frames
+    sub = problem.window(40, 80)
+    for whole, part in zip(problem.imus, sub.imus):
+        inside = whole.accel_frames[(whole.accel_frames >= 41) & (whole.accel_frames <= 78)] - 40
+        np.testing.assert_array_equal(part.accel_frames, inside)

@@ -126,3 +126,15 @@ def test_an_estimate_of_other_frames_is_refused(problem, estimate):
     shifted = dataclasses.replace(estimate, stamps_ns=estimate.stamps_ns + 1)
     with pytest.raises(ValueError, match="not the recording's frames"):
         next(linearize_estimate(problem, shifted, CONFIG))
+
+
+def test_accelerometer_errors_are_counted_at_their_middle_frame(problem, estimate, whole):
+    _, series = all_residuals(problem, estimate, 37)
+    error = series[ent.residual_series("imu_acceleration", "error_m_s2")]
+    lins = [lin for lin in whole if lin.family == "imu_acceleration"]
+    assert len(lins) == len(problem.imus)
+    for lin in lins:
+        i = int(lin.imu[0])
+        np.testing.assert_allclose(error[lin.frames[:, 1], i], np.linalg.norm(lin.raw, axis=1), rtol=1e-9)
+        first_and_last = [0, problem.num_frames - 1]
+        assert np.all(np.isnan(error[first_and_last, i]))  # no neighbour on one side

@@ -1,0 +1,299 @@
+"""IMU specific force: the accelerometer pins the sensor point's acceleration.
+
+::
+
+    frame0 (t-1) --FK--> p_world_imu(t-1) --+
+    frame1 (t)   --FK--> p_world_imu(t)   --+--> second divided difference a_model(t)  [m/s^2]
+    frame2 (t+1) --FK--> p_world_imu(t+1) --+            (lengths: the point moves with the bones)
+
+    samples j in (t-1, t+1):  f_j (sensor frame), R_world_sensor_j (reported, heading error h)
+        --hat-weighted sum--> v(t) = sum_j w_j R_meas_j f_j      (heading-rotated world frame)
+    heading(i) (calibration role) --> a_meas(t) = Rz(-h) v(t) + g_world
+
+Residual (3) per IMU and interior frame: ``(a_model - a_meas) / sigma`` [m/s^2]
+before whitening, Huber per frame (heel strikes, soft-tissue shocks).
+
+Why a divided difference of frames, not samples. For any trajectory,
+``((p2 - p1) / dt1 - (p1 - p0) / dt0) / ((dt0 + dt1) / 2)`` equals the
+acceleration averaged with the normalised hat function that rises from
+frame t-1 to frame t and falls to frame t+1 (the degree-1 B-spline on those
+three stamps, the Peano kernel of the divided difference). So the model side
+is exact for the estimator's frames at any spacing (30 Hz cameras, gaps) and
+the measurement side is the same average of the accelerometer samples in
+that span (trapezoidal weights, normalised; at 60 Hz IMU / 30 Hz frames the
+weights are 1/4, 1/2, 1/4 on the samples at t - dt/2, t, t + dt/2). A span
+with a gap in the IMU stream longer than :data:`MAX_GAP_PERIODS` sample periods
+gives no measurement (logged by the problem builder).
+
+Frames. The sensor's reported orientation ``R_meas = Rz(h) R_world_sensor``
+(:mod:`egograph.factors.imu_orientation`) rotates its specific force
+``f = R_world_sensor^T (a - g)`` into the world up to that heading error:
+``R_meas f = Rz(h) (a - g)``, and ``Rz(-h) g = g``, so
+``a = Rz(-h) R_meas f + g``. The mounting ``R_seg_imu`` drops out (the sensor
+reports its own orientation); the heading does not, and is a variable.
+The sensor point is the placement's nominal one, a fraction ``along`` of the
+way from the segment's joint to its primary child joint, on the bone axis
+(as :mod:`egograph.sim.imus` places it; a real strap sits a few cm off the
+axis, which adds rotational terms the Huber kernel must absorb).
+
+Jacobians (``c = (c0, c1, c2)`` the divided-difference weights,
+``J_imu = (1 - along) J_joint + along J_child`` from
+:meth:`BodyModel.point_jacobians` / :meth:`BodyModel.length_jacobians`):
+
+* frame k: ``c_k J_imu(x_k) / sigma``; lengths: ``sum_k c_k J_imu,L(x_k) / sigma``;
+* heading (``Rz(-(h + dh)) v = Exp(-z dh) Rz(-h) v``):
+  ``d(-Rz(-h) v)/dh = z x (Rz(-h) v)``, divided by sigma; the mounting
+  columns are zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from egograph import lie
+from egograph.body import skeleton as sk
+from egograph.body.model import BodyModel
+from egograph.factors.core import KERNELS, BodyBatch, CalibrationState, Linearization, custom_factor, robust_whiten
+from egograph.recording import ImuPlacement, ImuStream
+
+GRAVITY_WORLD = np.array([0.0, 0.0, -9.81])
+"""Gravity [m/s^2] in the world frame (z up)."""
+
+Z_WORLD = np.array([0.0, 0.0, 1.0])
+
+MAX_GAP_PERIODS = 1.5
+"""Longest gap between IMU samples (or between a frame and the nearest
+sample inside its span), in median sample periods, that still gives a frame
+its measurement: the hat average needs the span covered."""
+
+
+@dataclass(frozen=True)
+class ImuAccelerationConfig:
+    """Noise of the accelerometer term.
+
+    Attributes:
+        sigma_mps2: acceleration noise [m/s^2] per axis of one frame's
+            averaged measurement. Not the sensor's white noise alone
+            (0.1 m/s^2 in the profile): a 2 deg error of the reported
+            orientation leaks 0.34 m/s^2 of gravity into the horizontal, the
+            strap moves on soft tissue, and the model's frames sample the
+            motion at 30 Hz. Measured on 2 benchmark clips (seed 0, the
+            solver's stages): 0.5 m/s^2 gave MPJPE 3.31 / 2.56 cm (walk /
+            wave-both-hands), 1.0 gave 2.99 / 2.61.
+        kernel: robust kernel per frame ("huber", "cauchy") or None.
+        kernel_threshold: kernel width [sigmas].
+    """
+
+    sigma_mps2: float = 1.0
+    kernel: str | None = "huber"
+    kernel_threshold: float = 3.0
+
+    def __post_init__(self) -> None:
+        if not self.sigma_mps2 > 0:
+            raise ValueError("ImuAccelerationConfig.sigma_mps2 must be > 0")
+        if self.kernel is not None and self.kernel not in KERNELS:
+            raise ValueError(f"unknown robust kernel {self.kernel!r}; use one of {KERNELS} or None")
+        if self.kernel is not None and not self.kernel_threshold > 0:
+            raise ValueError("ImuAccelerationConfig.kernel_threshold must be > 0")
+
+
+@dataclass(frozen=True)
+class ImuPoint:
+    """Where an IMU sits on the body: ``along`` of the way from joint
+    ``segment`` (the segment's origin) to joint ``child``."""
+
+    segment: int
+    child: int
+    along: float
+
+
+def imu_point(placement: ImuPlacement) -> ImuPoint:
+    """The sensor point of a placement (an end segment has no long axis: its joint)."""
+    if placement.segment not in sk.SEGMENT_INDEX:
+        raise ValueError(f"IMU {placement.name!r}: unknown segment {placement.segment!r}")
+    s = sk.SEGMENT_INDEX[placement.segment]
+    if s not in sk.PRIMARY_CHILD:
+        return ImuPoint(s, s, 0.0)
+    return ImuPoint(s, sk.PRIMARY_CHILD[s], float(placement.along))
+
+
+# --------------------------------------------------------------------------
+# measurements
+# --------------------------------------------------------------------------
+
+
+def acceleration_measurements(frame_stamps_ns: np.ndarray, stream: ImuStream) -> tuple[np.ndarray, np.ndarray]:
+    """Each interior frame's hat-weighted average of ``R_meas f`` (module docstring).
+
+    Args:
+        frame_stamps_ns: (T,) int64 increasing frame stamps [ns].
+        stream: the IMU's samples (stamps non-decreasing); samples whose
+            specific force is not finite are left out.
+
+    Returns:
+        ``(frames (K,), v_world (K, 3))``, see :func:`hat_averages`.
+    """
+    s = np.asarray(stream.stamps_ns, dtype=np.int64)
+    if len(s) < 2:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    if np.any(np.diff(s) < 0):
+        raise ValueError(f"IMU {stream.name}: stamps must be non-decreasing")
+    force = np.asarray(stream.specific_force, dtype=float)
+    ok = np.all(np.isfinite(force), axis=1)
+    q = lie.check_unit_quaternions(stream.q_world_sensor[ok], f"IMU {stream.name} q_world_sensor")
+    rotated = np.einsum("nij,nj->ni", lie.quat_to_matrix(q), force[ok])
+    return hat_averages(frame_stamps_ns, s[ok], rotated, float(np.median(np.diff(s))))
+
+
+def hat_averages(
+    frame_stamps_ns: np.ndarray, sample_stamps_ns: np.ndarray, v_samples: np.ndarray, period_ns: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Hat-weighted averages of samples on the frames (module docstring).
+
+    Args:
+        frame_stamps_ns: (T,) int64 increasing frame stamps [ns].
+        sample_stamps_ns: (M,) int64 non-decreasing sample stamps [ns].
+        v_samples: (M, 3) ``R_meas f`` [m/s^2] of each sample.
+        period_ns: the IMU's sample period [ns] (for the gap rule,
+            :data:`MAX_GAP_PERIODS`).
+
+    Returns:
+        ``(frames (K,), v_world (K, 3))``: the frames ``1 <= t <= T - 2``
+        whose span ``(t-1, t+1)`` is covered by samples, and their averages.
+    """
+    f_stamps = np.asarray(frame_stamps_ns, dtype=np.int64)
+    s = np.asarray(sample_stamps_ns, dtype=np.int64)
+    T = len(f_stamps)
+    if T < 3 or len(s) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    # each sample in interval k = [f_k, f_k+1) feeds the falling hat of frame k and the rising one of k + 1
+    k = np.searchsorted(f_stamps, s, side="right") - 1
+    inside = (k >= 0) & (k < T - 1)
+    s, rotated, k = s[inside], np.asarray(v_samples, dtype=float)[inside], k[inside]
+    rising = (s - f_stamps[k]) / (f_stamps[k + 1] - f_stamps[k]).astype(float)
+    w = np.zeros(T)
+    v = np.zeros((T, 3))
+    np.add.at(w, k, 1.0 - rising)
+    np.add.at(w, k + 1, rising)
+    np.add.at(v, k, (1.0 - rising)[:, None] * rotated)
+    np.add.at(v, k + 1, rising[:, None] * rotated)
+    covered = _intervals_covered(f_stamps, s, MAX_GAP_PERIODS * period_ns)
+    frames = np.arange(1, T - 1)
+    frames = frames[covered[frames - 1] & covered[frames] & (w[frames] > 0)]
+    return frames.astype(np.int64), v[frames] / w[frames, None]
+
+
+def _intervals_covered(f_stamps: np.ndarray, s: np.ndarray, max_gap_ns: float) -> np.ndarray:
+    """(T-1,) whether each frame interval has no gap longer than ``max_gap_ns``
+    between its ends and the samples inside it."""
+    points = np.concatenate([f_stamps, s])
+    is_frame = np.concatenate([np.ones(len(f_stamps), bool), np.zeros(len(s), bool)])
+    order = np.lexsort((~is_frame, points))  # a sample on a frame stamp comes after the frame
+    points = points[order]
+    interval = np.searchsorted(f_stamps, points[:-1], side="right") - 1
+    gaps = np.diff(points).astype(float)
+    widest = np.zeros(len(f_stamps) - 1)
+    valid = (interval >= 0) & (interval < len(f_stamps) - 1)
+    np.maximum.at(widest, interval[valid], gaps[valid])
+    return widest <= max_gap_ns
+
+
+# --------------------------------------------------------------------------
+# factor
+# --------------------------------------------------------------------------
+
+
+def difference_weights(dt0_s: np.ndarray, dt1_s: np.ndarray) -> np.ndarray:
+    """(N, 3) weights [1/s^2] of the second divided difference on frames
+    (t-1, t, t+1) with intervals ``dt0``, ``dt1`` [s]."""
+    dt0 = np.asarray(dt0_s, dtype=float)
+    dt1 = np.asarray(dt1_s, dtype=float)
+    half = 0.5 * (dt0 + dt1)
+    c0, c2 = 1.0 / (dt0 * half), 1.0 / (dt1 * half)
+    return np.stack([c0, -(c0 + c2), c2], axis=-1)
+
+
+def imu_acceleration_residual(
+    p_world_imu: np.ndarray, dt0_s: np.ndarray, dt1_s: np.ndarray, v_world_meas: np.ndarray, heading_rad: float
+) -> np.ndarray:
+    """(N, 3) raw residual [m/s^2]: divided difference of the sensor point's
+    positions ``p_world_imu`` (N, 3 frames, 3) [m] less ``Rz(-h) v + g``."""
+    c = difference_weights(dt0_s, dt1_s)
+    a_model = np.einsum("nk,nki->ni", c, p_world_imu)
+    return a_model - (np.asarray(v_world_meas) @ lie.rot_z(-heading_rad).T + GRAVITY_WORLD)
+
+
+def _point(batch: BodyBatch, point: ImuPoint) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The sensor point (N, 3) and its Jacobians (N, 3, 75), (N, 3, 23)."""
+    segs = np.array([point.segment, point.child])
+    p, J, JL = batch.points(segs, np.zeros((2, 3)))
+    a = point.along
+    return (1 - a) * p[:, 0] + a * p[:, 1], (1 - a) * J[:, 0] + a * J[:, 1], (1 - a) * JL[:, 0] + a * JL[:, 1]
+
+
+def linearize_imu_acceleration(
+    batches: tuple[BodyBatch, BodyBatch, BodyBatch],
+    frames: np.ndarray,
+    dt0_s: np.ndarray,
+    dt1_s: np.ndarray,
+    v_world_meas: np.ndarray,
+    point: ImuPoint,
+    imu: int,
+    calib: CalibrationState,
+    config: ImuAccelerationConfig,
+) -> Linearization:
+    """Specific-force factors of N frame triples of IMU ``imu``.
+
+    Args:
+        batches: the configurations of frames t-1, t, t+1 (N items each).
+        frames: (N, 3) those frame indices.
+        dt0_s, dt1_s: (N,) intervals [s] (t-1, t) and (t, t+1).
+        v_world_meas: (N, 3) averaged ``R_meas f`` [m/s^2] at frame t
+            (:func:`acceleration_measurements`).
+        point: where the IMU sits (:func:`imu_point`).
+        imu: IMU index; its heading ``calib.heading[imu]`` is used.
+    """
+    n = batches[0].num_frames
+    frames = np.asarray(frames)
+    v = np.asarray(v_world_meas, dtype=float)
+    if frames.shape != (n, 3) or v.shape != (n, 3):
+        raise ValueError(f"imu_acceleration: expected frames ({n}, 3) and v ({n}, 3), got {frames.shape}, {v.shape}")
+    h = float(calib.heading[imu])
+    parts = [_point(b, point) for b in batches]
+    c = difference_weights(dt0_s, dt1_s)
+    raw = imu_acceleration_residual(np.stack([p for p, _, _ in parts], axis=1), dt0_s, dt1_s, v, h)
+    sig = config.sigma_mps2
+    jac = {f"frame{k}": (c[:, k, None, None] * parts[k][1] / sig)[:, None] for k in range(3)}
+    jac["lengths"] = (sum(c[:, k, None, None] * parts[k][2] for k in range(3)) / sig)[:, None]
+    J_cal = np.zeros((n, 3, 4))
+    J_cal[:, :, 3] = np.cross(Z_WORLD, v @ lie.rot_z(-h).T) / sig
+    jac["calibration"] = J_cal[:, None]
+    r, J = robust_whiten((raw / sig)[:, None, :], jac, config.kernel, config.kernel_threshold)
+    return Linearization(
+        "imu_acceleration", frames, r, J, imu=np.full(n, imu, dtype=np.int64), raw=raw, meta={"segment": point.segment}
+    )
+
+
+def make_imu_acceleration_factor(
+    t: int,
+    dt0_s: float,
+    dt1_s: float,
+    v_world_meas: np.ndarray,
+    point: ImuPoint,
+    imu: int,
+    body: BodyModel,
+    config: ImuAccelerationConfig,
+):
+    """Nonlinear specific-force factor at frame ``t`` (keys: frames t-1, t,
+    t+1, the bone lengths, mounting(imu) and heading(imu)); ``v_world_meas`` (3,)."""
+    v = np.asarray(v_world_meas, dtype=float).reshape(1, 3)
+    frames = np.array([[t - 1, t, t + 1]])
+
+    def one(batches, lengths, calib):
+        # custom_factor's calibration holds this one IMU at index 0
+        b = tuple(batches[f"frame{k}"] for k in range(3))
+        return linearize_imu_acceleration(b, frames, np.array([dt0_s]), np.array([dt1_s]), v, point, 0, calib, config)
+
+    return custom_factor(one, body, (t - 1, t, t + 1), 3, uses_lengths=True, imu=imu)
