@@ -111,6 +111,40 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_soak(args: argparse.Namespace) -> int:
+    from egograph.eval.bench import clips_in
+    from egograph.io.atomic import atomic_output
+    from egograph.sim.profile import load_profile
+    from egograph.sim.simulate import load_motion, simulate
+    from egograph.solvers.fixed_lag import FixedLagConfig
+    from egograph.solvers.replay import soak
+
+    if not args.motions.is_dir():
+        raise CliError(f"--motions {args.motions} is not a directory")
+    clips = clips_in(args.motions)[: args.limit]
+    if not clips:
+        raise CliError(f"no BVH clips in {args.motions}")
+    profile = load_profile(args.profile)
+    recordings = [simulate(load_motion(str(c)), profile, seed=args.seed) for c in clips]
+    config = FixedLagConfig(lag_s=args.lag, backend=args.backend)
+    stats = soak(recordings, args.hours * 3600.0, config, sample_every_s=args.sample_every, progress=not args.no_progress)
+    if args.stats is not None:
+        with atomic_output(args.stats, "w") as f:
+            json.dump(_json_safe(dataclasses.asdict(stats)), f, indent=2, allow_nan=False)
+            f.write("\n")
+    lat = stats.latency_ms
+    peak = max(mb for _, mb in stats.rss_mb)
+    print(
+        f"soak: {stats.stream_s / 3600:.2f} h of stream ({len(clips)} clips looped, {stats.passes} passes, "
+        f"{stats.frames} frames) in {stats.wall_s / 60:.1f} min; latency median {lat['median']:.1f} ms, "
+        f"p99 {lat['p99']:.1f} ms, max {lat['max']:.1f} ms; memory {stats.rss_mb[0][1]:.0f} MB at the start, "
+        f"{stats.rss_growth_mb:+.1f} MB after the first pass, peak {peak:.0f} MB; "
+        f"{stats.recoveries} recoveries, {stats.skipped} frames skipped"
+        + (f"; stats in {args.stats}" if args.stats is not None else "")
+    )
+    return 0
+
+
 def cmd_stream(args: argparse.Namespace) -> int:
     from egograph.eval.metrics import evaluate
     from egograph.io.atomic import atomic_output
@@ -519,6 +553,19 @@ def build_parser() -> argparse.ArgumentParser:
     _add_viewer_sinks(p, required=False)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_stream)
+
+    p = sub.add_parser("soak", help="a long stream: simulated clips looped end to end through the streaming estimator")
+    p.add_argument("--motions", required=True, type=Path, help="directory of BVH clips (searched recursively)")
+    p.add_argument("--limit", type=int, default=None, help="only the first N clips")
+    p.add_argument("--profile", type=Path, default=None, help="sensor profile YAML (default: packaged egovip)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--hours", type=float, default=1.0, help="stream time to cover [h] (default 1)")
+    p.add_argument("--sample-every", type=float, default=60.0, help="stream time between memory samples [s] (default 60)")
+    p.add_argument("--stats", type=Path, default=None, help="write latency, memory samples and recoveries as JSON")
+    p.add_argument("--lag", type=float, default=1.0, help="smoother lag [s] (default 1)")
+    p.add_argument("--backend", choices=["isam2", "batch"], default="isam2", help="GTSAM fixed-lag smoother")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_soak)
 
     p = sub.add_parser("bench", help="the benchmark: every method on simulated recordings of real mocap, side by side")
     p.add_argument("--motions", type=Path, default=None, help="directory of BVH clips (searched recursively); needed unless --real")

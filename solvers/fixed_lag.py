@@ -449,7 +449,10 @@ class FixedLagEstimator:
         first = self._smoother is None
         if first:
             self._smoother = self._make_smoother()
-        window = (self._frames + [frame])[-3:]
+        # frames this update marginalises (older than the lag, after a gap in
+        # the stream) must not be linked to: their keys leave the smoother
+        recent = [f for f in self._frames if (frame.stamp_ns - f.stamp_ns) * 1e-9 < self.config.lag_s - 1e-6]
+        window = (recent + [frame])[-3:]
         problem = self._window_problem([f.measurements for f in window])
         remove = list(self._transient)
         now = (frame.stamp_ns - self._t0_ns) * 1e-9

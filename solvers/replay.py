@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import resource
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -19,12 +20,11 @@ from tqdm import tqdm
 
 from egograph import lie
 from egograph.body.model import BodyModel
-from egograph.messages import messages_from_recording
+from egograph.messages import Message, messages_from_recording
 from egograph.recording import Estimate, Recording, Rig
 from egograph.solvers.fixed_lag import FixedLagConfig, FixedLagEstimator, FrameEstimate, StreamOutput
 
 log = logging.getLogger(__name__)
-
 
 
 @dataclass(frozen=True)
@@ -123,17 +123,12 @@ def stream_recording(
             take(item)
         else:
             smoothed.append(item)
-    lat = np.asarray(latencies) * 1e3
     stats = StreamStats(
         frames=len(causal),
         skipped=est.skipped,
         recoveries=est.recoveries,
         dropped_messages=dict(vars(est.dropped_messages)),
-        latency_ms={
-            "median": float(np.median(lat)) if lat.size else float("nan"),
-            "p99": float(np.percentile(lat, 99)) if lat.size else float("nan"),
-            "max": float(lat.max()) if lat.size else float("nan"),
-        },
+        latency_ms=latency_summary(latencies),
         wall_s=time.perf_counter() - wall0,
         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     )
@@ -148,6 +143,145 @@ def stream_recording(
         estimate_from_frames(solved, device.rig, "egograph-fixedlag-smoothed"),
         stats,
     )
+
+
+def latency_summary(latencies_s: list[float]) -> dict[str, float]:
+    """Median, p99 and max [ms] of update latencies [s] (NaN when none)."""
+    lat = np.asarray(latencies_s, dtype=float) * 1e3
+    if not lat.size:
+        return {"median": float("nan"), "p99": float("nan"), "max": float("nan")}
+    return {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
+
+
+# --------------------------------------------------------------------------
+# a long stream: recordings looped end to end
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SoakStats:
+    """What a long looped stream measured.
+
+    Attributes:
+        stream_s: stream time covered [s]; frames: frames output;
+        passes: recordings streamed (each loop of each one counts);
+        recoveries, skipped, dropped_messages: as :class:`StreamStats`.
+        latency_ms: update latency of the solved frames (median, p99, max) [ms].
+        rss_mb: (stream time [s], resident memory [MB]) sampled along the way.
+        rss_growth_mb: resident memory at the end less that after the first
+            recording's pass (the warm-up: imports, caches, first window).
+        wall_s: wall time [s].
+    """
+
+    stream_s: float
+    frames: int
+    passes: int
+    recoveries: int
+    skipped: int
+    dropped_messages: dict[str, int]
+    latency_ms: dict[str, float]
+    rss_mb: list[tuple[float, float]]
+    rss_growth_mb: float
+    wall_s: float
+
+
+def current_rss_mb() -> float:
+    """Resident memory of this process now [MB] (Linux ``/proc``; elsewhere the peak)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * resource.getpagesize() / 2**20
+    except OSError:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def looped_messages(recordings: Sequence[Recording], duration_s: float, gap_s: float = 1.0) -> Iterator[tuple[int, Message]]:
+    """``(pass, message)``: the recordings' device messages one after the
+    other, looped until ``duration_s`` of stream time, each pass shifted in
+    time to start ``gap_s`` after the previous one ends (the body jumps
+    between passes, as when a device is put on again)."""
+    if not recordings:
+        raise ValueError("no recordings to loop")
+    offset, n = 0, 0
+    while True:
+        for rec in recordings:
+            first = last = None
+            for m in messages_from_recording(replace(rec, truth=None, estimate=None)):
+                first = m.stamp_ns if first is None else first
+                last = m.stamp_ns
+                stamp = offset + m.stamp_ns - first
+                if stamp * 1e-9 > duration_s:
+                    return
+                yield n, replace(m, stamp_ns=int(stamp))
+            if first is None:
+                raise ValueError("a recording to loop has no device messages")
+            offset += last - first + int(gap_s * 1e9)
+            n += 1
+
+
+def soak(
+    recordings: Sequence[Recording],
+    duration_s: float,
+    config: FixedLagConfig = FixedLagConfig(),
+    sample_every_s: float = 60.0,
+    progress: bool = False,
+) -> SoakStats:
+    """Stream ``recordings`` looped for ``duration_s`` of stream time through
+    one :class:`FixedLagEstimator` (as fast as possible), keeping only
+    statistics: latency, recoveries, and the resident memory every
+    ``sample_every_s`` of stream time. The recordings share one rig."""
+    rig = recordings[0].rig
+    if any(not _same_rig(r.rig, rig) for r in recordings[1:]):
+        raise ValueError("the recordings to loop must share one rig")
+    est = FixedLagEstimator(rig, None, config, recordings[0].scene)
+    latencies: list[float] = []
+    rss: list[tuple[float, float]] = [(0.0, current_rss_mb())]
+    warm: float | None = None
+    frames, passes, t_stream, next_sample = 0, 0, 0.0, sample_every_s
+    wall0 = time.perf_counter()
+    bar = tqdm(total=int(duration_s), desc="soak", unit="s", disable=not progress)
+    for n, message in looped_messages(recordings, duration_s):
+        if n != passes:
+            passes = n
+            warm = current_rss_mb() if warm is None else warm
+        out = est.push(message)
+        if out is None:
+            continue
+        frames += 1
+        if not out.newest.predicted:
+            latencies.append(out.latency_s)
+        t = message.stamp_ns * 1e-9
+        bar.update(int(t) - int(t_stream))
+        t_stream = t
+        if t >= next_sample:
+            rss.append((t, current_rss_mb()))
+            next_sample += sample_every_s
+    frames += sum(1 for item in est.finish() if isinstance(item, StreamOutput))
+    bar.close()
+    rss.append((t_stream, current_rss_mb()))
+    stats = SoakStats(
+        stream_s=t_stream,
+        frames=frames,
+        passes=passes + 1,
+        recoveries=est.recoveries,
+        skipped=est.skipped,
+        dropped_messages=dict(vars(est.dropped_messages)),
+        latency_ms=latency_summary(latencies),
+        rss_mb=rss,
+        rss_growth_mb=rss[-1][1] - (warm if warm is not None else rss[0][1]),
+        wall_s=time.perf_counter() - wall0,
+    )
+    log.info(
+        "soak: %.0f s of stream (%d passes, %d frames) in %.0f s; memory %+.1f MB after the first pass; %d recoveries",
+        stats.stream_s, stats.passes, stats.frames, stats.wall_s, stats.rss_growth_mb, stats.recoveries,
+    )
+    return stats
+
+
+def _same_rig(a: Rig, b: Rig) -> bool:
+    def cams(r: Rig) -> list:
+        return [(c.name, c.width, c.height, c.K.tolist(), c.D.tolist(), c.T_head_cam.tolist()) for c in r.cameras]
+
+    return a.imus == b.imus and a.keypoint_names == b.keypoint_names and cams(a) == cams(b)
 
 
 def _frame_period_s(rec: Recording) -> float:

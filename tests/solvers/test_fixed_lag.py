@@ -204,3 +204,29 @@ def test_accelerometers_enter_the_window_when_enabled(rec):
         np.testing.assert_array_equal(lin.frames, [[newest - 2, newest - 1, newest]])
         assert set(lin.jacobians) == {"frame0", "frame1", "frame2", "lengths", "calibration"}
     assert FixedLagConfig().factors.imu_acceleration is None  # off by default (FixedLagConfig docstring)
+
+
+def test_a_gap_longer_than_the_lag_links_no_marginalised_frame(rec):
+    """Two passes of the clip 1.5 s apart (lag 1 s): the first frame after the
+    gap must not be tied to frames the same update marginalises (GTSAM:
+    'key does not exist'), so no recovery is needed."""
+    from egograph.solvers.replay import looped_messages
+
+    est = FixedLagEstimator(rec.rig, None, FixedLagConfig(lag_s=1.0))
+    duration = 2 * SECONDS + 1.0
+    outputs = [out for _, m in looped_messages([rec], duration, gap_s=1.5) if (out := est.push(m)) is not None]
+    assert est.recoveries == 0
+    stamps = np.array([o.newest.stamp_ns for o in outputs])
+    assert np.max(np.diff(stamps)) * 1e-9 > 1.4  # the gap is in the stream
+
+
+def test_soak_loops_the_recordings_and_reports_memory(rec):
+    from egograph.solvers.replay import soak
+
+    stats = soak([rec, rec], 2 * SECONDS + 0.5, sample_every_s=1.0)
+    assert stats.passes == 2 and stats.recoveries == 0 and stats.skipped == 0
+    n = len(np.unique(np.concatenate([rec.headset.stamps_ns] + [k.stamps_ns for k in rec.keypoints.values()])))
+    assert n + 1 <= stats.frames <= 2 * n
+    assert stats.stream_s == pytest.approx(2 * SECONDS + 0.5, abs=0.1)
+    assert len(stats.rss_mb) >= 8 and all(mb > 0 for _, mb in stats.rss_mb)
+    assert stats.latency_ms["median"] > 0
