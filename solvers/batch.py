@@ -6,11 +6,13 @@ call a copy of the whole ``Values``, so their cost grows with the number of
 variables (measured: 100 factors over 10,000 variables linearise in 4.8 ms
 with ``graph.linearize`` but take 525 ms in one ``GaussNewtonOptimizer``
 iteration). Here each factor family linearises all its factors in one
-vectorised numpy call (:mod:`egograph.factors`); the Jacobians go into
-``gtsam.JacobianFactor``s over per-frame tangent increments
-(:mod:`egograph.keys` increment layout); GTSAM eliminates the damped system
-(COLAMD ordering, multifrontal); the step is retracted on the manifold in
-numpy and accepted when the total cost decreases.
+vectorised numpy call (:mod:`egograph.factors`); their normal equations go
+into ``gtsam.HessianFactor``s over per-frame tangent increments
+(:mod:`egograph.keys` increment layout, :func:`assemble`); GTSAM eliminates
+the damped system (frames in time order, multifrontal); the step is
+retracted on the manifold in numpy and accepted when the total cost
+decreases. The keypoints' marginal uncertainty comes from the same system
+at the solution (:func:`keypoint_sigma`).
 
 Contacts are inferred, not given: between iterations the contact weights
 are re-estimated from the current estimate's sole heights and speeds.
@@ -68,7 +70,10 @@ less, and a bone driven towards zero length would stall the solver."""
 class BatchConfig:
     """Settings of the offline smoother; every family's noise in its own config.
 
-    A recording longer than ``window_frames`` frames is solved in windows of
+    ``imu_acceleration`` None leaves the accelerometers out;
+    ``keypoint_uncertainty`` adds each keypoint's marginal standard deviation
+    to the estimate (:func:`keypoint_sigma`, about a tenth of the solve's
+    time). A recording longer than ``window_frames`` frames is solved in windows of
     that many frames overlapping by ``window_overlap_frames`` (:func:`smooth`),
     which bounds the memory and the linear solves' size: measured peak RSS
     of a 900-frame recording, 2.35 GB in one window of 900 frames, 0.94 GB
@@ -95,6 +100,7 @@ class BatchConfig:
     relative_tolerance: float = 1e-5
     window_frames: int = 300
     window_overlap_frames: int = 60
+    keypoint_uncertainty: bool = True
     progress: bool = True
 
     def __post_init__(self):
@@ -484,6 +490,9 @@ def optimise(problem: Problem, state: State, config: BatchConfig, hold_lengths: 
     for stage_config, n, hold in solve_stages(config):
         state, lins, cost, it = _levenberg_marquardt(problem, state, stage_config, template, n, hold or hold_lengths)
         iterations += it
+    if stage_config is not config:  # the report's cost is the whole objective's
+        lins = linearize_all(problem, state, contact_beliefs(problem, state, config), template, config)
+        cost = total_cost(lins)
     families: dict[str, float] = {}
     for lin in lins:
         families[lin.family] = families.get(lin.family, 0.0) + float(np.sum(lin.cost))
@@ -498,8 +507,9 @@ def solve_stages(config: BatchConfig) -> list[tuple[BatchConfig, int, bool]]:
     Without accelerometers, one stage of ``max_iterations``. With them:
     ``acceleration_start_iteration`` iterations without them, then
     ``acceleration_lengths_held_iterations`` with them and the bone lengths
-    held, then the rest with everything free. Measured on the benchmark's
-    clips (seed 0), reasons for each stage:
+    held, then the rest with everything free (stages without iterations
+    left out). Measured on the benchmark's clips (seed 0), reasons for each
+    stage:
 
     * a second difference of the initialiser's per-frame poses is far from
       any accelerometer reading (procedural clip: median residual 8 m/s^2 at
@@ -518,11 +528,12 @@ def solve_stages(config: BatchConfig) -> list[tuple[BatchConfig, int, bool]]:
     if config.imu_acceleration is None or first == 0:
         return [(config, config.max_iterations, False)]
     held = min(config.acceleration_lengths_held_iterations, config.max_iterations - first)
-    return [
+    stages = [
         (dataclasses.replace(config, imu_acceleration=None), first, False),
         (config, held, True),
         (config, config.max_iterations - first - held, False),
     ]
+    return [s for s in stages if s[1] > 0]
 
 
 def _levenberg_marquardt(
@@ -586,8 +597,41 @@ def _levenberg_marquardt(
 # --------------------------------------------------------------------------
 
 
-def estimate_from_state(problem: Problem, state: State, method: str) -> Estimate:
-    """The :class:`Estimate` (configuration, keypoints, calibrations) of a state."""
+UNCERTAINTY_PRIOR_SIGMA = 1.0
+"""Sigma [rad, m] of the weak prior on every tangent component added for the
+marginals only: directions that no factor constrains (a forearm's twist
+moves no keypoint) would make the Gauss-Newton system singular. Its
+information (1) is negligible against a keypoint's (1e4 /m^2 at 1 cm)."""
+
+
+def keypoint_sigma(problem: Problem, state: State, config: BatchConfig) -> np.ndarray:
+    """(T, 15) marginal standard deviation [m] of each keypoint (sqrt of the
+    mean eigenvalue of its 3x3 covariance) at ``state``, a solution.
+
+    The Gauss-Newton information of every factor at ``state`` (robust
+    kernels included, as the solver weighs them) is eliminated by GTSAM
+    (multifrontal) and each frame's marginal covariance read from the Bayes
+    tree; the keypoints' follow through their Jacobians. The bone lengths
+    are held (their uncertainty, shared by every frame, is left out). A
+    Gaussian approximation at the solution: model errors (a template
+    skeleton, unseen limbs) are not in it.
+    """
+    template = problem_template_lengths(problem, config)
+    lins = linearize_all(problem, state, contact_beliefs(problem, state, config), template, config)
+    graph, diag = assemble([_without_lengths(lin) for lin in lins])
+    for key, d in diag.items():
+        graph.add(gtsam.JacobianFactor(key, np.eye(len(d)) / UNCERTAINTY_PRIOR_SIGMA, np.zeros(len(d)), _unit(len(d))))
+    tree = graph.eliminateMultifrontal(elimination_ordering(problem, set(diag)))
+    cov = np.stack([tree.marginalCovariance(keys.config(t)) for t in range(problem.num_frames)])
+    batch = body_batch(state)
+    J = batch.body.keypoint_jacobians(batch.kin)  # (T, 15, 3, 75)
+    C = np.einsum("tkia,tab,tkib->tk", J, cov, J)  # traces of J C J^T
+    return np.sqrt(np.maximum(C, 0.0) / 3.0)
+
+
+def estimate_from_state(problem: Problem, state: State, method: str, keypoint_sigma: np.ndarray | None = None) -> Estimate:
+    """The :class:`Estimate` (configuration, keypoints, calibrations, and
+    ``keypoint_sigma`` (T, 15) [m] if given) of a state."""
     kin = body_batch(state).kin
     names = [p.name for p in problem.rig.imus]
     mountings = {n: lie.matrix_to_quat(state.calib.R_seg_imu[i]) for i, n in enumerate(names)}
@@ -600,6 +644,7 @@ def estimate_from_state(problem: Problem, state: State, method: str) -> Estimate
         bone_lengths=state.lengths.copy(),
         imu_mountings=mountings,
         imu_heading_offsets=headings,
+        keypoint_sigma=keypoint_sigma,
     )
 
 
@@ -622,7 +667,8 @@ def smooth(rec: Recording, config: BatchConfig = BatchConfig()) -> tuple[Estimat
     if problem.num_frames <= config.window_frames:
         state = initialise(problem, config.headset, config.init, config.calibration_prior)
         state, report = optimise(problem, state, config)
-        return estimate_from_state(problem, state, "egograph-batch"), report
+        sigma = keypoint_sigma(problem, state, config) if config.keypoint_uncertainty else None
+        return estimate_from_state(problem, state, "egograph-batch", sigma), report
     return _smooth_in_windows(problem, config)
 
 
@@ -658,10 +704,16 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
     calibs: list[CalibrationState] = []
     first_pass: list[SolveReport] = []
 
+    sigma = np.full((T, len(sk.KEYPOINTS)), np.nan) if config.keypoint_uncertainty else None
+
     def keep(state: State, start: int, keep_start: int, keep_stop: int) -> None:
         k = np.arange(keep_start, keep_stop)
         T_world_pelvis[k], R_local[k] = state.T_world_pelvis[k - start], state.R_local[k - start]
         R_mount[k], heading[k] = state.calib.R_seg_imu, state.calib.heading
+
+    def keep_sigma(sub: Problem, state: State, start: int, keep_start: int, keep_stop: int) -> None:
+        if sigma is not None:
+            sigma[keep_start:keep_stop] = keypoint_sigma(sub, state, inner)[keep_start - start:keep_stop - start]
 
     windows = tqdm(total=2 * len(bounds) - 1, desc="smoothing", unit="window", disable=not config.progress)
     for start, stop, keep_start, keep_stop in bounds:
@@ -680,11 +732,15 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
         previous = (start, state)
         windows.update(1)
     final = previous[1]
+    last_start, _, last_keep_start, last_keep_stop = bounds[-1]
+    keep_sigma(sub, final, last_start, last_keep_start, last_keep_stop)
     final_solves = [first_pass[-1]]  # the last solve of each window
     for (start, stop, keep_start, keep_stop), calib in zip(bounds[:-1], calibs[:-1]):
         state = State(T_world_pelvis[start:stop].copy(), R_local[start:stop].copy(), final.lengths.copy(), calib)
-        state, report = optimise(problem.window(start, stop), state, inner, hold_lengths=True)
+        sub = problem.window(start, stop)
+        state, report = optimise(sub, state, inner, hold_lengths=True)
         keep(state, start, keep_start, keep_stop)
+        keep_sigma(sub, state, start, keep_start, keep_stop)
         final_solves.append(report)
         windows.update(1)
     windows.close()
@@ -702,6 +758,7 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
         bone_lengths=final.lengths.copy(),
         imu_mountings={n: lie.matrix_to_quat(R_mount[:, i]) for i, n in enumerate(names)},
         imu_heading_offsets={n: heading[:, i].copy() for i, n in enumerate(names)},
+        keypoint_sigma=sigma,
     )
     solves = first_pass + final_solves[1:]
     report = SolveReport(

@@ -192,3 +192,22 @@ def test_bench_and_report_end_to_end(tmp_path, capsys):
     capsys.readouterr()
     assert main(["bench", "--motions", str(motions), "--methods", "egograph-physics", "--out", str(out)]) == 2
     assert "not built yet" in capsys.readouterr().err
+
+
+def test_soak_loops_clips_and_writes_stats(tmp_path, capsys):
+    from egograph.io.bvh import write_bvh
+    from egograph.sim.procedural import procedural_motion
+
+    motions = tmp_path / "motions"
+    motions.mkdir()
+    write_bvh(motions / "walk.bvh", procedural_motion(duration_s=8.0))
+    stats = tmp_path / "soak.json"
+    argv = ["soak", "--motions", str(motions), "--hours", str(10.0 / 3600), "--sample-every", "2",
+            "--stats", str(stats), "--no-progress"]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "soak:" in printed and "0 recoveries" in printed
+    s = json.loads(stats.read_text())
+    assert s["passes"] == 2 and s["recoveries"] == 0 and len(s["rss_mb"]) >= 5
+    assert main(["soak", "--motions", str(tmp_path / "none"), "--no-progress"]) == 2
+    assert "not a directory" in capsys.readouterr().err

@@ -171,6 +171,7 @@ def test_long_recordings_are_solved_in_overlapping_windows(noisy):
     bounds = window_bounds(n, 100, 30)
     assert len(bounds) == 3 and report.iterations >= 3
     assert windowed.imu_mountings["l_wrist"].shape == (n, 4)  # each frame carries its window's calibration
+    assert windowed.keypoint_sigma.shape == (n, len(sk.KEYPOINTS)) and np.all(np.isfinite(windowed.keypoint_sigma))
     m_whole = evaluate(rec.truth, whole, scene=rec.scene)["mpjpe_cm"]
     m_windowed = evaluate(rec.truth, windowed, scene=rec.scene)["mpjpe_cm"]
     assert m_windowed < 1.25 * m_whole + 0.5, (m_windowed, m_whole)
@@ -281,3 +282,27 @@ def test_accelerometers_steady_the_unseen_joints(noisy):
     assert m_with["mpjpe_occluded_cm"] < 0.8 * m_without["mpjpe_occluded_cm"]
     assert m_with["mpjpe_cm"] < m_without["mpjpe_cm"]
     assert m_with["jitter_mm"] < m_without["jitter_mm"]
+
+
+def test_a_solve_that_ends_before_the_accelerometers_reports_the_whole_objective(noisy):
+    rec, problem, start, _, _ = noisy
+    config = BatchConfig(max_iterations=2, acceleration_start_iteration=5, progress=False)
+    state, report = optimise(problem, start, config)
+    assert report.iterations == 2 and "imu_acceleration" in report.family_costs
+    assert sum(report.family_costs.values()) == pytest.approx(report.cost_final, rel=1e-9)
+
+
+def test_keypoint_uncertainty_is_reported_and_larger_where_no_camera_sees(noisy):
+    from egograph.solvers.batch import keypoint_sigma
+
+    rec, problem, _, state, _ = noisy
+    sigma = keypoint_sigma(problem, state, CONFIG)
+    assert sigma.shape == (problem.num_frames, len(sk.KEYPOINTS)) and np.all(np.isfinite(sigma)) and np.all(sigma > 0)
+    from egograph.recording import VISIBLE
+
+    vis = np.stack([rec.truth.visibility[c.name] for c in rec.rig.cameras]) == VISIBLE
+    seen = vis.any(axis=0)
+    assert np.median(sigma[seen]) < 0.02  # about a centimetre where the cameras see
+    assert np.median(sigma[~seen]) > 1.2 * np.median(sigma[seen])
+    est = estimate_from_state(problem, state, "test", sigma)
+    assert est.keypoint_sigma is sigma
