@@ -419,15 +419,16 @@ class FixedLagEstimator:
         for i, p in enumerate(self.rig.imus):
             if p.name not in meas.R_world_sensor:
                 continue
-            accel_frames, v = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+            accel_frames, v_world = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
             parts = [f.specific_force[p.name] for f in window[1:] if p.name in f.specific_force]
-            if len(window) == 3 and parts:
-                s = np.concatenate([st for st, _ in parts])
-                if len(s) >= 2:
-                    accel_frames, v = hat_averages(stamps, s, np.concatenate([v for _, v in parts]), float(np.median(np.diff(s))))
-            imus.append(
-                ImuData(i, p.name, self._segments[i], last, meas.R_world_sensor[p.name][None], self._points[i], accel_frames, v)
-            )
+            if self.config.factors.imu_acceleration is not None and len(window) == 3 and parts:
+                sample_ns = np.concatenate([st for st, _ in parts])
+                if len(sample_ns) >= 2:
+                    rotated = np.concatenate([rf for _, rf in parts])
+                    accel_frames, v_world = hat_averages(stamps, sample_ns, rotated, float(np.median(np.diff(sample_ns))))
+            imus.append(ImuData(
+                i, p.name, self._segments[i], last, meas.R_world_sensor[p.name][None], self._points[i], accel_frames, v_world
+            ))
         if meas.T_world_head is not None:
             h_frames, T_head = last, meas.T_world_head[None]
         else:

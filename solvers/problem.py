@@ -71,7 +71,8 @@ class ImuData:
         index: position of the IMU in the rig.
         name: sensor name; segment: body segment index.
         frames: (F,) frame indices; R_world_sensor: (F, 3, 3) measured orientation.
-        point: where the sensor sits on the body (for its accelerations).
+        point: where the sensor sits on the body (for its accelerations;
+            None: no acceleration term).
         accel_frames: (A,) interior frames t with a specific-force measurement
             over (t-1, t+1); v_world: (A, 3) its hat-weighted ``R_meas f``
             [m/s^2] (:func:`~egograph.factors.imu_acceleration.acceleration_measurements`).
