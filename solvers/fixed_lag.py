@@ -49,7 +49,9 @@ keys left behind, ...) is caught and logged; the smoother is rebuilt from the
 last good estimate (the newest good frame with a prior of
 ``recovery_sigma``, the static unknowns with their last marginal
 covariances) and the frame is retried once; if that fails too it is skipped
-(its output is the prediction). The stream never dies.
+(its output is the prediction). The stream never dies. After a gap longer
+than the lag the window closes and a fresh smoother carries the static
+unknowns over with their marginal covariances (:meth:`FixedLagEstimator._close_window_after_gap`).
 """
 
 from __future__ import annotations
@@ -340,8 +342,9 @@ class FixedLagEstimator:
     def _process(self, meas: FrameMeasurements, start: float) -> StreamOutput:
         if self._t0_ns is None:
             self._t0_ns = meas.stamp_ns
+        dropped = self._close_window_after_gap(meas.stamp_ns)
         frame = self._new_frame(meas)
-        recovered, dropped = False, []
+        recovered = False
         before = list(self._frames)
         try:
             self._solve(frame)
@@ -352,7 +355,7 @@ class FixedLagEstimator:
             self.recoveries += 1
             self._frames = before
             try:
-                dropped = self._restart()
+                dropped += self._restart()
                 frame = self._new_frame(meas, index=frame.index)
                 self._solve(frame)
             except (RuntimeError, ValueError, IndexError) as exc2:
@@ -450,8 +453,9 @@ class FixedLagEstimator:
         first = self._smoother is None
         if first:
             self._smoother = self._make_smoother()
-        # frames this update marginalises (older than the lag, after a gap in
-        # the stream) must not be linked to: their keys leave the smoother
+        starts_window = first or not self._frames  # nothing to predict it from: the first frame's prior
+        # frames this update marginalises (older than the lag) must not be
+        # linked to: their keys leave the smoother
         recent = [f for f in self._frames if (frame.stamp_ns - f.stamp_ns) * 1e-9 < self.config.lag_s - 1e-6]
         window = (recent + [frame])[-3:]
         problem = self._window_problem([f.measurements for f in window])
@@ -459,7 +463,7 @@ class FixedLagEstimator:
         now = (frame.stamp_ns - self._t0_ns) * 1e-9
         for it in range(self.config.iterations):
             factors = self._linearise(problem, window)
-            sigma = self.config.first_frame_sigma if first else self.config.prediction_sigma
+            sigma = self.config.first_frame_sigma if starts_window else self.config.prediction_sigma
             factors.push_back(self._prediction_prior(frame, sigma))
             factors.push_back(self._transient_factor(frame))
             n_group = factors.size()
@@ -695,18 +699,40 @@ class FixedLagEstimator:
         self._lengths_cov = np.asarray(covs[0])
         self._calib_cov = np.stack(covs[1:])
 
-    def _restart(self) -> list[FrameEstimate]:
-        """A fresh smoother holding the newest good frame and the static
-        unknowns, each with a prior at its last estimate; returns the final
-        estimates of the frames it drops from the window."""
+    def _close_window_after_gap(self, stamp_ns: int) -> list[FrameEstimate]:
+        """After a gap in the stream longer than the lag (every frame of the
+        window would leave it at this update): the window's frames, final,
+        and a fresh smoother holding only the static unknowns, each with a
+        prior at its last estimate and marginal covariance. Marginalising a
+        whole window instead leaves one more factor on the static unknowns
+        behind at every such gap, which ISAM2 keeps for ever: measured over
+        one hour of looped clips (699 gaps), resident memory grew by 222 MB
+        and the median latency rose from about 25 to 37 ms."""
+        if self._smoother is None or not self._frames:
+            return []
+        if any((stamp_ns - f.stamp_ns) * 1e-9 < self.config.lag_s - 1e-6 for f in self._frames):
+            return []
+        if self.rig.imus:
+            self._refresh_covariances()
+        log.info("gap of %.2f s (longer than the lag): the window closes, the static unknowns carry over",
+                 (stamp_ns - self._frames[-1].stamp_ns) * 1e-9)
+        return self._restart(keep_newest=False)
+
+    def _restart(self, keep_newest: bool = True) -> list[FrameEstimate]:
+        """A fresh smoother holding the newest good frame (unless not
+        ``keep_newest``) and the static unknowns, each with a prior at its
+        last estimate; returns the final estimates of the frames it drops
+        from the window."""
         good = [f for f in self._frames if f.solved]
-        dropped = [self._frame_estimate(f) for f in self._frames if f not in good[-1:]]
-        self._frames = good[-1:]
+        kept = good[-1:] if keep_newest else []
+        latest = max([f.stamp_ns for f in good], default=self._t0_ns)
+        dropped = [self._frame_estimate(f) for f in self._frames if f not in kept]
+        self._frames = kept
         self._transient = []
         self._smoother = self._make_smoother()
         self._set_lengths(self._lengths)  # restart inside the bounds
         graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
-        now = ((good[-1].stamp_ns if good else self._t0_ns) - self._t0_ns) * 1e-9
+        now = (latest - self._t0_ns) * 1e-9
         self._insert_static(values)
         for k in self._static_keys():
             stamps[k] = now

@@ -230,3 +230,18 @@ def test_soak_loops_the_recordings_and_reports_memory(rec):
     assert stats.stream_s == pytest.approx(2 * SECONDS + 0.5, abs=0.1)
     assert len(stats.rss_mb) >= 8 and all(mb > 0 for _, mb in stats.rss_mb)
     assert stats.latency_ms["median"] > 0
+
+
+def test_gaps_longer_than_the_lag_leave_nothing_behind_in_the_smoother(rec):
+    """Each gap closes the window; the smoother does not collect one more
+    factor on the static unknowns per gap (it did: 222 MB over 699 gaps)."""
+    from egograph.solvers.replay import looped_messages
+
+    est = FixedLagEstimator(rec.rig, None, FixedLagConfig(lag_s=1.0))
+    counts = {}
+    for n, m in looped_messages([rec], 4 * (SECONDS + 1.5) - 0.5, gap_s=1.5):
+        if est.push(m) is not None:
+            factors = est._smoother.getFactors()
+            counts[n] = sum(1 for i in range(factors.size()) if factors.at(i) is not None)
+    assert sorted(counts) == [0, 1, 2, 3] and est.recoveries == 0
+    assert counts[3] <= counts[1] + 1, counts
