@@ -597,16 +597,20 @@ def _levenberg_marquardt(
 # --------------------------------------------------------------------------
 
 
-UNCERTAINTY_PRIOR_SIGMA = 1.0
-"""Sigma [rad, m] of the weak prior on every tangent component added for the
-marginals only: directions that no factor constrains (a forearm's twist
-moves no keypoint) would make the Gauss-Newton system singular. Its
-information (1) is negligible against a keypoint's (1e4 /m^2 at 1 cm)."""
+UNCERTAINTY_PRIOR_SIGMAS = (1.0, 0.1)
+"""Sigmas [rad, m] of the weak prior on every tangent component added for the
+marginals only, tried in turn: directions that no factor constrains (a
+forearm's twist moves no keypoint) would make the Gauss-Newton system
+singular. The first's information (1) is negligible against a keypoint's
+(1e4 /m^2 at 1 cm); the second is the fallback when GTSAM still finds the
+system too poorly conditioned (measured: the bow clip with 1 px detection
+noise, whose strong factors dwarf the first)."""
 
 
-def keypoint_sigma(problem: Problem, state: State, config: BatchConfig) -> np.ndarray:
+def keypoint_sigma(problem: Problem, state: State, config: BatchConfig) -> np.ndarray | None:
     """(T, 15) marginal standard deviation [m] of each keypoint (sqrt of the
-    mean eigenvalue of its 3x3 covariance) at ``state``, a solution.
+    mean eigenvalue of its 3x3 covariance) at ``state``, a solution; None
+    (logged) when GTSAM cannot compute the marginals.
 
     The Gauss-Newton information of every factor at ``state`` (robust
     kernels included, as the solver weighs them) is eliminated by GTSAM
@@ -619,10 +623,21 @@ def keypoint_sigma(problem: Problem, state: State, config: BatchConfig) -> np.nd
     template = problem_template_lengths(problem, config)
     lins = linearize_all(problem, state, contact_beliefs(problem, state, config), template, config)
     graph, diag = assemble([_without_lengths(lin) for lin in lins])
-    for key, d in diag.items():
-        graph.add(gtsam.JacobianFactor(key, np.eye(len(d)) / UNCERTAINTY_PRIOR_SIGMA, np.zeros(len(d)), _unit(len(d))))
-    tree = graph.eliminateMultifrontal(elimination_ordering(problem, set(diag)))
-    cov = np.stack([tree.marginalCovariance(keys.config(t)) for t in range(problem.num_frames)])
+    ordering = elimination_ordering(problem, set(diag))
+    for prior_sigma in UNCERTAINTY_PRIOR_SIGMAS:
+        regularised = gtsam.GaussianFactorGraph()
+        regularised.push_back(graph)
+        for key, d in diag.items():
+            regularised.add(gtsam.JacobianFactor(key, np.eye(len(d)) / prior_sigma, np.zeros(len(d)), _unit(len(d))))
+        try:
+            tree = regularised.eliminateMultifrontal(ordering)
+            cov = np.stack([tree.marginalCovariance(keys.config(t)) for t in range(problem.num_frames)])
+            break
+        except RuntimeError as exc:
+            log.warning("keypoint uncertainty: GTSAM failed with a %.2g prior (%s)", prior_sigma, str(exc).strip().splitlines()[0])
+    else:
+        log.warning("keypoint uncertainty left out of the estimate: the system is too poorly conditioned")
+        return None
     batch = body_batch(state)
     J = batch.body.keypoint_jacobians(batch.kin)  # (T, 15, 3, 75)
     C = np.einsum("tkia,tab,tkib->tk", J, cov, J)  # traces of J C J^T
@@ -712,8 +727,13 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
         R_mount[k], heading[k] = state.calib.R_seg_imu, state.calib.heading
 
     def keep_sigma(sub: Problem, state: State, start: int, keep_start: int, keep_stop: int) -> None:
+        nonlocal sigma
         if sigma is not None:
-            sigma[keep_start:keep_stop] = keypoint_sigma(sub, state, inner)[keep_start - start:keep_stop - start]
+            window_sigma = keypoint_sigma(sub, state, inner)
+            if window_sigma is None:
+                sigma = None  # one window without: the estimate goes without
+            else:
+                sigma[keep_start:keep_stop] = window_sigma[keep_start - start:keep_stop - start]
 
     windows = tqdm(total=2 * len(bounds) - 1, desc="smoothing", unit="window", disable=not config.progress)
     for start, stop, keep_start, keep_stop in bounds:

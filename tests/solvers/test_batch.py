@@ -306,3 +306,21 @@ def test_keypoint_uncertainty_is_reported_and_larger_where_no_camera_sees(noisy)
     assert np.median(sigma[~seen]) > 1.2 * np.median(sigma[seen])
     est = estimate_from_state(problem, state, "test", sigma)
     assert est.keypoint_sigma is sigma
+
+
+def test_keypoint_uncertainty_falls_back_then_is_left_out_with_a_warning(noisy, monkeypatch, caplog):
+    import logging
+
+    from egograph.solvers import batch
+
+    rec, problem, _, state, _ = noisy
+    monkeypatch.setattr(batch, "UNCERTAINTY_PRIOR_SIGMAS", (1e12, 1.0))  # no prior to speak of, then the usual one
+    with caplog.at_level(logging.WARNING):
+        sigma = batch.keypoint_sigma(problem, state, CONFIG)
+    assert sigma is not None and np.all(np.isfinite(sigma))
+    assert any("GTSAM failed" in r.message for r in caplog.records)
+    monkeypatch.setattr(batch, "UNCERTAINTY_PRIOR_SIGMAS", (1e12,))
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        assert batch.keypoint_sigma(problem, state, CONFIG) is None
+    assert any("left out of the estimate" in r.message for r in caplog.records)
