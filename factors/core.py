@@ -139,6 +139,17 @@ def _rho(s: np.ndarray, kernel: str, k: float) -> tuple[np.ndarray, np.ndarray]:
     raise ValueError(f"unknown robust kernel {kernel!r}; use one of {KERNELS} or None")
 
 
+def check_kernel(owner: str, kernel: str | None, threshold: float) -> None:
+    """ValueError unless ``kernel`` is one of :data:`KERNELS` (or None) with a
+    positive ``threshold``; ``owner`` names the config in the message."""
+    if kernel is None:
+        return
+    if kernel not in KERNELS:
+        raise ValueError(f"{owner}: unknown robust kernel {kernel!r}; use one of {KERNELS} or None")
+    if not threshold > 0:
+        raise ValueError(f"{owner}.kernel_threshold must be > 0, got {threshold}")
+
+
 def robust_whiten(
     e: np.ndarray, jacobians: dict[str, np.ndarray], kernel: str | None, threshold: float
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:

@@ -55,7 +55,7 @@ import numpy as np
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
-from egograph.factors.core import KERNELS, BodyBatch, CalibrationState, Linearization, custom_factor, robust_whiten
+from egograph.factors.core import BodyBatch, CalibrationState, Linearization, check_kernel, custom_factor, robust_whiten
 from egograph.recording import ImuPlacement, ImuStream
 
 GRAVITY_WORLD = np.array([0.0, 0.0, -9.81])
@@ -93,10 +93,7 @@ class ImuAccelerationConfig:
     def __post_init__(self) -> None:
         if not self.sigma_mps2 > 0:
             raise ValueError("ImuAccelerationConfig.sigma_mps2 must be > 0")
-        if self.kernel is not None and self.kernel not in KERNELS:
-            raise ValueError(f"unknown robust kernel {self.kernel!r}; use one of {KERNELS} or None")
-        if self.kernel is not None and not self.kernel_threshold > 0:
-            raise ValueError("ImuAccelerationConfig.kernel_threshold must be > 0")
+        check_kernel("ImuAccelerationConfig", self.kernel, self.kernel_threshold)
 
 
 @dataclass(frozen=True)

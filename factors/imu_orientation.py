@@ -46,7 +46,7 @@ import numpy as np
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
-from egograph.factors.core import KERNELS, BodyBatch, CalibrationState, Linearization, custom_factor, robust_whiten
+from egograph.factors.core import BodyBatch, CalibrationState, Linearization, check_kernel, custom_factor, robust_whiten
 from egograph.recording import ImuPlacement, ImuStream
 
 Z_WORLD = np.array([0.0, 0.0, 1.0])
@@ -70,10 +70,7 @@ class ImuOrientationConfig:
     def __post_init__(self) -> None:
         if not self.sigma_rad > 0:
             raise ValueError("ImuOrientationConfig.sigma_rad must be > 0")
-        if self.kernel is not None and self.kernel not in KERNELS:
-            raise ValueError(f"unknown robust kernel {self.kernel!r}; use one of {KERNELS} or None")
-        if self.kernel is not None and not self.kernel_threshold > 0:
-            raise ValueError("ImuOrientationConfig.kernel_threshold must be > 0")
+        check_kernel("ImuOrientationConfig", self.kernel, self.kernel_threshold)
 
 
 @dataclass(frozen=True)

@@ -88,7 +88,7 @@ from egograph import camera as cam
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
-from egograph.factors.core import KERNELS, BodyBatch, Linearization, custom_factor, robust_whiten
+from egograph.factors.core import BodyBatch, Linearization, check_kernel, custom_factor, robust_whiten
 from egograph.factors.headset import HEAD_FRAMES, HeadsetConfig, head_frame
 from egograph.recording import FisheyeCamera
 
@@ -133,14 +133,11 @@ class KeypointConfig:
     head_frame: str = "profile"
 
     def __post_init__(self):
-        if self.kernel is not None and self.kernel not in KERNELS:
-            raise ValueError(f"unknown robust kernel {self.kernel!r}; use one of {KERNELS} or None")
+        check_kernel("KeypointConfig", self.kernel, self.kernel_threshold)
         if self.head_frame not in HEAD_FRAMES:
             raise ValueError(f"unknown head frame {self.head_frame!r}; use one of {HEAD_FRAMES}")
         if not (self.sigma_px > 0 and self.depth_sigma_min_m > 0 and self.depth_sigma_rel >= 0):
             raise ValueError("sigma_px and depth_sigma_min_m must be positive, depth_sigma_rel non-negative")
-        if self.kernel is not None and not self.kernel_threshold > 0:
-            raise ValueError(f"kernel_threshold must be positive, got {self.kernel_threshold}")
 
 
 # --------------------------------------------------------------------------

@@ -27,7 +27,7 @@ import numpy as np
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
-from egograph.factors.core import KERNELS, BodyBatch, Linearization, custom_factor, robust_whiten
+from egograph.factors.core import BodyBatch, Linearization, check_kernel, custom_factor, robust_whiten
 
 
 @dataclass(frozen=True)
@@ -65,10 +65,7 @@ class SmoothnessConfig:
     def __post_init__(self) -> None:
         if not (self.q_root_rot > 0 and self.q_root_trans > 0 and self.q_joint > 0):
             raise ValueError("SmoothnessConfig: the acceleration PSDs must be > 0")
-        if self.kernel is not None and self.kernel not in KERNELS:
-            raise ValueError(f"unknown robust kernel {self.kernel!r}; use one of {KERNELS} or None")
-        if self.kernel is not None and not self.kernel_threshold > 0:
-            raise ValueError("SmoothnessConfig.kernel_threshold must be > 0")
+        check_kernel("SmoothnessConfig", self.kernel, self.kernel_threshold)
 
 
 def _log_between(Ra: np.ndarray, Rb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

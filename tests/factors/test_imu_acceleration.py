@@ -151,3 +151,13 @@ def test_an_end_segment_sits_at_its_joint():
     assert p == ImuPoint(sk.SEGMENT_INDEX["head"], sk.SEGMENT_INDEX["head"], 0.0)
     with pytest.raises(ValueError, match="unknown segment"):
         imu_point(ImuPlacement("x", "tail", 0.5))
+
+
+def test_config_is_validated():
+    with pytest.raises(ValueError, match="sigma_mps2"):
+        ImuAccelerationConfig(sigma_mps2=0.0)
+    with pytest.raises(ValueError, match="ImuAccelerationConfig: unknown robust kernel"):
+        ImuAccelerationConfig(kernel="tukey")
+    with pytest.raises(ValueError, match="ImuAccelerationConfig.kernel_threshold"):
+        ImuAccelerationConfig(kernel_threshold=0.0)
+    ImuAccelerationConfig(kernel=None, kernel_threshold=0.0)  # no kernel: no threshold needed
