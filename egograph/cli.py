@@ -113,7 +113,6 @@ def cmd_smooth(args: argparse.Namespace) -> int:
 
 def cmd_soak(args: argparse.Namespace) -> int:
     from egograph.eval.bench import clips_in
-    from egograph.io.atomic import atomic_output
     from egograph.sim.profile import load_profile
     from egograph.sim.simulate import load_motion, simulate
     from egograph.solvers.fixed_lag import FixedLagConfig
@@ -129,9 +128,7 @@ def cmd_soak(args: argparse.Namespace) -> int:
     config = FixedLagConfig(lag_s=args.lag, backend=args.backend)
     stats = soak(recordings, args.hours * 3600.0, config, sample_every_s=args.sample_every, progress=not args.no_progress)
     if args.stats is not None:
-        with atomic_output(args.stats, "w") as f:
-            json.dump(_json_safe(dataclasses.asdict(stats)), f, indent=2, allow_nan=False)
-            f.write("\n")
+        _write_json(args.stats, _json_safe(dataclasses.asdict(stats)))
     lat = stats.latency_ms
     peak = max(mb for _, mb in stats.rss_mb)
     print(
@@ -147,7 +144,6 @@ def cmd_soak(args: argparse.Namespace) -> int:
 
 def cmd_stream(args: argparse.Namespace) -> int:
     from egograph.eval.metrics import evaluate
-    from egograph.io.atomic import atomic_output
     from egograph.io.mcap import read_recording, write_recording
     from egograph.solvers.fixed_lag import FixedLagConfig
     from egograph.solvers.replay import stream_recording
@@ -163,9 +159,7 @@ def cmd_stream(args: argparse.Namespace) -> int:
     write_recording(args.out, dataclasses.replace(rec, estimate=causal))
     outputs = [str(args.out)] + ([str(args.rrd)] if args.rrd is not None else [])
     if args.stats is not None:
-        with atomic_output(args.stats, "w") as f:
-            json.dump(_json_safe(dataclasses.asdict(stats)), f, indent=2, allow_nan=False)
-            f.write("\n")
+        _write_json(args.stats, _json_safe(dataclasses.asdict(stats)))
         outputs.append(str(args.stats))
     lat = stats.latency_ms
     print(
@@ -253,9 +247,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             rows += bench.run_real(args.real, args.data, real_methods)
         except bench.BenchError as exc:
             raise CliError(str(exc)) from None
-    with atomic_output(args.out, "w") as f:
-        json.dump([_json_safe(r) for r in rows], f, indent=1, allow_nan=False)
-        f.write("\n")
+    _write_json(args.out, [_json_safe(r) for r in rows], indent=1)
     table = bench.summary_markdown(rows)
     md = args.out.with_suffix(".md")
     with atomic_output(md, "w") as f:
@@ -282,7 +274,6 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from egograph.eval.metrics import evaluate
-    from egograph.io.atomic import atomic_output
     from egograph.io.mcap import read_recording
 
     est_rec = read_recording(args.estimate, include_truth=False)
@@ -295,9 +286,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     print(f"{args.estimate} ({metrics['method']}) against the truth of {args.truth}, {metrics['num_frames']} frames:")
     print(_metrics_table(metrics))
     if args.json is not None:
-        with atomic_output(args.json, "w") as f:
-            json.dump(_json_safe(metrics), f, indent=2, allow_nan=False)
-            f.write("\n")
+        _write_json(args.json, _json_safe(metrics))
         print(f"all {len(metrics)} metrics -> {args.json}")
     return 0
 
@@ -442,6 +431,15 @@ def _metrics_table(m: dict, frames_per_s: float | None = None) -> str:
         rows.append(("speed", f"{frames_per_s:.1f} frames/s"))
     width = max(len(name) for name, _ in rows)
     return "\n".join(f"  {name:<{width}}  {value}" for name, value in rows)
+
+
+def _write_json(path: Path, data, indent: int = 2) -> None:
+    """Write JSON-safe ``data`` to ``path`` atomically (strict JSON, newline at the end)."""
+    from egograph.io.atomic import atomic_output
+
+    with atomic_output(path, "w") as f:
+        json.dump(data, f, indent=indent, allow_nan=False)
+        f.write("\n")
 
 
 def _json_safe(metrics: dict) -> dict:
