@@ -66,9 +66,14 @@ class BodyBatch:
         return int(self.T_world_pelvis.shape[0])
 
     def take(self, frames: np.ndarray) -> "BodyBatch":
-        """The configurations of ``frames`` (indices into this batch)."""
+        """The configurations of ``frames`` (indices into this batch), with
+        their share of the forward kinematics where it is already computed
+        (every family takes its frames from one batch)."""
         frames = np.asarray(frames)
-        return BodyBatch(self.body, self.T_world_pelvis[frames], self.R_local[frames])
+        out = BodyBatch(self.body, self.T_world_pelvis[frames], self.R_local[frames])
+        if "kin" in self.__dict__:
+            out.__dict__["kin"] = Kinematics(self.kin.R_world_seg[frames], self.kin.p_world_joint[frames])
+        return out
 
     def points(self, segments: np.ndarray, p_seg_point: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """World points (N, P, 3) [m] fixed on segments, with their Jacobians

@@ -156,6 +156,7 @@ def linearize_all(
     ``static`` adds the priors on the bone lengths and IMU calibrations.
     """
     batch = body_batch(state)
+    batch.kin  # once for all frames: every family's take() slices it
     T = problem.num_frames
     frames = np.arange(T) if newest is None else np.unique(np.asarray(newest, dtype=int))
     keep = np.zeros(T, dtype=bool)

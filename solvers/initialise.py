@@ -12,7 +12,10 @@ the detections, then inverse kinematics of the template body.
    safer start than a stale or false detection.
 4. :func:`egograph.io.retarget.fit_configuration` fits the template body
    (bone lengths scaled to the height implied by the headset) to the points.
-5. Each IMU segment takes the twist about its own axis of its IMU (which
+5. The upper arms and thighs turn about their own axes so that a bent
+   elbow or knee bends in its hinge plane (:func:`turn_to_hinge_planes`);
+   the forearms and shanks keep their rotations.
+6. Each IMU segment takes the twist about its own axis of its IMU (which
    the keypoints cannot see; :func:`twist_segments_to_imus`), and the IMU
    mountings and headings are the ones that best explain the measured
    orientations under the calibration prior (:func:`initial_calibration`).
@@ -56,7 +59,7 @@ import numpy as np
 from egograph import camera as cam
 from egograph import lie
 from egograph.body import skeleton as sk
-from egograph.body.limits import hinge_angles
+from egograph.body.limits import HINGE_LIMITS, hinge_angles
 from egograph.body.model import BodyModel
 from egograph.factors.core import CalibrationState
 from egograph.factors.headset import HeadsetConfig
@@ -182,14 +185,50 @@ def initialise(
         body, targets, joints=joints, weights=w, R_target=R_target, rotation_weight_m=rot_w, init=rest, max_iterations=25
     )
     log.info("initialised %d frames: height %.2f m, IK RMS %.1f cm", problem.num_frames, height, 100 * np.nanmedian(fit.rms_m))
-    kin = body.forward_kinematics(fit.T_world_pelvis, fit.R_local)
+    R_local = turn_to_hinge_planes(body, fit.R_local)
+    kin = body.forward_kinematics(fit.T_world_pelvis, R_local)
     # the first calibration only gives the headings the twists are taken with
     calib = initial_calibration(problem, kin.R_world_seg, calibration_prior)
-    R_local = twist_segments_to_imus(problem, body, fit.R_local, kin.R_world_seg, calib)
+    R_local = twist_segments_to_imus(problem, body, R_local, kin.R_world_seg, calib)
     kin = body.forward_kinematics(fit.T_world_pelvis, R_local)
     calib = initial_calibration(problem, kin.R_world_seg, calibration_prior)
     _log_calibration(problem, calib)
     return State(fit.T_world_pelvis, R_local, body.bone_lengths, calib)
+
+
+HINGE_BEND_SINES = (np.sin(np.deg2rad(5.0)), np.sin(np.deg2rad(20.0)))
+"""Sines of the bend below which a hinge's plane is not used, and above which
+it is used in full, by :func:`turn_to_hinge_planes` (in between: a share)."""
+
+
+def turn_to_hinge_planes(body: BodyModel, R_local: np.ndarray) -> np.ndarray:
+    """(T, 23, 3, 3) joint rotations with each hinge's parent segment (upper
+    arm, thigh) turned about its own long axis ``a_p`` so that the child bone
+    bends in the hinge plane: its direction ``d = R_hinge a`` (parent frame)
+    points along ``m = n x a_p`` (forward at the elbow, backward at the knee,
+    ``n`` the hinge axis of :data:`egograph.body.limits.HINGE_LIMITS`), or
+    against it for a hyperextended joint. The parent takes ``Exp(b a_p)`` and
+    the hinge ``Exp(-b a_p)`` on the other side, so the child segment and
+    everything below it keep their world rotations; ``b`` is the angle from
+    ``m`` to ``d``'s part normal to ``a_p``, used in full where the bend is
+    clear (:data:`HINGE_BEND_SINES`) and not at all for a nearly straight
+    limb, whose plane the keypoints do not show. The IK's rest prior alone
+    would leave the parent's twist wherever the fit started."""
+    R_local = R_local.copy()
+    lo, hi = HINGE_BEND_SINES
+    for lim in HINGE_LIMITS:
+        j, parent = lim.joint, sk.PARENTS[lim.joint]
+        a_p = body.bone_directions[j - 1]
+        m = np.cross(lim.axis, a_p)
+        d = R_local[:, j - 1] @ body.bone_directions[sk.PRIMARY_CHILD[j] - 1]
+        d_perp = d - np.outer(d @ a_p, a_p)
+        b = np.arctan2(np.cross(m, d_perp) @ a_p, d_perp @ m)
+        b = (b + np.pi / 2) % np.pi - np.pi / 2  # the plane, not the side: hyperextension keeps it
+        share = np.clip((np.linalg.norm(d_perp, axis=-1) - lo) / (hi - lo), 0.0, 1.0)
+        turn = lie.so3_exp((share * b)[:, None] * a_p)
+        R_local[:, parent - 1] = R_local[:, parent - 1] @ turn
+        R_local[:, j - 1] = np.swapaxes(turn, -1, -2) @ R_local[:, j - 1]
+    return R_local
 
 
 def twist_segments_to_imus(

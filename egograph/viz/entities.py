@@ -127,7 +127,7 @@ FAMILY_SERIES: dict[str, tuple[str, ...]] = {
     "bone_length_prior": ("whitened", "error_m"),
     "bone_symmetry": ("whitened", "difference_m"),
     "joint_limits": ("whitened", "excess_deg"),
-    "posture": ("whitened", "twist_deg"),
+    "posture": ("whitened", "twist_deg", "hinge_plane_deg"),
     "floor_clearance": ("whitened", "penetration_m"),
     "contact": ("whitened", "velocity_m_s", "height_m"),
     "smoothness": ("whitened", "root_rotation_deg_s", "root_position_m_s", "joints_deg_s"),
@@ -136,10 +136,10 @@ FAMILY_SERIES: dict[str, tuple[str, ...]] = {
 (per camera for keypoints). Columns: keypoints per keypoint; imu_orientation,
 imu_acceleration (the error's norm, counted at the middle frame) and
 calibration_prior per IMU; bone_length_prior per bone; bone_symmetry per
-left/right pair; joint_limits per limited joint; posture per twisted joint;
-floor_clearance, contact per foot (penetration: the deepest sole point;
-velocity: the mean sole-point speed; height: the soft-lowest sole height);
-smoothness: root rotation, root position, then per joint (the change of
+left/right pair; joint_limits per limited joint; posture per twisted joint
+(twist) and per hinge (hinge plane); floor_clearance, contact per foot
+(penetration: the deepest sole point; velocity: the mean sole-point speed;
+height: the soft-lowest sole height); smoothness: root rotation, root position, then per joint (the change of
 velocity between the two intervals); the rest one column. A family not in
 this table gets ``whitened`` only."""
 

@@ -379,7 +379,12 @@ def _joint_limits(family, group, rows, F, rig, config, cameras):
 
 def _posture(family, group, rows, F, rig, config, cameras):
     (lin,), (r,) = group, rows
-    return _single(family, lin, r, F, [("twist_deg", tuple(config.posture.twist_sigma_rad), np.rad2deg(lin.raw))])
+    twisted = tuple(config.posture.twist_sigma_rad)
+    angles = np.rad2deg(lin.raw)
+    return _single(family, lin, r, F, [
+        ("twist_deg", twisted, angles[:, : len(twisted)]),
+        ("hinge_plane_deg", tuple(config.posture.hinge_plane_sigma_rad), angles[:, len(twisted):]),
+    ])
 
 
 def _floor_clearance(family, group, rows, F, rig, config, cameras):

@@ -186,11 +186,15 @@ def test_windowed_frames_go_with_the_estimates_bone_lengths(noisy):
     """Every window is solved with the bone lengths the estimate reports: its
     keypoints are the forward kinematics of its configurations with them, and
     the soles stay on the floor in every window (the first window re-read
-    with later lengths put them 30 mm under the floor on the kick clip)."""
+    with later lengths put them 30 mm under the floor on the kick clip). It
+    runs the default iterations: part-way (measured after 8, 20 and 25 of
+    them) a contact update or the accelerometers' entry can leave a foot 1-3
+    cm under the floor for a few frames, which the later iterations undo."""
     from egograph.eval.metrics import plane_heights, sole_points
 
     rec, _, _, _, _ = noisy
-    est, report = smooth(blind(rec), dataclasses.replace(CONFIG, window_frames=100, window_overlap_frames=30))
+    config = dataclasses.replace(CONFIG, max_iterations=BatchConfig().max_iterations, window_frames=100, window_overlap_frames=30)
+    est, report = smooth(blind(rec), config)
     body = BodyModel.template().with_bone_lengths(est.bone_lengths)
     kin = body.forward_kinematics(*BodyModel.from_q(est.q))
     np.testing.assert_allclose(kin.keypoints(), est.keypoints, atol=1e-9)

@@ -1,4 +1,4 @@
-"""The first guess of the IMU calibrations (solvers.initialise.initial_calibration)."""
+"""The first guess of the IMU calibrations and of the twists the keypoints do not see (solvers.initialise)."""
 
 from types import SimpleNamespace
 
@@ -9,7 +9,9 @@ from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.factors.core import CalibrationState
 from egograph.factors.imu_orientation import CalibrationPriorConfig
-from egograph.solvers.initialise import HEADING_GRID, initial_calibration, twist_segments_to_imus
+from egograph.body.limits import HINGE_LIMITS
+from egograph.factors.posture import hinge_plane_angles, twist_axes
+from egograph.solvers.initialise import HEADING_GRID, initial_calibration, turn_to_hinge_planes, twist_segments_to_imus
 from egograph.solvers.problem import ImuData
 
 SHANK = sk.SEGMENT_INDEX["l_shank"]
@@ -92,3 +94,34 @@ def test_segments_take_the_imus_twist_and_keep_their_direction():
             turned.add(j)
     others = [j for j in range(sk.NUM_JOINTS) if j not in turned]
     np.testing.assert_allclose(fixed.R_world_seg[:, others], kin.R_world_seg[:, others], atol=1e-12)
+
+
+def test_bent_hinges_are_turned_into_their_planes_and_nothing_moves():
+    """An IK guess whose elbows and knees bend sideways (the upper arm or
+    thigh turned about itself): after the turn every clearly bent hinge lies
+    in its plane, straight ones are left alone, and no joint moves nor does
+    any segment below a hinge turn."""
+    body = BodyModel.template()
+    rng = np.random.default_rng(5)
+    n = 60
+    R_local = lie.so3_exp(rng.normal(scale=0.8, size=(n, sk.NUM_BONES, 3)))
+    hinges = [lim.joint for lim in HINGE_LIMITS]
+    straight = np.arange(n) < 5
+    R_local[np.ix_(straight, [j - 1 for j in hinges])] = lie.so3_exp(0.01 * rng.normal(size=(5, len(hinges), 3)))
+    T = np.tile(np.eye(4), (n, 1, 1))
+    kin = body.forward_kinematics(T, R_local)
+    turned = turn_to_hinge_planes(body, R_local)
+    after = body.forward_kinematics(T, turned)
+
+    np.testing.assert_allclose(after.p_world_joint, kin.p_world_joint, atol=1e-12)
+    below = [j for j in range(sk.NUM_JOINTS) if j not in {sk.PARENTS[h] for h in hinges}]
+    np.testing.assert_allclose(after.R_world_seg[:, below], kin.R_world_seg[:, below], atol=1e-12)
+
+    axes = np.array([lim.axis for lim in HINGE_LIMITS])
+    side_before = hinge_plane_angles(R_local[:, [j - 1 for j in hinges]], axes, twist_axes(body, hinges))[0]
+    side = hinge_plane_angles(turned[:, [j - 1 for j in hinges]], axes, twist_axes(body, hinges))[0]
+    d = np.einsum("nhij,hj->nhi", turned[:, [j - 1 for j in hinges]], twist_axes(body, hinges))
+    bent = np.linalg.norm(np.cross(d, -np.eye(3)[2]), axis=-1) > np.sin(np.deg2rad(20.0))
+    assert bent.sum() > 100 and np.degrees(np.abs(side_before[bent])).max() > 30.0
+    assert np.degrees(np.abs(side[bent])).max() < 1e-6
+    np.testing.assert_allclose(turned[straight], R_local[straight], atol=1e-12)
