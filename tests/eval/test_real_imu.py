@@ -190,8 +190,9 @@ def test_angles_are_finite_and_plausible(rows):
 
 def test_batch_accuracy_regression(rows):
     """Bounds with margin on what was measured (egograph-batch, 25 Hz, pelvis +
-    ankle IMUs): hip 10.6, knee 14.0 deg; orientation 16.4 deg; ankles 46 cm
-    (the walk covers 7.7 m); contact recall 99 %; mountings 19 deg from the truth."""
+    ankle IMUs; 2026-12-13): hip 12.2, knee 7.2 deg; orientation 13.8 deg;
+    ankles 56 cm (the walk covers 7.7 m); contact recall 100 %; mountings 10
+    deg from the truth."""
     b = rows["egograph-batch"]
     assert b["hip_flexion_rmse_deg"] < 14.0
     assert b["knee_flexion_rmse_deg"] < 18.0
@@ -204,9 +205,9 @@ def test_batch_accuracy_regression(rows):
 
 def test_batch_beats_the_imu_direct_baseline(rows):
     b, d = rows["egograph-batch"], rows["imu-direct"]
-    assert b["orientation_deg"] < d["orientation_deg"] - 10.0  # measured 16 against 33
-    assert b["knee_flexion_rmse_deg"] < d["knee_flexion_rmse_deg"] - 8.0  # 14 against 27
-    assert b["hip_flexion_rmse_deg"] < d["hip_flexion_rmse_deg"]  # 10.6 against 12.8
+    assert b["orientation_deg"] < d["orientation_deg"] - 10.0  # measured 13.8 against 33.2
+    assert b["knee_flexion_rmse_deg"] < d["knee_flexion_rmse_deg"] - 8.0  # 7.2 against 26.6
+    assert b["hip_flexion_rmse_deg"] < d["hip_flexion_rmse_deg"]  # 12.2 against 12.8
 
 
 def test_evaluate_gaittoolbox_one_row_and_bad_requests():
