@@ -159,42 +159,51 @@ def test_outliers_do_not_pull_the_estimate(outlier_rec):
     assert m_robust < m_plain, f"MPJPE {m_robust:.2f} cm robust ({config.keypoints.kernel}), {m_plain:.2f} cm least squares"
 
 
-def test_long_recordings_are_solved_in_overlapping_windows(noisy):
+@pytest.fixture(scope="module")
+def windowed(noisy):
+    """The noisy clip smoothed whole and in windows of 100 frames overlapping
+    by 30, both with the default iterations. Part-way the windows lag behind
+    the whole solve (measured after 8 iterations: 3.56 against 2.32 cm; 12:
+    2.76 against 1.97): each window has fewer frames for the bone lengths and
+    mountings. And a contact update or the accelerometers' entry can leave a
+    foot 1-3 cm under the floor for a few frames (measured after 8, 20 and
+    25 iterations), which later iterations undo."""
+    rec = noisy[0]
+    config = dataclasses.replace(CONFIG, max_iterations=BatchConfig().max_iterations)
+    whole, _ = smooth(blind(rec), config)
+    est, report = smooth(blind(rec), dataclasses.replace(config, window_frames=100, window_overlap_frames=30))
+    return whole, est, report
+
+
+def test_long_recordings_are_solved_in_overlapping_windows(noisy, windowed):
     from egograph.eval.metrics import jitter_terms
     from egograph.solvers.batch import window_bounds
 
-    rec, problem, _, state, _ = noisy
-    whole = estimate_from_state(problem, state, "whole")
-    config = dataclasses.replace(CONFIG, window_frames=100, window_overlap_frames=30)
-    windowed, report = smooth(blind(rec), config)
+    rec = noisy[0]
+    whole, est, report = windowed
     n = len(rec.truth.stamps_ns)
     bounds = window_bounds(n, 100, 30)
     assert len(bounds) == 3 and report.iterations >= 3
-    assert windowed.imu_mountings["l_wrist"].shape == (n, 4)  # each frame carries its window's calibration
-    assert windowed.keypoint_sigma.shape == (n, len(sk.KEYPOINTS)) and np.all(np.isfinite(windowed.keypoint_sigma))
+    assert est.imu_mountings["l_wrist"].shape == (n, 4)  # each frame carries its window's calibration
+    assert est.keypoint_sigma.shape == (n, len(sk.KEYPOINTS)) and np.all(np.isfinite(est.keypoint_sigma))
     m_whole = evaluate(rec.truth, whole, scene=rec.scene)["mpjpe_cm"]
-    m_windowed = evaluate(rec.truth, windowed, scene=rec.scene)["mpjpe_cm"]
+    m_windowed = evaluate(rec.truth, est, scene=rec.scene)["mpjpe_cm"]
     assert m_windowed < 1.25 * m_whole + 0.5, (m_windowed, m_whole)
     # no jump at the seams: the second difference there is like anywhere else
-    jitter = jitter_terms(windowed.keypoints).mean(axis=-1)  # (n,), NaN at both ends
+    jitter = jitter_terms(est.keypoints).mean(axis=-1)  # (n,), NaN at both ends
     seams = np.array([b[2] for b in bounds[1:]])
     around = np.concatenate([seams - 1, seams])
     assert np.all(jitter[around] < 5 * np.nanmedian(jitter) + 0.01), (jitter[around], np.nanmedian(jitter))
 
 
-def test_windowed_frames_go_with_the_estimates_bone_lengths(noisy):
+def test_windowed_frames_go_with_the_estimates_bone_lengths(windowed):
     """Every window is solved with the bone lengths the estimate reports: its
     keypoints are the forward kinematics of its configurations with them, and
     the soles stay on the floor in every window (the first window re-read
-    with later lengths put them 30 mm under the floor on the kick clip). It
-    runs the default iterations: part-way (measured after 8, 20 and 25 of
-    them) a contact update or the accelerometers' entry can leave a foot 1-3
-    cm under the floor for a few frames, which the later iterations undo."""
+    with later lengths put them 30 mm under the floor on the kick clip)."""
     from egograph.eval.metrics import plane_heights, sole_points
 
-    rec, _, _, _, _ = noisy
-    config = dataclasses.replace(CONFIG, max_iterations=BatchConfig().max_iterations, window_frames=100, window_overlap_frames=30)
-    est, report = smooth(blind(rec), config)
+    _, est, report = windowed
     body = BodyModel.template().with_bone_lengths(est.bone_lengths)
     kin = body.forward_kinematics(*BodyModel.from_q(est.q))
     np.testing.assert_allclose(kin.keypoints(), est.keypoints, atol=1e-9)
