@@ -39,6 +39,7 @@ from egograph.factors.core import BodyBatch, Linearization, custom_factor
 from egograph.factors.joint_limits import hinge_angle_jacobians
 
 _MAX_SIDE_SINE = 1.0 - 1e-9  # child bone along the hinge axis: the angle's derivative is infinite
+_HINGES = {sk.JOINTS[lim.joint]: lim for lim in HINGE_LIMITS}  # hinge joint name -> its limit (and axis)
 
 
 def _default_twist_sigmas() -> dict[str, float]:
@@ -56,7 +57,7 @@ def _default_hinge_sigmas() -> dict[str, float]:
     # flexion, skin and straps move. Measured on the real gaittoolbox trial
     # (pelvis and shank IMUs): 10 deg gave knee flexion RMSE 7.2 deg, hip
     # 12.2, against 9.8 / 12.7 without the prior and 9.4 / 14.5 with 5 deg.
-    return {sk.JOINTS[lim.joint]: float(np.deg2rad(10.0)) for lim in HINGE_LIMITS}
+    return {name: float(np.deg2rad(10.0)) for name in _HINGES}
 
 
 @dataclass(frozen=True)
@@ -71,10 +72,9 @@ class PostureConfig:
     hinge_plane_sigma_rad: dict[str, float] = field(default_factory=_default_hinge_sigmas)
 
     def __post_init__(self):
-        hinges = {sk.JOINTS[lim.joint] for lim in HINGE_LIMITS}
-        unknown = set(self.hinge_plane_sigma_rad) - hinges
+        unknown = set(self.hinge_plane_sigma_rad) - set(_HINGES)
         if unknown:
-            raise ValueError(f"PostureConfig.hinge_plane_sigma_rad: {sorted(unknown)} are not hinges ({sorted(hinges)})")
+            raise ValueError(f"PostureConfig.hinge_plane_sigma_rad: {sorted(unknown)} are not hinges ({sorted(_HINGES)})")
         if not all(s > 0 for s in [*self.twist_sigma_rad.values(), *self.hinge_plane_sigma_rad.values()]):
             raise ValueError("PostureConfig sigmas must be > 0")
 
@@ -125,10 +125,9 @@ def linearize_posture(batch: BodyBatch, frames: np.ndarray, config: PostureConfi
     twist = hinge_angles(R, axes)[0]
     J_twist = _prior_rows(twisted, twist, hinge_angle_jacobians(R, axes)[0], twist_sig)
 
-    limits = {sk.JOINTS[lim.joint]: lim for lim in HINGE_LIMITS}
-    hinges = [limits[name].joint for name in config.hinge_plane_sigma_rad]
+    hinges = [_HINGES[name].joint for name in config.hinge_plane_sigma_rad]
     hinge_sig = np.array(list(config.hinge_plane_sigma_rad.values()))
-    hinge_axes = np.array([limits[name].axis for name in config.hinge_plane_sigma_rad]).reshape(-1, 3)
+    hinge_axes = np.array([_HINGES[name].axis for name in config.hinge_plane_sigma_rad]).reshape(-1, 3)
     child_axes = twist_axes(batch.body, hinges) if hinges else np.zeros((0, 3))
     side, d_side = hinge_plane_angles(batch.R_local[:, [j - 1 for j in hinges]], hinge_axes, child_axes)
     J_side = _prior_rows(hinges, side, d_side, hinge_sig)

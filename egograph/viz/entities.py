@@ -139,8 +139,9 @@ calibration_prior per IMU; bone_length_prior per bone; bone_symmetry per
 left/right pair; joint_limits per limited joint; posture per twisted joint
 (twist) and per hinge (hinge plane); floor_clearance, contact per foot
 (penetration: the deepest sole point; velocity: the mean sole-point speed;
-height: the soft-lowest sole height); smoothness: root rotation, root position, then per joint (the change of
-velocity between the two intervals); the rest one column. A family not in
+height: the soft-lowest sole height); smoothness: root rotation, root
+position, then per joint (the change of velocity between the two
+intervals); the rest one column. A family not in
 this table gets ``whitened`` only."""
 
 
