@@ -1,6 +1,8 @@
 """Foot-floor contact: the soles stay above the floor, and a foot in contact
 stands still on it. Contact is not measured; it is inferred from the current
-estimate (:func:`infer_contacts`) and re-evaluated between solver iterations.
+estimate (:func:`infer_contacts`) and re-evaluated between solver iterations;
+where asked (the streaming estimator), an IMU near the foot tells whether
+the foot stands still (:func:`foot_stillness`).
 
 ::
 
@@ -15,8 +17,9 @@ estimate (:func:`infer_contacts`) and re-evaluated between solver iterations.
         lengths: both frames
 
     iteratively re-weighted contact (the solver's loop)
-        estimate --sole_heights_and_speeds--> (T, 2, 4) heights, speeds
-                 --infer_contacts--> w (T, 2, 4) in [0, 1] --> contact factors of the next solve
+        estimate --sole_heights_and_speeds--> (T, 2, 4) heights, speeds --+
+        shank / foot IMUs --peak |a| since the previous frame--> (T, 2) ---+--infer_contacts-->
+            w (T, 2, 4) in [0, 1] --> contact factors of the next solve
 
 The floor is the scene's ground plane ``normal . p = offset`` [m] (normalised
 here, so any positive multiple of the normal works). The sole points are the
@@ -41,6 +44,15 @@ Choices:
   floor. One weight per foot would ask a rolling foot's rising heel to stand
   still (measured on the procedural walk at its truth: contact cost 2604
   with one weight per foot).
+* The IMU's stillness (``still_acceleration_mps2``; the streaming
+  estimator's setting, off offline): a streaming estimate knows a foot's
+  speed only from its prediction and two Gauss-Newton steps, and where no
+  camera sees the leg that speed is the prediction's. An IMU on the shank or
+  foot measures its point's acceleration (``|R_meas f + g|``, heading-free),
+  near zero while the foot stands and large while it swings: the
+  zero-velocity detection of foot-mounted inertial navigation. Where such
+  an IMU measured the interval, its stillness takes the place of the
+  estimate's sole speed; the height still decides.
 * Weights come from the caller, one per sole point per frame pair, and
   scale the residuals by ``sqrt(w)`` so that each point's cost is ``w``
   times its (robust) cost; a foot's height term takes the largest weight of
@@ -95,6 +107,25 @@ class ContactConfig:
         contact_speed_mps: horizontal sole point speed at which the point is
             half in contact [m/s].
         contact_speed_width_mps: width (logistic scale) of that decision [m/s].
+        still_acceleration_mps2: peak acceleration [m/s^2] of a foot's IMU
+            over a frame interval at which the foot is half still
+            (:func:`foot_stillness`); None: the estimate's speeds alone. Measured on the 21
+            benchmark clips (ankle IMUs 0.9 down the shank, seed 0, against
+            the truth's contact labels): in contact median 0.45, 90th
+            percentile 3.8 m/s^2 (heel strike, toe-off, the reported
+            orientation's tilt leaking gravity); swinging 10th percentile
+            5.1, median 11.8; below 3 m/s^2: 87 % of contact frames, 2 % of
+            the others. On the real gaittoolbox trial (Xsens shank IMUs,
+            Vicon contact flags): in contact median 0.5, 90th percentile
+            1.0 m/s^2, all below 3. Streaming (causal, 1 s lag, the
+            simulated clips, prediction turned with the IMUs): MPJPE 6.24
+            cm and foot skate 18.5 mm/frame with the estimate's speeds,
+            6.16 and 11.6 with the IMU's stillness. Offline the estimate's
+            own sole speeds decide well: the stillness (as a factor on
+            them) took the MPJPE from 2.84 to 2.81 cm but the foot skate
+            from 1.9 to 2.9 mm/frame (running and pivoting on the toes
+            accelerate the ankle while a sole point stands).
+        still_acceleration_width_mps2: width (logistic scale) of that decision [m/s^2].
     """
 
     sigma_clearance_m: float = 0.01
@@ -107,6 +138,14 @@ class ContactConfig:
     contact_height_width_m: float = 0.005
     contact_speed_mps: float = 0.2
     contact_speed_width_mps: float = 0.04
+    still_acceleration_mps2: float | None = None
+    still_acceleration_width_mps2: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.still_acceleration_mps2 is not None and not (
+            self.still_acceleration_mps2 > 0 and self.still_acceleration_width_mps2 > 0
+        ):
+            raise ValueError("ContactConfig: still_acceleration_mps2 and its width must be > 0 (or None: no IMU)")
 
 
 # --------------------------------------------------------------------------
@@ -335,13 +374,20 @@ def sole_heights_and_speeds(
     return heights, speeds
 
 
-def infer_contacts(sole_heights_m: np.ndarray, sole_speeds_mps: np.ndarray, config: ContactConfig) -> np.ndarray:
+def infer_contacts(
+    sole_heights_m: np.ndarray,
+    sole_speeds_mps: np.ndarray,
+    config: ContactConfig,
+    foot_acceleration_mps2: np.ndarray | None = None,
+) -> np.ndarray:
     """(T, 2, P) soft contact weight in [0, 1] of each sole point in each frame.
 
     ``w_i = sigmoid((h0 - h_i) / dh) * sigmoid((v0 - v_i) / dv)`` with the
     thresholds ``h0 = contact_height_m``, ``v0 = contact_speed_mps`` and
     widths ``dh, dv`` of ``config``: a sole point is in contact when it is
-    near the floor and slow. Smooth, so re-evaluating it on each new estimate
+    near the floor and slow. With ``still_acceleration_mps2`` set, a foot
+    whose IMU measured the interval takes :func:`foot_stillness` in place of
+    the speed term. Smooth, so re-evaluating it on each new estimate
     (iteratively re-weighted least squares) changes the weights gradually.
     :func:`foot_contact_weights` gives each foot's.
 
@@ -350,12 +396,45 @@ def infer_contacts(sole_heights_m: np.ndarray, sole_speeds_mps: np.ndarray, conf
         sole_speeds_mps: (T, 2, P) horizontal sole point speeds [m/s]
             (:func:`sole_heights_and_speeds`); with those, ``w[t]`` is the
             weight of the contact factor of frame pair (t-1, t).
+        foot_acceleration_mps2: (T, 2) peak acceleration [m/s^2] of each
+            foot's IMU over (t-1, t], NaN where none measured it; None: no IMU.
     """
     h = np.asarray(sole_heights_m, dtype=float)
     v = np.asarray(sole_speeds_mps, dtype=float)
     near = _sigmoid((config.contact_height_m - h) / config.contact_height_width_m)
     slow = _sigmoid((config.contact_speed_mps - v) / config.contact_speed_width_mps)
-    return near * slow
+    if foot_acceleration_mps2 is None or config.still_acceleration_mps2 is None:
+        return near * slow
+    measured = ~np.isnan(np.asarray(foot_acceleration_mps2, dtype=float))[..., None]
+    return near * np.where(measured, foot_stillness(foot_acceleration_mps2, config)[..., None], slow)
+
+
+def foot_stillness(foot_acceleration_mps2: np.ndarray, config: ContactConfig) -> np.ndarray:
+    """(T, 2) probability in [0, 1] that each foot stands still, from the peak
+    acceleration (T, 2) [m/s^2] its IMU measured over each frame interval:
+    ``sigmoid((a0 - a) / da)`` with ``a0 = still_acceleration_mps2`` and
+    ``da = still_acceleration_width_mps2``; 1 where nothing was measured
+    (NaN): the estimate alone decides there."""
+    a = np.asarray(foot_acceleration_mps2, dtype=float)
+    still = _sigmoid((config.still_acceleration_mps2 - np.nan_to_num(a, nan=0.0)) / config.still_acceleration_width_mps2)
+    return np.where(np.isnan(a), 1.0, still)
+
+
+FOOT_IMU_SEGMENTS: tuple[tuple[str, ...], tuple[str, ...]] = (
+    ("l_shank", "l_foot", "l_toes"),
+    ("r_shank", "r_foot", "r_toes"),
+)
+"""Segments whose IMU measures a foot's stillness (left, right): the foot's
+own and the shank's, whose sensor sits near the ankle. A thigh turns about
+the hip while its foot stands, so its IMU is not used."""
+
+
+def foot_of_imu_segment(segment: str) -> int | None:
+    """0 (left) or 1 (right) for an IMU on a segment of :data:`FOOT_IMU_SEGMENTS`, else None."""
+    for foot, segments in enumerate(FOOT_IMU_SEGMENTS):
+        if segment in segments:
+            return foot
+    return None
 
 
 def foot_contact_weights(point_weights: np.ndarray) -> np.ndarray:
@@ -369,13 +448,15 @@ def infer_contacts_from_batch(
     scene: Scene,
     config: ContactConfig,
     sole: tuple[np.ndarray, np.ndarray] | None = None,
+    foot_acceleration_mps2: np.ndarray | None = None,
 ) -> np.ndarray:
     """(T, 2, P) contact weights (:func:`infer_contacts`) of the T consecutive
     frames of ``batch`` (stamps ``stamps_ns`` (T,) [ns]), e.g. the current
-    estimate between solver iterations."""
+    estimate between solver iterations, with the feet's IMU accelerations
+    (T, 2) [m/s^2] where measured."""
     segments, p_seg = _sole(batch, sole)
     p = batch.kin.points(segments, p_seg).reshape(batch.num_frames, NUM_FEET, POINTS_PER_FOOT, 3)
-    return infer_contacts(*sole_heights_and_speeds(p, stamps_ns, scene), config)
+    return infer_contacts(*sole_heights_and_speeds(p, stamps_ns, scene), config, foot_acceleration_mps2)
 
 
 # --------------------------------------------------------------------------

@@ -132,16 +132,45 @@ def acceleration_measurements(frame_stamps_ns: np.ndarray, stream: ImuStream) ->
     Returns:
         ``(frames (K,), v_world (K, 3))``, see :func:`hat_averages`.
     """
-    s = np.asarray(stream.stamps_ns, dtype=np.int64)
-    if len(s) < 2:
+    if len(stream.stamps_ns) < 2:
         return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    s, rotated = rotated_specific_force(stream)
+    return hat_averages(frame_stamps_ns, s, rotated, float(np.median(np.diff(stream.stamps_ns))))
+
+
+def rotated_specific_force(stream: ImuStream) -> tuple[np.ndarray, np.ndarray]:
+    """The samples with a finite specific force: stamps (M,) [ns] and
+    ``R_meas f`` (M, 3) [m/s^2] (module docstring); stamps must be non-decreasing."""
+    s = np.asarray(stream.stamps_ns, dtype=np.int64)
     if np.any(np.diff(s) < 0):
         raise ValueError(f"IMU {stream.name}: stamps must be non-decreasing")
     force = np.asarray(stream.specific_force, dtype=float)
     ok = np.all(np.isfinite(force), axis=1)
     q = lie.check_unit_quaternions(stream.q_world_sensor[ok], f"IMU {stream.name} q_world_sensor")
-    rotated = np.einsum("nij,nj->ni", lie.quat_to_matrix(q), force[ok])
-    return hat_averages(frame_stamps_ns, s[ok], rotated, float(np.median(np.diff(s))))
+    return s[ok], np.einsum("nij,nj->ni", lie.quat_to_matrix(q), force[ok])
+
+
+def acceleration_magnitudes(v_samples: np.ndarray) -> np.ndarray:
+    """(M,) acceleration magnitudes ``|a|`` [m/s^2] of the sensor point from
+    samples ``v = R_meas f`` (M, 3): ``|v + g|``, since the heading error
+    turns about gravity (``Rz(-h) v + g = a``, module docstring) and leaves
+    the magnitude alone: no calibration is needed."""
+    return np.linalg.norm(np.asarray(v_samples, dtype=float).reshape(-1, 3) + GRAVITY_WORLD, axis=1)
+
+
+def peak_accelerations(frame_stamps_ns: np.ndarray, sample_stamps_ns: np.ndarray, v_samples: np.ndarray) -> np.ndarray:
+    """(T,) largest :func:`acceleration_magnitudes` [m/s^2] of the samples in
+    each frame's interval ``(t-1, t]``; NaN for frame 0 and for intervals
+    without a sample."""
+    f = np.asarray(frame_stamps_ns, dtype=np.int64)
+    s = np.asarray(sample_stamps_ns, dtype=np.int64)
+    out = np.full(len(f), np.nan)
+    if len(f) < 2 or len(s) == 0:
+        return out
+    k = np.searchsorted(f, s, side="left")  # f[k-1] < s <= f[k]
+    inside = (k >= 1) & (k < len(f))
+    np.fmax.at(out, k[inside], acceleration_magnitudes(np.asarray(v_samples)[inside]))
+    return out
 
 
 def hat_averages(

@@ -237,8 +237,11 @@ def problem_template_lengths(problem: Problem, config: BatchConfig) -> np.ndarra
 
 
 def contact_beliefs(problem: Problem, state: State, config: BatchConfig) -> np.ndarray:
-    """(T, 2, 4) contact weights of the sole points inferred from ``state``."""
-    return infer_contacts_from_batch(body_batch(state), problem.stamps_ns, problem.scene, config.contacts, SOLE)
+    """(T, 2, 4) contact weights of the sole points inferred from ``state``
+    and the feet's IMU accelerations."""
+    return infer_contacts_from_batch(
+        body_batch(state), problem.stamps_ns, problem.scene, config.contacts, SOLE, problem.foot_acceleration_mps2
+    )
 
 
 # --------------------------------------------------------------------------

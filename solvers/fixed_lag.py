@@ -3,7 +3,7 @@ over GTSAM's fixed-lag smoothers, one frame at a time.
 
 ::
 
-    message --> FrameAssembler --> frame t --> predict x_t (damped constant velocity)
+    message --> FrameAssembler --> frame t --> predict x_t (last pose, IMU segments turned as their IMUs)
         --> linearise the factors whose newest frame is t (batch.linearize_all)
         --> one LinearContainerFactor over  config(t-2) config(t-1) config(t)  lengths  imu_calibration(i)
         --> IncrementalFixedLagSmoother (ISAM2) | BatchFixedLagSmoother  (lag, e.g. 1 s)
@@ -67,7 +67,8 @@ from egograph import keys, lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
 from egograph.factors.core import CalibrationState, Linearization
-from egograph.factors.imu_acceleration import hat_averages, imu_point
+from egograph.factors.contacts import NUM_FEET, ContactConfig, foot_of_imu_segment
+from egograph.factors.imu_acceleration import acceleration_magnitudes, hat_averages, imu_point
 from egograph.factors.imu_orientation import placement_segment
 from egograph.factors.smoothness import SmoothnessConfig
 from egograph.messages import Message
@@ -95,6 +96,15 @@ behind its measurements; measured (causal MPJPE, 1 s lag, seed 0): on the
 8 s procedural motion 5.13 cm with this, 9.52 cm with the offline default
 (Huber at 1 sigma, q_joint 60) and 5.44 cm with Huber at q_joint 600; on 6
 Bandai clips 9.57 against 9.19 cm with the offline default."""
+
+CAUSAL_CONTACTS = ContactConfig(still_acceleration_mps2=3.0)
+"""The streaming estimator's contact inference: where a foot's IMU (shank or
+foot) measured the frame interval, its stillness takes the place of the
+estimate's sole speed (:func:`~egograph.factors.contacts.foot_stillness`):
+the newest frame's speed is its prediction's, and an unseen foot held at
+its last pose looked planted and stayed pinned while the body walked on
+(measured in :class:`~egograph.factors.contacts.ContactConfig` and at
+``prediction_follows_imus``)."""
 
 
 @dataclass(frozen=True)
@@ -133,6 +143,13 @@ class FixedLagConfig:
             away (the legs fold up within a few frames); measured on the 21
             Bandai clips, seed 0: causal MPJPE 9.45 cm with 0, 11.79 cm with
             0.5, worse with 1.
+        prediction_follows_imus: the prediction turns each IMU's segment as
+            its IMU turned since the last frame (:meth:`FixedLagEstimator._turned_with_imus`),
+            so that the prediction prior does not hold a moving limb back
+            against its own IMU (and the mounting with it). Measured (causal,
+            1 s lag, 21 Bandai clips, seed 0, with :data:`CAUSAL_CONTACTS`):
+            MPJPE 6.37 cm holding the last pose, 6.16 turning; IMU mounting
+            at the end 22.6 -> 20.8 deg.
         damping_sigma: the same for the damping prior of each iteration
             (the step's scale: Levenberg damping as a factor).
         length_bound_sigma_m: sigma pulling a bone length back inside its
@@ -144,7 +161,9 @@ class FixedLagConfig:
     """
 
     factors: BatchConfig = field(
-        default_factory=lambda: BatchConfig(progress=False, smoothness=CAUSAL_SMOOTHNESS, imu_acceleration=None)
+        default_factory=lambda: BatchConfig(
+            progress=False, smoothness=CAUSAL_SMOOTHNESS, contacts=CAUSAL_CONTACTS, imu_acceleration=None
+        )
     )
     lag_s: float = 1.0
     backend: str = "isam2"
@@ -153,6 +172,7 @@ class FixedLagConfig:
     first_frame_sigma: tuple[float, float, float] = (1.0, 1.0, 1.0)
     prediction_sigma: tuple[float, float, float] = (0.3, 0.1, 0.2)
     prediction_velocity_scale: float = 0.0
+    prediction_follows_imus: bool = True
     damping_sigma: tuple[float, float, float] = (0.05, 0.05, 0.1)
     length_bound_sigma_m: float = 0.001
     recovery_sigma: tuple[float, float, float] = (0.02, 0.01, 0.05)
@@ -236,6 +256,16 @@ class _Frame:
         return self._configuration
 
 
+def _world_rotation(T_world_pelvis: np.ndarray, R_local: np.ndarray, segment: int) -> np.ndarray:
+    """(3, 3) world rotation of ``segment`` in one configuration (its chain of joint rotations)."""
+    R = np.eye(3)
+    j = segment
+    while j > 0:
+        R = R_local[j - 1] @ R
+        j = sk.PARENTS[j]
+    return T_world_pelvis[:3, :3] @ R
+
+
 def _anchored(T_anchor: np.ndarray, R_anchor: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Configuration at ``delta`` (75,) on an anchor (module docstring)."""
     T = T_anchor.copy()
@@ -270,6 +300,7 @@ class FixedLagEstimator:
         self._assembler = FrameAssembler(rig, int(config.imu_max_age_s * 1e9))
         self._segments = [placement_segment(p) for p in rig.imus]
         self._points = [imu_point(p) for p in rig.imus]
+        self._feet = [foot_of_imu_segment(p.segment) for p in rig.imus]
         self._frames: list[_Frame] = []
         self._next_index = 0
         self._t0_ns: int | None = None
@@ -388,7 +419,7 @@ class FixedLagEstimator:
         T_b, R_b = b.configuration()
         dt = (meas.stamp_ns - b.stamp_ns) * 1e-9
         if len(alive) < 2 or dt > self.config.hold_after_gap_s:
-            return T_b, R_b
+            return self._turned_with_imus(T_b, R_b, b.measurements, meas)
         a = alive[-2]
         T_a, R_a = a.configuration()
         s = self.config.prediction_velocity_scale * min(dt / max((b.stamp_ns - a.stamp_ns) * 1e-9, 1e-6), 1.0)
@@ -396,6 +427,31 @@ class FixedLagEstimator:
         T[:3, :3] = T_b[:3, :3] @ lie.so3_exp(s * lie.so3_log(T_a[:3, :3].T @ T_b[:3, :3]))
         T[:3, 3] = T_b[:3, 3] + s * (T_b[:3, 3] - T_a[:3, 3])
         R = R_b @ lie.so3_exp(s * lie.so3_log(np.swapaxes(R_a, -1, -2) @ R_b))
+        return self._turned_with_imus(T, R, b.measurements, meas)
+
+    def _turned_with_imus(
+        self, T: np.ndarray, R: np.ndarray, before: FrameMeasurements, now: FrameMeasurements
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The prediction with each IMU's segment turned as the IMU turned
+        since the frame it was predicted from (``prediction_follows_imus``):
+        ``R_world_seg <- R_world_seg R_seg_imu (R_meas,before^T R_meas,now) R_seg_imu^T``
+        (the heading cancels; the mounting only conjugates the turn), parents
+        before children, each segment's children carried along."""
+        if not self.config.prediction_follows_imus:
+            return T, R
+        T, R = T.copy(), R.copy()
+        R_mount = self.calibration().R_seg_imu
+        for i in sorted(range(len(self.rig.imus)), key=lambda i: self._segments[i]):
+            name = self.rig.imus[i].name
+            if name not in before.R_world_sensor or name not in now.R_world_sensor:
+                continue
+            seg = self._segments[i]
+            turn = R_mount[i] @ before.R_world_sensor[name].T @ now.R_world_sensor[name] @ R_mount[i].T
+            if seg == 0:
+                T[:3, :3] = T[:3, :3] @ turn
+                continue
+            R_world_seg = _world_rotation(T, R, seg)
+            R[seg - 1] = _world_rotation(T, R, sk.PARENTS[seg]).T @ R_world_seg @ turn
         return T, R
 
     def _initial_configuration(self, meas: FrameMeasurements) -> tuple[np.ndarray, np.ndarray]:
@@ -436,7 +492,20 @@ class FixedLagEstimator:
             h_frames, T_head = last, meas.T_world_head[None]
         else:
             h_frames, T_head = np.zeros(0, dtype=int), np.zeros((0, 4, 4))
-        return Problem(self.rig, self.scene, stamps, h_frames, T_head, cameras, tuple(imus))
+        return Problem(self.rig, self.scene, stamps, h_frames, T_head, cameras, tuple(imus), self._foot_accelerations(window))
+
+    def _foot_accelerations(self, window: list[FrameMeasurements]) -> np.ndarray | None:
+        """(W, 2) peak acceleration [m/s^2] of each foot's IMUs over each
+        window frame's samples (those since the frame before it), NaN where
+        none (:attr:`Problem.foot_acceleration_mps2`); None without such IMUs."""
+        if not any(f is not None for f in self._feet):
+            return None
+        out = np.full((len(window), NUM_FEET), np.nan)
+        for k, meas in enumerate(window):
+            for p, foot in zip(self.rig.imus, self._feet):
+                if foot is not None and p.name in meas.specific_force and len(meas.specific_force[p.name][1]):
+                    out[k, foot] = np.fmax(out[k, foot], acceleration_magnitudes(meas.specific_force[p.name][1]).max())
+        return out
 
     def _solve(self, frame: _Frame) -> None:
         """Add ``frame`` to the smoother and relinearise it ``iterations`` times.

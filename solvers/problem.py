@@ -34,7 +34,14 @@ import numpy as np
 
 from egograph import lie
 from egograph.body import skeleton as sk
-from egograph.factors.imu_acceleration import ImuPoint, acceleration_measurements, imu_point
+from egograph.factors.contacts import NUM_FEET, foot_of_imu_segment
+from egograph.factors.imu_acceleration import (
+    ImuPoint,
+    acceleration_measurements,
+    imu_point,
+    peak_accelerations,
+    rotated_specific_force,
+)
 from egograph.factors.imu_orientation import orientation_measurements, placement_segment
 from egograph.recording import FisheyeCamera, Recording, Rig, Scene
 
@@ -97,6 +104,11 @@ class Problem:
         headset_frames: (H,) frames with a headset pose; T_world_head: (H, 4, 4).
         cameras: per camera, its detections.
         imus: per IMU, its orientations.
+        foot_acceleration_mps2: (T, 2) peak acceleration [m/s^2] of the
+            IMUs on each foot's shank or foot over (t-1, t] (left, right;
+            the largest where several), NaN where none measured it; None:
+            no such IMU. The contact inference's stillness evidence
+            (:func:`egograph.factors.contacts.foot_stillness`).
     """
 
     rig: Rig
@@ -106,6 +118,7 @@ class Problem:
     T_world_head: np.ndarray
     cameras: tuple[CameraData, ...]
     imus: tuple[ImuData, ...]
+    foot_acceleration_mps2: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -135,8 +148,10 @@ class Problem:
                 accel_frames=i.accel_frames[a] - start, v_world=i.v_world[a],
             ))
         h = keep(self.headset_frames)
+        feet = self.foot_acceleration_mps2
         return dataclasses.replace(
             self,
+            foot_acceleration_mps2=None if feet is None else feet[start:stop],
             stamps_ns=self.stamps_ns[start:stop],
             headset_frames=self.headset_frames[h] - start,
             T_world_head=self.T_world_head[h],
@@ -204,6 +219,7 @@ def build_problem(rec: Recording) -> Problem:
         h_frames, T_head = np.zeros(0, dtype=int), np.zeros((0, 4, 4))
 
     imus = []
+    feet = None
     for i, placement in enumerate(rec.rig.imus):
         stream = rec.imus.get(placement.name)
         if stream is None:
@@ -218,6 +234,10 @@ def build_problem(rec: Recording) -> Problem:
         if len(f_idx) < grid.size:
             log.info("IMU %s: %d of %d frames have no sample nearby", placement.name, grid.size - len(f_idx), grid.size)
         a_idx, v = acceleration_measurements(grid, stream)
+        foot = foot_of_imu_segment(placement.segment)
+        if foot is not None:
+            feet = np.full((grid.size, NUM_FEET), np.nan) if feet is None else feet
+            feet[:, foot] = np.fmax(feet[:, foot], peak_accelerations(grid, *rotated_specific_force(stream)))
         bad_force = int(np.sum(~np.all(np.isfinite(stream.specific_force), axis=1)))
         if bad_force:
             log.warning("IMU %s: %d samples with a non-finite specific force left out", placement.name, bad_force)
@@ -227,4 +247,4 @@ def build_problem(rec: Recording) -> Problem:
                 placement.name, grid.size - 2 - len(a_idx), grid.size - 2,
             )
         imus.append(ImuData(i, placement.name, segment, f_idx, R, imu_point(placement), a_idx, v))
-    return Problem(rec.rig, rec.scene, grid, h_frames, T_head, tuple(cameras), tuple(imus))
+    return Problem(rec.rig, rec.scene, grid, h_frames, T_head, tuple(cameras), tuple(imus), feet)

@@ -11,6 +11,8 @@ from egograph.factors.contacts import (
     NUM_SOLE_POINTS,
     ContactConfig,
     foot_contact_weights,
+    foot_of_imu_segment,
+    foot_stillness,
     infer_contacts,
     infer_contacts_from_batch,
     linearize_contact,
@@ -223,6 +225,29 @@ def test_infer_contacts():
     assert np.all(w[1, 0] < 1e-3) and np.all(w[2, 1] < 1e-3)
     assert w[2, 0, 0] < 1e-3 and np.all(w[2, 0, 1:] > 0.98)  # only the heel is off the floor
     np.testing.assert_allclose(foot_contact_weights(w)[2], [w[2, 0, 1:].max(), w[2, 1].max()])
+
+
+def test_a_foot_imus_stillness_takes_the_place_of_the_estimates_speed():
+    cfg = ContactConfig(still_acceleration_mps2=3.0, still_acceleration_width_mps2=0.5)
+    accel = np.array([[0.3, np.nan], [8.0, 3.0]])  # [m/s^2]; NaN: no IMU measured that foot
+    still = foot_stillness(accel, cfg)
+    assert still[0, 0] > 0.99 and still[0, 1] == 1.0 and still[1, 0] < 1e-4
+    assert still[1, 1] == pytest.approx(0.5)
+    heights = np.zeros((2, 2, 4))
+    speeds = np.zeros((2, 2, 4))
+    speeds[0] = 1.0  # frame 0: both feet sliding in the estimate
+    w = infer_contacts(heights, speeds, cfg, accel)
+    estimate_only = infer_contacts(heights, speeds, cfg)
+    assert np.all(w[0, 0] > 0.98) and np.all(w[1, 0] < 1e-3)  # the IMU decides where it measured
+    np.testing.assert_allclose(w[0, 1], estimate_only[0, 1])  # no IMU: the estimate's speed
+    np.testing.assert_allclose(w[1, 1], 0.5, atol=0.01)
+    heights[:] = 0.10  # a still foot in the air is not in contact
+    assert np.all(infer_contacts(heights, speeds, cfg, accel) < 1e-3)
+    # off by default (offline): the accelerations change nothing
+    np.testing.assert_array_equal(infer_contacts(heights, speeds, ContactConfig(), accel), infer_contacts(heights, speeds, ContactConfig()))
+    assert [foot_of_imu_segment(s) for s in ("l_shank", "r_foot", "l_thigh", "r_forearm")] == [0, 1, None, None]
+    with pytest.raises(ValueError, match="still_acceleration"):
+        ContactConfig(still_acceleration_mps2=0.0)
 
 
 def test_a_rolling_foot_pins_only_its_points_on_the_floor():

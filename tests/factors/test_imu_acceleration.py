@@ -14,6 +14,7 @@ from egograph.factors.imu_acceleration import (
     imu_point,
     linearize_imu_acceleration,
     make_imu_acceleration_factor,
+    peak_accelerations,
 )
 from egograph.recording import ImuPlacement, ImuStream
 
@@ -110,6 +111,18 @@ def test_a_gap_in_the_samples_drops_the_frames_it_touches():
     # intervals (10, 11) .. (13, 14) have no sample: frames 10 .. 14 touch them
     assert not np.any((frames >= 10) & (frames <= 14))
     assert {1, 9, 15, 29} <= set(frames.tolist())
+
+
+def test_peak_accelerations_take_each_frame_interval_and_ignore_the_heading():
+    frames_ns = np.array([0, 10, 20, 30, 40], dtype=np.int64) * 1_000_000
+    samples_ns = np.array([5, 10, 15, 25], dtype=np.int64) * 1_000_000  # nothing in (30, 40]
+    a_world = np.array([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, -3.0], [4.0, 0.0, 3.0]])  # [m/s^2]
+    heading = 0.6
+    v = (a_world - GRAVITY_WORLD) @ lie.rot_z(heading).T  # what the sensor reports, R_meas f
+    peaks = peak_accelerations(frames_ns, samples_ns, v)
+    # frame 0 has no interval; (0, 10] holds the samples at 5 and 10 ms; (30, 40] none
+    np.testing.assert_allclose(peaks[1:4], [2.0, 3.0, 5.0])
+    assert np.isnan(peaks[0]) and np.isnan(peaks[4])
 
 
 def test_non_finite_specific_force_is_left_out():

@@ -187,9 +187,11 @@ def test_skipped_frames_output_the_prediction_and_never_enter_the_window(rec):
 def test_accelerometers_enter_the_window_when_enabled(rec):
     from egograph.factors.imu_acceleration import ImuAccelerationConfig
     from egograph.solvers.batch import BatchConfig
-    from egograph.solvers.fixed_lag import CAUSAL_SMOOTHNESS
+    from egograph.solvers.fixed_lag import CAUSAL_CONTACTS, CAUSAL_SMOOTHNESS
 
-    factors = BatchConfig(progress=False, smoothness=CAUSAL_SMOOTHNESS, imu_acceleration=ImuAccelerationConfig())
+    factors = BatchConfig(
+        progress=False, smoothness=CAUSAL_SMOOTHNESS, contacts=CAUSAL_CONTACTS, imu_acceleration=ImuAccelerationConfig()
+    )
     est = FixedLagEstimator(rec.rig, None, FixedLagConfig(factors=factors))
     outputs = 0
     for m in messages_from_recording(dataclasses.replace(rec, truth=None)):
@@ -245,3 +247,64 @@ def test_gaps_longer_than_the_lag_leave_nothing_behind_in_the_smoother(rec):
             counts[n] = sum(1 for i in range(factors.size()) if factors.at(i) is not None)
     assert sorted(counts) == [0, 1, 2, 3] and est.recoveries == 0
     assert counts[3] <= counts[1] + 1, counts
+
+
+def test_an_unseen_walking_foot_is_not_pinned_behind_the_body():
+    """The Bandai walk: no camera sees the left leg. Held at the last pose as
+    each frame's prediction, with contact inferred from the estimate's sole
+    speeds alone, the unseen foot looked planted, the contact term pinned it
+    and the body walked away from it (measured: left ankle 38.5 cm off
+    causally; 14.3 with the prediction turned by the IMUs and the ankle
+    IMU's stillness deciding contact, 14.1 / 17.1 with either alone)."""
+    from conftest import MOCAP_DIR, PROFILE, require
+    from egograph.body import skeleton as sk
+    from egograph.factors.contacts import ContactConfig
+    from egograph.recording import VISIBLE
+
+    clip = simulate(load_motion(str(require(MOCAP_DIR / "dataset-1_walk_normal_001.bvh"))), load_profile(require(PROFILE)), seed=0)
+    ankle = sk.KEYPOINTS.index("l_ankle")
+    assert all(np.mean(v[:, ankle] == VISIBLE) < 0.05 for v in clip.truth.visibility.values())
+
+    def ankle_error_m(config):
+        causal, _, _ = stream_recording(dataclasses.replace(clip, truth=None), config)
+        n = min(len(causal.keypoints), len(clip.truth.keypoints))
+        return float(np.mean(np.linalg.norm(causal.keypoints[:n, ankle] - clip.truth.keypoints[:n, ankle], axis=-1)))
+
+    default = FixedLagConfig(lag_s=1.0)
+    held = dataclasses.replace(
+        default, prediction_follows_imus=False, factors=dataclasses.replace(default.factors, contacts=ContactConfig())
+    )
+    now, pinned = ankle_error_m(default), ankle_error_m(held)
+    assert now < 0.20 and pinned > 0.30, (now, pinned)
+
+
+def test_the_prediction_turns_each_imu_segment_as_its_imu_turned(rec):
+    from egograph import lie
+    from egograph.body import skeleton as sk
+    from egograph.body.model import BodyModel
+    from egograph.solvers.fixed_lag import _world_rotation
+    from egograph.solvers.framing import FrameMeasurements
+
+    est = FixedLagEstimator(rec.rig, None, FixedLagConfig(lag_s=1.0))
+    mount = lie.so3_exp(np.array([0.1, -0.2, 0.15]))
+    est._calib_anchor = dataclasses.replace(est._calib_anchor, R_seg_imu=np.stack([mount] * len(rec.rig.imus)))
+    rng = np.random.default_rng(3)
+    T = np.eye(4)
+    R = lie.so3_exp(rng.normal(scale=0.3, size=(sk.NUM_BONES, 3)))
+    sensor = lie.so3_exp(np.array([0.3, 0.4, -0.2]))
+    turn = lie.so3_exp(np.array([0.0, 0.5, 0.1]))  # the sensor turns about its own axes
+    before = FrameMeasurements(0, R_world_sensor={"l_ankle": sensor, "r_wrist": sensor})
+    now = FrameMeasurements(1, R_world_sensor={"l_ankle": sensor @ turn})  # r_wrist: no new sample
+    T2, R2 = est._turned_with_imus(T, R, before, now)
+    shank, foot, thigh = sk.SEGMENT_INDEX["l_shank"], sk.SEGMENT_INDEX["l_foot"], sk.SEGMENT_INDEX["l_thigh"]
+    # the shank turned as the sensor did, seen through the mounting; its parent stayed, its child came along
+    np.testing.assert_allclose(_world_rotation(T2, R2, shank), _world_rotation(T, R, shank) @ mount @ turn @ mount.T, atol=1e-12)
+    np.testing.assert_allclose(_world_rotation(T2, R2, thigh), _world_rotation(T, R, thigh), atol=1e-12)
+    np.testing.assert_allclose(R2[foot - 1], R[foot - 1])
+    changed = np.nonzero(np.any(np.abs(R2 - R) > 0, axis=(1, 2)))[0] + 1
+    assert changed.tolist() == [shank]  # the wrist IMU had no new sample
+    kin = BodyModel.template().forward_kinematics(T2[None], R2[None])
+    np.testing.assert_allclose(kin.R_world_seg[0, shank], _world_rotation(T2, R2, shank), atol=1e-12)
+    held = FixedLagEstimator(rec.rig, None, FixedLagConfig(lag_s=1.0, prediction_follows_imus=False))
+    T3, R3 = held._turned_with_imus(T, R, before, now)
+    np.testing.assert_array_equal(R3, R)

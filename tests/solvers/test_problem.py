@@ -187,6 +187,18 @@ def test_frame_without_any_keypoint_is_survived(rec, caplog):
     assert err[SILENT_FRAME] < max(2.0 * neighbours.max(), 0.05)
 
 
+def test_the_ankle_imus_measure_each_foots_acceleration(rec):
+    problem = build_problem(blind(rec))
+    accel = problem.foot_acceleration_mps2
+    assert accel.shape == (problem.num_frames, 2)
+    assert np.all(np.isnan(accel[0])) and np.all(np.isfinite(accel[1:]))
+    # the truth's planted feet: the sensor point near the ankle is nearly still
+    planted = rec.truth.contacts[1:]
+    assert np.median(accel[1:][planted]) < 1.0 < np.median(accel[1:][~planted])
+    wrists_only = dataclasses.replace(rec, imus={k: v for k, v in rec.imus.items() if "wrist" in k})
+    assert build_problem(blind(wrists_only)).foot_acceleration_mps2 is None
+
+
 def test_specific_force_is_attached_to_interior_frames_and_windows_keep_whole_spans(rec, caplog):
     import logging
 
@@ -208,6 +220,7 @@ def test_specific_force_is_attached_to_interior_frames_and_windows_keep_whole_sp
     assert after - 1 not in ankle.accel_frames and after not in ankle.accel_frames
     assert after - 2 in ankle.accel_frames and after + 1 in ankle.accel_frames
     sub = problem.window(40, 80)
+    np.testing.assert_array_equal(sub.foot_acceleration_mps2, problem.foot_acceleration_mps2[40:80])
     for whole, part in zip(problem.imus, sub.imus):
         inside = whole.accel_frames[(whole.accel_frames >= 41) & (whole.accel_frames <= 78)] - 40
         np.testing.assert_array_equal(part.accel_frames, inside)
