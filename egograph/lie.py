@@ -108,9 +108,33 @@ def so3_exp(omega: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * K + b * (K @ K)
 
 
+SO3_LOG_QUATERNION_COS = -0.9
+"""Below this cosine of the angle (about 154 deg) :func:`so3_log` goes
+through the quaternion: near a half turn the skew part it reads the axis
+from vanishes."""
+
+
 def so3_log(R: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrix -> (..., 3) rotation vector [rad], angle in [0, pi]."""
-    return _quat_to_rotvec(matrix_to_quat(R))
+    """(..., 3, 3) rotation matrix -> (..., 3) rotation vector [rad], angle in [0, pi].
+
+    From the skew part ``R - R^T`` (``2 sin(theta) u``) and the trace
+    (``1 + 2 cos(theta)``), a few array operations (it runs in every
+    linearisation); near a half turn through :func:`matrix_to_quat`.
+    """
+    R = np.asarray(R, dtype=float)
+    if R.ndim == 2:
+        return so3_log(R[None])[0]
+    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
+    s = 0.5 * np.linalg.norm(v, axis=-1)
+    theta = np.arctan2(s, c)
+    small = s < 1e-8
+    scale = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * np.where(small, 1.0, s)))
+    out = v * scale[..., None]
+    near_pi = c < SO3_LOG_QUATERNION_COS
+    if np.any(near_pi):
+        out[near_pi] = _quat_to_rotvec(matrix_to_quat(R[near_pi]))
+    return out
 
 
 def _quat_to_rotvec(q_wxyz: np.ndarray) -> np.ndarray:

@@ -109,20 +109,20 @@ class ContactConfig:
         contact_speed_width_mps: width (logistic scale) of that decision [m/s].
         still_acceleration_mps2: peak acceleration [m/s^2] of a foot's IMU
             over a frame interval at which the foot is half still
-            (:func:`foot_stillness`); None: the estimate's speeds alone. Measured on the 21
-            benchmark clips (ankle IMUs 0.9 down the shank, seed 0, against
-            the truth's contact labels): in contact median 0.45, 90th
-            percentile 3.8 m/s^2 (heel strike, toe-off, the reported
-            orientation's tilt leaking gravity); swinging 10th percentile
-            5.1, median 11.8; below 3 m/s^2: 87 % of contact frames, 2 % of
-            the others. On the real gaittoolbox trial (Xsens shank IMUs,
+            (:func:`foot_stillness`); None: the estimate's speeds alone.
+            Measured on the 21 benchmark clips (ankle IMUs 0.9 down the
+            shank, seed 0, against the truth's contact labels): in contact
+            median 0.45, 90th percentile 3.8 m/s^2 (heel strike, toe-off,
+            the reported orientation's tilt leaking gravity); swinging 10th
+            percentile 5.1, median 11.8; below 3 m/s^2: 87 % of contact
+            frames, 2 % of the others. On the real gaittoolbox trial (Xsens shank IMUs,
             Vicon contact flags): in contact median 0.5, 90th percentile
             1.0 m/s^2, all below 3. Streaming (causal, 1 s lag, the
             simulated clips, prediction turned with the IMUs): MPJPE 6.24
             cm and foot skate 18.5 mm/frame with the estimate's speeds,
             6.16 and 11.6 with the IMU's stillness. Offline the estimate's
-            own sole speeds decide well: the stillness (as a factor on
-            them) took the MPJPE from 2.84 to 2.81 cm but the foot skate
+            own sole speeds decide well: the stillness (multiplying their
+            weights) took the MPJPE from 2.84 to 2.81 cm but the foot skate
             from 1.9 to 2.9 mm/frame (running and pivoting on the toes
             accelerate the ankle while a sole point stands).
         still_acceleration_width_mps2: width (logistic scale) of that decision [m/s^2].
@@ -414,7 +414,7 @@ def foot_stillness(foot_acceleration_mps2: np.ndarray, config: ContactConfig) ->
     acceleration (T, 2) [m/s^2] its IMU measured over each frame interval:
     ``sigmoid((a0 - a) / da)`` with ``a0 = still_acceleration_mps2`` and
     ``da = still_acceleration_width_mps2``; 1 where nothing was measured
-    (NaN): the estimate alone decides there."""
+    (NaN; :func:`infer_contacts` takes the estimate's speed there)."""
     a = np.asarray(foot_acceleration_mps2, dtype=float)
     still = _sigmoid((config.still_acceleration_mps2 - np.nan_to_num(a, nan=0.0)) / config.still_acceleration_width_mps2)
     return np.where(np.isnan(a), 1.0, still)

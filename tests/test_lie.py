@@ -47,6 +47,21 @@ def test_so3_exp_log_round_trip_and_against_gtsam():
     np.testing.assert_allclose(lie.so3_log(np.eye(3)), np.zeros(3), atol=1e-15)
 
 
+def test_so3_log_agrees_with_gtsam_at_every_angle():
+    axes = rng.normal(size=(400, 3))
+    axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+    angles = np.concatenate([rng.uniform(0, np.pi, 300), [0.0, 1e-12, 1e-7, 1e-4], np.pi - np.logspace(-10, -1, 96)])
+    R = lie.so3_exp(axes * angles[:, None])
+    got = lie.so3_log(R)
+    want = np.stack([gtsam.Rot3.Logmap(gtsam.Rot3(Ri)) for Ri in R])
+    # near a half turn +u and -u are the same rotation: compare the rotations there
+    np.testing.assert_allclose(lie.so3_exp(got), R, atol=1e-9)
+    far = angles < np.pi - 1e-3
+    np.testing.assert_allclose(got[far], want[far], atol=1e-9)
+    np.testing.assert_allclose(lie.so3_log(R[7]), got[7])  # one matrix as a batch of one
+    assert got.shape == (400, 3) and lie.so3_log(R.reshape(20, 20, 3, 3)).shape == (20, 20, 3)
+
+
 def test_matrix_quaternion_round_trip_near_pi():
     R = lie.so3_exp(np.array([[np.pi, 0, 0], [0, np.pi - 1e-9, 0], [1e-12, 0, 0]]))
     np.testing.assert_allclose(lie.quat_to_matrix(lie.matrix_to_quat(R)), R, atol=1e-9)

@@ -255,7 +255,8 @@ def test_an_unseen_walking_foot_is_not_pinned_behind_the_body():
     speeds alone, the unseen foot looked planted, the contact term pinned it
     and the body walked away from it (measured: left ankle 38.5 cm off
     causally; 14.3 with the prediction turned by the IMUs and the ankle
-    IMU's stillness deciding contact, 14.1 / 17.1 with either alone)."""
+    IMU's stillness deciding contact, 14.1 with the stillness alone, 17.1
+    with the turned prediction alone)."""
     from conftest import MOCAP_DIR, PROFILE, require
     from egograph.body import skeleton as sk
     from egograph.factors.contacts import ContactConfig
