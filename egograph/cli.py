@@ -105,7 +105,7 @@ def cmd_smooth(args: argparse.Namespace) -> int:
         outputs.append(str(args.rrd))
     print(f"{args.recording} -> {', '.join(outputs)}: {_solve_summary(est, report, seconds)}")
     if rec.truth is not None:
-        metrics = evaluate(rec.truth, est, scene=rec.scene)
+        metrics = evaluate(rec.truth, est, scene=rec.scene, rig=rec.rig)
         print("accuracy against the recording's own truth (not used by the smoother):")
         print(_metrics_table(metrics))
     return 0
@@ -170,7 +170,7 @@ def cmd_stream(args: argparse.Namespace) -> int:
     )
     if rec.truth is not None:
         print("accuracy of the causal estimate against the recording's own truth (not used by the estimator):")
-        print(_metrics_table(evaluate(rec.truth, causal, scene=rec.scene)))
+        print(_metrics_table(evaluate(rec.truth, causal, scene=rec.scene, rig=rec.rig)))
         smoothed_mpjpe = evaluate(rec.truth, smoothed, scene=rec.scene)["mpjpe_cm"]
         print(f"  (the fixed-lag smoothed estimate, each frame as it left the window: MPJPE {_fmt(smoothed_mpjpe, ' cm')})")
     return 0
@@ -282,7 +282,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     truth_rec = read_recording(args.truth, include_estimate=False)
     if truth_rec.truth is None:
         raise CliError(f"{args.truth} holds no /truth to evaluate against")
-    metrics = evaluate(truth_rec.truth, est_rec.estimate, scene=truth_rec.scene)
+    metrics = evaluate(truth_rec.truth, est_rec.estimate, scene=truth_rec.scene, rig=truth_rec.rig)
     print(f"{args.estimate} ({metrics['method']}) against the truth of {args.truth}, {metrics['num_frames']} frames:")
     print(_metrics_table(metrics))
     if args.json is not None:
@@ -339,7 +339,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     write_recording(est_path, dataclasses.replace(back, estimate=est))
     _write_estimate_bvh(est_bvh, est, "estimate")
     print(f"smoothed -> {est_path}, {est_bvh}: {_solve_summary(est, report, seconds)}")
-    metrics = evaluate(back.truth, est, scene=back.scene)
+    metrics = evaluate(back.truth, est, scene=back.scene, rig=back.rig)
     print("accuracy against the simulator's truth (not used by the smoother):")
     print(_metrics_table(metrics, frames_per_s=len(est.stamps_ns) / seconds))
     return 0
@@ -417,7 +417,9 @@ def _metrics_table(m: dict, frames_per_s: float | None = None) -> str:
         ("jitter [mm]", f"{_fmt(m.get('jitter_mm'))} (truth's {_fmt(m.get('jitter_truth_mm'))})"),
         (
             "IMU mounting error [deg]",
-            f"{_fmt(m.get('imu_offset_5s_deg'))} at 5 s, {_fmt(m.get('imu_offset_end_deg'))} at the end",
+            f"{_fmt(m.get('imu_offset_5s_deg'))} at 5 s, {_fmt(m.get('imu_offset_end_deg'))} at the end "
+            f"(swing of the limb axis {_fmt(m.get('imu_offset_swing_end_deg'))}, "
+            f"twist about it {_fmt(m.get('imu_offset_twist_end_deg'))})",
         ),
         (
             "ground penetration",

@@ -25,6 +25,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import NamedTuple
 
 import gtsam
 import numpy as np
@@ -276,25 +277,43 @@ def _key(kind: str, ident: int) -> int:
     return keys.imu_calibration(int(ident))
 
 
-def assemble(lins: list[Linearization]) -> tuple[gtsam.GaussianFactorGraph, dict[int, np.ndarray]]:
+class NormalEquations(NamedTuple):
+    """The Gauss-Newton system ``G dx = g`` of some linearisations.
+
+    Attributes:
+        graph: its factors (GTSAM ``HessianFactor`` s); ``graph.error(dx)`` is
+            the linearised cost ``0.5 ||J dx + r||^2``.
+        diagonal: key -> the diagonal of its ``G`` block (for Marquardt damping).
+    """
+
+    graph: gtsam.GaussianFactorGraph
+    diagonal: dict[int, np.ndarray]
+
+
+def assemble(lins: list[Linearization]) -> NormalEquations:
     """The Gauss-Newton system of all linearisations as GTSAM HessianFactors.
 
-    Items (of any family) with up to three roles that touch the same
-    unknowns are stacked row-wise and summed into one ``HessianFactor``
-    (``G = J^T J``, ``g = -J^T r``, ``f = r^T r``), so the graph has a few
-    factors per frame and GTSAM eliminates it by Cholesky. A wider item (the
-    accelerometer's: three frames, the bone lengths, an IMU calibration) is
-    split by blocks, each counted once: its frame rows join the items of the
-    same frames (their frame blocks, gradients and constant), and its other
-    blocks (frame x static, static x static, static gradients) are summed
-    over the items per pair of unknowns and added as two-key factors with
-    zero diagonal blocks and one-key factors for the static diagonals.
-    Items with no Jacobian (inactive hinges) are skipped. Also returns, per
-    key, the diagonal of its ``G`` block (for Marquardt damping).
+    Items (of any family) that touch the same frames, or the same static
+    unknowns only, are stacked row-wise and summed into one
+    ``HessianFactor`` (``G = J^T J``, ``g = -J^T r``, ``f = r^T r``), so the
+    graph has a few factors per frame and GTSAM eliminates it by Cholesky.
+    An item over frames and static unknowns (bone lengths, IMU
+    calibrations: a keypoint, an IMU orientation, the accelerometer's
+    three frames) is split by blocks, each counted once: its frame rows join
+    the items of the same frames (their frame blocks, gradients and
+    constant), and its other blocks (frame x static, static x static, static
+    gradients) are summed over all items per pair of unknowns and added as
+    two-key factors with zero diagonal blocks and one-key factors for the
+    static diagonals. (Measured, walk clip, 195 frames: 1391 factors against
+    2362 when two- and three-role items kept their own frame blocks, 209-213
+    against 229-234 ms of CPU per assembly, the same system; the same items
+    as JacobianFactors of their own rows measured no faster.)
+    Items with no Jacobian (inactive hinges) are skipped.
     """
     # pattern (role kinds) -> list of (ids (N, m), jacobians [(N, rows, dim)], b (N, rows))
     classes: dict[tuple[str, ...], list] = {}
     wide = _BlockSums()
+    diagonals = _DiagonalSums()
     for lin in lins:
         roles = list(lin.jacobians)
         active = np.zeros(lin.residual.shape[0], dtype=bool)
@@ -304,13 +323,13 @@ def assemble(lins: list[Linearization]) -> tuple[gtsam.GaussianFactorGraph, dict
             continue
         kinds = tuple("frame" if r.startswith("frame") else r for r in roles)
         ids, Js, b = _item_ids(lin, roles)[active], [lin.jacobians[r][active] for r in roles], -lin.residual[active]
-        if len(roles) <= 3:
-            classes.setdefault(kinds, []).append((ids, Js, b))
-            continue
         frame = [a for a, k in enumerate(kinds) if k == "frame"]
         static = [a for a, k in enumerate(kinds) if k != "frame"]
+        if len(roles) <= 3 and not (frame and static):
+            classes.setdefault(kinds, []).append((ids, Js, b))
+            continue
         if not 1 <= len(frame) <= 3:
-            raise ValueError(f"{lin.family}: a wide factor needs 1 to 3 frame roles, got roles {roles}")
+            raise ValueError(f"{lin.family}: a factor over static unknowns needs 1 to 3 frame roles, got roles {roles}")
         classes.setdefault(("frame",) * len(frame), []).append((ids[:, frame], [Js[a] for a in frame], b))
         role_keys = [np.array([_key(kinds[a], i) for i in ids[:, a]], dtype=np.uint64) for a in range(len(roles))]
         for n, a in enumerate(static):
@@ -322,14 +341,14 @@ def assemble(lins: list[Linearization]) -> tuple[gtsam.GaussianFactorGraph, dict
                 wide.add_pair(role_keys[f], role_keys[a], np.swapaxes(Js[f], 1, 2) @ Js[a])
 
     graph = gtsam.GaussianFactorGraph()
-    diag: dict[int, np.ndarray] = {}
     for pattern, parts in classes.items():
         G, g, f, uniq = _stacked_normal_equations(parts)
         m = len(pattern)
-        for u, row in enumerate(uniq):
-            k = [_key(kind, ident) for kind, ident in zip(pattern, row)]
-            for a in range(m):
-                _add_diagonal(diag, k[a], G[(a, a)][u])
+        role_keys = [[_key(kind, ident) for ident in uniq[:, a].tolist()] for a, kind in enumerate(pattern)]
+        for a in range(m):
+            diagonals.add(role_keys[a], np.einsum("uii->ui", G[(a, a)]))
+        for u in range(len(uniq)):
+            k = [role_keys[a][u] for a in range(m)]
             if m == 1:
                 factor = gtsam.HessianFactor(k[0], G[(0, 0)][u], g[0][u], f[u])
             elif m == 2:
@@ -341,13 +360,26 @@ def assemble(lins: list[Linearization]) -> tuple[gtsam.GaussianFactorGraph, dict
                     G[(1, 1)][u], G[(1, 2)][u], g[1][u], G[(2, 2)][u], g[2][u], f[u],
                 )
             graph.push_back(factor)
-    wide.add_to(graph, diag)
-    return graph, diag
+    wide.add_to(graph, diagonals)
+    return NormalEquations(graph, diagonals.sums())
 
 
-def _add_diagonal(diag: dict[int, np.ndarray], key: int, G: np.ndarray) -> None:
-    d = np.diag(G)
-    diag[key] = diag[key] + d if key in diag else d.copy()
+class _DiagonalSums:
+    """The diagonal of ``G`` summed per key."""
+
+    def __init__(self) -> None:
+        self._entries: dict[int, list] = {}  # dim -> [(keys (U,), diagonals (U, dim))]
+
+    def add(self, keys_: list[int], diagonal: np.ndarray) -> None:
+        self._entries.setdefault(diagonal.shape[1], []).append((keys_, diagonal))
+
+    def sums(self) -> dict[int, np.ndarray]:
+        out = {}
+        for entries in self._entries.values():
+            uniq, inv = np.unique(np.array([k for e in entries for k in e[0]], dtype=np.uint64), return_inverse=True)
+            d = _sum_by(inv, len(uniq), np.concatenate([e[1] for e in entries]))
+            out.update(zip(uniq.tolist(), d))
+        return out
 
 
 class _BlockSums:
@@ -364,14 +396,15 @@ class _BlockSums:
     def add_pair(self, ka: np.ndarray, kc: np.ndarray, G: np.ndarray) -> None:
         self._pairs.setdefault(G.shape[1:], []).append((ka, kc, G))
 
-    def add_to(self, graph: gtsam.GaussianFactorGraph, diag: dict[int, np.ndarray]) -> None:
-        """Sum the blocks and add them to ``graph`` (and their diagonals to ``diag``)."""
+    def add_to(self, graph: gtsam.GaussianFactorGraph, diagonals: _DiagonalSums) -> None:
+        """Sum the blocks and add them to ``graph`` (and their diagonals to ``diagonals``)."""
         for entries in self._diagonal.values():
             uniq, inv = np.unique(np.concatenate([e[0] for e in entries]), return_inverse=True)
             G = _sum_by(inv, len(uniq), np.concatenate([e[1] for e in entries]))
             g = _sum_by(inv, len(uniq), np.concatenate([e[2] for e in entries]))
-            for u, key in enumerate(uniq.tolist()):
-                _add_diagonal(diag, key, G[u])
+            keys_ = uniq.tolist()
+            diagonals.add(keys_, np.einsum("uii->ui", G))
+            for u, key in enumerate(keys_):
                 graph.push_back(gtsam.HessianFactor(key, G[u], g[u], 0.0))
         for entries in self._pairs.values():
             pairs = np.stack([np.concatenate([e[0] for e in entries]), np.concatenate([e[1] for e in entries])], axis=1)
@@ -558,14 +591,14 @@ def _levenberg_marquardt(
     lam, nu, it, accepted = config.initial_lambda, 2.0, 0, 0
     bar = tqdm(total=iterations, desc="smoothing", unit="it", disable=not config.progress, leave=False)
     for it in range(1, iterations + 1):
-        graph, diag = assemble([_without_lengths(lin) for lin in lins] if hold_lengths else lins)
-        ordering = elimination_ordering(problem, set(diag))
+        system = assemble([_without_lengths(lin) for lin in lins] if hold_lengths else lins)
+        ordering = elimination_ordering(problem, set(system.diagonal))
         while True:
-            delta = _damp(graph, diag, lam).optimize(ordering)
+            delta = _damp(system.graph, system.diagonal, lam).optimize(ordering)
             candidate = retract(problem, state, delta, bounds)
             cand_lins = linearize_all(problem, candidate, weights, template, config)
             cand_cost = total_cost(cand_lins)
-            predicted = cost - graph.error(delta)
+            predicted = cost - system.graph.error(delta)
             rho = (cost - cand_cost) / predicted if predicted > 0 else -1.0
             log.debug("  lambda %.1e: predicted decrease %.4g, actual %.4g", lam, predicted, cost - cand_cost)
             if rho > 0:
@@ -626,12 +659,12 @@ def keypoint_sigma(problem: Problem, state: State, config: BatchConfig) -> np.nd
     """
     template = problem_template_lengths(problem, config)
     lins = linearize_all(problem, state, contact_beliefs(problem, state, config), template, config)
-    graph, diag = assemble([_without_lengths(lin) for lin in lins])
-    ordering = elimination_ordering(problem, set(diag))
+    system = assemble([_without_lengths(lin) for lin in lins])
+    ordering = elimination_ordering(problem, set(system.diagonal))
     for prior_sigma in UNCERTAINTY_PRIOR_SIGMAS:
         regularised = gtsam.GaussianFactorGraph()
-        regularised.push_back(graph)
-        for key, d in diag.items():
+        regularised.push_back(system.graph)
+        for key, d in system.diagonal.items():
             regularised.add(gtsam.JacobianFactor(key, np.eye(len(d)) / prior_sigma, np.zeros(len(d)), _unit(len(d))))
         try:
             tree = regularised.eliminateMultifrontal(ordering)

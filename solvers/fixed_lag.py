@@ -572,7 +572,7 @@ class FixedLagEstimator:
             self.last_linearizations = [replace(lin, frames=ids[lin.frames]) for lin in lins]
         to_anchor = self._anchor_jacobians(window)
         lins = [self._to_anchor_coordinates(self._consider(lin), to_anchor, ids) for lin in lins]
-        graph, _ = assemble(lins)
+        graph = assemble(lins).graph
         out = gtsam.NonlinearFactorGraph()
         if graph.size() == 0:
             return out

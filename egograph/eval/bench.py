@@ -156,7 +156,7 @@ def run_task(task: BenchTask) -> dict:
         row.update(error=f"{type(exc).__name__}: {exc}")
         return row
     seconds = time.perf_counter() - start
-    row.update(evaluate(rec.truth, est, scene=rec.scene))
+    row.update(evaluate(rec.truth, est, scene=rec.scene, rig=rec.rig))
     row["method"] = task.method  # the protocol name, whatever the estimate calls itself
     frames = len(est.stamps_ns)
     row.update(
@@ -256,6 +256,8 @@ SUMMARY_COLUMNS = {
     "ngp_0mm_pct": "NGP<0 [%]",
     "foot_skate_mm_per_frame": "skate [mm/fr]",
     "imu_offset_end_deg": "IMU offset end [deg]",
+    "imu_offset_swing_end_deg": "swing",
+    "imu_offset_twist_end_deg": "twist",
     "bone_length_cm": "bone len. [cm]",
     "frames_per_s": "frames/s",
     "latency_median_ms": "lat. med [ms]",

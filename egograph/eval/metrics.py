@@ -62,6 +62,14 @@ non-finite truth or estimate is skipped; a mean over nothing is ``None``):
   than half a frame period past the last frame (beyond the clip). A static
   (4,) estimate has the same value at every time. ``imu_offset_<T>_deg``:
   mean over the truth's sensors (a sensor the estimate lacks is None).
+  ``imu_offset_twist_end_deg`` / ``imu_offset_swing_end_deg`` (and
+  ``/<sensor>``), with the rig: the end error ``R_est R_true^T`` (segment
+  frame) split into its twist about the segment's long axis and the swing
+  of that axis (:func:`mounting_twist_swing_deg`). The swing is what bone
+  directions reveal; the twist about a limb no keypoint turns (a forearm's
+  pronation, a thigh's rotation while the knee is straight) is confounded
+  with the segment's own twist, so no estimator can do better there than
+  its priors.
 * **Bone length [cm]** ``bone_length_cm``: mean absolute difference over
   the 23 bones, when truth and estimate both have them.
 """
@@ -76,8 +84,9 @@ import numpy as np
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.geometry import foot_geometry
+from egograph.body.limits import hinge_angles
 from egograph.body.model import BodyModel, Kinematics
-from egograph.recording import OCCLUDED, OUTSIDE, VISIBILITY_NAMES, VISIBLE, Estimate, Scene, Truth
+from egograph.recording import OCCLUDED, OUTSIDE, VISIBILITY_NAMES, VISIBLE, Estimate, Rig, Scene, Truth
 
 __all__ = [
     "ORIENTATION_SEGMENTS",
@@ -412,6 +421,27 @@ def calibration_errors_deg(
     return {label: None if i is None else by_index[i] for label, i in zip(labels, idx)}
 
 
+def mounting_twist_swing_deg(q_est: np.ndarray, q_true: np.ndarray, axis: np.ndarray) -> tuple[float, float]:
+    """Mounting error [deg] split about a segment's long axis.
+
+    Args:
+        q_est, q_true: (4,) estimated and true R_segment_sensor (w, x, y, z).
+        axis: (3,) the segment's long axis in its own frame (any length).
+
+    Returns:
+        (twist, swing): the absolute twist angle of the error ``R_est R_true^T``
+        (segment frame) about ``axis``, and its swing angle, the angle
+        between the axis as the estimated and as the true sensor see it.
+        NaN where either quaternion is not finite.
+    """
+    q = np.stack([np.asarray(q_est, dtype=float), np.asarray(q_true, dtype=float)])
+    if not np.all(np.isfinite(q)):
+        return float("nan"), float("nan")
+    R_est, R_true = lie.quat_to_matrix(q)
+    twist, swing = hinge_angles(R_est @ R_true.T, _unit(np.asarray(axis, dtype=float)))
+    return float(np.degrees(abs(twist))), float(np.degrees(swing))
+
+
 def bone_length_error_cm(est_m: np.ndarray | None, true_m: np.ndarray | None) -> float | None:
     """Mean absolute bone length error [cm] over the bones both (23,) arrays [m] have; None if either is None."""
     if est_m is None or true_m is None:
@@ -492,7 +522,9 @@ def _contact_metrics(
     return out
 
 
-def _calibration_metrics(truth: Truth, estimate: Estimate, times_s: Sequence[float]) -> dict:
+def _calibration_metrics(
+    truth: Truth, estimate: Estimate, times_s: Sequence[float], imu_axes: Mapping[str, np.ndarray]
+) -> dict:
     labels = [f"{t:g}s" for t in times_s] + ["end"]
     per_sensor = {
         name: (
@@ -507,6 +539,17 @@ def _calibration_metrics(truth: Truth, estimate: Estimate, times_s: Sequence[flo
         values = [e[label] for e in per_sensor.values() if e[label] is not None]
         out[f"imu_offset_{label}_deg"] = _mean(values)
         out.update({f"imu_offset_{label}_deg/{name}": e[label] for name, e in per_sensor.items()})
+    split = {}
+    for name, q_true in truth.imu_mountings.items():
+        angles = (np.nan, np.nan)
+        if name in imu_axes and name in estimate.imu_mountings:
+            q_est = np.asarray(estimate.imu_mountings[name], dtype=float)
+            angles = mounting_twist_swing_deg(q_est if q_est.ndim == 1 else q_est[-1], q_true, imu_axes[name])
+        split[name] = [a if np.isfinite(a) else None for a in angles]
+    for k, part in enumerate(("twist", "swing")):
+        values = [v[k] for v in split.values() if v[k] is not None]
+        out[f"imu_offset_{part}_end_deg"] = _mean(values)
+        out.update({f"imu_offset_{part}_end_deg/{name}": v[k] for name, v in split.items()})
     return out
 
 
@@ -524,6 +567,7 @@ def evaluate(
     scene: Scene | None = None,
     penetration_tolerance_m: float = DEFAULT_PENETRATION_TOLERANCE_M,
     calibration_times_s: Sequence[float] = CALIBRATION_TIMES_S,
+    rig: Rig | None = None,
 ) -> dict[str, float | int | str | None]:
     """Every metric of the protocol for one estimate, as one flat JSON-serialisable row.
 
@@ -537,6 +581,8 @@ def evaluate(
         scene: its ground plane is the floor (default z = 0).
         penetration_tolerance_m: depth [m] below which a frame does not penetrate.
         calibration_times_s: times [s] of the IMU offset error (plus the end).
+        rig: the recording's nominal rig: which segment carries each IMU,
+            for the twist / swing split of the mounting error (None without).
 
     Returns:
         ``{"method", "num_frames", <metric>: float | None, ...}``; the keys and
@@ -559,7 +605,10 @@ def evaluate(
     row.update(_keypoint_metrics(truth, estimate, ti, ei))
     row.update(_bone_metrics(truth, kin, est_body, ti))
     row.update(_contact_metrics(truth, sole_points(est_body, kin), scene, ti, penetration_tolerance_m))
-    row.update(_calibration_metrics(truth, estimate, calibration_times_s))
+    imus = () if rig is None else rig.imus
+    imu_axes = {p.name: segment_axes(est_body, [p.segment])[0] for p in imus
+                if sk.SEGMENT_INDEX.get(p.segment) in sk.PRIMARY_CHILD}
+    row.update(_calibration_metrics(truth, estimate, calibration_times_s, imu_axes))
     row["bone_length_cm"] = bone_length_error_cm(estimate.bone_lengths, truth.bone_lengths)
     return row
 

@@ -311,6 +311,41 @@ def test_calibration_through_evaluate():
     assert default["imu_offset_5s_deg"] is None and default["imu_offset_end_deg"] is None
 
 
+def test_mounting_twist_swing_split():
+    axis = np.array([0.1, -0.3, -1.0])  # any length, any direction
+    a = _unit(axis)
+    q_true = lie.matrix_to_quat(lie.so3_exp(np.array([0.2, -0.4, 0.1])))
+    R_true = lie.quat_to_matrix(q_true)
+    perp = _unit(np.cross(a, [1.0, 0.0, 0.0]))
+    for twist, swing in ((12.0, 0.0), (0.0, 7.0), (25.0, 9.0)):
+        # error in the segment frame: first the twist about the axis, then a swing of it
+        E = lie.so3_exp(np.radians(swing) * perp) @ lie.so3_exp(np.radians(twist) * a)
+        got = m.mounting_twist_swing_deg(lie.matrix_to_quat(E @ R_true), q_true, axis)
+        assert got == pytest.approx((twist, swing), abs=1e-9)
+        # the swing is the angle between the axis as the two mountings see it
+        assert np.degrees(np.arccos(np.clip(a @ E @ a, -1, 1))) == pytest.approx(swing, abs=1e-6)
+    assert np.isnan(m.mounting_twist_swing_deg(np.full(4, np.nan), q_true, axis)).all()
+
+
+def test_mounting_split_through_evaluate_needs_the_rig():
+    from egograph.recording import ImuPlacement, Rig
+
+    q_true = lie.matrix_to_quat(lie.so3_exp(np.array([0.1, 0.2, 0.3])))
+    truth, est, _ = make_pair(*configuration(10), imu_mountings={"l_wrist": q_true, "r_wrist": q_true})
+    a = m.segment_axes(BODY, ["l_forearm"])[0]
+    twisted = lie.matrix_to_quat(lie.so3_exp(np.radians(15.0) * a) @ lie.quat_to_matrix(q_true))
+    series = np.broadcast_to(twisted, (10, 4))  # per-frame: the last frame counts
+    est = replace(est, imu_mountings={"l_wrist": series, "r_wrist": q_true})
+    rig = Rig(cameras=(), imus=(ImuPlacement("l_wrist", "l_forearm", 0.9), ImuPlacement("r_wrist", "r_forearm", 0.9)),
+              keypoint_names=sk.KEYPOINTS)
+    row = m.evaluate(truth, est, rig=rig)
+    assert row["imu_offset_end_deg/l_wrist"] == pytest.approx(15.0)
+    assert row["imu_offset_twist_end_deg/l_wrist"] == pytest.approx(15.0)
+    assert row["imu_offset_swing_end_deg/l_wrist"] == pytest.approx(0.0, abs=1e-6)
+    assert row["imu_offset_twist_end_deg"] == pytest.approx(7.5)
+    assert m.evaluate(truth, est)["imu_offset_twist_end_deg"] is None  # no rig, no segments
+
+
 def test_bone_length_error():
     truth, est, _ = make_pair(*configuration(3))
     row = m.evaluate(truth, replace(est, bone_lengths=BODY.bone_lengths + 0.01))

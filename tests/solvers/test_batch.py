@@ -225,7 +225,8 @@ def _random_linearization(rng, family, roles, frames, n=4, rows=3, imu=None):
 def test_assembly_of_wide_and_narrow_items_is_the_dense_normal_equations():
     """A five-role item (three frames, lengths, calibration: the accelerometer's
     shape) split by blocks sums to the same Hessian and gradient as the dense
-    stacked Jacobian, next to three-role items over the same frames."""
+    stacked Jacobian, next to three-role items over the same frames; the
+    per-key diagonals are its diagonal blocks."""
     from egograph.factors.core import ROLE_DIMS
     from egograph.solvers.batch import assemble
 
@@ -235,7 +236,8 @@ def test_assembly_of_wide_and_narrow_items_is_the_dense_normal_equations():
                                  imu=np.array([0, 1, 1, 0]))
     narrow = _random_linearization(rng, "narrow", ["frame0", "frame1", "frame2"], triples[:2], n=2, rows=5)
     unary = _random_linearization(rng, "unary", ["frame0", "calibration"], np.array([[4]]), n=1, imu=np.array([1]))
-    graph, diag = assemble([wide, narrow, unary])
+    system = assemble([wide, narrow, unary])
+    graph = system.graph
 
     ordered = [keys.config(t) for t in range(5)] + [keys.lengths(), keys.imu_calibration(0), keys.imu_calibration(1)]
     dims = [75] * 5 + [ROLE_DIMS["lengths"], 4, 4]
@@ -265,8 +267,8 @@ def test_assembly_of_wide_and_narrow_items_is_the_dense_normal_equations():
     for k, d in zip(ordered, dims):
         zero.insert(k, np.zeros(d))
     assert graph.error(zero) == pytest.approx(0.5 * b @ b)
-    for k in ordered:
-        np.testing.assert_allclose(diag[k], np.diag(J.T @ J)[offset[k]:offset[k] + dims[ordered.index(k)]], atol=1e-9)
+    for k, d in zip(ordered, dims):
+        np.testing.assert_allclose(system.diagonal[k], np.diag(J.T @ J)[offset[k]:offset[k] + d], atol=1e-9)
 
 
 # ------------------------------------------------------------------ accelerometers
