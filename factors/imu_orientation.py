@@ -35,11 +35,23 @@ Jacobian of SO(3) at ``e``; every perturbation is written as a right one of
 Calibration prior (4): ``[Log(R_seg_imu) / sigma_mounting ; h / sigma_heading]``,
 Jacobian ``[Jr^-1(Log R_seg_imu) / sigma_mounting, 1 / sigma_heading]``;
 role ``calibration`` only (no frames).
+
+Mounting twist prior (1, only for the segments of
+``CalibrationPriorConfig.sigma_twist_rad``): ``a . Log(R_seg_imu) / sigma_twist``,
+``a`` the segment's unit long axis, Jacobian ``a^T Jr^-1(Log R_seg_imu) / sigma_twist``
+on the mounting. A forearm turned about its own axis with its IMU's mounting
+turned back changes no measurement (no keypoint lies off the forearm's axis:
+``tests/solvers/test_observability.py``), so a prior decides that turn;
+without this one the forearm's per-frame twist prior (rest pose, every frame
+counted again) decides it and the mounting takes the wearer's own pronation
+(measured: 10-30 deg in the dataset-2 clips). The device's nominal placement
+holds it instead.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -83,14 +95,32 @@ class CalibrationPriorConfig:
             identity: mountings are within tens of degrees of nominal.
         sigma_heading_rad: spread [rad] of the heading error about 0 (what
             a heading reset leaves, plus drift).
+        sigma_twist_rad: segment name -> spread [rad] of the mounting's twist
+            about that segment's long axis, for segments whose own turn no
+            sensor of the rig sees (the forearms: no hand keypoint), so the
+            nominal placement holds it (module docstring). Measured, 21
+            clips seed 0, offline, forearms: none (the pronation prior
+            decides) MPJPE 2.85 cm, bone orientation 12.1 deg (IMU bones
+            12.9), mounting 13.1; 5 deg: 2.81 / 11.1 (11.4) / 11.4; 2 deg:
+            2.80 / 10.4 (10.4) / 10.6, the wrists' twist error then that of
+            the true mountings (4.4 and 8.9 deg against 4.1 and 8.8). Not
+            the shanks: a bending knee shows their turn.
     """
 
     sigma_mounting_rad: float = float(np.deg2rad(30.0))
     sigma_heading_rad: float = float(np.deg2rad(45.0))
+    sigma_twist_rad: dict[str, float] = field(
+        default_factory=lambda: {"l_forearm": float(np.deg2rad(2.0)), "r_forearm": float(np.deg2rad(2.0))}
+    )
 
     def __post_init__(self) -> None:
         if not (self.sigma_mounting_rad > 0 and self.sigma_heading_rad > 0):
             raise ValueError("CalibrationPriorConfig sigmas must be > 0")
+        unknown = sorted(set(self.sigma_twist_rad) - {s for s in sk.SEGMENT_INDEX if sk.SEGMENT_INDEX[s] in sk.PRIMARY_CHILD})
+        if unknown:
+            raise ValueError(f"CalibrationPriorConfig.sigma_twist_rad: {unknown} are not segments with a long axis")
+        if not all(v > 0 for v in self.sigma_twist_rad.values()):
+            raise ValueError("CalibrationPriorConfig.sigma_twist_rad: sigmas must be > 0")
 
 
 # --------------------------------------------------------------------------
@@ -284,6 +314,40 @@ def linearize_calibration_prior(calib: CalibrationState, config: CalibrationPrio
     """Calibration priors of every IMU of ``calib`` (item i = IMU i, frames (I, 0))."""
     R = np.asarray(calib.R_seg_imu, dtype=float).reshape(-1, 3, 3)
     return _linearize_prior(R, calib.heading, np.arange(len(R)), config)
+
+
+def mounting_twist_axes(imus: Sequence[ImuPlacement], body: BodyModel, config: CalibrationPriorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The IMUs whose mounting twist ``config`` holds: (rig IMU indices (K,),
+    unit long axes of their segments (K, 3) in the segment frames, sigmas (K,) [rad])."""
+    held = [(i, p.segment) for i, p in enumerate(imus) if p.segment in config.sigma_twist_rad]
+    index = np.array([i for i, _ in held], dtype=np.int64)
+    axes = np.array([body.bone_directions[sk.PRIMARY_CHILD[sk.SEGMENT_INDEX[seg]] - 1] for _, seg in held]).reshape(-1, 3)
+    sigmas = np.array([config.sigma_twist_rad[seg] for _, seg in held], dtype=float)
+    return index, axes, sigmas
+
+
+def linearize_mounting_twist(R_seg_imu: np.ndarray, imus: np.ndarray, axes: np.ndarray, sigmas: np.ndarray) -> Linearization:
+    """Mounting twist priors (module docstring) of K IMUs: their mountings
+    ``R_seg_imu`` (K, 3, 3), rig indices ``imus`` (K,), unit axes (K, 3) and
+    sigmas (K,) [rad]; ``raw`` holds the twists [rad]."""
+    w = lie.so3_log(np.asarray(R_seg_imu, dtype=float).reshape(-1, 3, 3))
+    twist = np.einsum("ki,ki->k", axes, w)
+    J = np.zeros((len(imus), 1, 4))
+    J[:, 0, :3] = np.einsum("ki,kij->kj", axes, lie.so3_right_jacobian_inverse(w)) / sigmas[:, None]
+    return Linearization(
+        "mounting_twist", np.zeros((len(imus), 0), dtype=np.int64), (twist / sigmas)[:, None],
+        {"calibration": J}, imu=np.asarray(imus, dtype=np.int64), raw=twist[:, None],
+    )
+
+
+def make_mounting_twist_factor(imu: int, axis: np.ndarray, sigma: float):
+    """Nonlinear mounting twist prior of IMU ``imu`` (key: its calibration)."""
+    axes, sigmas = np.asarray(axis, dtype=float).reshape(1, 3), np.array([float(sigma)])
+
+    def one(batches, lengths, calib):
+        return linearize_mounting_twist(calib.R_seg_imu, np.array([imu]), axes, sigmas)
+
+    return custom_factor(one, None, (), 1, imu=imu)
 
 
 def make_calibration_prior_factor(imu: int, config: CalibrationPriorConfig):

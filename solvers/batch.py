@@ -50,6 +50,8 @@ from egograph.factors.imu_orientation import (
     ImuOrientationConfig,
     linearize_calibration_prior,
     linearize_imu_orientation,
+    linearize_mounting_twist,
+    mounting_twist_axes,
 )
 from egograph.factors.joint_limits import JointLimitConfig, linearize_joint_limits
 from egograph.factors.keypoints import KeypointConfig, linearize_keypoints
@@ -196,6 +198,9 @@ def linearize_all(
     if static:
         if problem.imus:
             out.append(linearize_calibration_prior(state.calib, config.calibration_prior))
+            held, axes, sigmas = mounting_twist_axes(problem.rig.imus, batch.body, config.calibration_prior)
+            if len(held):
+                out.append(linearize_mounting_twist(state.calib.R_seg_imu[held], held, axes, sigmas))
         out.append(linearize_bone_length_prior(state.lengths, template_lengths, config.bone_lengths))
         out.append(linearize_bone_symmetry(state.lengths, config.bone_lengths))
     out.append(linearize_joint_limits(batch.take(frames), frames, config.joint_limits))

@@ -124,6 +124,7 @@ FAMILY_SERIES: dict[str, tuple[str, ...]] = {
     "imu_orientation": ("whitened", "angle_deg"),
     "imu_acceleration": ("whitened", "error_m_s2"),
     "calibration_prior": ("whitened", "mounting_deg", "heading_deg"),
+    "mounting_twist": ("whitened", "twist_deg"),
     "bone_length_prior": ("whitened", "error_m"),
     "bone_symmetry": ("whitened", "difference_m"),
     "joint_limits": ("whitened", "excess_deg"),
@@ -135,7 +136,7 @@ FAMILY_SERIES: dict[str, tuple[str, ...]] = {
 """The residual series of each factor family, under ``/residuals/<family>``
 (per camera for keypoints). Columns: keypoints per keypoint; imu_orientation,
 imu_acceleration (the error's norm, counted at the middle frame) and
-calibration_prior per IMU; bone_length_prior per bone; bone_symmetry per
+calibration_prior and mounting_twist per IMU; bone_length_prior per bone; bone_symmetry per
 left/right pair; joint_limits per limited joint; posture per twisted joint
 (twist) and per hinge (hinge plane); floor_clearance, contact per foot
 (penetration: the deepest sole point; velocity: the mean sole-point speed;

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -323,16 +323,17 @@ def _imu_columns(group, rows, values, n_imu: int, F: int) -> np.ndarray:
     return out
 
 
-def _imu_orientation(family, group, rows, F, rig, config, cameras):
+def _per_imu(family, group, rows, F, rig, series: list[tuple[str, Callable]]) -> list[Series]:
+    """``whitened`` and ``series`` (name, raw -> (n, 1) values) of a family with one item per IMU, a column each."""
     labels, n = tuple(p.name for p in rig.imus), len(rig.imus)
     return [
-        Series(ent.residual_series(family, "whitened"), labels, _imu_columns(group, rows, [_whitened(g) for g in group], n, F)),
-        Series(
-            ent.residual_series(family, "angle_deg"),
-            labels,
-            _imu_columns(group, rows, [np.rad2deg(_norm(g.raw))[:, None] for g in group], n, F),
-        ),
+        Series(ent.residual_series(family, name), labels, _imu_columns(group, rows, [fn(g) for g in group], n, F))
+        for name, fn in [("whitened", _whitened), *series]
     ]
+
+
+def _imu_orientation(family, group, rows, F, rig, config, cameras):
+    return _per_imu(family, group, rows, F, rig, [("angle_deg", lambda g: np.rad2deg(_norm(g.raw))[:, None])])
 
 
 def _imu_acceleration(family, group, rows, F, rig, config, cameras):
@@ -344,16 +345,14 @@ def _imu_acceleration(family, group, rows, F, rig, config, cameras):
 
 
 def _calibration_prior(family, group, rows, F, rig, config, cameras):
-    labels, n = tuple(p.name for p in rig.imus), len(rig.imus)
+    return _per_imu(family, group, rows, F, rig, [
+        ("mounting_deg", lambda g: np.rad2deg(_norm(g.raw[:, :3]))[:, None]),
+        ("heading_deg", lambda g: np.rad2deg(g.raw[:, 3:4])),
+    ])
 
-    def cols(fn):
-        return _imu_columns(group, rows, [fn(g) for g in group], n, F)
 
-    return [
-        Series(ent.residual_series(family, "whitened"), labels, cols(_whitened)),
-        Series(ent.residual_series(family, "mounting_deg"), labels, cols(lambda g: np.rad2deg(_norm(g.raw[:, :3]))[:, None])),
-        Series(ent.residual_series(family, "heading_deg"), labels, cols(lambda g: np.rad2deg(g.raw[:, 3:4]))),
-    ]
+def _mounting_twist(family, group, rows, F, rig, config, cameras):
+    return _per_imu(family, group, rows, F, rig, [("twist_deg", lambda g: np.rad2deg(g.raw[:, :1]))])
 
 
 def _bone_length_prior(family, group, rows, F, rig, config, cameras):
@@ -410,7 +409,7 @@ def _smoothness(family, group, rows, F, rig, config, cameras):
     ])
 
 
-_PER_SENSOR = frozenset({"keypoints", "imu_orientation", "imu_acceleration", "calibration_prior"})
+_PER_SENSOR = frozenset({"keypoints", "imu_orientation", "imu_acceleration", "calibration_prior", "mounting_twist"})
 """Families with one linearisation per camera or IMU (or over all IMUs)."""
 
 _BUILDERS = {
@@ -419,6 +418,7 @@ _BUILDERS = {
     "imu_orientation": _imu_orientation,
     "imu_acceleration": _imu_acceleration,
     "calibration_prior": _calibration_prior,
+    "mounting_twist": _mounting_twist,
     "bone_length_prior": _bone_length_prior,
     "bone_symmetry": _bone_symmetry,
     "joint_limits": _joint_limits,

@@ -11,8 +11,11 @@ from egograph.factors.imu_orientation import (
     ImuOrientationConfig,
     linearize_calibration_prior,
     linearize_imu_orientation,
+    linearize_mounting_twist,
     make_calibration_prior_factor,
     make_imu_orientation_factor,
+    make_mounting_twist_factor,
+    mounting_twist_axes,
     nearest_samples,
     orientation_measurements,
     placement_segment,
@@ -46,11 +49,12 @@ def jacobian_cases(rng):
             3, far, sk.SEGMENT_INDEX["r_shank"], 1, body, ImuOrientationConfig(kernel="cauchy")), values),
         ("imu_orientation_ls", make_imu_orientation_factor(3, far, 0, 1, body, ImuOrientationConfig(kernel=None)), values),
         ("calibration_prior", make_calibration_prior_factor(1, CalibrationPriorConfig()), values),
+        ("mounting_twist", make_mounting_twist_factor(1, body.bone_directions[sk.PRIMARY_CHILD[SEG] - 1], 0.05), values),
     ]
     return cases
 
 
-@pytest.mark.parametrize("case", range(5))
+@pytest.mark.parametrize("case", range(6))
 def test_imu_jacobians(case):
     name, factor, values = jacobian_cases(np.random.default_rng(0))[case]
     assert_factor_jacobians(factor, values)
@@ -161,3 +165,24 @@ def test_calibration_prior():
     values.insert(keys.mounting(4), gtsam.Rot3(R[0]))
     values.insert(keys.heading(4), np.array([np.deg2rad(-45.0)]))
     np.testing.assert_allclose(factor.whitenedError(values), [0.0, 1.0, 0.0, -1.0], atol=1e-12)
+
+
+def test_mounting_twist_prior_holds_only_the_turn_about_the_limb():
+    body = BodyModel.template()
+    rig = (ImuPlacement("l_wrist", "l_forearm", 0.9), ImuPlacement("l_ankle", "l_shank", 0.9), ImuPlacement("r_wrist", "r_forearm", 0.9))
+    held, axes, sigmas = mounting_twist_axes(rig, body, CalibrationPriorConfig())
+    assert list(held) == [0, 2]  # the forearms, not the shank
+    np.testing.assert_allclose(axes[0], body.bone_directions[sk.PRIMARY_CHILD[SEG] - 1])
+    np.testing.assert_allclose(np.linalg.norm(axes, axis=1), 1.0)
+    a, sigma = axes[0], sigmas[0]
+    side = np.cross(a, [1.0, 0.0, 0.0])
+    side /= np.linalg.norm(side)
+    twisted = lie.so3_exp(np.deg2rad(6.0) * a)
+    swung = lie.so3_exp(np.deg2rad(15.0) * side)
+    lin = linearize_mounting_twist(np.stack([twisted, swung]), np.array([0, 2]), np.stack([a, a]), np.array([sigma, sigma]))
+    np.testing.assert_allclose(lin.residual[:, 0], [np.deg2rad(6.0) / sigma, 0.0], atol=1e-12)
+    assert list(lin.imu) == [0, 2] and lin.frames.shape == (2, 0)
+    none = CalibrationPriorConfig(sigma_twist_rad={})
+    assert len(mounting_twist_axes(rig, body, none)[0]) == 0
+    with pytest.raises(ValueError, match="long axis"):
+        CalibrationPriorConfig(sigma_twist_rad={"l_toes_tip": 0.1})

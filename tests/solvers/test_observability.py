@@ -6,7 +6,9 @@ the IMU (also on the axis) measures ``R_world_forearm R_forearm_imu``: turning
 the forearm by ``theta`` about its axis in every frame (the hand turned back
 at the wrist) and the mounting by ``-theta`` leaves every measurement's
 residual as it was. Only the priors (the forearm's pronation, the mounting's
-spread, the elbow's limit) decide that turn, which is why the benchmark
+spread and its twist held at nominal, the elbow's limit) decide that turn,
+which is why the smoother holds a wrist IMU's twist at the nominal
+placement (``CalibrationPriorConfig.sigma_twist_rad``) and the benchmark
 splits the mounting error into swing and twist
 (:func:`egograph.eval.metrics.mounting_twist_swing_deg`).
 """
@@ -27,7 +29,7 @@ from egograph.solvers.initialise import State, initialise
 from egograph.solvers.problem import build_problem
 
 MEASUREMENTS = ("headset", "keypoints", "imu_orientation", "imu_acceleration", "contact", "floor_clearance", "smoothness")
-PRIORS_THAT_DECIDE = ("posture", "calibration_prior")
+PRIORS_THAT_DECIDE = ("posture", "calibration_prior", "mounting_twist")
 
 
 def _family_costs(problem, state, config):
