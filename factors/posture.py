@@ -85,8 +85,8 @@ class PostureConfig:
 
 
 def twist_axes(body: BodyModel, joints: list[int]) -> np.ndarray:
-    """(J, 3) unit long axis of each joint's segment (its primary child bone)."""
-    return np.stack([body.bone_directions[sk.PRIMARY_CHILD[j] - 1] for j in joints])
+    """(J, 3) unit long axis of each joint's segment (its primary child bone); (0, 3) for no joints."""
+    return np.array([body.bone_directions[sk.PRIMARY_CHILD[j] - 1] for j in joints], dtype=float).reshape(-1, 3)
 
 
 def hinge_plane_angles(R_local: np.ndarray, hinge_axes: np.ndarray, child_axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -128,7 +128,7 @@ def linearize_posture(batch: BodyBatch, frames: np.ndarray, config: PostureConfi
     hinges = [_HINGES[name].joint for name in config.hinge_plane_sigma_rad]
     hinge_sig = np.array(list(config.hinge_plane_sigma_rad.values()))
     hinge_axes = np.array([_HINGES[name].axis for name in config.hinge_plane_sigma_rad]).reshape(-1, 3)
-    child_axes = twist_axes(batch.body, hinges) if hinges else np.zeros((0, 3))
+    child_axes = twist_axes(batch.body, hinges)
     side, d_side = hinge_plane_angles(batch.R_local[:, [j - 1 for j in hinges]], hinge_axes, child_axes)
     J_side = _prior_rows(hinges, side, d_side, hinge_sig)
 
