@@ -59,7 +59,6 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.factors.core import BodyBatch, CalibrationState, Linearization, check_kernel, custom_factor, robust_whiten
-from egograph.factors.posture import twist_axes
 from egograph.recording import ImuPlacement, ImuStream
 
 Z_WORLD = np.array([0.0, 0.0, 1.0])
@@ -322,7 +321,7 @@ def mounting_twist_axes(imus: Sequence[ImuPlacement], body: BodyModel, config: C
     unit long axes of their segments (K, 3) in the segment frames, sigmas (K,) [rad])."""
     held = [(i, p.segment) for i, p in enumerate(imus) if p.segment in config.sigma_twist_rad]
     index = np.array([i for i, _ in held], dtype=np.int64)
-    axes = twist_axes(body, [sk.SEGMENT_INDEX[seg] for _, seg in held])
+    axes = body.long_axes([sk.SEGMENT_INDEX[seg] for _, seg in held])
     sigmas = np.array([config.sigma_twist_rad[seg] for _, seg in held], dtype=float)
     return index, axes, sigmas
 

@@ -84,11 +84,6 @@ class PostureConfig:
         return len(self.twist_sigma_rad) + len(self.hinge_plane_sigma_rad)
 
 
-def twist_axes(body: BodyModel, joints: list[int]) -> np.ndarray:
-    """(J, 3) unit long axis of each joint's segment (its primary child bone); (0, 3) for no joints."""
-    return np.array([body.bone_directions[sk.PRIMARY_CHILD[j] - 1] for j in joints], dtype=float).reshape(-1, 3)
-
-
 def hinge_plane_angles(R_local: np.ndarray, hinge_axes: np.ndarray, child_axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Angle of each child bone out of its hinge plane, and its Jacobian.
 
@@ -121,14 +116,14 @@ def linearize_posture(batch: BodyBatch, frames: np.ndarray, config: PostureConfi
     twisted = [sk.JOINT_INDEX[name] for name in config.twist_sigma_rad]
     twist_sig = np.array(list(config.twist_sigma_rad.values()))
     R = batch.R_local[:, [j - 1 for j in twisted]]  # (n, J, 3, 3)
-    axes = twist_axes(batch.body, twisted)
+    axes = batch.body.long_axes(twisted)
     twist = hinge_angles(R, axes)[0]
     J_twist = _prior_rows(twisted, twist, hinge_angle_jacobians(R, axes)[0], twist_sig)
 
     hinges = [_HINGES[name].joint for name in config.hinge_plane_sigma_rad]
     hinge_sig = np.array(list(config.hinge_plane_sigma_rad.values()))
     hinge_axes = np.array([_HINGES[name].axis for name in config.hinge_plane_sigma_rad]).reshape(-1, 3)
-    child_axes = twist_axes(batch.body, hinges)
+    child_axes = batch.body.long_axes(hinges)
     side, d_side = hinge_plane_angles(batch.R_local[:, [j - 1 for j in hinges]], hinge_axes, child_axes)
     J_side = _prior_rows(hinges, side, d_side, hinge_sig)
 

@@ -19,9 +19,11 @@ relinearised ``iterations`` times while it is the newest (its previous
 linearisation is removed from the smoother and replaced): Gauss-Newton
 iterations on the newest frame, damped by a transient prior at the current
 estimate (GTSAM sees only quadratic models and cannot control the step);
-older frames keep their last linearisation. Each frame also keeps a weak
-prior on its prediction (``prediction_sigma``), which determines the joints
-no sensor sees before the constant-velocity factors reach them.
+older frames keep their last linearisation. Each frame also keeps weak
+motion priors from its prediction: relative to the frame it was predicted
+from (``prediction_sigma``) and, weaker, at the prediction itself
+(``anchor_sigma``); they determine the joints no sensor sees before the
+constant-velocity factors reach them.
 
 Variables. Each frame is one Vector(75) key ``config(t)``: an increment
 ``delta`` on an anchor configuration fixed when the frame is created (its
@@ -134,9 +136,28 @@ class FixedLagConfig:
             configuration increment: (root rotation [rad], root position [m],
             joint rotation [rad]); it only fixes what no sensor sees.
         prediction_sigma: the same for the weak prior of every later frame
-            on its prediction (a random-walk motion prior that keeps the
-            joints no sensor sees determined before the constant-velocity
-            factors reach them).
+            relative to the frame it was predicted from (a random-walk motion
+            prior that keeps the joints no sensor sees determined before the
+            constant-velocity factors reach them): the frame's increment
+            minus that frame's change since the prediction,
+            ``delta_t - (delta_s - delta_s,0)``, so the prior follows the
+            earlier frame as the window smooths it. It is a prior at the
+            prediction itself when that frame has left the window. Measured
+            (causal, 1 s lag, 21 Bandai clips, seed 0), against the prior at
+            the prediction alone (which kept pulling every frame towards the
+            earlier frame's causal estimate): MPJPE 6.17 -> 5.77 cm, occluded
+            12.86 -> 12.24, bone orientation 26.3 -> 22.7 deg, IMU mounting
+            at the end 17.2 -> 15.5 deg, but foot skate 11.7 -> 18.2 mm per
+            frame and jitter 10.9 -> 12.1 mm (the causal output moves with
+            every revision of the window); see ``anchor_sigma``.
+        anchor_sigma: the same for a second, weaker prior of every later
+            frame at its prediction (None: none). It damps the revisions of
+            the causal output. Measured as above, with the relative prior:
+            (0.45, 0.15, 0.3) MPJPE 5.84 cm, occluded 12.15, orientation
+            23.7 deg, mounting 16.9, skate 12.1, jitter 11.1, fixed-lag
+            smoothed output 5.46 -> 5.02 cm; (0.6, 0.2, 0.4) 5.72 / 11.97 /
+            23.0 / 16.2 / 13.4 / 11.3, smoothed 4.89; (0.9, 0.3, 0.6) 5.69 /
+            11.96 / 22.9 / 15.8 / 15.0 / 11.6, smoothed 4.96.
         prediction_velocity_scale: the prediction extrapolates this share of
             the last frames' velocity (1: constant velocity, 0: the last
             pose). Extrapolating lets the joints that no sensor sees run
@@ -171,6 +192,7 @@ class FixedLagConfig:
     covariance_every: int = 10
     first_frame_sigma: tuple[float, float, float] = (1.0, 1.0, 1.0)
     prediction_sigma: tuple[float, float, float] = (0.3, 0.1, 0.2)
+    anchor_sigma: tuple[float, float, float] | None = (0.45, 0.15, 0.3)
     prediction_velocity_scale: float = 0.0
     prediction_follows_imus: bool = True
     damping_sigma: tuple[float, float, float] = (0.05, 0.05, 0.1)
@@ -238,6 +260,7 @@ class _Frame:
         self.index, self.stamp_ns, self.measurements = index, stamp_ns, measurements
         self.T_anchor, self.R_anchor = T_anchor, R_anchor
         self.solved = False
+        self.predicted_from: tuple[int, np.ndarray] | None = None  # (frame index, its increment then)
         self.delta = np.zeros(NV)
 
     @property
@@ -405,7 +428,10 @@ class FixedLagEstimator:
         index = self._next_index if index is None else index
         self._next_index = index + 1
         T, R = self._predict(meas)
-        return _Frame(index, meas.stamp_ns, T, R, meas)
+        frame = _Frame(index, meas.stamp_ns, T, R, meas)
+        if self._frames:  # _predict started from the newest alive frame
+            frame.predicted_from = (self._frames[-1].index, self._frames[-1].delta.copy())
+        return frame
 
     def _predict(self, meas: FrameMeasurements) -> tuple[np.ndarray, np.ndarray]:
         """Anchor of a new frame: extrapolation of the last two frames (a
@@ -514,9 +540,10 @@ class FixedLagEstimator:
         factor of it touches the frame's key) and adds the transient factor
         (:meth:`_transient_factor`: Levenberg damping as a factor, since
         GTSAM sees only quadratic models and cannot control the step); the
-        last one is removed at the next update. The prediction prior stays:
-        measured on the Bandai walk and bow clips (prediction velocity scale
-        0.5), removing it once the frame is no longer the newest made both
+        last one is removed at the next update. The motion priors
+        (:meth:`_prediction_priors`) stay: measured on the Bandai walk and
+        bow clips (an earlier prior at the prediction alone, prediction
+        velocity scale 0.5), removing it once the frame is no longer the newest made both
         the causal and the smoothed estimates worse (walk 10.8 -> 13.9 cm,
         bow 4.3 -> 6.0 cm causal)."""
         first = self._smoother is None
@@ -527,13 +554,14 @@ class FixedLagEstimator:
         # linked to: their keys leave the smoother
         recent = [f for f in self._frames if (frame.stamp_ns - f.stamp_ns) * 1e-9 < self.config.lag_s - 1e-6]
         window = (recent + [frame])[-3:]
+        priors = self._prediction_priors(frame, starts_window, {f.index for f in recent})
         problem = self._window_problem([f.measurements for f in window])
         remove = list(self._transient)
         now = (frame.stamp_ns - self._t0_ns) * 1e-9
         for it in range(self.config.iterations):
             factors = self._linearise(problem, window)
-            sigma = self.config.first_frame_sigma if starts_window else self.config.prediction_sigma
-            factors.push_back(self._prediction_prior(frame, sigma))
+            for prior in priors:
+                factors.push_back(prior)
             factors.push_back(self._transient_factor(frame))
             n_group = factors.size()
             values = gtsam.Values()
@@ -661,10 +689,26 @@ class FixedLagEstimator:
         """(75,) sigmas of a configuration increment from (root rotation [rad], root position [m], joints [rad])."""
         return np.concatenate([np.full(3, sigma[0]), np.full(3, sigma[1]), np.full(NV - 6, sigma[2])])
 
-    def _prediction_prior(self, frame: _Frame, sigma: tuple[float, float, float]) -> gtsam.NonlinearFactor:
-        """Prior on the frame's increment at its anchor (zero increment)."""
-        noise = gtsam.noiseModel.Diagonal.Sigmas(self._sigmas(sigma))
-        return gtsam.PriorFactorVector(keys.config(frame.index), np.zeros(NV), noise)
+    def _prediction_priors(self, frame: _Frame, starts_window: bool, linkable: set[int]) -> list[gtsam.NonlinearFactor]:
+        """The frame's motion priors (``prediction_sigma``, ``anchor_sigma``):
+        the first frame of a window at its anchor (``first_frame_sigma``);
+        later ones relative to the frame they were predicted from when its
+        key is ``linkable`` (stays in the smoother at this update), else at
+        the anchor; plus the weaker prior at the anchor."""
+        def at_anchor(sigma):
+            noise = gtsam.noiseModel.Diagonal.Sigmas(self._sigmas(sigma))
+            return gtsam.PriorFactorVector(keys.config(frame.index), np.zeros(NV), noise)
+
+        if starts_window:
+            return [at_anchor(self.config.first_frame_sigma)]
+        if frame.predicted_from is None or frame.predicted_from[0] not in linkable:
+            return [at_anchor(self.config.prediction_sigma)]
+        source, delta0 = frame.predicted_from
+        noise = gtsam.noiseModel.Diagonal.Sigmas(self._sigmas(self.config.prediction_sigma))
+        priors = [gtsam.BetweenFactorVector(keys.config(source), keys.config(frame.index), -delta0, noise)]
+        if self.config.anchor_sigma is not None:
+            priors.append(at_anchor(self.config.anchor_sigma))
+        return priors
 
     def _transient_factor(self, frame: _Frame) -> gtsam.NonlinearFactor:
         """What holds only while the frame is the newest, as one linear

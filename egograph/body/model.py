@@ -170,6 +170,12 @@ class BodyModel:
         """(23, 3) unit rest directions of the bones in their parent frames."""
         return self.offsets[1:] / self.bone_lengths[:, None]
 
+    def long_axes(self, segments) -> np.ndarray:
+        """(S, 3) unit long axis of each segment (indices, :data:`skeleton.SEGMENTS`
+        order) in its own frame: its primary child bone's rest direction; (0, 3)
+        for no segments. An end segment (no primary child) has none: KeyError."""
+        return np.array([self.bone_directions[sk.PRIMARY_CHILD[int(s)] - 1] for s in segments], dtype=float).reshape(-1, 3)
+
     def rest_joint_positions(self) -> np.ndarray:
         """(24, 3) joint positions [m] in the pelvis frame at the rest pose."""
         p = np.zeros((sk.NUM_JOINTS, 3))

@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 log = logging.getLogger(__name__)
 
-OURS = ("egograph-batch", "egograph-fixedlag")
+OURS = ("egograph-batch", "egograph-fixedlag", "egograph-fixedlag-smoothed")
 BASELINE_METHODS = ("triangulate", "filtered", "kmeans-calib", "pd-physics")
 METHODS = BASELINE_METHODS + OURS
 """Methods ``egograph bench`` runs by default, in table order."""
@@ -112,12 +112,14 @@ def run_method(method: str, rec) -> tuple[object, dict]:
 
         est, _ = smooth(rec, BatchConfig(progress=False))
         return est, {}
-    if method == "egograph-fixedlag":
+    if method in ("egograph-fixedlag", "egograph-fixedlag-smoothed"):
+        # the causal estimate (each frame when newest) or the smoothed one
+        # (each frame as it leaves the 1 s window), from the same kind of run
         from egograph.solvers.fixed_lag import FixedLagConfig
         from egograph.solvers.replay import stream_recording
 
-        causal, _, stats = stream_recording(rec, FixedLagConfig(lag_s=1.0))
-        return causal, {
+        causal, smoothed, stats = stream_recording(rec, FixedLagConfig(lag_s=1.0))
+        return causal if method == "egograph-fixedlag" else smoothed, {
             "latency_median_ms": stats.latency_ms["median"],
             "latency_p99_ms": stats.latency_ms["p99"],
             "latency_max_ms": stats.latency_ms["max"],
@@ -224,11 +226,25 @@ def run_bench(tasks: Sequence[BenchTask], jobs: int | None = None, progress: boo
     import egograph.solvers.replay  # noqa: F401
 
     ctx = multiprocessing.get_context("fork")
-    with ctx.Pool(jobs, maxtasksperchild=1) as pool:
+    with ctx.Pool(jobs, initializer=_release_inherited_locks, maxtasksperchild=1) as pool:
         it = pool.imap_unordered(_indexed, [(i, tasks[i]) for i in order])
         for i, row in tqdm(it, total=len(tasks), desc="bench", unit="run", disable=not progress):
             rows[i] = row
     return [r for r in rows if r is not None]
+
+
+def _release_inherited_locks() -> None:
+    """Worker initializer: fresh tqdm write locks. The pool forks each new
+    worker from its own thread while the runner's main thread may be
+    drawing the progress bar, holding tqdm's class-wide thread lock; the
+    child's copy of that lock then stays held for ever and the worker hangs
+    at its first ``tqdm(...)`` (even a disabled one). Seen 2026-12-13: both
+    workers hung in ``tqdm.__new__`` after 320 of 513 runs."""
+    from tqdm import tqdm
+    from tqdm.std import TRLock, TqdmDefaultWriteLock
+
+    TqdmDefaultWriteLock.th_lock = TRLock()
+    tqdm.set_lock(TqdmDefaultWriteLock())
 
 
 def _indexed(item: tuple[int, BenchTask]) -> tuple[int, dict]:

@@ -101,7 +101,6 @@ __all__ = [
     "mpjpe_by_class",
     "rotation_errors_deg",
     "direction_errors_deg",
-    "segment_axes",
     "jitter_terms",
     "jitter_mm",
     "plane_heights",
@@ -292,11 +291,6 @@ def direction_errors_deg(R_est: np.ndarray, R_true: np.ndarray, axes: np.ndarray
     d_est = np.einsum("nsij,sj->nsi", np.asarray(R_est, dtype=float), a)
     d_true = np.einsum("nsij,sj->nsi", np.asarray(R_true, dtype=float), a)
     return np.degrees(np.arctan2(np.linalg.norm(np.cross(d_est, d_true), axis=-1), np.sum(d_est * d_true, axis=-1)))
-
-
-def segment_axes(body: BodyModel, segments: Sequence[str]) -> np.ndarray:
-    """(S, 3) unit long axis of each segment in its frame: its primary child's rest direction."""
-    return body.bone_directions[[sk.PRIMARY_CHILD[sk.SEGMENT_INDEX[s]] - 1 for s in segments]]
 
 
 # ------------------------------------------------------------------ ground contact
@@ -501,7 +495,7 @@ def _bone_metrics(truth: Truth, kin: Kinematics, axes_body: BodyModel, ti: np.nd
     out = {}
     for key, err in (
         ("orientation_deg", rotation_errors_deg(R_est, R_true)),
-        ("direction_deg", direction_errors_deg(R_est, R_true, segment_axes(axes_body, segs))),
+        ("direction_deg", direction_errors_deg(R_est, R_true, axes_body.long_axes([sk.SEGMENT_INDEX[s] for s in segs]))),
     ):
         out[key] = _mean(err)
         out[key.replace("_deg", "_imu_deg")] = _mean(err[:, imu])
@@ -606,7 +600,7 @@ def evaluate(
     row.update(_bone_metrics(truth, kin, est_body, ti))
     row.update(_contact_metrics(truth, sole_points(est_body, kin), scene, ti, penetration_tolerance_m))
     imus = () if rig is None else rig.imus
-    imu_axes = {p.name: segment_axes(est_body, [p.segment])[0] for p in imus
+    imu_axes = {p.name: est_body.long_axes([sk.SEGMENT_INDEX[p.segment]])[0] for p in imus
                 if sk.SEGMENT_INDEX.get(p.segment) in sk.PRIMARY_CHILD}
     row.update(_calibration_metrics(truth, estimate, calibration_times_s, imu_axes))
     row["bone_length_cm"] = bone_length_error_cm(estimate.bone_lengths, truth.bone_lengths)

@@ -192,7 +192,7 @@ def test_rotation_and_direction_errors_pure():
     d = m.direction_errors_deg(R, R @ lie.rot_x(np.radians(40.0)), axes)
     np.testing.assert_allclose(d[:, 0], 40.0)
     np.testing.assert_allclose(d[:, 1], 0.0, atol=1e-6)  # x axis is the rotation axis
-    np.testing.assert_allclose(m.segment_axes(BODY, ["l_forearm", "l_foot"]), _unit([[0, 0, -1], [0.13, 0, -0.06]]))
+    np.testing.assert_allclose(BODY.long_axes([sk.SEGMENT_INDEX["l_forearm"], sk.SEGMENT_INDEX["l_foot"]]), _unit([[0, 0, -1], [0.13, 0, -0.06]]))
 
 
 # ------------------------------------------------------------------ jitter
@@ -332,7 +332,7 @@ def test_mounting_split_through_evaluate_needs_the_rig():
 
     q_true = lie.matrix_to_quat(lie.so3_exp(np.array([0.1, 0.2, 0.3])))
     truth, est, _ = make_pair(*configuration(10), imu_mountings={"l_wrist": q_true, "r_wrist": q_true})
-    a = m.segment_axes(BODY, ["l_forearm"])[0]
+    a = BODY.long_axes([sk.SEGMENT_INDEX["l_forearm"]])[0]
     twisted = lie.matrix_to_quat(lie.so3_exp(np.radians(15.0) * a) @ lie.quat_to_matrix(q_true))
     series = np.broadcast_to(twisted, (10, 4))  # per-frame: the last frame counts
     est = replace(est, imu_mountings={"l_wrist": series, "r_wrist": q_true})

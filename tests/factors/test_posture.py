@@ -6,7 +6,7 @@ from egograph.body.model import BodyModel
 from egograph.factors.core import BodyBatch
 import pytest
 
-from egograph.factors.posture import PostureConfig, linearize_posture, make_posture_factor, twist_axes
+from egograph.factors.posture import PostureConfig, linearize_posture, make_posture_factor
 
 from jacobian_check import assert_factor_jacobians, random_values
 
@@ -26,7 +26,7 @@ def test_twist_is_measured_about_the_limb_axis():
     cfg = PostureConfig()
     R = np.tile(np.eye(3), (1, sk.NUM_BONES, 1, 1))
     elbow = sk.JOINT_INDEX["l_elbow"]
-    axis = twist_axes(body, [elbow])[0]
+    axis = body.long_axes([elbow])[0]
     T = np.eye(4)[None]
     # a pure flexion of the elbow is no twist; a turn about the forearm is
     R[0, elbow - 1] = lie.so3_exp(np.array([0.0, -1.0, 0.0]))
@@ -45,7 +45,7 @@ def test_hinge_plane_ignores_flexion_and_pronation_but_not_a_sideways_bend():
     body = BodyModel.template()
     cfg = PostureConfig()
     elbow = sk.JOINT_INDEX["r_elbow"]
-    forearm_axis = twist_axes(body, [elbow])[0]
+    forearm_axis = body.long_axes([elbow])[0]
     k = len(cfg.twist_sigma_rad) + list(cfg.hinge_plane_sigma_rad).index("r_elbow")
     T = np.eye(4)[None]
 

@@ -309,3 +309,34 @@ def test_the_prediction_turns_each_imu_segment_as_its_imu_turned(rec):
     held = FixedLagEstimator(rec.rig, None, FixedLagConfig(lag_s=1.0, prediction_follows_imus=False))
     T3, R3 = held._turned_with_imus(T, R, before, now)
     np.testing.assert_array_equal(R3, R)
+
+
+def test_the_motion_prior_follows_the_frame_it_was_predicted_from(rec):
+    from egograph.body.model import NV
+    from egograph.solvers.fixed_lag import _Frame
+    from egograph.solvers.framing import FrameMeasurements
+
+    est = FixedLagEstimator(rec.rig, None, FixedLagConfig(lag_s=1.0))
+    rng = np.random.default_rng(5)
+    frame = _Frame(7, 0, np.eye(4), np.tile(np.eye(3), (23, 1, 1)), FrameMeasurements(0))
+    delta0 = rng.normal(scale=0.1, size=NV)  # the source frame's increment when frame 7 was predicted from it
+    frame.predicted_from = (6, delta0)
+    between, anchor = est._prediction_priors(frame, False, {5, 6})
+    assert isinstance(between, gtsam.BetweenFactorVector) and list(between.keys()) == [keys.config(6), keys.config(7)]
+    assert isinstance(anchor, gtsam.PriorFactorVector) and list(anchor.keys()) == [keys.config(7)]
+    moved = rng.normal(scale=0.05, size=NV)  # the window smoothed the source frame since
+    values = gtsam.Values()
+    values.insert(keys.config(6), delta0 + moved)
+    values.insert(keys.config(7), moved)
+    assert between.error(values) < 1e-20  # the prior moved with it ...
+    assert anchor.error(values) > 0.01  # ... the weaker one stays at the prediction
+    values.update(keys.config(7), np.zeros(NV))
+    assert between.error(values) > 0.01
+
+    # the source frame leaving the window at this update, or the window's first frame: at the anchor only
+    (alone,) = est._prediction_priors(frame, False, {5})
+    assert isinstance(alone, gtsam.PriorFactorVector) and list(alone.keys()) == [keys.config(7)]
+    (first,) = est._prediction_priors(frame, True, {5, 6})
+    assert isinstance(first, gtsam.PriorFactorVector)
+    no_anchor = FixedLagEstimator(rec.rig, None, FixedLagConfig(lag_s=1.0, anchor_sigma=None))
+    assert [type(f) for f in no_anchor._prediction_priors(frame, False, {6})] == [gtsam.BetweenFactorVector]

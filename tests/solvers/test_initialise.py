@@ -10,7 +10,7 @@ from egograph.body.model import BodyModel
 from egograph.factors.core import CalibrationState
 from egograph.factors.imu_orientation import CalibrationPriorConfig
 from egograph.body.limits import HINGE_LIMITS
-from egograph.factors.posture import hinge_plane_angles, twist_axes
+from egograph.factors.posture import hinge_plane_angles
 from egograph.solvers.initialise import HEADING_GRID, initial_calibration, turn_to_hinge_planes, twist_segments_to_imus
 from egograph.solvers.problem import ImuData
 
@@ -118,9 +118,9 @@ def test_bent_hinges_are_turned_into_their_planes_and_nothing_moves():
     np.testing.assert_allclose(after.R_world_seg[:, below], kin.R_world_seg[:, below], atol=1e-12)
 
     axes = np.array([lim.axis for lim in HINGE_LIMITS])
-    side_before = hinge_plane_angles(R_local[:, [j - 1 for j in hinges]], axes, twist_axes(body, hinges))[0]
-    side = hinge_plane_angles(turned[:, [j - 1 for j in hinges]], axes, twist_axes(body, hinges))[0]
-    d = np.einsum("nhij,hj->nhi", turned[:, [j - 1 for j in hinges]], twist_axes(body, hinges))
+    side_before = hinge_plane_angles(R_local[:, [j - 1 for j in hinges]], axes, body.long_axes(hinges))[0]
+    side = hinge_plane_angles(turned[:, [j - 1 for j in hinges]], axes, body.long_axes(hinges))[0]
+    d = np.einsum("nhij,hj->nhi", turned[:, [j - 1 for j in hinges]], body.long_axes(hinges))
     bent = np.linalg.norm(np.cross(d, -np.eye(3)[2]), axis=-1) > np.sin(np.deg2rad(20.0))
     assert bent.sum() > 100 and np.degrees(np.abs(side_before[bent])).max() > 30.0
     assert np.degrees(np.abs(side[bent])).max() < 1e-6

@@ -21,7 +21,6 @@ import pytest
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.factors.core import CalibrationState
-from egograph.factors.posture import twist_axes
 from egograph.sim.profile import load_profile
 from egograph.sim.simulate import load_motion, simulate
 from egograph.solvers.batch import BatchConfig, body_batch, contact_beliefs, linearize_all, problem_template_lengths
@@ -47,7 +46,7 @@ def _turn_forearm_and_mounting(problem, state, imu: str, theta: float) -> State:
     placement = next(p for p in problem.rig.imus if p.name == imu)
     elbow = sk.SEGMENT_INDEX[placement.segment]  # the joint that turns the forearm
     wrist = sk.PRIMARY_CHILD[elbow]
-    axis = twist_axes(body_batch(state).body, [elbow])[0]
+    axis = body_batch(state).body.long_axes([elbow])[0]
     turn = lie.so3_exp(theta * axis)
     R_local = state.R_local.copy()
     R_local[:, elbow - 1] = R_local[:, elbow - 1] @ turn
