@@ -8,7 +8,7 @@ with ``graph.linearize`` but take 525 ms in one ``GaussNewtonOptimizer``
 iteration). Here each factor family linearises all its factors in one
 vectorised numpy call (:mod:`egograph.factors`); their normal equations go
 into ``gtsam.HessianFactor``s over per-frame tangent increments
-(:mod:`egograph.keys` increment layout, :func:`assemble`); GTSAM eliminates
+(:mod:`egograph.keys` increment layout, :mod:`egograph.solvers.assembly`); GTSAM eliminates
 the damped system (frames in time order, multifrontal); the step is
 retracted on the manifold in numpy and accepted when the total cost
 decreases. The keypoints' marginal uncertainty comes from the same system
@@ -24,8 +24,6 @@ import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
-from typing import NamedTuple
 
 import gtsam
 import numpy as np
@@ -58,8 +56,9 @@ from egograph.factors.keypoints import KeypointConfig, linearize_keypoints
 from egograph.factors.posture import PostureConfig, linearize_posture
 from egograph.factors.smoothness import SmoothnessConfig, linearize_smoothness
 from egograph.recording import Estimate, Recording
+from egograph.solvers.assembly import assemble, damped, marquardt_damping, predicted_decrease
 from egograph.solvers.initialise import InitConfig, State, height_from_headset, initialise
-from egograph.solvers.problem import Problem, build_problem
+from egograph.solvers.problem import Problem, build_problem, segment_seen
 
 log = logging.getLogger(__name__)
 
@@ -82,6 +81,16 @@ class BatchConfig:
     of a 900-frame recording, 2.35 GB in one window of 900 frames, 0.94 GB
     in windows of 300 (the dense 225 x 225 Hessian of each frame's
     constant-velocity factor and GTSAM's elimination dominate).
+    ``calibrate_on_seen_segments_only``: an IMU orientation factor informs
+    its IMU's calibration (mounting and heading) only on frames where a
+    camera sees both ends of its segment
+    (:func:`~egograph.solvers.problem.segment_seen`; on every frame for a
+    segment without keypoints at both ends, or without cameras); on the
+    others it holds the segment to the current calibration. The streaming
+    estimator's default (:class:`~egograph.solvers.fixed_lag.FixedLagConfig`);
+    offline, where the unseen frames are smoothed from both sides, they
+    inform the calibration well (21 Bandai clips, seed 0: MPJPE 2.80 cm
+    with them, 3.81 without; IMU mounting at the end 10.6 against 13.2 deg).
     """
 
     headset: HeadsetConfig = field(default_factory=HeadsetConfig)
@@ -104,6 +113,7 @@ class BatchConfig:
     window_frames: int = 300
     window_overlap_frames: int = 60
     keypoint_uncertainty: bool = True
+    calibrate_on_seen_segments_only: bool = False
     progress: bool = True
 
     def __post_init__(self):
@@ -181,9 +191,9 @@ def linearize_all(
         sel = keep[imu.frames]
         if np.any(sel):
             f = imu.frames[sel]
-            out.append(
-                linearize_imu_orientation(batch.take(f), f, imu.R_world_sensor[sel], imu.segment, imu.index, state.calib, config.imu)
-            )
+            lin = linearize_imu_orientation(batch.take(f), f, imu.R_world_sensor[sel], imu.segment, imu.index, state.calib, config.imu)
+            seen = segment_seen(problem, imu.segment) if config.calibrate_on_seen_segments_only else None
+            out.append(lin if seen is None else _without_calibration(lin, ~seen[f]))
         if config.imu_acceleration is not None and imu.point is not None:
             sel = keep[np.minimum(imu.accel_frames + 1, T - 1)]  # the item's latest frame is t + 1
             if np.any(sel):
@@ -251,228 +261,8 @@ def contact_beliefs(problem: Problem, state: State, config: BatchConfig) -> np.n
 
 
 # --------------------------------------------------------------------------
-# assembling and solving the damped linear system
+# solving the damped linear system
 # --------------------------------------------------------------------------
-
-
-@lru_cache(maxsize=256)
-def _unit(dim: int) -> gtsam.noiseModel.Unit:
-    return gtsam.noiseModel.Unit.Create(dim)
-
-
-def _item_ids(lin: Linearization, roles: list[str]) -> np.ndarray:
-    """(N, len(roles)) integer id of each role's unknown: frame index, 0 for
-    the lengths, IMU index for a calibration."""
-    cols = []
-    for role in roles:
-        if role.startswith("frame"):
-            cols.append(lin.frames[:, int(role[-1])])
-        elif role == "lengths":
-            cols.append(np.zeros(lin.residual.shape[0], dtype=int))
-        else:
-            cols.append(np.asarray(lin.imu))
-    return np.stack(cols, axis=1).astype(np.int64)
-
-
-def _key(kind: str, ident: int) -> int:
-    if kind == "frame":
-        return keys.config(int(ident))
-    if kind == "lengths":
-        return keys.lengths()
-    return keys.imu_calibration(int(ident))
-
-
-class NormalEquations(NamedTuple):
-    """The Gauss-Newton system ``G dx = g`` of some linearisations.
-
-    Attributes:
-        graph: its factors (GTSAM ``HessianFactor`` s); ``graph.error(dx)`` is
-            the linearised cost ``0.5 ||J dx + r||^2``.
-        diagonal: key -> the diagonal of its ``G`` block (for Marquardt damping).
-    """
-
-    graph: gtsam.GaussianFactorGraph
-    diagonal: dict[int, np.ndarray]
-
-
-def assemble(lins: list[Linearization]) -> NormalEquations:
-    """The Gauss-Newton system of all linearisations as GTSAM HessianFactors.
-
-    Items (of any family) that touch the same frames, or the same static
-    unknowns only, are stacked row-wise and summed into one
-    ``HessianFactor`` (``G = J^T J``, ``g = -J^T r``, ``f = r^T r``), so the
-    graph has a few factors per frame and GTSAM eliminates it by Cholesky.
-    An item over frames and static unknowns (bone lengths, IMU
-    calibrations: a keypoint, an IMU orientation, the accelerometer's
-    three frames) is split by blocks, each counted once: its frame rows join
-    the items of the same frames (their frame blocks, gradients and
-    constant), and its other blocks (frame x static, static x static, static
-    gradients) are summed over all items per pair of unknowns and added as
-    two-key factors with zero diagonal blocks and one-key factors for the
-    static diagonals. (Measured, walk clip, 195 frames: 1391 factors against
-    2362 when two- and three-role items kept their own frame blocks, 209-213
-    against 229-234 ms of CPU per assembly, the same system; the same items
-    as JacobianFactors of their own rows measured no faster.)
-    Items with no Jacobian (inactive hinges) are skipped.
-    """
-    # pattern (role kinds) -> list of (ids (N, m), jacobians [(N, rows, dim)], b (N, rows))
-    classes: dict[tuple[str, ...], list] = {}
-    wide = _BlockSums()
-    diagonals = _DiagonalSums()
-    for lin in lins:
-        roles = list(lin.jacobians)
-        active = np.zeros(lin.residual.shape[0], dtype=bool)
-        for role in roles:
-            active |= np.any(lin.jacobians[role] != 0, axis=(1, 2))
-        if not np.any(active):
-            continue
-        kinds = tuple("frame" if r.startswith("frame") else r for r in roles)
-        ids, Js, b = _item_ids(lin, roles)[active], [lin.jacobians[r][active] for r in roles], -lin.residual[active]
-        frame = [a for a, k in enumerate(kinds) if k == "frame"]
-        static = [a for a, k in enumerate(kinds) if k != "frame"]
-        if len(roles) <= 3 and not (frame and static):
-            classes.setdefault(kinds, []).append((ids, Js, b))
-            continue
-        if not 1 <= len(frame) <= 3:
-            raise ValueError(f"{lin.family}: a factor over static unknowns needs 1 to 3 frame roles, got roles {roles}")
-        classes.setdefault(("frame",) * len(frame), []).append((ids[:, frame], [Js[a] for a in frame], b))
-        role_keys = [np.array([_key(kinds[a], i) for i in ids[:, a]], dtype=np.uint64) for a in range(len(roles))]
-        for n, a in enumerate(static):
-            Jt = np.swapaxes(Js[a], 1, 2)
-            wide.add_diagonal(role_keys[a], Jt @ Js[a], (Jt @ b[..., None])[..., 0])
-            for c in static[n + 1:]:
-                wide.add_pair(role_keys[a], role_keys[c], Jt @ Js[c])
-            for f in frame:
-                wide.add_pair(role_keys[f], role_keys[a], np.swapaxes(Js[f], 1, 2) @ Js[a])
-
-    graph = gtsam.GaussianFactorGraph()
-    for pattern, parts in classes.items():
-        G, g, f, uniq = _stacked_normal_equations(parts)
-        m = len(pattern)
-        role_keys = [[_key(kind, ident) for ident in uniq[:, a].tolist()] for a, kind in enumerate(pattern)]
-        for a in range(m):
-            diagonals.add(role_keys[a], np.einsum("uii->ui", G[(a, a)]))
-        for u in range(len(uniq)):
-            k = [role_keys[a][u] for a in range(m)]
-            if m == 1:
-                factor = gtsam.HessianFactor(k[0], G[(0, 0)][u], g[0][u], f[u])
-            elif m == 2:
-                factor = gtsam.HessianFactor(k[0], k[1], G[(0, 0)][u], G[(0, 1)][u], g[0][u], G[(1, 1)][u], g[1][u], f[u])
-            else:
-                factor = gtsam.HessianFactor(
-                    k[0], k[1], k[2],
-                    G[(0, 0)][u], G[(0, 1)][u], G[(0, 2)][u], g[0][u],
-                    G[(1, 1)][u], G[(1, 2)][u], g[1][u], G[(2, 2)][u], g[2][u], f[u],
-                )
-            graph.push_back(factor)
-    wide.add_to(graph, diagonals)
-    return NormalEquations(graph, diagonals.sums())
-
-
-class _DiagonalSums:
-    """The diagonal of ``G`` summed per key."""
-
-    def __init__(self) -> None:
-        self._entries: dict[int, list] = {}  # dim -> [(keys (U,), diagonals (U, dim))]
-
-    def add(self, keys_: list[int], diagonal: np.ndarray) -> None:
-        self._entries.setdefault(diagonal.shape[1], []).append((keys_, diagonal))
-
-    def sums(self) -> dict[int, np.ndarray]:
-        out = {}
-        for entries in self._entries.values():
-            uniq, inv = np.unique(np.array([k for e in entries for k in e[0]], dtype=np.uint64), return_inverse=True)
-            d = _sum_by(inv, len(uniq), np.concatenate([e[1] for e in entries]))
-            out.update(zip(uniq.tolist(), d))
-        return out
-
-
-class _BlockSums:
-    """Blocks of the normal equations summed by unknown and by pair of
-    unknowns (keys of one dimension per list: the caller's role kinds)."""
-
-    def __init__(self) -> None:
-        self._diagonal: dict[int, list] = {}  # dim -> [(keys (U,), G (U, d, d), g (U, d))]
-        self._pairs: dict[tuple[int, int], list] = {}  # dims -> [(keys a, keys c, G_ac (U, da, dc))]
-
-    def add_diagonal(self, k: np.ndarray, G: np.ndarray, g: np.ndarray) -> None:
-        self._diagonal.setdefault(G.shape[1], []).append((k, G, g))
-
-    def add_pair(self, ka: np.ndarray, kc: np.ndarray, G: np.ndarray) -> None:
-        self._pairs.setdefault(G.shape[1:], []).append((ka, kc, G))
-
-    def add_to(self, graph: gtsam.GaussianFactorGraph, diagonals: _DiagonalSums) -> None:
-        """Sum the blocks and add them to ``graph`` (and their diagonals to ``diagonals``)."""
-        for entries in self._diagonal.values():
-            uniq, inv = np.unique(np.concatenate([e[0] for e in entries]), return_inverse=True)
-            G = _sum_by(inv, len(uniq), np.concatenate([e[1] for e in entries]))
-            g = _sum_by(inv, len(uniq), np.concatenate([e[2] for e in entries]))
-            keys_ = uniq.tolist()
-            diagonals.add(keys_, np.einsum("uii->ui", G))
-            for u, key in enumerate(keys_):
-                graph.push_back(gtsam.HessianFactor(key, G[u], g[u], 0.0))
-        for entries in self._pairs.values():
-            pairs = np.stack([np.concatenate([e[0] for e in entries]), np.concatenate([e[1] for e in entries])], axis=1)
-            uniq, inv = np.unique(pairs, axis=0, return_inverse=True)
-            G = _sum_by(inv.reshape(-1), len(uniq), np.concatenate([e[2] for e in entries]))
-            da, dc = G.shape[1:]
-            Za, Zc, za, zc = np.zeros((da, da)), np.zeros((dc, dc)), np.zeros(da), np.zeros(dc)
-            for u, (ka, kc) in enumerate(uniq.tolist()):
-                graph.push_back(gtsam.HessianFactor(ka, kc, Za, G[u], za, Zc, zc, 0.0))
-
-
-def _sum_by(inverse: np.ndarray, n: int, values: np.ndarray) -> np.ndarray:
-    """(n, ...) sums of ``values`` rows grouped by ``inverse`` (every group
-    0..n-1 non-empty, as ``np.unique``'s inverse), as sorted segment sums."""
-    order = np.argsort(inverse, kind="stable")
-    starts = np.searchsorted(inverse[order], np.arange(n))
-    return np.add.reduceat(values[order], starts, axis=0)
-
-
-def _stacked_normal_equations(parts: list) -> tuple[dict, list, np.ndarray, np.ndarray]:
-    """Normal equations of items sharing a role pattern, summed per unique
-    set of unknowns: the items' rows are stacked into one padded Jacobian
-    per unique id tuple, then ``G = J^T J`` in one batched product."""
-    ids = np.concatenate([p[0] for p in parts])
-    rows = np.concatenate([np.full(len(p[0]), p[2].shape[1]) for p in parts])
-    uniq, inverse = np.unique(ids, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    order = np.argsort(inverse, kind="stable")
-    csum = np.cumsum(rows[order]) - rows[order]
-    group_start = np.zeros(len(uniq), dtype=np.int64)
-    first = np.searchsorted(inverse[order], np.arange(len(uniq)))
-    group_start[:] = csum[first]
-    offset = np.empty_like(rows)
-    offset[order] = csum - group_start[inverse[order]]
-    total = np.zeros(len(uniq), dtype=np.int64)
-    np.add.at(total, inverse, rows)
-    R = int(total.max())
-    m = len(parts[0][1])
-    dims = [J.shape[2] for J in parts[0][1]]
-    Jpad = [np.zeros((len(uniq), R, d)) for d in dims]
-    bpad = np.zeros((len(uniq), R))
-    start = 0
-    for p_ids, p_J, p_b in parts:
-        n, r = p_b.shape
-        inv = inverse[start:start + n]
-        rr = offset[start:start + n, None] + np.arange(r)
-        for a in range(m):
-            Jpad[a][inv[:, None], rr] = p_J[a]
-        bpad[inv[:, None], rr] = p_b
-        start += n
-    Jt = [np.swapaxes(J, 1, 2) for J in Jpad]
-    G = {(a, c): Jt[a] @ Jpad[c] for a in range(m) for c in range(a, m)}
-    g = [(Jt[a] @ bpad[..., None])[..., 0] for a in range(m)]
-    return G, g, np.sum(bpad**2, axis=1), uniq
-
-
-def _damp(graph: gtsam.GaussianFactorGraph, diag: dict[int, np.ndarray], lam: float) -> gtsam.GaussianFactorGraph:
-    damped = gtsam.GaussianFactorGraph()
-    damped.push_back(graph)
-    for key, d in diag.items():
-        w = np.sqrt(lam * np.maximum(d, 1e-6))
-        damped.add(gtsam.JacobianFactor(key, np.diag(w), np.zeros(len(d)), _unit(len(d))))
-    return damped
 
 
 def elimination_ordering(problem: Problem, present: set[int]) -> gtsam.Ordering:
@@ -514,6 +304,14 @@ def _without_lengths(lin: Linearization) -> Linearization:
     """``lin`` with the bone lengths held: their Jacobians dropped (a family
     that only has them then adds nothing to the linear system)."""
     return dataclasses.replace(lin, jacobians={r: J for r, J in lin.jacobians.items() if r != "lengths"})
+
+
+def _without_calibration(lin: Linearization, items: np.ndarray) -> Linearization:
+    """``lin`` with the calibration Jacobian of ``items`` (N,) bool zeroed:
+    those items no longer inform the calibration."""
+    J = lin.jacobians["calibration"].copy()
+    J[items] = 0.0
+    return dataclasses.replace(lin, jacobians={**lin.jacobians, "calibration": J})
 
 
 def total_cost(lins: list[Linearization]) -> float:
@@ -599,11 +397,12 @@ def _levenberg_marquardt(
         system = assemble([_without_lengths(lin) for lin in lins] if hold_lengths else lins)
         ordering = elimination_ordering(problem, set(system.diagonal))
         while True:
-            delta = _damp(system.graph, system.diagonal, lam).optimize(ordering)
+            damping = marquardt_damping(system, lam)
+            delta = damped(system, damping).optimize(ordering)
             candidate = retract(problem, state, delta, bounds)
             cand_lins = linearize_all(problem, candidate, weights, template, config)
             cand_cost = total_cost(cand_lins)
-            predicted = cost - system.graph.error(delta)
+            predicted = predicted_decrease(system, delta, damping)
             rho = (cost - cand_cost) / predicted if predicted > 0 else -1.0
             log.debug("  lambda %.1e: predicted decrease %.4g, actual %.4g", lam, predicted, cost - cand_cost)
             if rho > 0:
@@ -667,10 +466,7 @@ def keypoint_sigma(problem: Problem, state: State, config: BatchConfig) -> np.nd
     system = assemble([_without_lengths(lin) for lin in lins])
     ordering = elimination_ordering(problem, set(system.diagonal))
     for prior_sigma in UNCERTAINTY_PRIOR_SIGMAS:
-        regularised = gtsam.GaussianFactorGraph()
-        regularised.push_back(system.graph)
-        for key, d in system.diagonal.items():
-            regularised.add(gtsam.JacobianFactor(key, np.eye(len(d)) / prior_sigma, np.zeros(len(d)), _unit(len(d))))
+        regularised = damped(system, {key: np.full(len(d), prior_sigma**-2) for key, d in system.diagonal.items()})
         try:
             tree = regularised.eliminateMultifrontal(ordering)
             cov = np.stack([tree.marginalCovariance(keys.config(t)) for t in range(problem.num_frames)])

@@ -44,7 +44,18 @@ the residual's covariance becomes ``I + J_c Sigma_c J_c^T`` (whitened units,
 ``J_c`` the factor's Jacobian on the calibration, ``Sigma_c`` the
 calibration's current marginal covariance from the smoother, refreshed every
 ``covariance_every`` frames). The weight grows as the calibration converges,
-not by a timer.
+not by a timer. The calibrations learn only from frames where the cameras
+see both ends of the IMU's segment (``calibrate_on_seen_segments_only``,
+on by default here): in an unseen frame the segment's orientation comes
+from the causal prediction and the IMU itself, so its IMU residual is the
+prediction's lag, and the mounting took it up (from the nominal placement,
+12.4 deg off on average, it drifted to 16.9 deg; see :class:`FixedLagConfig`).
+An unseen frame's IMU factor then holds its segment to the current
+calibration at full weight: it has no calibration Jacobian, so the consider
+weighting above leaves it alone. Down-weighting it by the calibration's
+uncertainty all the same (a Schmidt consider parameter) was measured worse
+on every figure, foot skate most (:class:`FixedLagConfig`): the limb then
+follows the prediction, which lags, instead of its IMU.
 
 Failures. Any exception of GTSAM during an update (indeterminate system,
 keys left behind, ...) is caught and logged; the smoother is rebuilt from the
@@ -75,13 +86,8 @@ from egograph.factors.imu_orientation import placement_segment
 from egograph.factors.smoothness import SmoothnessConfig
 from egograph.messages import Message
 from egograph.recording import Rig, Scene
-from egograph.solvers.batch import (
-    BONE_LENGTH_BOUNDS,
-    BatchConfig,
-    assemble,
-    contact_beliefs,
-    linearize_all,
-)
+from egograph.solvers.assembly import assemble
+from egograph.solvers.batch import BONE_LENGTH_BOUNDS, BatchConfig, contact_beliefs, linearize_all
 from egograph.solvers.framing import FrameAssembler, FrameMeasurements
 from egograph.solvers.initialise import State, height_from_headset, initialise
 from egograph.solvers.problem import CameraData, ImuData, Problem, ProblemError
@@ -125,7 +131,20 @@ class FixedLagConfig:
             newest (linear containers after), and the accelerometer couples
             three frames' rotations strongly and nonlinearly; offline, where
             every factor is relinearised at every iteration, it halves the
-            error of the unseen legs.
+            error of the unseen legs. The IMU calibrations learn only on
+            frames whose segment the cameras see
+            (``calibrate_on_seen_segments_only``, module docstring).
+            Measured (causal, 1 s lag, 21 Bandai clips, seed 0; every
+            frame / seen frames only): MPJPE 5.84 / 4.90 cm, occluded 12.15
+            / 10.07, bone orientation 23.7 / 15.3 deg, IMU mounting at the
+            end 16.9 / 11.0 deg (its swing 13.3 / 6.6), jitter 11.1 / 10.3
+            mm, foot skate 12.1 / 11.2 mm per frame, fixed-lag smoothed
+            MPJPE 5.02 / 4.48 cm. The unseen frames' IMU factors also
+            down-weighted by the calibration's uncertainty: 5.19 cm,
+            occluded 10.65, orientation 18.4, mounting 13.6, jitter 11.7;
+            in the benchmark (21 clips x 3 seeds) 5.19 against 4.96 cm and
+            foot skate 17.0 against 11.6. Calibration held at the nominal
+            placement (prior sigmas 0.06 deg): 5.22 cm, mounting 12.4 deg.
         lag_s: smoother lag [s]: frames older than this leave the window.
         backend: "isam2" (IncrementalFixedLagSmoother) or "batch"
             (BatchFixedLagSmoother, for comparison).
@@ -183,7 +202,8 @@ class FixedLagConfig:
 
     factors: BatchConfig = field(
         default_factory=lambda: BatchConfig(
-            progress=False, smoothness=CAUSAL_SMOOTHNESS, contacts=CAUSAL_CONTACTS, imu_acceleration=None
+            progress=False, smoothness=CAUSAL_SMOOTHNESS, contacts=CAUSAL_CONTACTS, imu_acceleration=None,
+            calibrate_on_seen_segments_only=True,
         )
     )
     lag_s: float = 1.0

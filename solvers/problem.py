@@ -160,6 +160,23 @@ class Problem:
         )
 
 
+def segment_seen(problem: Problem, segment: int) -> np.ndarray | None:
+    """(T,) whether a camera detects both ends of ``segment`` (the keypoints
+    at its joint and at its primary child's) in each frame, i.e. whether the
+    cameras see the segment's direction; None when no keypoint sits at one
+    of its ends or the recording has no camera (nothing visual to compare
+    the segment's IMU with)."""
+    child = sk.PRIMARY_CHILD.get(segment)
+    keypoint = {int(j): k for k, j in enumerate(sk.KEYPOINT_JOINTS)}
+    if not problem.cameras or child is None or segment not in keypoint or child not in keypoint:
+        return None
+    ends = [keypoint[segment], keypoint[child]]
+    seen = np.zeros(problem.num_frames, dtype=bool)
+    for cam in problem.cameras:
+        seen[cam.frames[np.all(cam.visible[:, ends], axis=1)]] = True
+    return seen
+
+
 def _index_of(grid: np.ndarray, stamps: np.ndarray) -> np.ndarray:
     idx = np.searchsorted(grid, stamps)
     assert np.all(grid[idx] == stamps)

@@ -225,10 +225,12 @@ def _random_linearization(rng, family, roles, frames, n=4, rows=3, imu=None):
 def test_assembly_of_wide_and_narrow_items_is_the_dense_normal_equations():
     """A five-role item (three frames, lengths, calibration: the accelerometer's
     shape) split by blocks sums to the same Hessian and gradient as the dense
-    stacked Jacobian, next to three-role items over the same frames; the
-    per-key diagonals are its diagonal blocks."""
+    stacked Jacobian, next to three-role items over the same frames (one
+    set of frames twice in one family); the per-key diagonals and gradients
+    are its blocks, and a damped step's predicted decrease is the linearised
+    cost's."""
     from egograph.factors.core import ROLE_DIMS
-    from egograph.solvers.batch import assemble
+    from egograph.solvers.assembly import assemble, damped, marquardt_damping, predicted_decrease
 
     rng = np.random.default_rng(4)
     triples = np.array([[0, 1, 2], [1, 2, 3], [0, 1, 2], [2, 3, 4]])
@@ -269,6 +271,33 @@ def test_assembly_of_wide_and_narrow_items_is_the_dense_normal_equations():
     assert graph.error(zero) == pytest.approx(0.5 * b @ b)
     for k, d in zip(ordered, dims):
         np.testing.assert_allclose(system.diagonal[k], np.diag(J.T @ J)[offset[k]:offset[k] + d], atol=1e-9)
+        np.testing.assert_allclose(system.gradient[k], (J.T @ b)[offset[k]:offset[k] + d], atol=1e-9)
+    # the damped step's predicted decrease from the gradient equals the linearised cost's
+    damping = marquardt_damping(system, 0.3)
+    delta = damped(system, damping).optimize(ordering)
+    assert predicted_decrease(system, delta, damping) == pytest.approx(0.5 * b @ b - graph.error(delta), rel=1e-9)
+
+
+def test_calibration_learns_only_on_seen_segments_when_asked(noisy):
+    """With ``calibrate_on_seen_segments_only`` an IMU orientation factor's
+    calibration Jacobian is zero exactly on the frames whose segment no
+    camera sees both ends of; its residual and frame Jacobian are unchanged."""
+    from egograph.solvers.batch import contact_beliefs, linearize_all, problem_template_lengths
+    from egograph.solvers.problem import segment_seen
+
+    _, problem, start, _, _ = noisy
+    args = (problem, start, contact_beliefs(problem, start, CONFIG), problem_template_lengths(problem, CONFIG))
+    every = [lin for lin in linearize_all(*args, CONFIG) if lin.family == "imu_orientation"]
+    seen_only = [lin for lin in linearize_all(*args, dataclasses.replace(CONFIG, calibrate_on_seen_segments_only=True))
+                 if lin.family == "imu_orientation"]
+    assert len(every) == len(seen_only) == len(problem.imus)
+    for imu, a, b in zip(problem.imus, every, seen_only):
+        seen = segment_seen(problem, imu.segment)[a.frames[:, 0]]
+        assert 0 < seen.sum() < len(seen)
+        np.testing.assert_array_equal(a.residual, b.residual)
+        np.testing.assert_array_equal(a.jacobians["frame0"], b.jacobians["frame0"])
+        np.testing.assert_array_equal(b.jacobians["calibration"][seen], a.jacobians["calibration"][seen])
+        assert np.all(b.jacobians["calibration"][~seen] == 0) and np.any(a.jacobians["calibration"][~seen] != 0)
 
 
 # ------------------------------------------------------------------ accelerometers

@@ -224,3 +224,23 @@ def test_specific_force_is_attached_to_interior_frames_and_windows_keep_whole_sp
     for whole, part in zip(problem.imus, sub.imus):
         inside = whole.accel_frames[(whole.accel_frames >= 41) & (whole.accel_frames <= 78)] - 40
         np.testing.assert_array_equal(part.accel_frames, inside)
+
+
+def test_a_segment_is_seen_where_a_camera_detects_both_its_ends(rec):
+    """The left forearm is seen exactly on the frames where some camera
+    reports both the left elbow and the left wrist; the pelvis (no keypoint
+    at its child, the lower spine) and a camera-less recording give None."""
+    from egograph.body import skeleton as sk
+    from egograph.solvers.problem import segment_seen
+
+    problem = build_problem(blind(rec))
+    forearm = sk.SEGMENT_INDEX["l_forearm"]
+    ends = [sk.KEYPOINTS.index("l_elbow"), sk.KEYPOINTS.index("l_wrist")]
+    expected = np.zeros(problem.num_frames, dtype=bool)
+    for cam in problem.cameras:
+        expected[cam.frames[cam.visible[:, ends[0]] & cam.visible[:, ends[1]]]] = True
+    seen = segment_seen(problem, forearm)
+    np.testing.assert_array_equal(seen, expected)
+    assert 0 < seen.sum() < problem.num_frames  # both cases occur in this recording
+    assert segment_seen(problem, sk.SEGMENT_INDEX["pelvis"]) is None
+    assert segment_seen(dataclasses.replace(problem, cameras=()), forearm) is None
