@@ -126,7 +126,7 @@ def predicted_decrease(system: NormalEquations, delta: gtsam.VectorValues, dampi
     for key, g in system.gradient.items():
         if delta.exists(key):
             dx = delta.at(key)
-            total += float(g @ dx + dx @ (damping[key] * dx)) if key in damping else float(g @ dx)
+            total += float(g @ dx + dx @ (damping.get(key, 0.0) * dx))
     return 0.5 * total
 
 

@@ -160,6 +160,10 @@ class Problem:
         )
 
 
+_KEYPOINT_OF_JOINT = {int(j): k for k, j in enumerate(sk.KEYPOINT_JOINTS)}
+"""Joint index -> index of its keypoint (for the joints that have one)."""
+
+
 def segment_seen(problem: Problem, segment: int) -> np.ndarray | None:
     """(T,) whether a camera detects both ends of ``segment`` (the keypoints
     at its joint and at its primary child's) in each frame, i.e. whether the
@@ -167,10 +171,9 @@ def segment_seen(problem: Problem, segment: int) -> np.ndarray | None:
     of its ends or the recording has no camera (nothing visual to compare
     the segment's IMU with)."""
     child = sk.PRIMARY_CHILD.get(segment)
-    keypoint = {int(j): k for k, j in enumerate(sk.KEYPOINT_JOINTS)}
-    if not problem.cameras or child is None or segment not in keypoint or child not in keypoint:
+    if not problem.cameras or segment not in _KEYPOINT_OF_JOINT or child not in _KEYPOINT_OF_JOINT:
         return None
-    ends = [keypoint[segment], keypoint[child]]
+    ends = [_KEYPOINT_OF_JOINT[segment], _KEYPOINT_OF_JOINT[child]]
     seen = np.zeros(problem.num_frames, dtype=bool)
     for cam in problem.cameras:
         seen[cam.frames[np.all(cam.visible[:, ends], axis=1)]] = True
