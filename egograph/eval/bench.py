@@ -12,9 +12,17 @@ streams only, evaluates against the truth and returns one JSON row with
 every metric of the protocol plus the method's speed: wall seconds,
 frames per second, the fixed-lag latency median/p99 where it applies and the
 task's peak resident memory. Tasks run in worker processes forked from the
-runner (modules imported once), one task per process
-(``maxtasksperchild=1``) so that ``peak_rss_mb`` is that task's own (it
+runner (modules imported once), one job per process
+(``maxtasksperchild=1``) so that ``peak_rss_mb`` is that job's own (it
 includes the pages inherited from the runner, about 250 MB of imports).
+
+The streamed methods (:data:`STREAMED`: the causal and the fixed-lag
+smoothed outputs of the streaming estimator) of one recording are one job:
+one stream gives both rows. These jobs run after all others, one at a time,
+so that the per-frame update latency is measured with the machine otherwise
+idle, as on the device, not beside another worker: measured on 6 clips
+streamed alone, median 27 ms, and 36-50 ms in runs where the other core ran
+another worker.
 
 Robustness sweeps (rows with ``sweep`` and ``sweep_value`` set) change one
 profile parameter at a time: the outlier rate (0 to 20 %), the pixel noise
@@ -56,6 +64,10 @@ SWEEPS: dict[str, tuple[float, ...]] = {
 """Robustness sweeps: profile parameter -> levels."""
 
 SWEEP_METHODS = ("filtered", "kmeans-calib", "egograph-batch")
+
+STREAMED = ("egograph-fixedlag", "egograph-fixedlag-smoothed")
+"""Methods read from one run of the streaming estimator: each frame's
+estimate when it is newest (causal), and as it leaves the 1 s window."""
 
 
 REAL_DATASETS: dict[str, str] = {"gaittoolbox": "imu/gaittoolbox-s02-walk"}
@@ -104,7 +116,7 @@ def swept_profile(profile, sweep: tuple[str, float] | None):
 
 def run_method(method: str, rec) -> tuple[object, dict]:
     """``method``'s estimate of ``rec`` (whose truth is already removed) and
-    its method-specific speed fields."""
+    its method-specific speed fields; the streamed methods are :func:`run_stream`'s."""
     if rec.truth is not None:
         raise BenchError("a method must never see the truth")
     if method == "egograph-batch":
@@ -112,19 +124,6 @@ def run_method(method: str, rec) -> tuple[object, dict]:
 
         est, _ = smooth(rec, BatchConfig(progress=False))
         return est, {}
-    if method in ("egograph-fixedlag", "egograph-fixedlag-smoothed"):
-        # the causal estimate (each frame when newest) or the smoothed one
-        # (each frame as it leaves the 1 s window), from the same kind of run
-        from egograph.solvers.fixed_lag import FixedLagConfig
-        from egograph.solvers.replay import stream_recording
-
-        causal, smoothed, stats = stream_recording(rec, FixedLagConfig(lag_s=1.0))
-        return causal if method == "egograph-fixedlag" else smoothed, {
-            "latency_median_ms": stats.latency_ms["median"],
-            "latency_p99_ms": stats.latency_ms["p99"],
-            "latency_max_ms": stats.latency_ms["max"],
-            "recoveries": stats.recoveries,
-        }
     from egograph.eval.baselines import BASELINES
 
     if method not in BASELINES:
@@ -132,44 +131,88 @@ def run_method(method: str, rec) -> tuple[object, dict]:
     return BASELINES[method](rec), {}
 
 
+def run_stream(rec) -> tuple[dict[str, object], dict]:
+    """One 1 s-lag stream of ``rec`` (truth removed): method -> estimate for
+    each of :data:`STREAMED`, and the stream's latency fields."""
+    if rec.truth is not None:
+        raise BenchError("a method must never see the truth")
+    from egograph.solvers.fixed_lag import FixedLagConfig
+    from egograph.solvers.replay import stream_recording
+
+    causal, smoothed, stats = stream_recording(rec, FixedLagConfig(lag_s=1.0))
+    speed = {
+        "latency_median_ms": stats.latency_ms["median"],
+        "latency_p99_ms": stats.latency_ms["p99"],
+        "latency_max_ms": stats.latency_ms["max"],
+        "recoveries": stats.recoveries,
+    }
+    return dict(zip(STREAMED, (causal, smoothed))), speed
+
+
 def run_task(task: BenchTask) -> dict:
     """Simulate, estimate, evaluate: one JSON row (module docstring)."""
+    return run_tasks([task])[0]
+
+
+def run_tasks(tasks: Sequence[BenchTask]) -> list[dict]:
+    """The rows of tasks on one recording (the same clip, profile, variant,
+    seed and sweep level), simulated once; its streamed methods share one
+    stream (:func:`run_stream`), whose wall time is each of their
+    ``seconds``."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from egograph.eval.metrics import evaluate
     from egograph.sim.profile import load_profile
     from egograph.sim.simulate import load_motion, simulate
 
-    profile = swept_profile(load_profile(task.profile, variant=task.variant), task.sweep)
-    rec = simulate(load_motion(str(task.clip)), profile, seed=task.seed)
-    row = {
-        "method": task.method,
-        "clip": task.clip.stem,
-        "motion": motion_type(task.clip),
-        "profile": profile.name if task.variant is None else task.variant,
-        "seed": task.seed,
-        "sweep": None if task.sweep is None else task.sweep[0],
-        "sweep_value": None if task.sweep is None else task.sweep[1],
-    }
-    start = time.perf_counter()
-    try:
-        est, speed = run_method(task.method, dataclasses.replace(rec, truth=None, estimate=None))
-    except Exception as exc:  # one failed method must not lose the whole benchmark
-        log.exception("%s on %s (seed %d) failed", task.method, task.clip.stem, task.seed)
-        row.update(error=f"{type(exc).__name__}: {exc}")
-        return row
-    seconds = time.perf_counter() - start
-    row.update(evaluate(rec.truth, est, scene=rec.scene, rig=rec.rig))
-    row["method"] = task.method  # the protocol name, whatever the estimate calls itself
-    frames = len(est.stamps_ns)
-    row.update(
-        seconds=seconds,
-        frames_per_s=frames / seconds if seconds > 0 else None,
-        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        latency_median_ms=None,
-        latency_p99_ms=None,
-    )
-    row.update(speed)
-    return row
+    if len({_recording_of(t) for t in tasks}) != 1:
+        raise BenchError("run_tasks takes the tasks of one recording")
+    task0 = tasks[0]
+    profile = swept_profile(load_profile(task0.profile, variant=task0.variant), task0.sweep)
+    rec = simulate(load_motion(str(task0.clip)), profile, seed=task0.seed)
+    device = dataclasses.replace(rec, truth=None, estimate=None)
+    streamed = None
+    rows = []
+    for task in tasks:
+        row = {
+            "method": task.method,
+            "clip": task.clip.stem,
+            "motion": motion_type(task.clip),
+            "profile": profile.name if task.variant is None else task.variant,
+            "seed": task.seed,
+            "sweep": None if task.sweep is None else task.sweep[0],
+            "sweep_value": None if task.sweep is None else task.sweep[1],
+        }
+        rows.append(row)
+        start = time.perf_counter()
+        try:
+            if task.method in STREAMED:
+                if streamed is None:
+                    streamed = (*run_stream(device), time.perf_counter() - start)
+                estimates, speed, seconds = streamed
+                est = estimates[task.method]
+            else:
+                est, speed = run_method(task.method, device)
+                seconds = time.perf_counter() - start
+        except Exception as exc:  # one failed method must not lose the whole benchmark
+            log.exception("%s on %s (seed %d) failed", task.method, task.clip.stem, task.seed)
+            row.update(error=f"{type(exc).__name__}: {exc}")
+            continue
+        row.update(evaluate(rec.truth, est, scene=rec.scene, rig=rec.rig))
+        row["method"] = task.method  # the protocol name, whatever the estimate calls itself
+        frames = len(est.stamps_ns)
+        row.update(
+            seconds=seconds,
+            frames_per_s=frames / seconds if seconds > 0 else None,
+            peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            latency_median_ms=None,
+            latency_p99_ms=None,
+        )
+        row.update(speed)
+    return rows
+
+
+def _recording_of(task: BenchTask) -> tuple:
+    return task.clip, task.profile, task.variant, task.seed, task.sweep
 
 
 def bench_tasks(
@@ -213,11 +256,18 @@ def run_real(name: str, data_dir: Path, methods: Sequence[str] | None = None) ->
 
 
 def run_bench(tasks: Sequence[BenchTask], jobs: int | None = None, progress: bool = True) -> list[dict]:
-    """Run ``tasks`` on ``jobs`` worker processes (default: every core), one
-    task per process; rows in task order."""
+    """Run ``tasks``, one job per worker process; rows in task order.
+
+    Every task but the streamed ones is a job, run on ``jobs`` workers
+    (default: every core), the offline smoother's first; then the streamed
+    tasks of each recording, one job each, one at a time (module docstring)."""
     jobs = jobs or os.cpu_count() or 1
-    # the heaviest tasks first, so the pool does not end on one long task
-    order = sorted(range(len(tasks)), key=lambda i: tasks[i].method not in OURS)
+    alone = [[i] for i in range(len(tasks)) if tasks[i].method not in STREAMED]
+    alone.sort(key=lambda job: tasks[job[0]].method not in OURS)  # the heaviest first: the pool must not end on one
+    by_recording: dict[tuple, list[int]] = {}
+    for i, task in enumerate(tasks):
+        if task.method in STREAMED:
+            by_recording.setdefault(_recording_of(task), []).append(i)
     rows: list[dict | None] = [None] * len(tasks)
     # fork after importing the heavy modules: each fresh worker starts in
     # milliseconds instead of re-importing GTSAM and Pinocchio
@@ -226,10 +276,16 @@ def run_bench(tasks: Sequence[BenchTask], jobs: int | None = None, progress: boo
     import egograph.solvers.replay  # noqa: F401
 
     ctx = multiprocessing.get_context("fork")
-    with ctx.Pool(jobs, initializer=_release_inherited_locks, maxtasksperchild=1) as pool:
-        it = pool.imap_unordered(_indexed, [(i, tasks[i]) for i in order])
-        for i, row in tqdm(it, total=len(tasks), desc="bench", unit="run", disable=not progress):
-            rows[i] = row
+    bar = tqdm(total=len(tasks), desc="bench", unit="run", disable=not progress)
+    for workers, batch in ((jobs, alone), (1, list(by_recording.values()))):
+        if not batch:
+            continue
+        with ctx.Pool(workers, initializer=_release_inherited_locks, maxtasksperchild=1) as pool:
+            for indices, job_rows in pool.imap_unordered(_job, [(job, [tasks[i] for i in job]) for job in batch]):
+                for i, row in zip(indices, job_rows):
+                    rows[i] = row
+                bar.update(len(indices))
+    bar.close()
     return [r for r in rows if r is not None]
 
 
@@ -247,9 +303,9 @@ def _release_inherited_locks() -> None:
     tqdm.set_lock(TqdmDefaultWriteLock())
 
 
-def _indexed(item: tuple[int, BenchTask]) -> tuple[int, dict]:
-    i, task = item
-    return i, run_task(task)
+def _job(item: tuple[list[int], list[BenchTask]]) -> tuple[list[int], list[dict]]:
+    indices, tasks = item
+    return indices, run_tasks(tasks)
 
 
 # --------------------------------------------------------------------------

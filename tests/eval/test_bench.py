@@ -57,6 +57,23 @@ def test_a_task_row_has_every_protocol_metric_and_its_speed(clip):
     json.dumps(row, allow_nan=True)
 
 
+def test_the_streamed_rows_of_a_recording_come_from_one_stream(clip):
+    """Both streamed methods of a recording: one job, one stream (the same
+    latency figures and seconds; two streams would differ in wall time), rows
+    back in task order beside an ordinary task."""
+    tasks = [bench.BenchTask(clip, None, None, 0, m) for m in ("egograph-fixedlag", "triangulate", "egograph-fixedlag-smoothed")]
+    rows = bench.run_bench(tasks, jobs=2, progress=False)
+    assert [r["method"] for r in rows] == [t.method for t in tasks]
+    causal, smoothed = rows[0], rows[2]
+    assert "error" not in causal and "error" not in smoothed
+    for key in ("latency_median_ms", "latency_p99_ms", "latency_max_ms", "seconds"):
+        assert causal[key] is not None and causal[key] == smoothed[key], key
+    assert causal["mpjpe_cm"] != smoothed["mpjpe_cm"]  # the two outputs of the stream
+    assert rows[1]["latency_median_ms"] is None
+    with pytest.raises(bench.BenchError, match="one recording"):
+        bench.run_tasks([tasks[0], bench.BenchTask(clip, None, None, 1, "egograph-fixedlag")])
+
+
 def test_summary_and_readme_section(tmp_path):
     rows = [
         {"method": m, "clip": c, "motion": c.split("_")[1], "seed": s, "sweep": None, "sweep_value": None,
