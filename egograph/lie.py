@@ -242,9 +242,15 @@ def rot_y(angle: np.ndarray | float) -> np.ndarray:
 
 
 def rot_z(angle: np.ndarray | float) -> np.ndarray:
-    """Rotation about z by ``angle`` [rad]; vectorised over ``angle``."""
+    """Rotation about z by ``angle`` [rad]; vectorised over ``angle``. In
+    closed form (the IMU factors' heading, several calls per frame)."""
     a = np.asarray(angle, dtype=float)
-    return so3_exp(a[..., None] * np.array([0.0, 0.0, 1.0]))
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros(a.shape + (3, 3))
+    out[..., 0, 0], out[..., 0, 1] = c, -s
+    out[..., 1, 0], out[..., 1, 1] = s, c
+    out[..., 2, 2] = 1.0
+    return out
 
 
 def minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -28,7 +28,7 @@ a per-frame factor is why the kernel is applied here rather than with
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 
 import gtsam
@@ -77,13 +77,34 @@ class BodyBatch:
 
     def points(self, segments: np.ndarray, p_seg_point: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """World points (N, P, 3) [m] fixed on segments, with their Jacobians
-        w.r.t. the configuration (N, P, 3, 75) and the bone lengths (N, P, 3, 23)."""
-        p = self.kin.points(segments, p_seg_point)
-        return (
-            p,
-            self.body.point_jacobians(self.kin, segments, p_seg_point),
-            self.body.length_jacobians(self.kin, segments, p_seg_point),
-        )
+        w.r.t. the configuration (N, P, 3, 75) and the bone lengths (N, P, 3, 23)
+        (:meth:`memo`: once per batch and set of points)."""
+        segments, p_seg_point = np.asarray(segments), np.asarray(p_seg_point, dtype=float)
+
+        def compute():
+            return (
+                self.kin.points(segments, p_seg_point),
+                self.body.point_jacobians(self.kin, segments, p_seg_point),
+                self.body.length_jacobians(self.kin, segments, p_seg_point),
+            )
+
+        return self.memo(("points", segments.tobytes(), p_seg_point.tobytes()), compute)
+
+    def memo(self, key: tuple, compute: Callable):
+        """``compute()`` once per batch and ``key``, so that the families
+        linearised on the same frames share their kinematic terms (the
+        keypoints of every camera and the headset one head frame, the floor
+        and the contacts one set of sole points). The result's arrays are
+        made read-only: a caller that changed them in place would change
+        them for the next family."""
+        store = self.__dict__.setdefault("_memo", {})
+        if key not in store:
+            value = compute()
+            parts = value if isinstance(value, tuple) else [getattr(value, f.name) for f in fields(value)]
+            for part in parts:
+                part.flags.writeable = False
+            store[key] = value
+        return store[key]
 
 
 @dataclass(frozen=True)

@@ -78,11 +78,17 @@ class HeadFrame:
 
 
 def head_frame(batch: BodyBatch, p_headseg_head_m=None, mode: str = "profile") -> HeadFrame:
-    """The head frame predicted from ``batch`` (module docstring), with Jacobians."""
+    """The head frame predicted from ``batch`` (module docstring), with
+    Jacobians; once per batch (:meth:`BodyBatch.memo`: the headset and every
+    camera's keypoints share it)."""
     if mode not in HEAD_FRAMES:
         raise ValueError(f"unknown head frame {mode!r}; use one of {HEAD_FRAMES}")
-    kin, body = batch.kin, batch.body
     off = np.asarray(HeadsetConfig.p_headseg_head_m if p_headseg_head_m is None else p_headseg_head_m, dtype=float)
+    return batch.memo(("head_frame", mode, off.tobytes()), lambda: _head_frame(batch, off, mode))
+
+
+def _head_frame(batch: BodyBatch, off: np.ndarray, mode: str) -> HeadFrame:
+    kin, body = batch.kin, batch.body
     J_joint = body.point_jacobians(kin, np.array([HEAD]))[:, 0]
     J_joint_len = body.length_jacobians(kin, np.array([HEAD]))[:, 0]
     if mode == "segment":

@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import gtsam
@@ -170,6 +171,15 @@ def linearize_all(
     """
     batch = body_batch(state)
     batch.kin  # once for all frames: every family's take() slices it
+    taken: dict[bytes, BodyBatch] = {}
+
+    def take(f: np.ndarray) -> BodyBatch:
+        """One sub-batch per set of frames: families on the same frames share its memos (BodyBatch.memo)."""
+        key = np.asarray(f, dtype=np.int64).tobytes()
+        if key not in taken:
+            taken[key] = batch.take(f)
+        return taken[key]
+
     T = problem.num_frames
     frames = np.arange(T) if newest is None else np.unique(np.asarray(newest, dtype=int))
     keep = np.zeros(T, dtype=bool)
@@ -177,21 +187,21 @@ def linearize_all(
     out: list[Linearization] = []
     hf = problem.headset_frames[keep[problem.headset_frames]]
     if len(hf):
-        out.append(linearize_headset(batch.take(hf), hf, problem.T_world_head[keep[problem.headset_frames]], config.headset))
+        out.append(linearize_headset(take(hf), hf, problem.T_world_head[keep[problem.headset_frames]], config.headset))
     for cam in problem.cameras:
         sel = keep[cam.frames]
         if np.any(sel):
             f = cam.frames[sel]
             out.append(
                 linearize_keypoints(
-                    batch.take(f), f, cam.pixels[sel], cam.depth[sel], cam.confidence[sel], cam.visible[sel], cam.camera, config.keypoints
+                    take(f), f, cam.pixels[sel], cam.depth[sel], cam.confidence[sel], cam.visible[sel], cam.camera, config.keypoints
                 )
             )
     for imu in problem.imus:
         sel = keep[imu.frames]
         if np.any(sel):
             f = imu.frames[sel]
-            lin = linearize_imu_orientation(batch.take(f), f, imu.R_world_sensor[sel], imu.segment, imu.index, state.calib, config.imu)
+            lin = linearize_imu_orientation(take(f), f, imu.R_world_sensor[sel], imu.segment, imu.index, state.calib, config.imu)
             seen = segment_seen(problem, imu.segment) if config.calibrate_on_seen_segments_only else None
             out.append(lin if seen is None else _without_calibration(lin, ~seen[f]))
         if config.imu_acceleration is not None and imu.point is not None:
@@ -201,7 +211,7 @@ def linearize_all(
                 f = np.stack([t - 1, t, t + 1], axis=1)
                 out.append(
                     linearize_imu_acceleration(
-                        tuple(batch.take(f[:, k]) for k in range(3)), f, problem.dt_s[t - 1], problem.dt_s[t],
+                        tuple(take(f[:, k]) for k in range(3)), f, problem.dt_s[t - 1], problem.dt_s[t],
                         imu.v_world[sel], imu.point, imu.index, state.calib, config.imu_acceleration,
                     )
                 )
@@ -213,19 +223,19 @@ def linearize_all(
                 out.append(linearize_mounting_twist(state.calib.R_seg_imu[held], held, axes, sigmas))
         out.append(linearize_bone_length_prior(state.lengths, template_lengths, config.bone_lengths))
         out.append(linearize_bone_symmetry(state.lengths, config.bone_lengths))
-    out.append(linearize_joint_limits(batch.take(frames), frames, config.joint_limits))
-    out.append(linearize_posture(batch.take(frames), frames, config.posture))
-    out.append(linearize_floor_clearance(batch.take(frames), frames, problem.scene, config.contacts, SOLE))
+    out.append(linearize_joint_limits(take(frames), frames, config.joint_limits))
+    out.append(linearize_posture(take(frames), frames, config.posture))
+    out.append(linearize_floor_clearance(take(frames), frames, problem.scene, config.contacts, SOLE))
     pairs = frames[frames >= 1]
     if len(pairs):
-        out.append(_linearize_contacts(problem, batch, contact_weights, pairs, config))
+        out.append(_linearize_contacts(problem, take, contact_weights, pairs, config))
     triples = frames[frames >= 2]
     if len(triples):
         f = np.stack([triples - 2, triples - 1, triples], axis=1)
         dt = problem.dt_s
         out.append(
             linearize_smoothness(
-                batch.take(f[:, 0]), batch.take(f[:, 1]), batch.take(f[:, 2]), f, dt[triples - 2], dt[triples - 1], config.smoothness
+                take(f[:, 0]), take(f[:, 1]), take(f[:, 2]), f, dt[triples - 2], dt[triples - 1], config.smoothness
             )
         )
     return out
@@ -237,12 +247,13 @@ contact factors (their offsets do not follow the bone lengths)."""
 
 
 def _linearize_contacts(
-    problem: Problem, batch: BodyBatch, contact_weights: np.ndarray, newest: np.ndarray, config: BatchConfig
+    problem: Problem, take: Callable[[np.ndarray], BodyBatch], contact_weights: np.ndarray, newest: np.ndarray, config: BatchConfig
 ) -> Linearization:
-    """Contact factors between each frame of ``newest`` (all >= 1) and the frame before it."""
+    """Contact factors between each frame of ``newest`` (all >= 1) and the
+    frame before it; ``take(frames)`` gives those frames' sub-batch."""
     pairs = np.stack([newest - 1, newest], axis=1)
     return linearize_contact(
-        batch.take(pairs[:, 0]), batch.take(pairs[:, 1]), pairs, problem.dt_s[newest - 1], contact_weights[newest],
+        take(pairs[:, 0]), take(pairs[:, 1]), pairs, problem.dt_s[newest - 1], contact_weights[newest],
         problem.scene, config.contacts, SOLE,
     )
 
@@ -422,7 +433,7 @@ def _levenberg_marquardt(
         if accepted % config.contact_update_iterations == 0 and problem.num_frames >= 2:
             # re-infer the contacts on the current estimate (iteratively re-weighted)
             weights = contact_beliefs(problem, state, config)
-            contacts = _linearize_contacts(problem, body_batch(state), weights, np.arange(1, problem.num_frames), config)
+            contacts = _linearize_contacts(problem, body_batch(state).take, weights, np.arange(1, problem.num_frames), config)
             lins = [contacts if lin.family == "contact" else lin for lin in lins]
             cost = total_cost(lins)
         bar.set_postfix(cost=f"{cost:.4g}")

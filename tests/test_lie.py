@@ -47,6 +47,16 @@ def test_so3_exp_log_round_trip_and_against_gtsam():
     np.testing.assert_allclose(lie.so3_log(np.eye(3)), np.zeros(3), atol=1e-15)
 
 
+def test_axis_rotations_against_gtsam():
+    rng = np.random.default_rng(3)
+    angles = rng.uniform(-7.0, 7.0, (4, 5))
+    for build, gtsam_axis in ((lie.rot_x, gtsam.Rot3.Rx), (lie.rot_y, gtsam.Rot3.Ry), (lie.rot_z, gtsam.Rot3.Rz)):
+        R = build(angles)
+        assert R.shape == (4, 5, 3, 3) and build(0.4).shape == (3, 3)
+        for a, Ra in zip(angles.ravel(), R.reshape(-1, 3, 3)):
+            np.testing.assert_allclose(Ra, gtsam_axis(a).matrix(), atol=1e-14)
+
+
 def test_so3_log_agrees_with_gtsam_at_every_angle():
     axes = rng.normal(size=(400, 3))
     axes /= np.linalg.norm(axes, axis=-1, keepdims=True)

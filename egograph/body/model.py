@@ -160,15 +160,20 @@ class BodyModel:
         """Same directions and mass, new (23,) bone lengths [m]."""
         return BodyModel(sk.offsets_from_lengths(lengths, self.offsets), self.total_mass)
 
-    @property
+    @cached_property
     def bone_lengths(self) -> np.ndarray:
-        """(23,) bone lengths [m], ordered as :data:`skeleton.BONE_NAMES`."""
-        return sk.lengths_of(self.offsets)
+        """(23,) bone lengths [m], ordered as :data:`skeleton.BONE_NAMES`
+        (read-only, as the offsets: computed once per model)."""
+        lengths = sk.lengths_of(self.offsets)
+        lengths.setflags(write=False)
+        return lengths
 
-    @property
+    @cached_property
     def bone_directions(self) -> np.ndarray:
-        """(23, 3) unit rest directions of the bones in their parent frames."""
-        return self.offsets[1:] / self.bone_lengths[:, None]
+        """(23, 3) unit rest directions of the bones in their parent frames (read-only)."""
+        directions = self.offsets[1:] / self.bone_lengths[:, None]
+        directions.setflags(write=False)
+        return directions
 
     def long_axes(self, segments) -> np.ndarray:
         """(S, 3) unit long axis of each segment (indices, :data:`skeleton.SEGMENTS`
