@@ -79,7 +79,7 @@ class BodyBatch:
         """World points (N, P, 3) [m] fixed on segments, with their Jacobians
         w.r.t. the configuration (N, P, 3, 75) and the bone lengths (N, P, 3, 23)
         (:meth:`memo`: once per batch and set of points)."""
-        segments, p_seg_point = np.asarray(segments), np.asarray(p_seg_point, dtype=float)
+        segments, p_seg_point = np.asarray(segments, dtype=np.int64), np.asarray(p_seg_point, dtype=float)
 
         def compute():
             return (

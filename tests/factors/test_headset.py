@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from egograph import lie
 from egograph.body.model import BodyModel
@@ -45,3 +46,21 @@ def test_head_frame_matches_the_simulator():
     T_sim = head_poses(rt.p_world_joint, rt.R_world_seg, load_profile(None).head_frame)
     np.testing.assert_allclose(hf.R_world_head, T_sim[:, :3, :3], atol=1e-9)
     np.testing.assert_allclose(hf.p_world_head, T_sim[:, :3, 3], atol=1e-9)
+
+
+def test_a_batch_computes_its_head_frame_once_and_keeps_it_read_only():
+    """The headset and every camera's keypoints read one head frame per
+    batch (BodyBatch.memo); another offset or mode is another entry."""
+    rng = np.random.default_rng(2)
+    T = lie.make_pose(lie.so3_exp(rng.normal(size=(3, 3))), rng.normal(size=(3, 3)))
+    batch = BodyBatch(BodyModel.template(), T, lie.so3_exp(rng.normal(size=(3, 23, 3)) * 0.3))
+    first = head_frame(batch)
+    assert head_frame(batch) is first
+    assert head_frame(batch, mode="segment") is not first
+    assert head_frame(batch, p_headseg_head_m=(0.1, 0.0, 0.05)) is not first
+    fresh = head_frame(BodyBatch(batch.body, T, batch.R_local))
+    np.testing.assert_array_equal(first.J_pos, fresh.J_pos)
+    with pytest.raises(ValueError, match="read-only"):
+        first.J_rot[0, 0, 0] = 1.0
+    p0 = batch.points(np.array([3, 7]), np.zeros((2, 3)))
+    assert batch.points([3, 7], np.zeros((2, 3))) is p0 and not p0[1].flags.writeable
