@@ -15,6 +15,7 @@ import json
 import logging
 import math
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -35,16 +36,80 @@ class CliError(Exception):
     """An error to report to the user in one line, without a traceback."""
 
 
+def _check_paths(inputs: list[Path | None], outputs: dict[str, Path | None], force: bool | None = None) -> None:
+    """Before any work: every output can be written (:func:`egograph.io.atomic.check_output`),
+    none is one of the inputs (by inode: another name or a link of it is caught) and no two
+    outputs are one file. ``force``: the command has ``--force`` and it is given, which
+    lets ``--out`` replace the input recording (the new file carries what it did not read)."""
+    from egograph.io.atomic import OutputError, check_output
+
+    existing = [p for p in inputs if p is not None and p.exists()]
+    taken: list[tuple[str, Path]] = []
+    for flag, out in outputs.items():
+        if out is None:
+            continue
+        try:
+            check_output(out)
+        except OutputError as exc:
+            raise CliError(f"{flag} {exc}") from None
+        for source in existing:
+            if not _same_file(out, source):
+                continue
+            if force and flag == "--out":
+                log.warning("--out %s is the input %s: replacing it (--force)", out, source)
+                continue
+            hint = "; or pass --force to replace the input" if force is not None and flag == "--out" else ""
+            raise CliError(f"{flag} {out} is the input file {source} itself: choose another path{hint}")
+        for other_flag, other in taken:
+            if _same_file(out, other) and not _is_null_device(out):
+                raise CliError(f"{flag} and {other_flag} are the same file {out}")
+        taken.append((flag, out))
+
+
+def _check_memory(need_bytes: float, job: str) -> None:
+    """CliError when ``job`` would need more memory than the machine has available now."""
+    available = _available_memory_bytes()
+    if available is not None and need_bytes > available:
+        raise CliError(f"{job} would need about {need_bytes / 1e9:.1f} GB of memory, "
+                       f"{available / 1e9:.1f} GB are available; use a shorter motion")
+
+
+def _available_memory_bytes() -> float | None:
+    """MemAvailable of /proc/meminfo [bytes], None where there is none."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """One file by inode when both exist, else by resolved path."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def _is_null_device(path: Path) -> bool:
+    return os.path.realpath(path) == os.path.realpath(os.devnull)
+
+
 # ---------------------------------------------------------------- commands
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from egograph.io.mcap import write_recording
     from egograph.sim.profile import load_profile
-    from egograph.sim.simulate import load_motion, simulate
+    from egograph.sim.simulate import estimated_peak_bytes, load_motion, simulate
 
-    motion = load_motion(args.motion)
+    _check_paths([Path(args.motion)], {"--out": args.out})
+    motion = load_motion(args.motion, units=args.units, up=args.up)
     profile = load_profile(args.profile, variant=args.variant)
+    _check_memory(estimated_peak_bytes(motion.duration_s, profile), f"simulating {motion.duration_s:.0f} s of motion")
     rec = simulate(motion, profile, seed=args.seed)
     write_recording(args.out, rec)
     print(f"wrote {args.out}: {_describe(rec)}")
@@ -55,6 +120,7 @@ def cmd_import_gaittoolbox(args: argparse.Namespace) -> int:
     from egograph.io.gaittoolbox import load_gaittoolbox
     from egograph.io.mcap import write_recording
 
+    _check_paths([], {"--out": args.out})
     rec = load_gaittoolbox(args.directory, trial=args.trial)
     write_recording(args.out, rec)
     print(f"wrote {args.out}: {_describe(rec)}")
@@ -65,6 +131,7 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     from egograph.io.bvh import read_bvh, write_bvh
     from egograph.io.retarget import motion_from_body, retarget
 
+    _check_paths([args.motion], {"--out": args.out})
     motion = read_bvh(args.motion, units=args.units, up=args.up)
     rt = retarget(motion)
     write_bvh(args.out, motion_from_body(rt.body, rt.T_world_pelvis, rt.R_local, motion.frame_time_s, motion.name))
@@ -89,9 +156,10 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def cmd_smooth(args: argparse.Namespace) -> int:
     from egograph.eval.metrics import evaluate
-    from egograph.io.mcap import read_recording, write_recording
+    from egograph.io.mcap import write_recording
 
-    rec = read_recording(args.recording, include_estimate=False)
+    _check_paths([args.recording], {"--out": args.out, "--bvh": args.bvh, "--rrd": args.rrd}, force=args.force)
+    rec, _ = _read_input(args, lenient=args.lenient)
     est, report, seconds = _smooth(rec, args.iterations, progress=not args.no_progress)
     write_recording(args.out, dataclasses.replace(rec, estimate=est))
     outputs = [str(args.out)]
@@ -118,8 +186,14 @@ def cmd_soak(args: argparse.Namespace) -> int:
     from egograph.solvers.fixed_lag import FixedLagConfig
     from egograph.solvers.replay import soak
 
+    for flag, value in (("--hours", args.hours), ("--sample-every", args.sample_every), ("--lag", args.lag)):
+        if not (math.isfinite(value) and value > 0):  # 0 h would report NaN latencies
+            raise CliError(f"{flag} must be a positive, finite number, got {value:g}")
+    if args.limit is not None and args.limit < 1:
+        raise CliError(f"--limit must be at least 1, got {args.limit}")
     if not args.motions.is_dir():
         raise CliError(f"--motions {args.motions} is not a directory")
+    _check_paths([], {"--stats": args.stats})
     clips = clips_in(args.motions)[: args.limit]
     if not clips:
         raise CliError(f"no BVH clips in {args.motions}")
@@ -144,11 +218,12 @@ def cmd_soak(args: argparse.Namespace) -> int:
 
 def cmd_stream(args: argparse.Namespace) -> int:
     from egograph.eval.metrics import evaluate
-    from egograph.io.mcap import read_recording, write_recording
+    from egograph.io.mcap import write_recording
     from egograph.solvers.fixed_lag import FixedLagConfig
     from egograph.solvers.replay import stream_recording
 
-    rec = read_recording(args.recording, include_estimate=False)
+    _check_paths([args.recording], {"--out": args.out, "--rrd": args.rrd, "--stats": args.stats}, force=args.force)
+    rec, read = _read_input(args, lenient=not args.strict)
     config = FixedLagConfig(lag_s=args.lag, backend=args.backend)
     live = args.rrd is not None or args.spawn or args.connect is not None
     with contextlib.ExitStack() as stack:
@@ -159,14 +234,15 @@ def cmd_stream(args: argparse.Namespace) -> int:
     write_recording(args.out, dataclasses.replace(rec, estimate=causal))
     outputs = [str(args.out)] + ([str(args.rrd)] if args.rrd is not None else [])
     if args.stats is not None:
-        _write_json(args.stats, _json_safe(dataclasses.asdict(stats)))
+        _write_json(args.stats, _json_safe({**dataclasses.asdict(stats), "unreadable_messages": read.dropped}))
         outputs.append(str(args.stats))
     lat = stats.latency_ms
     print(
         f"{args.recording} -> {', '.join(outputs)}: {stats.frames} frames in {stats.wall_s:.1f} s "
         f"({'real time' if args.realtime else 'as fast as possible'}, {config.backend}, lag {config.lag_s:g} s); "
         f"latency median {lat['median']:.1f} ms, p99 {lat['p99']:.1f} ms, max {lat['max']:.1f} ms; "
-        f"peak memory {stats.peak_rss_mb:.0f} MB; {stats.skipped} frames skipped, {stats.recoveries} recoveries"
+        f"peak memory {stats.peak_rss_mb:.0f} MB; {stats.skipped} frames skipped, {stats.recoveries} recoveries; "
+        f"{read.messages_dropped} unreadable and {sum(stats.dropped_messages.values())} invalid messages dropped"
     )
     if rec.truth is not None:
         print("accuracy of the causal estimate against the recording's own truth (not used by the estimator):")
@@ -222,6 +298,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     if args.motions is None and args.real is None:
         raise CliError("give --motions (the simulated benchmark) and/or --real gaittoolbox (the real IMU trial)")
+    _check_paths([], {"--out": args.out, "its summary": args.out.with_suffix(".md")})
     start = time.perf_counter()
     rows: list[dict] = []
     if args.motions is not None:
@@ -260,7 +337,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from egograph.eval import bench
 
-    rows = json.loads(args.results.read_text())
+    _check_paths([args.results], {"--readme": args.readme})
+    try:
+        rows = json.loads(args.results.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CliError(f"{args.results} is not a JSON file of bench rows ({exc})") from None
+    try:
+        bench.check_rows(rows)
+    except bench.BenchError as exc:
+        raise CliError(f"{args.results}: {exc}") from None
     if args.readme is not None:
         try:
             bench.update_readme(args.readme, rows, str(args.results))
@@ -276,6 +361,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from egograph.eval.metrics import evaluate
     from egograph.io.mcap import read_recording
 
+    _check_paths([args.estimate, args.truth], {"--json": args.json})
     est_rec = read_recording(args.estimate, include_truth=False)
     if est_rec.estimate is None:
         raise CliError(f"{args.estimate} holds no /estimate (write one with 'egograph smooth')")
@@ -295,6 +381,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     from egograph.io.mcap import read_estimate, read_recording
     from egograph.viz import ViewerConfig, open_viewer
 
+    _check_paths([args.recording, args.estimate], {"--rrd": args.rrd})
     rec = read_recording(args.recording)
     estimate = read_estimate(args.estimate) if args.estimate is not None else rec.estimate
     config = ViewerConfig(capsules=args.capsules)
@@ -321,6 +408,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from egograph.sim.simulate import simulate
 
     out = Path(args.out)
+    names = ("motion.bvh", "recording.mcap", "estimate.mcap", "estimate.bvh")
+    _check_paths([], {f"--out {out}: {name}": out / name for name in names})
     out.mkdir(parents=True, exist_ok=True)
     motion = procedural_motion(duration_s=args.duration)
     bvh_path = out / "motion.bvh"
@@ -346,6 +435,25 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------- estimation
+
+
+def _read_input(args: argparse.Namespace, lenient: bool):
+    """``args.recording`` as the solvers take it (its estimate left out), and the ReadReport.
+
+    The truth is read where it is readable: no solve reads it, so a damaged
+    truth is left out with a warning (and carried over as it is) rather than
+    stopping the job. ``lenient``: bad device messages are dropped and
+    counted (logged on stderr) rather than refusing the file.
+    """
+    from egograph.io.mcap import MAX_HEAD_DISTANCE_M, read_recording_and_report
+
+    return read_recording_and_report(
+        args.recording,
+        include_estimate=False,
+        lenient=lenient,
+        truth_errors="warn",
+        max_head_distance_m=MAX_HEAD_DISTANCE_M if args.max_head_distance is None else args.max_head_distance,
+    )
 
 
 def _smooth(rec, iterations: int | None, progress: bool):
@@ -504,6 +612,15 @@ def _add_viewer_sinks(p: argparse.ArgumentParser, required: bool) -> None:
     sink.add_argument("--connect", nargs="?", const="", default=None, metavar="URL", help="log to a running viewer")
 
 
+def _add_input_options(p: argparse.ArgumentParser) -> None:
+    """What ``smooth`` and ``stream`` share about their input and output recordings."""
+    p.add_argument("--max-head-distance", type=float, default=None, metavar="M",
+                   help="refuse (lenient: drop) headset poses farther than M metres from the recording's "
+                        "median head position (default: egograph.io.mcap.MAX_HEAD_DISTANCE_M, 1000)")
+    p.add_argument("--force", action="store_true",
+                   help="let --out replace the input recording (what egograph does not read is carried over)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="egograph", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -514,6 +631,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", default=None, help="sensor profile YAML (default: packaged egovip)")
     p.add_argument("--variant", default=None, help='profile variant, e.g. "egovip8"')
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--units", default="auto", help="a BVH motion's units: auto, m, cm, mm or inch")
+    p.add_argument("--up", default="y", help="a BVH motion's up axis, y or z")
     p.add_argument("--out", required=True, type=Path, help="output MCAP")
     p.set_defaults(func=cmd_simulate)
 
@@ -540,6 +659,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bvh", type=Path, default=None, help="also write the estimated motion as BVH")
     p.add_argument("--rrd", type=Path, default=None, help="also write the rerun viewer's recording (residuals included)")
     p.add_argument("--iterations", type=int, default=None, help="LM iterations at most (default: BatchConfig's)")
+    p.add_argument("--lenient", action="store_true",
+                   help="drop the recording's bad messages (counted, logged) instead of refusing it")
+    _add_input_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_smooth)
 
@@ -550,6 +672,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stats", type=Path, default=None, help="write latency, memory and drop counts as JSON")
     p.add_argument("--lag", type=float, default=1.0, help="smoother lag [s] (default 1)")
     p.add_argument("--backend", choices=["isam2", "batch"], default="isam2", help="GTSAM fixed-lag smoother")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse a recording with any bad message (default: drop them, counted in the stats)")
+    _add_input_options(p)
     _add_viewer_sinks(p, required=False)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_stream)
@@ -612,6 +737,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised where the program is so that it unwinds as for Ctrl-C
+    (outputs being written remove their temporaries); BaseException, so that
+    no ``except Exception`` on the way swallows it."""
+
+
+def _raise_terminated(signum, frame) -> None:
+    raise Terminated()
+
+
+EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
+"""Exit codes after Ctrl-C and SIGTERM (128 + the signal number, as shells report them)."""
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -619,14 +758,30 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(levelname)s %(name)s: %(message)s",
     )
+    from egograph.io.atomic import OutputError
+
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         return args.func(args)
-    except (CliError, ValueError, KeyError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+    except (CliError, OutputError, ValueError, KeyError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         if args.verbose:
             raise
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"egograph {args.command}: error: {msg}", file=sys.stderr)
         return 2
+    except MemoryError as exc:  # numpy's names the allocation that failed ("Unable to allocate 218. TiB ...")
+        if args.verbose:
+            raise
+        print(f"egograph {args.command}: error: out of memory" + (f" ({exc})" if str(exc) else ""), file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"egograph {args.command}: interrupted; no output was left half-written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Terminated:
+        print(f"egograph {args.command}: terminated (SIGTERM); no output was left half-written", file=sys.stderr)
+        return EXIT_TERMINATED
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -224,8 +224,40 @@ class Estimate:
 
 
 @dataclass(frozen=True)
+class ForeignChannel:
+    """A channel of a recording file that egograph does not read (another
+    tool's notes, a newer schema's channel), kept byte for byte so that a
+    recording rewritten by egograph (``smooth --force``) does not lose it.
+
+    Attributes:
+        topic, message_encoding: as in the file.
+        schema_name, schema_encoding, schema_data: its schema ("" / b"" for none).
+        metadata: the channel record's metadata.
+        log_times_ns, publish_times_ns, sequences: (N,) per message, as stored.
+        data: (N,) the messages' bytes, opaque.
+    """
+
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    metadata: dict[str, str]
+    log_times_ns: tuple[int, ...]
+    publish_times_ns: tuple[int, ...]
+    sequences: tuple[int, ...]
+    data: tuple[bytes, ...]
+
+
+@dataclass(frozen=True)
 class Recording:
-    """A whole recording: rig, sensor streams, scene, and optional truth/estimate."""
+    """A whole recording: rig, sensor streams, scene, and optional truth/estimate.
+
+    ``meta`` is egograph's own metadata; ``foreign_channels`` and
+    ``foreign_metadata`` (metadata record name -> its map) are what the file
+    held that egograph does not know, carried over untouched when the
+    recording is written again.
+    """
 
     rig: Rig
     headset: HeadsetStream | None
@@ -235,3 +267,5 @@ class Recording:
     truth: Truth | None = None
     estimate: Estimate | None = None
     meta: dict[str, str] = field(default_factory=dict)
+    foreign_channels: tuple[ForeignChannel, ...] = ()
+    foreign_metadata: dict[str, dict[str, str]] = field(default_factory=dict)

@@ -58,11 +58,13 @@ on every figure, foot skate most (:class:`FixedLagConfig`): the limb then
 follows the prediction, which lags, instead of its IMU.
 
 Failures. Any exception of GTSAM during an update (indeterminate system,
-keys left behind, ...) is caught and logged; the smoother is rebuilt from the
+keys left behind, ...) is caught and logged as one warning line with its
+cause (:func:`failure_cause`: GTSAM's message without its paragraphs of
+advice); the smoother is rebuilt from the
 last good estimate (the newest good frame with a prior of
 ``recovery_sigma``, the static unknowns with their last marginal
 covariances) and the frame is retried once; if that fails too it is skipped
-(its output is the prediction). The stream never dies. After a gap longer
+(its output is the prediction, logged as an error). The stream never dies. After a gap longer
 than the lag the window closes and a fresh smoother carries the static
 unknowns over with their marginal covariances (:meth:`FixedLagEstimator._close_window_after_gap`).
 """
@@ -272,6 +274,17 @@ class StreamOutput:
     recovered: bool = False
 
 
+def failure_cause(exc: BaseException) -> str:
+    """One line naming a failure: the exception's type and the first
+    paragraph of its message, its lines joined. GTSAM's exceptions explain
+    themselves over a dozen lines (the indeterminate system's: the variable,
+    then a paragraph of advice and links); the first paragraph names the
+    cause and the variable."""
+    paragraphs = [" ".join(p.split()) for p in str(exc).strip().split("\n\n")]
+    first = next((p for p in paragraphs if p), "")
+    return f"{type(exc).__name__}: {first}" if first else type(exc).__name__
+
+
 class _Frame:
     """A frame alive in the window: its anchor, increment (``delta``, (75,))
     and measurements; its configuration is cached per increment."""
@@ -423,8 +436,8 @@ class FixedLagEstimator:
         try:
             self._solve(frame)
         except (RuntimeError, ValueError, IndexError) as exc:
-            log.error("frame %d: smoother failed (%s: %s); rebuilding the window from the last good estimate",
-                      frame.index, type(exc).__name__, exc)
+            log.warning("frame %d: smoother failed (%s); rebuilding the window from the last good estimate",
+                        frame.index, failure_cause(exc))
             recovered = True
             self.recoveries += 1
             self._frames = before
@@ -434,7 +447,7 @@ class FixedLagEstimator:
                 self._solve(frame)
             except (RuntimeError, ValueError, IndexError) as exc2:
                 log.error("frame %d: failed again after the restart (%s); output is the prediction, the window starts afresh",
-                          frame.index, exc2)
+                          frame.index, failure_cause(exc2))
                 dropped += [self._frame_estimate(f) for f in self._frames if f is not frame]
                 self._frames, self._smoother, self._transient = [], None, []
                 return StreamOutput(replace(self._frame_estimate(frame), predicted=True), dropped, time.perf_counter() - start, True)
@@ -591,7 +604,7 @@ class FixedLagEstimator:
                     # the static priors: once, never relinearised (linear in
                     # the lengths; the calibration prior is at its own mean)
                     self._insert_static(values)
-                    static = self._linearise(problem, window, static=True)
+                    static = self._linearise(self._with_every_imu(problem), window, static=True)
                     for i in range(static.size()):
                         factors.push_back(static.at(i))
             stamps = {k: now for k in [keys.config(frame.index)] + self._static_keys()}
@@ -603,6 +616,23 @@ class FixedLagEstimator:
                 self._frames.append(frame)
             self._read_estimate()
         frame.solved = True
+
+    def _with_every_imu(self, problem: Problem) -> Problem:
+        """``problem`` with every rig IMU in it, those without a sample in
+        its frames with no measurements: the static priors (calibration,
+        mounting twist) cover every IMU's calibration key, which the smoother
+        holds from its first update on whether or not that IMU has reported.
+        The first frame's problem has only the IMUs sampled by its stamp;
+        when none was (each IMU's first sample after the first camera frame,
+        e.g. IMU stamps a few ms off the camera grid) the calibrations had
+        no prior, and the next update, the first IMU factors on them, was an
+        indeterminate system."""
+        present = {imu.index for imu in problem.imus}
+        unsampled = tuple(
+            ImuData(i, p.name, self._segments[i], np.zeros(0, dtype=np.int64), np.zeros((0, 3, 3)), self._points[i])
+            for i, p in enumerate(self.rig.imus) if i not in present
+        )
+        return replace(problem, imus=problem.imus + unsampled)
 
     def _linearise(self, problem: Problem, window: list[_Frame], static: bool = False) -> gtsam.NonlinearFactorGraph:
         """The newest frame's factors (with ``static``: only the priors on the
@@ -830,7 +860,7 @@ class FixedLagEstimator:
                 joint = marginals.jointMarginalCovariance(gtsam.KeyVector(static))
             covs = [joint.at(k, k) for k in static]
         except (RuntimeError, ValueError, IndexError) as exc:
-            log.warning("marginal covariance of the static unknowns failed (%s); keeping the previous one", exc)
+            log.warning("marginal covariance of the static unknowns failed (%s); keeping the previous one", failure_cause(exc))
             return
         self._lengths_cov = np.asarray(covs[0])
         self._calib_cov = np.stack(covs[1:])

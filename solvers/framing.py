@@ -17,7 +17,15 @@ a message older than the last completed frame (out of order), a second
 message of one sensor at one stamp (duplicate), an IMU sample older than that
 IMU's last, a sensor the rig does not have, a quaternion that is not finite
 or not of unit norm (within :data:`egograph.lie.UNIT_QUATERNION_TOLERANCE`),
-detections whose shapes do not match the rig's keypoints.
+detections whose shapes do not match the rig's keypoints, and a headset pose
+that jumps implausibly from the last accepted one (implausible: further
+than a head moves in the time between them,
+:func:`~egograph.solvers.problem.headset_positions_agree`). The first pose is
+accepted as it comes. So that a tracker that really relocalised is not
+locked out, ``spike_poses + 1`` consecutive rejected poses that agree with
+each other are taken as its new position (logged;
+:class:`~egograph.solvers.problem.HeadsetGateConfig`): a run of up to
+``spike_poses`` wild poses is a spike, a longer one a move.
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ import numpy as np
 from egograph import lie
 from egograph.messages import HeadsetMessage, ImuMessage, KeypointMessage, Message
 from egograph.recording import Rig
+from egograph.solvers.problem import HeadsetGateConfig, headset_positions_agree
 
 log = logging.getLogger(__name__)
 
@@ -63,14 +72,19 @@ class AssemblerCounts:
     duplicate: int = 0
     invalid: int = 0
     unknown_sensor: int = 0
+    implausible: int = 0
 
 
 class FrameAssembler:
-    """Groups a time-ordered message stream into :class:`FrameMeasurements`."""
+    """Groups a time-ordered message stream into :class:`FrameMeasurements`;
+    ``gate`` tells an implausible headset pose (module docstring)."""
 
-    def __init__(self, rig: Rig, imu_max_age_ns: int = 50_000_000):
+    def __init__(self, rig: Rig, imu_max_age_ns: int = 50_000_000, gate: HeadsetGateConfig = HeadsetGateConfig()):
         self.rig = rig
         self.imu_max_age_ns = int(imu_max_age_ns)
+        self.gate = gate
+        self._head_last: tuple[int, np.ndarray] | None = None  # (stamp [ns], p_world_head [m])
+        self._head_run: list[tuple[int, np.ndarray]] = []
         self.counts = AssemblerCounts()
         self._cameras = {c.name for c in rig.cameras}
         self._imus = {p.name for p in rig.imus}
@@ -161,7 +175,38 @@ class FrameAssembler:
         if frame.T_world_head is not None:
             self._drop("duplicate", m, "a second headset pose at this stamp")
             return
-        frame.T_world_head = lie.make_pose(lie.quat_to_matrix(q), p)
+        if self._head_plausible(m, (int(m.stamp_ns), p)):
+            frame.T_world_head = lie.make_pose(lie.quat_to_matrix(q), p)
+
+    def _head_plausible(self, m: HeadsetMessage, pose: tuple[int, np.ndarray]) -> bool:
+        """Whether to accept a headset position (stamp [ns], p [m]; module
+        docstring); drops the message if not."""
+
+        def agree(a, b) -> bool:
+            return bool(headset_positions_agree((b[0] - a[0]) * 1e-9, a[1], b[1], self.gate))
+
+        last = self._head_last
+        if last is None or agree(last, pose):
+            self._head_last, self._head_run = pose, []
+            return True
+        if self._head_run and not agree(self._head_run[-1], pose):
+            self._head_run = []
+        self._head_run.append(pose)
+        with np.errstate(over="ignore", invalid="ignore"):
+            dist = float(np.linalg.norm(pose[1] - last[1]))
+        since = (pose[0] - last[0]) * 1e-9
+        if len(self._head_run) > self.gate.spike_poses:
+            log.warning(
+                "headset: %d consecutive poses agree with each other but not with the last accepted one (%.3g m from "
+                "it, %.2f s earlier): taken as the tracker's relocalisation, accepted from %d ns on",
+                len(self._head_run), dist, since, pose[0],
+            )
+            self._head_last, self._head_run = pose, []
+            return True
+        reach = self.gate.margin_m + self.gate.max_speed_mps * since
+        why = f"{dist:.3g} m from the last accepted pose {since:.3f} s earlier (a head moves up to {reach:.2f} m in that time)"
+        self._drop("implausible", m, why)
+        return False
 
     def _take_keypoints(self, m: KeypointMessage) -> None:
         if m.camera not in self._cameras:

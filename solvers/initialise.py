@@ -6,7 +6,10 @@ the detections, then inverse kinematics of the template body.
    through the measured headset pose and the nominal rig. Two cameras are
    merged by confidence; a point further than ``max_range_m`` from the head
    is dropped, and a running median over frames removes isolated outliers.
-2. The head joint follows from the headset pose.
+2. The head joint follows from the headset pose. A frame without one (a
+   dropout, or a spike :func:`~egograph.solvers.problem.build_problem` left
+   out) and without a pelvis detection starts below the head of the
+   nearest earlier frame that has one.
 3. Keypoints not seen in a frame stay unconstrained there: the fit's weak
    prior keeps those joints near the rest pose (limbs hanging), which is a
    safer start than a stale or false detection.
@@ -346,7 +349,10 @@ def _initial_root(targets: np.ndarray, w: np.ndarray, problem, height: float) ->
     pelvis, lh, rh, head = K.index("pelvis"), K.index("l_hip"), K.index("r_hip"), targets.shape[1] - 1
     T = np.tile(np.eye(4), (n, 1, 1))
     has_pelvis = w[:, pelvis] > 0
-    below_head = targets[:, head] - [0, 0, 0.6 * height / sk.TEMPLATE_HEIGHT]
+    # a frame without a headset pose (a dropout, a spike left out by build_problem)
+    # starts below the nearest earlier one's head, not at the world's origin
+    head_at = _fill_from_nearest_known(targets[:, head], w[:, head] > 0)
+    below_head = head_at - [0, 0, 0.6 * height / sk.TEMPLATE_HEIGHT]
     T[:, :3, 3] = np.where(has_pelvis[:, None], targets[:, pelvis], below_head)
     left = targets[:, lh] - targets[:, rh]
     yaw = np.arctan2(left[:, 1], left[:, 0]) - np.pi / 2

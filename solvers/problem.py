@@ -15,9 +15,22 @@ rate, subsample the streams before (the frames follow the root IMU's
 samples). Without a root IMU nothing measures the pelvis and nothing anchors
 the body: :class:`ProblemError`.
 
+Camera keypoints without headset poses are refused (:func:`check_anchored`):
+the cameras see the body from the head, so without the head tracking
+nothing places the body in the world.
+
+Headset poses that are spikes against their neighbours (a tracker glitch:
+a pose metres away from the ones around it) are dropped from the headset term
+and from the first guess, with one warning (:class:`HeadsetGateConfig`,
+:func:`headset_spikes`); a step that the following poses keep (the tracker
+relocalised) is kept.
+
 Degradations, each logged: a frame without any detection keeps only its
 priors; a camera stream with frames whose keypoints are all unreported
-contributes nothing there; an IMU sample with no frame near it is unused;
+contributes nothing there; cameras that report no keypoint at all leave
+the estimate to the headset and the IMUs (a warning); an IMU stream whose
+samples never overlap the frames (another clock) is unused (a warning with
+the clocks' difference); an IMU sample with no frame near it is unused;
 a frame whose span (previous to next frame) has a gap in an IMU's samples
 gets no specific force from it; samples with a non-finite specific force
 are left out;
@@ -50,6 +63,41 @@ log = logging.getLogger(__name__)
 
 class ProblemError(ValueError):
     """A recording cannot be estimated (nothing to estimate from, bad rig)."""
+
+
+@dataclass(frozen=True)
+class HeadsetGateConfig:
+    """When headset positions are plausible as one head's motion.
+
+    Two poses ``dt`` apart agree (:func:`headset_positions_agree`) when
+    ``|p_b - p_a| <= margin_m + max_speed_mps |dt|``. Offline a pose is a
+    spike when fewer than half of its neighbours within ``spike_poses``
+    poses on either side agree with it (:func:`headset_spikes`): a run of up
+    to ``spike_poses`` wild poses is caught, and a step (relocalisation)
+    passes, since the poses on each side of it agree with their own side. In
+    the stream (:class:`~egograph.solvers.framing.FrameAssembler`) a pose
+    must agree with the last accepted one, and ``spike_poses + 1``
+    consecutive rejected poses that agree with each other are taken as the
+    tracker's relocalisation.
+
+    The orientation is not gated: a head turns too fast for a useful bound
+    (a spin turns it 43 deg between frames), and a wrong orientation harms
+    its own frame only. Figures: docs/decisions.md, "Headset gate".
+
+    Attributes:
+        max_speed_mps: fastest head motion [m/s]: a sprint's.
+        margin_m: allowance at any interval [m] (tracker noise, small corrections).
+        spike_poses: longest run of wild poses taken as a spike [poses]
+            (0.1 s at 30 Hz).
+    """
+
+    max_speed_mps: float = 10.0
+    margin_m: float = 0.1
+    spike_poses: int = 3
+
+    def __post_init__(self):
+        if self.spike_poses < 1:
+            raise ValueError(f"spike_poses must be at least 1, got {self.spike_poses}")
 
 
 @dataclass(frozen=True)
@@ -101,7 +149,8 @@ class Problem:
 
     Attributes:
         stamps_ns: (T,) int64 frame stamps.
-        headset_frames: (H,) frames with a headset pose; T_world_head: (H, 4, 4).
+        headset_frames: (H,) frames with a headset pose (spikes dropped,
+            :func:`headset_spikes`); T_world_head: (H, 4, 4).
         cameras: per camera, its detections.
         imus: per IMU, its orientations.
         foot_acceleration_mps2: (T, 2) peak acceleration [m/s^2] of the
@@ -195,21 +244,74 @@ def root_imu(rec: Recording) -> str | None:
     return None
 
 
-def build_problem(rec: Recording) -> Problem:
-    """Align a recording's streams to the estimator's frames (module docstring)."""
+def headset_positions_agree(dt_s: np.ndarray, p_a: np.ndarray, p_b: np.ndarray, gate: HeadsetGateConfig) -> np.ndarray:
+    """Whether headset positions ``p_a`` and ``p_b`` (..., 3) [m], ``dt_s``
+    [s] apart, can be one head's motion (:class:`HeadsetGateConfig`); a
+    non-finite position agrees with none."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        dist = np.linalg.norm(np.asarray(p_b, dtype=float) - p_a, axis=-1)
+        return dist <= gate.margin_m + gate.max_speed_mps * np.abs(dt_s)
+
+
+def headset_spikes(stamps_ns: np.ndarray, p_world_head: np.ndarray, gate: HeadsetGateConfig) -> np.ndarray:
+    """(N,) whether each of N headset poses (stamps [ns], positions (N, 3)
+    [m]) is a spike: fewer than half of its neighbours (the poses within
+    ``gate.spike_poses`` on either side, fewer at the ends) agree with it
+    (:func:`headset_positions_agree`). A pose with under two neighbours is never
+    one (nothing to outvote it)."""
+    n = len(stamps_ns)
+    agree, neighbours = np.zeros(n, dtype=int), np.zeros(n, dtype=int)
+    t, p = np.asarray(stamps_ns, dtype=np.int64), p_world_head
+    for k in range(1, min(gate.spike_poses, n - 1) + 1):
+        ok = headset_positions_agree((t[k:] - t[:-k]) * 1e-9, p[:-k], p[k:], gate)
+        agree[:-k] += ok
+        agree[k:] += ok
+        neighbours[:-k] += 1
+        neighbours[k:] += 1
+    return (neighbours >= 2) & (2 * agree < neighbours)
+
+
+def check_anchored(rec: Recording) -> None:
+    """Raise :class:`ProblemError` where nothing in ``rec`` places the body in
+    the world: camera keypoints without headset poses (the cameras measure
+    the body from the head, so the body's global position and heading are
+    undetermined), or neither cameras nor headset nor an IMU on the root
+    segment. :func:`build_problem` calls it; a caller that streams a
+    recording calls it before the first message."""
+    has_cameras = any(len(kp.stamps_ns) for kp in rec.keypoints.values())
+    has_headset = rec.headset is not None and len(rec.headset.stamps_ns) > 0
+    if has_cameras and not has_headset:
+        raise ProblemError(
+            "recording has camera keypoints but no headset poses: the cameras see the body from the head, "
+            "so without the head tracking (T_world_head) the body's position and heading in the world are "
+            "undetermined; record or add the headset stream, or remove the keypoint streams to estimate from "
+            f"the IMUs alone (this needs an IMU on the {sk.SEGMENTS[0]})"
+        )
+    if not has_cameras and not has_headset and root_imu(rec) is None:
+        raise ProblemError(
+            "recording has neither camera keypoints nor headset poses, nor an IMU on the root segment "
+            f"({sk.SEGMENTS[0]}): nothing anchors the body"
+        )
+
+
+def _frames_list(frames: np.ndarray, stamps_ns: np.ndarray, shown: int = 10) -> str:
+    """'frame 60 (2.00 s), ...' of the first ``shown`` frames, seconds from the first frame."""
+    items = [f"frame {f} ({(stamps_ns[f] - stamps_ns[0]) * 1e-9:.2f} s)" for f in frames[:shown]]
+    return ", ".join(items) + (f" and {len(frames) - shown} more" if len(frames) > shown else "")
+
+
+def build_problem(rec: Recording, gate: HeadsetGateConfig = HeadsetGateConfig()) -> Problem:
+    """Align a recording's streams to the estimator's frames (module
+    docstring); ``gate`` tells the headset's spikes."""
     if list(rec.rig.keypoint_names) != list(sk.KEYPOINTS):
         raise ProblemError(f"rig keypoints {rec.rig.keypoint_names} differ from the body's {sk.KEYPOINTS}")
+    check_anchored(rec)
     parts = [kp.stamps_ns for kp in rec.keypoints.values()]
     if rec.headset is not None:
         parts.append(rec.headset.stamps_ns)
     imu_only = not parts or sum(len(p) for p in parts) == 0
     if imu_only:
         root = root_imu(rec)
-        if root is None:
-            raise ProblemError(
-                "recording has neither camera keypoints nor headset poses, nor an IMU on the root segment "
-                f"({sk.SEGMENTS[0]}): nothing anchors the body"
-            )
         grid = np.unique(rec.imus[root].stamps_ns).astype(np.int64)
         log.warning(
             "IMU-only recording (no camera, no headset): %d frames at the stamps of root IMU %s; "
@@ -226,16 +328,29 @@ def build_problem(rec: Recording) -> Problem:
         if np.any(silent):
             log.info("camera %s: %d of %d frames report no keypoint", name, int(silent.sum()), len(silent))
         cameras.append(CameraData(rec.rig.camera(name), frames, kp.pixels, kp.depth, kp.confidence, kp.visible))
+    if cameras and not any(np.any(c.visible) for c in cameras):
+        log.warning(
+            "the cameras report no keypoint at all (%d cameras, %d frames): the estimate rests on the headset "
+            "and the IMUs alone",
+            len(cameras), grid.size,
+        )
 
     if rec.headset is not None:
         h_frames = _index_of(grid, rec.headset.stamps_ns)
         T_head = lie.make_pose(lie.quat_to_matrix(rec.headset.q_world_head), rec.headset.p_world_head)
-        missing = grid.size - h_frames.size
+        spikes = headset_spikes(rec.headset.stamps_ns, rec.headset.p_world_head, gate)
+        if np.any(spikes):
+            log.warning(
+                "headset: %d of %d poses dropped as spikes (each farther than %.2f m + %g m/s x the interval from "
+                "most of the %d poses on either side): %s",
+                int(spikes.sum()), len(spikes), gate.margin_m, gate.max_speed_mps, gate.spike_poses,
+                _frames_list(h_frames[spikes], grid),
+            )
+            h_frames, T_head = h_frames[~spikes], T_head[~spikes]
+        missing = grid.size - len(rec.headset.stamps_ns)
         if missing:
             log.warning("headset: %d of %d frames have no pose (dropouts)", missing, grid.size)
     else:
-        if not imu_only:
-            log.warning("recording has no headset stream: the head pose rests on the cameras alone")
         h_frames, T_head = np.zeros(0, dtype=int), np.zeros((0, 4, 4))
 
     imus = []
@@ -251,7 +366,14 @@ def build_problem(rec: Recording) -> Problem:
             raise ProblemError(str(exc)) from None
         # a lone sample matches only a frame at its own stamp
         f_idx, R = orientation_measurements(grid, stream, None if len(stream.stamps_ns) > 1 else 0)
-        if len(f_idx) < grid.size:
+        if len(stream.stamps_ns) and (stream.stamps_ns.max() < grid[0] or stream.stamps_ns.min() > grid[-1]):
+            t0, t1, c0, c1 = (float(x) * 1e-9 for x in (stream.stamps_ns.min(), stream.stamps_ns.max(), grid[0], grid[-1]))
+            log.warning(
+                "IMU %s: its samples (%.3f..%.3f s) never overlap the %s (%.3f..%.3f s): the clocks differ by "
+                "about %.3g s (first sample against first frame); it is unused",
+                placement.name, t0, t1, "root IMU's samples" if imu_only else "camera frames", c0, c1, t0 - c0,
+            )
+        elif len(f_idx) < grid.size:
             log.info("IMU %s: %d of %d frames have no sample nearby", placement.name, grid.size - len(f_idx), grid.size)
         a_idx, v = acceleration_measurements(grid, stream)
         foot = foot_of_imu_segment(placement.segment)

@@ -23,6 +23,7 @@ from egograph.body.model import BodyModel
 from egograph.messages import Message, messages_from_recording
 from egograph.recording import Estimate, Recording, Rig
 from egograph.solvers.fixed_lag import FixedLagConfig, FixedLagEstimator, FrameEstimate, StreamOutput
+from egograph.solvers.problem import ProblemError, check_anchored
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +67,20 @@ def estimate_from_frames(frames: list[FrameEstimate], rig: Rig, method: str) -> 
     )
 
 
+def check_streamable(rec: Recording) -> None:
+    """Raise ProblemError before the first message where ``rec`` cannot be
+    streamed: nothing places the body in the world
+    (:func:`~egograph.solvers.problem.check_anchored`), or no camera or
+    headset stamps to make frames of (an IMU-only recording: smooth it offline)."""
+    check_anchored(rec)
+    stamps = [*(k.stamps_ns for k in rec.keypoints.values()), *(() if rec.headset is None else (rec.headset.stamps_ns,))]
+    if not any(len(s) for s in stamps):
+        raise ProblemError(
+            "the stream's frames are the camera and headset stamps, and this recording has none (IMU only): "
+            "estimate it offline with 'egograph smooth'"
+        )
+
+
 def stream_recording(
     rec: Recording,
     config: FixedLagConfig = FixedLagConfig(),
@@ -85,6 +100,7 @@ def stream_recording(
     is called after every frame (e.g. the live viewer).
     """
     device = replace(rec, truth=None, estimate=None)
+    check_streamable(device)
     est = FixedLagEstimator(device.rig, None, config, device.scene)
     causal: list[FrameEstimate] = []
     smoothed: list[FrameEstimate] = []

@@ -30,3 +30,10 @@ def require(path: Path) -> Path:
     if not path.exists():
         pytest.skip(f"shared data not found at {path} (expected ../shared beside the repository)")
     return path
+
+
+def pytest_addoption(parser) -> None:
+    group = parser.getgroup("fuzz", "the fuzz suite (tests/test_fuzz.py)")
+    group.addoption("--fuzz-cases", type=int, default=60, help="mutated recordings through the readers (default 60)")
+    group.addoption("--fuzz-seed", type=int, default=0, help="the fuzz suite's seed (default 0)")
+    group.addoption("--fuzz-long", action="store_true", help="the long run: 600 reader cases, 12 through the estimators")

@@ -211,3 +211,94 @@ def test_soak_loops_clips_and_writes_stats(tmp_path, capsys):
     assert s["passes"] == 2 and s["recoveries"] == 0 and len(s["rss_mb"]) >= 5
     assert main(["soak", "--motions", str(tmp_path / "none"), "--no-progress"]) == 2
     assert "not a directory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--hours", "0"], "--hours must be a positive, finite number, got 0"),
+        (["--hours", "-1"], "--hours must be a positive, finite number, got -1"),
+        (["--hours", "nan"], "--hours must be a positive, finite number, got nan"),
+        (["--hours", "inf"], "--hours must be a positive, finite number, got inf"),
+        (["--sample-every", "0"], "--sample-every must be a positive, finite number, got 0"),
+        (["--lag", "-0.5"], "--lag must be a positive, finite number, got -0.5"),
+        (["--limit", "0"], "--limit must be at least 1, got 0"),
+    ],
+)
+def test_soak_refuses_bad_numbers_before_any_work(tmp_path, capsys, flags, message):
+    """Checked before the clips are even looked for (0 h used to report NaN latencies)."""
+    assert main(["soak", "--motions", str(tmp_path / "none"), "--no-progress", *flags]) == 2
+    err = capsys.readouterr().err
+    assert err == f"egograph soak: error: {message}\n"
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ("{not json", "is not a JSON file of bench rows (Expecting property name"),
+        (b"\xff\xfe[]", "is not a JSON file of bench rows ("),
+        ('{"method": "filtered"}', "expected a list of bench rows, got a JSON object"),
+        ("[]", "no bench rows (an empty list)"),
+        ('[{"name": "a", "value": 1}, {"name": "b"}]', "row 0 is not a bench row: no 'method'"),
+        ('[{"method": "magic", "clip": "c", "motion": "walk", "seed": 0}]', "unknown method 'magic'"),
+    ],
+)
+def test_report_refuses_what_is_not_bench_rows(tmp_path, capsys, content, message):
+    from egograph.eval import bench
+
+    results = tmp_path / "results.json"
+    results.write_bytes(content if isinstance(content, bytes) else content.encode())
+    readme = tmp_path / "README.md"
+    text = f"intro\n{bench.README_BEGIN}\nold\n{bench.README_END}\n"
+    readme.write_text(text)
+    for extra in ([], ["--readme", str(readme)]):
+        assert main(["report", str(results), *extra]) == 2
+        out, err = capsys.readouterr()
+        assert out == "" and err.startswith(f"egograph report: error: {results}") and message in err
+        assert err.count("\n") == 1
+    assert readme.read_text() == text
+
+
+def test_simulate_of_an_impossible_duration_is_refused(tmp_path, capsys):
+    out = tmp_path / "rec.mcap"
+    assert main(["simulate", "procedural:1e12", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err == "egograph simulate: error: motion spec 'procedural:1e12': duration_s must be at most 3600 s (one hour), got 1e+12\n"
+    assert not out.exists()
+
+
+def test_out_of_memory_is_one_line_without_a_traceback(tmp_path, monkeypatch, capsys):
+    """Any command: numpy's message says how much the failed allocation asked for."""
+    import egograph.sim.simulate
+
+    monkeypatch.setattr(egograph.sim.simulate, "load_motion", lambda spec, **_: np.empty(1 << 55))
+    assert main(["simulate", "procedural", "--out", str(tmp_path / "rec.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("egograph simulate: error: out of memory (Unable to allocate 256. PiB") and err.count("\n") == 1
+
+    def no_size(spec, **_):
+        raise MemoryError()
+
+    monkeypatch.setattr(egograph.sim.simulate, "load_motion", no_size)
+    assert main(["simulate", "procedural", "--out", str(tmp_path / "rec.mcap")]) == 2
+    assert capsys.readouterr().err == "egograph simulate: error: out of memory\n"
+
+
+def test_simulate_takes_a_bvh_motions_units_and_up(tmp_path, capsys):
+    """``--units`` and ``--up`` reach the BVH reader; a procedural motion refuses them."""
+    from egograph.body.model import BodyModel
+    from egograph.io.bvh import write_bvh
+    from egograph.io.retarget import motion_from_body
+
+    T = np.tile(np.eye(4), (30, 1, 1))
+    T[:, 2, 3] = 1.0
+    bvh = tmp_path / "standing.bvh"
+    write_bvh(bvh, motion_from_body(BodyModel.template(), T, np.tile(np.eye(3), (30, 23, 1, 1)), 1 / 30), units="cm", up="z")
+    out = tmp_path / "rec.mcap"
+    assert main(["simulate", str(bvh), "--units", "m", "--up", "z", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("egograph simulate: error:") and "= 153 m as m" in err and "pass --units cm" in err
+    assert main(["simulate", str(bvh), "--units", "cm", "--up", "z", "--out", str(out)]) == 0
+    assert read_recording(out).truth.keypoints.shape[0] == 30
+    assert main(["simulate", "procedural", "--units", "cm", "--out", str(tmp_path / "p.mcap")]) == 2
+    assert "units and up (--units, --up) apply to BVH files" in capsys.readouterr().err

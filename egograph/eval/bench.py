@@ -345,11 +345,60 @@ DISSERTATION = (
 )
 
 
+ROW_KEYS = ("method", "clip", "motion", "seed")
+"""Fields of every simulated row, failed or not (:func:`run_tasks`); the
+summary groups and lists runs by them. A real-IMU row has ``method`` and
+``dataset`` instead."""
+
+
+def check_rows(rows: object) -> None:
+    """Raise :class:`BenchError` unless ``rows`` is a non-empty list of bench
+    rows (as :func:`run_bench` and :func:`run_real` return them): a summary
+    of anything else is a table of n/a that looks like a result."""
+    if not isinstance(rows, (list, tuple)):
+        raise BenchError(f"expected a list of bench rows, got {_json_kind(rows)}")
+    if not rows:
+        raise BenchError("no bench rows (an empty list)")
+    for i, row in enumerate(rows):
+        problem = _row_problem(row)
+        if problem is not None:
+            raise BenchError(f"row {i} is not a bench row: {problem}")
+
+
+def _row_problem(row: object) -> str | None:
+    """What makes ``row`` no bench row, or None."""
+    if not isinstance(row, dict):
+        return f"expected an object, got {_json_kind(row)}"
+    if row.get("dataset") is not None:
+        from egograph.eval.real_imu import REAL_METHODS
+
+        known, needed = REAL_METHODS, ("method",)
+    else:
+        known, needed = METHODS, ROW_KEYS
+    missing = [k for k in needed if k not in row]
+    if missing:
+        return f"no {', '.join(map(repr, missing))} (it has {sorted(map(str, row))})"
+    if row["method"] not in known:
+        return f"unknown method {row['method']!r} (known: {', '.join(known)})"
+    return None
+
+
+def _json_kind(value: object) -> str:
+    """The JSON name of ``value``'s type, for messages."""
+    names = {dict: "a JSON object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}
+    return names.get(type(value), "a number" if isinstance(value, (int, float)) else type(value).__name__)
+
+
 def summary_markdown(rows: Sequence[dict], columns: dict[str, str] | None = None) -> str:
     """Markdown summary of bench rows: means over clips and seeds per method,
-    per motion type, and the sweeps (module docstring)."""
+    per motion type, and the sweeps (module docstring).
+
+    Raises:
+        BenchError: ``rows`` are not bench rows (:func:`check_rows`).
+    """
     from egograph.eval.metrics import markdown_table, summarise
 
+    check_rows(rows)
     columns = dict(SUMMARY_COLUMNS if columns is None else columns)
     real = [r for r in rows if r.get("dataset") is not None and "error" not in r]
     rows = [r for r in rows if r.get("dataset") is None]
@@ -387,9 +436,14 @@ README_END = "<!-- bench:end -->"
 
 
 def update_readme(readme: Path, rows: Sequence[dict], source: str) -> None:
-    """Replace the README's generated results section (between the markers) with the summary of ``rows``."""
+    """Replace the README's generated results section (between the markers) with the summary of ``rows``.
+
+    Raises:
+        BenchError: ``rows`` are not bench rows (:func:`check_rows`), or the README has no markers.
+    """
     from egograph.io.atomic import atomic_output
 
+    check_rows(rows)
     text = readme.read_text()
     if README_BEGIN not in text or README_END not in text:
         raise BenchError(f"{readme} has no results section markers ({README_BEGIN!r} ... {README_END!r})")

@@ -10,12 +10,23 @@ Rotation channels compose in the order they are listed
 (``Zrotation Xrotation Yrotation`` -> ``R = Rz @ Rx @ Ry``), in degrees.
 A joint with position channels takes them as its local translation in place
 of its OFFSET (the convention of the files in ``../shared/data``).
+
+Reading refuses (:class:`BvhError`) what would crash deep inside or ruin an
+estimate silently: nesting deeper than :data:`MAX_DEPTH`, more than
+:data:`MAX_JOINTS` joints, a header whose counts would need more than
+:data:`MAX_READ_BYTES`, non-finite or absurd numbers (:data:`MAX_ABS_VALUE`,
+named by frame and channel), and a body whose height in the units is not
+human (:data:`HEIGHT_RANGE_M`). ``units="auto"`` takes the one unit in which
+the height is 0.9-2.2 m (:data:`AUTO_HEIGHT_RANGE_M`), and refuses when
+there is none.
 """
 
 from __future__ import annotations
 
+import itertools
 import logging
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,9 +49,40 @@ AXES_TO_WORLD = {
 FLOOR_WINDOW_S = 1.0
 """The floor is the lowest foot point over this first span of the clip [s]."""
 
+MAX_DEPTH = 256
+"""Deepest joint nesting read: real skeletons, fingers included, are < 100 deep;
+deeper files are refused rather than parsed (the parser recurses per level)."""
+
+MAX_JOINTS = 10_000
+"""Most joints read (a full face-and-finger rig has a few hundred)."""
+
+MAX_ABS_VALUE = 1e7
+"""Largest magnitude of any number in a file (offsets, channels, frame time):
+10 km in mm, or 28,000 turns in degrees. Real files stay far below; larger
+values are corrupt (an overflowed 1e30) and would lose precision or overflow
+when summed down the joint chains."""
+
+MAX_READ_BYTES = 4 * 2**30
+"""Most memory [bytes] a read may take, estimated from the frame, channel and
+joint counts of the header (:func:`_read_bytes`), checked before the motion is read."""
+
+FRAME_TIME_RANGE_S = (1e-5, 10.0)
+"""Accepted frame times [s]: 100 kHz to one frame per 10 s."""
+
+HEIGHT_RANGE_M = (0.5, 2.5)
+"""Accepted body heights [m] in any units: a child to the tallest adult. The
+height is the skeleton's extent along up in the first frame, End Sites
+included (:func:`_height`); outside this band the units (or up) are wrong."""
+
+AUTO_HEIGHT_RANGE_M = (0.9, 2.2)
+"""``units="auto"`` picks the unit giving a height [m] in this band. It is
+narrower than :data:`HEIGHT_RANGE_M` so that at most one unit fits (its ratio
+2.44 is below 2.54, the closest ratio of two units, inch to cm): 90-220 raw
+is cm, 35-87 is inch, 900-2200 is mm, 0.9-2.2 is m; anything else is refused."""
+
 
 class BvhError(ValueError):
-    """A BVH file is malformed; the message names the file and the line."""
+    """A BVH file is malformed or implausible; the message names the file (and the line)."""
 
 
 @dataclass
@@ -52,29 +94,36 @@ class _Joint:
     end_offset: np.ndarray | None = None
 
 
-def _tokens(text: str):
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        for tok in line.split():
-            yield lineno, tok
+def _read_bytes(n_frames: int, n_joints: int, n_channels: int) -> int:
+    """Memory [bytes] reading a clip takes: the channel values and, per joint
+    and frame, a rotation and a position held three times (local, global,
+    world), 36 float64 in all."""
+    return 8 * n_frames * (n_channels + 36 * n_joints)
 
 
 class _Parser:
-    def __init__(self, text: str, source: str):
-        self.toks = list(_tokens(text))
-        self.pos = 0
+    """Reads the header token by token and the MOTION values line by line
+    into an array allocated from the header's counts, so that memory is
+    bounded by the header (checked) and not by the file's length."""
+
+    def __init__(self, lines: Iterable[str], source: str):
+        self.lines = enumerate(lines, start=1)
+        self.line = 0
+        self.pending: list[str] = []  # tokens left on the current line, last first
         self.source = source
         self.joints: list[_Joint] = []
 
     def error(self, msg: str) -> BvhError:
-        line = self.toks[min(self.pos, len(self.toks) - 1)][0] if self.toks else 0
-        return BvhError(f"{self.source}:{line}: {msg}")
+        return BvhError(f"{self.source}:{self.line}: {msg}")
 
     def next(self) -> str:
-        if self.pos >= len(self.toks):
-            raise self.error("unexpected end of file")
-        tok = self.toks[self.pos][1]
-        self.pos += 1
-        return tok
+        while not self.pending:
+            try:
+                self.line, text = next(self.lines)
+            except StopIteration:
+                raise self.error("unexpected end of file") from None
+            self.pending = text.split()[::-1]
+        return self.pending.pop()
 
     def expect(self, word: str) -> None:
         tok = self.next()
@@ -89,13 +138,19 @@ class _Parser:
             raise self.error(f"expected a number, found {tok!r}") from None
         if not np.isfinite(value):
             raise self.error(f"non-finite number {tok!r}")
+        if abs(value) > MAX_ABS_VALUE:
+            raise self.error(f"number {tok} is beyond the +-{MAX_ABS_VALUE:g} of any real file (corrupt value?)")
         return value
 
     def vector3(self) -> np.ndarray:
         return np.array([self.number(), self.number(), self.number()])
 
-    def joint(self, parent: int) -> None:
+    def joint(self, parent: int, depth: int) -> None:
         name = self.next()
+        if depth > MAX_DEPTH:
+            raise self.error(f"joint {name!r} is nested {depth} deep, deeper than the {MAX_DEPTH} a skeleton may be")
+        if len(self.joints) >= MAX_JOINTS:
+            raise self.error(f"more than {MAX_JOINTS} joints: not a body skeleton")
         self.expect("{")
         self.expect("OFFSET")
         offset = self.vector3()
@@ -107,6 +162,9 @@ class _Parser:
         for ch in channels:
             if ch.lower() not in _CHANNEL_AXES:
                 raise self.error(f"joint {name!r}: unknown channel {ch!r}")
+        positions = sorted(c.lower() for c in channels if c.lower().endswith("position"))
+        if positions and positions != ["xposition", "yposition", "zposition"]:
+            raise self.error(f"joint {name!r} has position channels {positions}, need none or X, Y and Z once each")
         index = len(self.joints)
         self.joints.append(_Joint(name, parent, offset, [c.lower() for c in channels]))
         while True:
@@ -114,7 +172,7 @@ class _Parser:
             if tok == "}":
                 return
             if tok.upper() == "JOINT":
-                self.joint(index)
+                self.joint(index, depth + 1)
             elif tok.upper() == "END":
                 self.expect("Site")
                 self.expect("{")
@@ -127,35 +185,65 @@ class _Parser:
     def parse(self) -> tuple[list[_Joint], float, np.ndarray]:
         self.expect("HIERARCHY")
         self.expect("ROOT")
-        self.joint(-1)
+        self.joint(-1, 1)
         self.expect("MOTION")
         self.expect("Frames:")
         frames_tok = self.next()
         if not frames_tok.isdigit():
             raise self.error(f"expected a frame count, found {frames_tok!r}")
+        if len(frames_tok) > 15:  # beyond any memory (and beyond a float's formatting)
+            raise self.error(f"frame count {frames_tok[:20]}... is absurd (corrupt file?)")
         n_frames = int(frames_tok)
+        if n_frames == 0:
+            raise self.error("no frames")
         self.expect("Frame")
         self.expect("Time:")
         frame_time = self.number()
-        if frame_time <= 0:
-            raise self.error(f"frame time must be positive, got {frame_time}")
-        n_channels = sum(len(j.channels) for j in self.joints)
-        rest = [t for _, t in self.toks[self.pos:]]
-        if len(rest) != n_frames * n_channels:
-            raise BvhError(
-                f"{self.source}: MOTION holds {len(rest)} values, expected {n_frames} frames x "
-                f"{n_channels} channels = {n_frames * n_channels} (truncated or corrupt file?)"
+        lo, hi = FRAME_TIME_RANGE_S
+        if not lo <= frame_time <= hi:
+            raise self.error(f"frame time {frame_time:g} s is outside {lo:g}-{hi:g} s")
+        channels = [f"{j.name} {c.capitalize()}" for j in self.joints for c in j.channels]
+        need = _read_bytes(n_frames, len(self.joints), len(channels))
+        if need > MAX_READ_BYTES:
+            raise self.error(
+                f"{n_frames} frames x {len(self.joints)} joints would need {need / 2**30:.3g} GiB to read, "
+                f"more than the {MAX_READ_BYTES / 2**30:g} GiB allowed (corrupt frame count?)"
             )
-        try:
-            values = np.array(rest, dtype=float).reshape(n_frames, n_channels)
-        except ValueError:
-            raise BvhError(f"{self.source}: MOTION contains a non-numeric value") from None
-        if not np.all(np.isfinite(values)):
-            bad = np.argwhere(~np.isfinite(values))[0]
-            raise BvhError(f"{self.source}: frame {bad[0]} channel {bad[1]} is not finite")
-        if n_frames == 0:
-            raise BvhError(f"{self.source}: no frames")
-        return self.joints, frame_time, values
+        return self.joints, frame_time, self.motion(n_frames, channels)
+
+    def motion(self, n_frames: int, channels: list[str]) -> np.ndarray:
+        """(n_frames, len(channels)) channel values, each finite and within +-MAX_ABS_VALUE."""
+        n_channels = len(channels)
+        total = n_frames * n_channels
+        flat = np.empty(total)
+        filled = 0
+        rows = itertools.chain([(self.line, self.pending[::-1])], ((i, t.split()) for i, t in self.lines))
+        for line, toks in rows:
+            if not toks:
+                continue
+            if filled + len(toks) > total:
+                raise BvhError(
+                    f"{self.source}:{line}: MOTION holds more than the {n_frames} frames x {n_channels} channels "
+                    f"= {total} values of its header (corrupt file?)"
+                )
+            try:
+                chunk = np.array(toks, dtype=float)
+            except ValueError:
+                raise BvhError(f"{self.source}:{line}: MOTION contains a non-numeric value") from None
+            bad = ~(np.abs(chunk) <= MAX_ABS_VALUE)  # nan too
+            if bad.any():
+                k = int(np.argmax(bad))
+                frame, ch = divmod(filled + k, n_channels)
+                why = "is not finite" if not np.isfinite(chunk[k]) else f"is beyond the +-{MAX_ABS_VALUE:g} of any real file"
+                raise BvhError(f"{self.source}:{line}: frame {frame} channel {ch} ({channels[ch]}) = {toks[k]} {why}")
+            flat[filled:filled + len(chunk)] = chunk
+            filled += len(chunk)
+        if filled != total:
+            raise BvhError(
+                f"{self.source}: MOTION holds {filled} values, expected {n_frames} frames x "
+                f"{n_channels} channels = {total} (truncated or corrupt file?)"
+            )
+        return flat.reshape(n_frames, n_channels)
 
 
 _CHANNEL_AXES = {
@@ -182,8 +270,6 @@ def _local_transforms(joints: list[_Joint], values: np.ndarray) -> tuple[np.ndar
             else:
                 positions[axis] = v
         if positions:
-            if len(positions) != 3:
-                raise BvhError(f"joint {joint.name!r} has {len(positions)} position channels, need 0 or 3")
             t[:, ji] = np.stack([positions[0], positions[1], positions[2]], axis=-1)
     return R, t
 
@@ -201,13 +287,40 @@ def _global_transforms(parents: list[int], R_local: np.ndarray, t_local: np.ndar
     return R, p
 
 
-def _detect_units(height_raw: float) -> str:
-    """Units of a skeleton whose standing extent along up is ``height_raw``."""
-    if height_raw > 300.0:
-        return "mm"
-    if height_raw > 3.0:
-        return "cm"
-    return "m"
+def _height(R_g: np.ndarray, p_g: np.ndarray, end_offsets: np.ndarray, up_axis: int) -> float:
+    """The body's height [file units]: its extent along up in the first frame,
+    End Sites (the top of the head) included."""
+    tips = p_g[0] + np.einsum("kij,kj->ki", R_g[0], end_offsets)
+    return float(np.ptp(np.concatenate([p_g[0, :, up_axis], tips[:, up_axis]])))
+
+
+def _units(height_raw: float, units: str, source: str, up: str) -> str:
+    """The units of a body ``height_raw`` tall [file units]: ``units`` if the
+    height is plausible in them (:data:`HEIGHT_RANGE_M`; a warning when
+    "auto" would take another), for "auto" the one
+    unit giving a height in :data:`AUTO_HEIGHT_RANGE_M`; else a BvhError
+    that gives the height in the units that would fit."""
+    height_m = {u: height_raw * s for u, s in UNIT_SCALE.items()}
+    lo, hi = HEIGHT_RANGE_M
+    likely = [u for u, h in height_m.items() if AUTO_HEIGHT_RANGE_M[0] <= h <= AUTO_HEIGHT_RANGE_M[1]]  # one at most
+    if units == "auto":
+        if likely:
+            return likely[0]
+        what = f"cannot tell the units of a body height of {height_raw:.4g} in file units"
+    elif lo <= height_m[units] <= hi:
+        if likely and likely != [units]:
+            log.warning("%s: body height %.2f m as %s; as %s it would be %.2f m", source, height_m[units], units,
+                        likely[0], height_m[likely[0]])
+        return units
+    else:
+        what = f"body height {height_raw:.4g} in file units = {height_m[units]:.3g} m as {units}, outside {lo:g}-{hi:g} m"
+    others = likely or [u for u, h in height_m.items() if lo <= h <= hi]
+    if others:
+        heights = ", ".join(f"as {u} it would be {height_m[u]:.2f} m" for u in others)
+        advice = f"{heights}: pass --units {others[0]}" if len(others) == 1 else f"{heights}: pass --units with the right one"
+    else:
+        advice = f"no unit gives {lo:g}-{hi:g} m: is the file corrupt, or its up axis not {up} (--up)?"
+    raise BvhError(f"{source}: {what}; {advice}")
 
 
 def read_bvh(
@@ -220,46 +333,56 @@ def read_bvh(
 ) -> Motion:
     """Read a BVH file into a :class:`Motion` in the world frame.
 
+    The body's height (its extent along up in the first frame, End Sites
+    included) must be plausible in the units (:data:`HEIGHT_RANGE_M`), so
+    that wrong units or a corrupt file are refused rather than read as a
+    giant or a doll.
+
     Args:
         path: the file.
-        units: "auto" (from the skeleton's extent in the first frame), "m",
-            "cm", "mm" or "inch".
+        units: "auto" (the one unit in which the height is 0.9-2.2 m,
+            :data:`AUTO_HEIGHT_RANGE_M`), "m", "cm", "mm" or "inch".
         up: the file's up axis, "y" (BVH convention) or "z".
         family: skeleton family key; detected from the joint names if None.
         floor: shift vertically so the lowest foot point over the first
             second is at z = 0.
+
+    Raises:
+        BvhError: a malformed file, one beyond the reader's bounds
+            (:data:`MAX_DEPTH`, :data:`MAX_JOINTS`, :data:`MAX_ABS_VALUE`,
+            :data:`MAX_READ_BYTES`), or an implausible body height.
     """
     from egograph.io.skeletons import detect_family, family_by_name
 
+    if up not in AXES_TO_WORLD:
+        raise ValueError(f"up must be one of {sorted(AXES_TO_WORLD)}, got {up!r}")
+    if units != "auto" and units not in UNIT_SCALE:
+        raise ValueError(f"units must be 'auto' or one of {sorted(UNIT_SCALE)}, got {units!r}")
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8", errors="strict")
+        with open(path, encoding="utf-8", errors="strict") as f:
+            joints, frame_time, values = _Parser(f, str(path)).parse()
     except UnicodeDecodeError as exc:
         raise BvhError(f"{path}: not a text BVH file ({exc})") from None
-    joints, frame_time, values = _Parser(text, str(path)).parse()
     names = tuple(j.name for j in joints)
     if len(set(names)) != len(names):
         raise BvhError(f"{path}: duplicate joint names")
     parents = [j.parent for j in joints]
     R_local, t_local = _local_transforms(joints, values)
     R_g, p_g = _global_transforms(parents, R_local, t_local)
+    end_offsets = np.stack([j.end_offset if j.end_offset is not None else np.zeros(3) for j in joints])
 
-    if up not in AXES_TO_WORLD:
-        raise ValueError(f"up must be one of {sorted(AXES_TO_WORLD)}, got {up!r}")
-    A = AXES_TO_WORLD[up]
     up_axis = {"y": 1, "z": 2}[up]
-    if units == "auto":
-        extent = np.ptp(p_g[0, :, up_axis])
-        units = _detect_units(float(extent))
-        log.debug("%s: skeleton extent %.3g along %s -> units %s", path.name, extent, up, units)
-    if units not in UNIT_SCALE:
-        raise ValueError(f"units must be 'auto' or one of {sorted(UNIT_SCALE)}, got {units!r}")
+    height = _height(R_g, p_g, end_offsets, up_axis)
+    units = _units(height, units, str(path), up)
+    log.debug("%s: body height %.4g %s along %s", path.name, height, units, up)
     scale = UNIT_SCALE[units]
+    A = AXES_TO_WORLD[up]
 
     p_world = np.einsum("ij,tkj->tki", A, p_g) * scale
     R_world = A @ R_g
     offsets = np.stack([j.offset for j in joints]) * scale
-    end_offsets = np.stack([j.end_offset if j.end_offset is not None else np.zeros(3) for j in joints]) * scale
+    end_offsets = end_offsets * scale
 
     fam = family_by_name(family) if family else detect_family(names)
     if floor:

@@ -67,8 +67,14 @@ Conventions in the files:
   or absent fields (``sigma``, truth ``bone_lengths``); an estimate with no
   frames reads back without ``keypoint_sigma``.
 
-Reading checks everything it returns (see :class:`RecordingError`); writing
-runs the same checks first and replaces the target file atomically.
+Reading checks everything it returns (see :class:`RecordingError`), values
+no device reports included (:data:`MAX_KEYPOINT_DEPTH_M` and the bounds
+beside it; headset positions within ``max_head_distance_m`` of their median);
+writing runs the same checks first and replaces the target file atomically.
+The lenient reader (``lenient=True``, for streams) drops a device channel's
+bad messages instead, counted by channel and reason (:class:`ReadReport`).
+Channels and metadata records that egograph does not know are kept byte for
+byte (``Recording.foreign_channels``, ``foreign_metadata``) and written back.
 Quaternions are checked to be unit within
 :data:`egograph.lie.UNIT_QUATERNION_TOLERANCE` and returned exactly as stored
 (not renormalised), so files round-trip bit for bit, except ``T_head_cam``:
@@ -77,6 +83,8 @@ it is stored as position + quaternion and comes back to ~1e-15.
 
 from __future__ import annotations
 
+import bisect
+import dataclasses
 import heapq
 import json
 import logging
@@ -108,6 +116,7 @@ from egograph.recording import (
     Box,
     Estimate,
     FisheyeCamera,
+    ForeignChannel,
     HeadsetStream,
     ImuPlacement,
     ImuStream,
@@ -120,7 +129,16 @@ from egograph.recording import (
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SCHEMAS", "RecordingError", "read_estimate", "read_recording", "write_recording"]
+__all__ = [
+    "MAX_HEAD_DISTANCE_M",
+    "SCHEMAS",
+    "ReadReport",
+    "RecordingError",
+    "read_estimate",
+    "read_recording",
+    "read_recording_and_report",
+    "write_recording",
+]
 
 
 class RecordingError(ValueError):
@@ -130,7 +148,16 @@ class RecordingError(ValueError):
     channel, and stamp) where one message is at fault, e.g.
     ``/imu/l_wrist message 12 (stamp 200000000 ns): q_world_sensor: quaternion
     at index () has norm 1.370000, not 1 within 0.001``.
+
+    ``reason`` classifies a fault of one message for the lenient reader's
+    counts: "invalid JSON", "malformed" (missing field, wrong shape or type),
+    "not finite", "non-unit quaternion", "out of range", "out of order",
+    "duplicate", "implausible".
     """
+
+    def __init__(self, message: str, reason: str = "malformed"):
+        super().__init__(message)
+        self.reason = reason
 
 
 # --------------------------------------------------------------------------
@@ -181,6 +208,17 @@ _MAX_SEC = (2**63 - 1) // _NS_PER_S - 1
 """Largest ``timestamp.sec`` read: any nsec added keeps the stamp within int64."""
 _UNIT_TOLERANCE = 1e-6
 """Largest accepted deviation from orthonormal / unit for rig transforms and the ground normal."""
+
+# What a device cannot report: beyond these a value is damage, not a measurement.
+MAX_KEYPOINT_DEPTH_M = 100.0
+"""Largest keypoint depth [m]; a body-worn camera sees its wearer within about 2 m."""
+PIXEL_MARGIN = 1.0
+"""A keypoint may lie outside its image by this many image widths / heights
+(detectors extrapolate a little past the border), no farther."""
+MAX_SPECIFIC_FORCE = 2000.0
+"""Largest specific-force magnitude [m/s^2]: about 200 g, the widest MEMS accelerometer range."""
+MAX_ANGULAR_VELOCITY = 70.0
+"""Largest angular-velocity magnitude [rad/s]: about 4000 deg/s, past the widest MEMS gyroscope range."""
 
 
 # --------------------------------------------------------------------------
@@ -436,11 +474,11 @@ class _Where:
     topic: str
     stamps_ns: np.ndarray | None = None
 
-    def fail(self, i: int, what: str) -> RecordingError:
+    def fail(self, i: int, what: str, reason: str = "malformed") -> RecordingError:
         stamp = ""
         if self.stamps_ns is not None and 0 <= i < len(self.stamps_ns):
             stamp = f" (stamp {int(self.stamps_ns[i])} ns)"
-        return RecordingError(f"{self.topic} message {i}{stamp}: {what}")
+        return RecordingError(f"{self.topic} message {i}{stamp}: {what}", reason)
 
 
 _FLOAT_KINDS, _INT_KINDS, _BOOL_KINDS = "fiu", "iu", "b"
@@ -452,7 +490,14 @@ def _py(x: Any) -> Any:
 
 
 def _require(
-    where: _Where, name: str, bad: np.ndarray, what: str, values: Any = None, *, one_off: bool = False
+    where: _Where,
+    name: str,
+    bad: np.ndarray,
+    what: str,
+    values: Any = None,
+    *,
+    one_off: bool = False,
+    reason: str = "out of range",
 ) -> None:
     """Raise for the first true entry of ``bad`` (axis 0: message; ``one_off``: all of message 0)."""
     bad = np.asarray(bad, dtype=bool)
@@ -464,7 +509,7 @@ def _require(
     idx = tuple(int(i) for i in np.argwhere(bad)[0])
     at = name + "".join(f"[{j}]" for j in idx[1:])
     got = "" if values is None else f" (got {_py(np.asarray(values, dtype=object)[idx])!r})"
-    raise where.fail(idx[0], f"{at} {what}{got}")
+    raise where.fail(idx[0], f"{at} {what}{got}", reason)
 
 
 def _shaped(where: _Where, name: str, a: Any, shape: tuple[int, ...], kinds: str = _FLOAT_KINDS) -> np.ndarray:
@@ -483,7 +528,7 @@ def _finite(
     """Float array of ``shape``, finite (NaN allowed where ``allow_nan``)."""
     a = _shaped(where, name, a, shape).astype(float, copy=False)
     bad = np.isinf(a) if allow_nan else ~np.isfinite(a)
-    _require(where, name, bad, "is infinite" if allow_nan else "is not finite", a, one_off=one_off)
+    _require(where, name, bad, "is infinite" if allow_nan else "is not finite", a, one_off=one_off, reason="not finite")
     return a
 
 
@@ -494,12 +539,13 @@ def _quaternions(where: _Where, name: str, q: Any, shape: tuple[int, ...], *, on
         lie.check_unit_quaternions(q, name)
     except lie.QuaternionError as exc:
         if one_off:
-            raise where.fail(0, str(exc)) from exc
+            raise where.fail(0, str(exc), "non-unit quaternion") from exc
         for i, qi in enumerate(q):  # find the message at fault
             try:
                 lie.check_unit_quaternions(qi, name)
             except lie.QuaternionError as exc_i:
-                raise where.fail(i, str(exc_i)) from exc_i
+                reason = "non-unit quaternion" if np.all(np.isfinite(qi)) else "not finite"
+                raise where.fail(i, str(exc_i), reason) from exc_i
         raise
 
 
@@ -514,7 +560,8 @@ def _stamps(topic: str, stamps_ns: Any) -> _Where:
     if bad.size:
         i = int(bad[0]) + 1
         prev = int(where.stamps_ns[i - 1])
-        raise where.fail(i, f"stamp is not after the previous message's ({prev} ns): out of order or duplicate")
+        reason = "duplicate" if where.stamps_ns[i] == prev else "out of order"
+        raise where.fail(i, f"stamp is not after the previous message's ({prev} ns): out of order or duplicate", reason)
     return where
 
 
@@ -625,8 +672,15 @@ def _validate_keypoints(key: str, s: KeypointStream, rig: Rig) -> None:
     _member(topic, "camera", s.camera, [c.name for c in rig.cameras])
     where = _stamps(topic, s.stamps_ns)
     shape = (len(where.stamps_ns), len(rig.keypoint_names))
-    _finite(where, "pixels", s.pixels, (*shape, 2), allow_nan=True)
-    _finite(where, "depth", s.depth, shape, allow_nan=True)
+    pixels = _finite(where, "pixels", s.pixels, (*shape, 2), allow_nan=True)
+    camera = rig.camera(s.camera)
+    for axis, name, size in ((0, "u", camera.width), (1, "v", camera.height)):
+        c = pixels[..., axis]
+        outside = (c < -PIXEL_MARGIN * size) | (c > (1 + PIXEL_MARGIN) * size)
+        _require(where, name, outside, f"is farther outside the {size} px image than {PIXEL_MARGIN:g} x its size", c)
+    depth = _finite(where, "depth", s.depth, shape, allow_nan=True)
+    _require(where, "depth", (depth <= 0) | (depth > MAX_KEYPOINT_DEPTH_M),
+             f"must be in (0, {MAX_KEYPOINT_DEPTH_M:g}] m or null", depth)
     confidence = _finite(where, "confidence", s.confidence, shape)
     _require(where, "confidence", (confidence < 0) | (confidence > 1), "is outside [0, 1]", confidence)
     _shaped(where, "visible", s.visible, shape, _BOOL_KINDS)
@@ -639,8 +693,12 @@ def _validate_imu(key: str, s: ImuStream, rig: Rig) -> None:
     where = _stamps(topic, s.stamps_ns)
     n = len(where.stamps_ns)
     _quaternions(where, "q_world_sensor", s.q_world_sensor, (n, 4))
-    _finite(where, "specific_force", s.specific_force, (n, 3))
-    _finite(where, "angular_velocity", s.angular_velocity, (n, 3))
+    for name, value, bound, unit in (
+        ("specific_force", s.specific_force, MAX_SPECIFIC_FORCE, "m/s^2"),
+        ("angular_velocity", s.angular_velocity, MAX_ANGULAR_VELOCITY, "rad/s"),
+    ):
+        magnitude = np.linalg.norm(_finite(where, name, value, (n, 3)), axis=-1)
+        _require(where, name, magnitude > bound, f"magnitude is over {bound:g} {unit}, beyond any IMU's range", magnitude)
 
 
 def _validate_imu_rotations(where: _Where, rig: Rig, name: str, rotations: dict[str, Any]) -> None:
@@ -991,22 +1049,40 @@ def _serialise(stream: _Stream) -> Iterator[bytes]:
             raise _Where(stream.topic, stream.stamps_ns).fail(i, f"is not JSON-compliant: {exc}") from exc
 
 
-def _write_mcap(f: IO[bytes], streams: list[_Stream], meta: dict[str, str]) -> None:
-    """All streams, merged in stamp order (one-off messages and /tf statics first at equal stamps)."""
+def _write_mcap(f: IO[bytes], streams: list[_Stream], rec: Recording) -> None:
+    """All streams, merged in stamp order (one-off messages and /tf statics first at equal stamps),
+    then the recording's foreign channels and metadata as they were read."""
     writer = Writer(f, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
     writer.start(profile="", library=f"egograph {__version__}")
-    schema_ids: dict[str, int] = {}
+    schema_ids: dict[tuple[str, str, bytes], int] = {}
+
+    def schema_id(name: str, encoding: str, data: bytes) -> int:
+        if not encoding:
+            return 0  # MCAP: no schema
+        if (name, encoding, data) not in schema_ids:
+            schema_ids[name, encoding, data] = writer.register_schema(name, encoding, data)
+        return schema_ids[name, encoding, data]
+
     queues = []
     for stream in streams:
-        if stream.schema not in schema_ids:
-            data = json.dumps(SCHEMAS[stream.schema], separators=(",", ":")).encode()
-            schema_ids[stream.schema] = writer.register_schema(stream.schema, "jsonschema", data)
-        channel = writer.register_channel(stream.topic, "json", schema_ids[stream.schema])
+        data = json.dumps(SCHEMAS[stream.schema], separators=(",", ":")).encode()
+        channel = writer.register_channel(stream.topic, "json", schema_id(stream.schema, "jsonschema", data))
         stamps = np.asarray(stream.stamps_ns).tolist()
-        queues.append(zip(stamps, repeat(channel), count(), _serialise(stream), strict=False))
-    for stamp, channel, sequence, data in heapq.merge(*queues):
-        writer.add_message(channel, log_time=stamp, data=data, publish_time=stamp, sequence=sequence)
-    writer.add_metadata(_META, dict(meta))
+        queues.append(zip(stamps, stamps, count(), repeat(channel), _serialise(stream), strict=False))
+    ours = {stream.topic for stream in streams}
+    for fc in rec.foreign_channels:
+        if fc.topic in ours:
+            raise RecordingError(f"{fc.topic}: a foreign channel has the topic of a channel egograph writes")
+        if not len(fc.log_times_ns) == len(fc.publish_times_ns) == len(fc.sequences) == len(fc.data):
+            raise RecordingError(f"{fc.topic}: a foreign channel's times, sequences and data differ in length")
+        sid = schema_id(fc.schema_name, fc.schema_encoding, fc.schema_data)
+        channel = writer.register_channel(fc.topic, fc.message_encoding, sid, dict(fc.metadata))
+        queues.append(zip(fc.log_times_ns, fc.publish_times_ns, fc.sequences, repeat(channel), fc.data))
+    for log_time, publish_time, sequence, channel, data in heapq.merge(*queues, key=itemgetter(0)):
+        writer.add_message(channel, log_time=log_time, data=data, publish_time=publish_time, sequence=sequence)
+    writer.add_metadata(_META, dict(rec.meta))
+    for name, values in rec.foreign_metadata.items():
+        writer.add_metadata(name, dict(values))
     writer.finish()
 
 
@@ -1025,7 +1101,7 @@ def write_recording(path: str | os.PathLike[str], recording: Recording) -> None:
     _validate_recording(recording)
     streams = _encode_recording(recording)
     with atomic_output(path) as f:
-        _write_mcap(f, streams, recording.meta)
+        _write_mcap(f, streams, recording)
     messages = sum(len(s.stamps_ns) for s in streams)
     log.info("wrote %s: %d channels, %d messages, %.1f MB", path, len(streams), messages, path.stat().st_size / 1e6)
 
@@ -1040,8 +1116,27 @@ class _RawChannel:
     topic: str
     message_encoding: str
     schema: Schema | None
+    metadata: dict[str, str]
     log_times: list[int] = field(default_factory=list)
+    publish_times: list[int] = field(default_factory=list)
+    sequences: list[int] = field(default_factory=list)
     data: list[bytes] = field(default_factory=list)
+
+    def foreign(self) -> ForeignChannel:
+        """This channel, untouched, for a recording to carry."""
+        s = self.schema
+        return ForeignChannel(
+            topic=self.topic,
+            message_encoding=self.message_encoding,
+            schema_name="" if s is None else s.name,
+            schema_encoding="" if s is None else s.encoding,
+            schema_data=b"" if s is None else bytes(s.data),
+            metadata=dict(self.metadata),
+            log_times_ns=tuple(self.log_times),
+            publish_times_ns=tuple(self.publish_times),
+            sequences=tuple(self.sequences),
+            data=tuple(self.data),
+        )
 
 
 def _parse_records(
@@ -1061,11 +1156,15 @@ def _parse_records(
             channel = channels[record.channel_id]
             if not channel.topic.startswith(skip):
                 channel.log_times.append(record.log_time)
+                channel.publish_times.append(record.publish_time)
+                channel.sequences.append(record.sequence)
                 channel.data.append(record.data)
         elif isinstance(record, Channel) and record.id not in channels:
             if record.schema_id and record.schema_id not in schemas:
                 raise ValueError(f"channel {record.topic} refers to unknown schema id {record.schema_id}")
-            channels[record.id] = _RawChannel(record.topic, record.message_encoding, schemas.get(record.schema_id))
+            channels[record.id] = _RawChannel(
+                record.topic, record.message_encoding, schemas.get(record.schema_id), dict(record.metadata)
+            )
         elif isinstance(record, Schema):
             schemas.setdefault(record.id, record)
         elif isinstance(record, Metadata):
@@ -1137,11 +1236,11 @@ def _parse_json(where: _Where, data: list[bytes], decoder: json.JSONDecoder = _D
             try:
                 decode(d.decode())
             except ValueError as exc:
-                raise where.fail(i, f"is not valid JSON: {exc}") from exc
+                raise where.fail(i, f"is not valid JSON: {exc}", "invalid JSON") from exc
         raise
     for i, m in enumerate(messages):
         if type(m) is not dict:
-            raise where.fail(i, f"is not a JSON object: {m!r:.60}")
+            raise where.fail(i, f"is not a JSON object: {m!r:.60}", "invalid JSON")
     return messages
 
 
@@ -1217,7 +1316,7 @@ def _array(where: _Where, name: str, values: list[Any], shape: tuple[int, ...], 
     if a.dtype.kind not in kind.kinds:
         a = np.array(values, dtype=object)
         ok = np.frompyfunc(kind.element, 1, 1)(a).astype(bool)
-        _require(where, name, ~ok, f"must be {kind.what}", a)
+        _require(where, name, ~ok, f"must be {kind.what}", a, reason="malformed")
     try:
         return a.astype(kind.dtype)
     except (OverflowError, ValueError, TypeError) as exc:
@@ -1326,14 +1425,96 @@ def _quaternion_value_or_track(where: _Where, name: str, value: Any) -> np.ndarr
 
 class _Contents:
     """The channels of one file, decoded on demand, with the topics that were used; channels
-    under ``skip`` (prefixes) are not read."""
+    under ``skip`` (prefixes) are not read.
 
-    def __init__(self, path: Path, skip: tuple[str, ...]):
+    ``lenient``: :meth:`device` drops the messages of a device channel that
+    fail (counted in ``dropped``, topic -> reason -> messages; ``kept``:
+    topic -> (indices kept, messages in the file) where any were dropped)
+    instead of refusing the file."""
+
+    def __init__(self, path: Path, skip: tuple[str, ...], lenient: bool = False):
         self.path = path
         self.skip = skip
+        self.lenient = lenient
         self._channels, metadata = _read_file(path, skip)
         self.meta = metadata.get(_META, {})
+        self.foreign_metadata = {name: values for name, values in metadata.items() if name != _META}
         self._used: set[str] = set()
+        self.keep_raw = False
+        self.dropped: dict[str, dict[str, int]] = {}
+        self.kept: dict[str, tuple[np.ndarray, int]] = {}
+
+    def drop(self, topic: str, reason: str, n: int = 1) -> None:
+        counts = self.dropped.setdefault(topic, {})
+        counts[reason] = counts.get(reason, 0) + n
+
+    def device(self, topic: str, schema: str, decode: Callable[[_Where, _Messages], Any]) -> Any:
+        """``decode(where, messages)`` of a device channel: the checked stream.
+
+        Strict: any bad message refuses the file. Lenient: a message that is
+        not JSON, has a bad stamp, is out of order or a duplicate (the longest
+        increasing run of stamps is kept), or fails ``decode`` on its own is
+        dropped and counted.
+        """
+        if not self.lenient:
+            return decode(*self.frames(topic, schema))
+        raw = self._raw(topic, schema)
+        log_times = np.array(raw.log_times, dtype=np.uint64)
+        messages: list[Any] = []
+        for i, data in enumerate(raw.data):
+            try:
+                messages.append(_parse_json(_Where(topic, log_times[i : i + 1]), [data])[0])
+            except RecordingError as exc:
+                messages.append(None)
+                self.drop(topic, exc.reason)
+        if not self.keep_raw:
+            raw.data = []
+        idx = np.array([i for i, m in enumerate(messages) if m is not None], dtype=int)
+
+        def messages_at(j: np.ndarray) -> _Messages:
+            return [messages[i] for i in j]
+
+        idx = self._passing(topic, idx, lambda j: _decode_stamps(_Where(topic, log_times[j]), messages_at(j)))
+        stamps = _decode_stamps(_Where(topic, log_times[idx]), messages_at(idx))
+        run = _increasing_run(stamps)
+        if run.size < idx.size:
+            dropped = np.setdiff1d(np.arange(idx.size), run)
+            duplicate = np.isin(stamps[dropped], stamps[run])
+            self.drop(topic, "duplicate", int(duplicate.sum()))
+            self.drop(topic, "out of order", int((~duplicate).sum()))
+            self.dropped[topic] = {k: v for k, v in self.dropped[topic].items() if v}
+            idx, stamps = idx[run], stamps[run]
+        order = {i: k for k, i in enumerate(idx)}
+        idx = self._passing(
+            topic, idx, lambda j: decode(_Where(topic, stamps[[order[i] for i in j]]), messages_at(j))
+        )
+        if idx.size < len(messages):
+            self.kept[topic] = (idx, len(messages))
+        return decode(_Where(topic, stamps[[order[i] for i in idx]]), messages_at(idx))
+
+    def _passing(self, topic: str, idx: np.ndarray, check: Callable[[np.ndarray], Any]) -> np.ndarray:
+        """The entries j of ``idx`` for which ``check([j])`` passes (all at once when all pass)."""
+        try:
+            check(idx)
+            return idx
+        except RecordingError:
+            pass
+        good = []
+        for j in idx:
+            try:
+                check(np.array([j]))
+                good.append(j)
+            except RecordingError as exc:
+                self.drop(topic, exc.reason)
+        return np.array(good, dtype=int)
+
+    def release(self, prefix: str) -> None:
+        """Give the channels under ``prefix`` up as foreign (carried untouched, not decoded)."""
+        self._used = {t for t in self._used if not t.startswith(prefix)}
+
+    def foreign(self) -> tuple[ForeignChannel, ...]:
+        """The channels that were read but not decoded, untouched."""
+        return tuple(self._channels[t].foreign() for t in self.unused())
 
     def has(self, topic: str) -> bool:
         return topic in self._channels
@@ -1350,18 +1531,23 @@ class _Contents:
             _member(template.format(name), what, name, allowed)
         return [n for n in allowed if n in found]
 
-    def frames(
-        self, topic: str, schema: str, like: _Where | None = None, *, decoder: json.JSONDecoder = _DECODER
-    ) -> tuple[_Where, _Messages]:
-        """A channel's messages and its _Where (stamps checked, and equal to ``like``'s if given)."""
+    def _raw(self, topic: str, schema: str) -> _RawChannel:
         if topic not in self._channels:
             raise RecordingError(f"{self.path}: missing channel {topic}")
         self._used.add(topic)
         raw = self._channels[topic]
         _check_schema(topic, raw, schema)
+        return raw
+
+    def frames(
+        self, topic: str, schema: str, like: _Where | None = None, *, decoder: json.JSONDecoder = _DECODER
+    ) -> tuple[_Where, _Messages]:
+        """A channel's messages and its _Where (stamps checked, and equal to ``like``'s if given)."""
+        raw = self._raw(topic, schema)
         by_log_time = _Where(topic, np.array(raw.log_times, dtype=np.uint64))  # until stamps are decoded
         messages = _parse_json(by_log_time, raw.data, decoder)
-        raw.data = []  # decoded once; let the bytes go
+        if not self.keep_raw:
+            raw.data = []  # decoded once; let the bytes go
         where = _stamps(topic, _decode_stamps(by_log_time, messages))
         if like is not None and not np.array_equal(where.stamps_ns, like.stamps_ns):
             n, m = len(where.stamps_ns), len(like.stamps_ns)
@@ -1392,6 +1578,34 @@ class _Contents:
 
     def unused(self) -> list[str]:
         return [t for t in self._channels if t not in self._used and not t.startswith(self.skip)]
+
+
+def _increasing_run(stamps: np.ndarray) -> np.ndarray:
+    """Indices of the longest strictly increasing subsequence of ``stamps`` (the earliest such):
+    the fewest messages to drop so that a channel's stamps increase (a stamp glitch
+    forwards or backwards costs one message, not the rest of the channel); one of
+    them where several are as long."""
+    n = len(stamps)
+    if n < 2 or np.all(np.diff(stamps) > 0):
+        return np.arange(n)
+    tails: list[int] = []  # tails[k]: stamp ending the best run of length k + 1
+    tail_at: list[int] = []  # its index
+    previous = np.full(n, -1)
+    for i, s in enumerate(stamps.tolist()):
+        k = bisect.bisect_left(tails, s)
+        if k == len(tails):
+            tails.append(s)
+            tail_at.append(i)
+        elif s < tails[k]:
+            tails[k], tail_at[k] = s, i
+        else:
+            continue
+        previous[i] = tail_at[k - 1] if k > 0 else -1
+    run, i = [], tail_at[-1]
+    while i >= 0:
+        run.append(i)
+        i = previous[i]
+    return np.array(run[::-1], dtype=int)
 
 
 def _decode_stamps(where: _Where, messages: _Messages) -> np.ndarray:
@@ -1461,48 +1675,88 @@ def _decode_poses(where: _Where, messages: _Messages) -> tuple[np.ndarray, np.nd
     """PoseInFrame messages in the world frame -> (N, 3) positions [m], (N, 4) (w, x, y, z)."""
     frame_ids = _column(where, messages, "frame_id")
     other_frame = np.array([f != _WORLD for f in frame_ids], dtype=bool)
-    _require(where, "frame_id", other_frame, f"must be {_WORLD!r}", frame_ids)
+    _require(where, "frame_id", other_frame, f"must be {_WORLD!r}", frame_ids, reason="malformed")
     poses = _column(where, messages, "pose")
     p = _objects(where, "pose.position", _column(where, poses, "position", "pose"), _XYZ)
     q = _objects(where, "pose.orientation", _column(where, poses, "orientation", "pose"), _WXYZ)
     return p, q
 
 
-def _decode_headset(c: _Contents) -> HeadsetStream | None:
+MAX_HEAD_DISTANCE_M = 1000.0
+"""Default bound [m] on a headset position's distance from the recording's
+median head position: farther is no human walk (a 10-minute walk stays within
+about 500 m of its median) but a tracker's glitch (1e30 m seen)."""
+
+
+def _decode_headset(c: _Contents, max_distance_m: float) -> HeadsetStream | None:
     if not c.has(_HEADSET):
         return None
-    where, messages = c.frames(_HEADSET, _POSE_IN_FRAME)
-    p, q = _decode_poses(where, messages)
-    return HeadsetStream(stamps_ns=where.stamps_ns, p_world_head=p, q_world_head=q)
+
+    def decode(where: _Where, messages: _Messages) -> HeadsetStream:
+        p, q = _decode_poses(where, messages)
+        _validate_poses(_HEADSET, where.stamps_ns, p, q, "head")
+        return HeadsetStream(stamps_ns=where.stamps_ns, p_world_head=p, q_world_head=q)
+
+    headset = c.device(_HEADSET, _POSE_IN_FRAME, decode)
+    return _plausible_headset(c, headset, max_distance_m)
+
+
+def _plausible_headset(c: _Contents, h: HeadsetStream, max_distance_m: float) -> HeadsetStream:
+    """``h`` with every position within ``max_distance_m`` of its median
+    position (strict: RecordingError at the first that is not; lenient: those
+    are dropped as "implausible")."""
+    if not len(h.stamps_ns):
+        return h
+    distance = np.linalg.norm(h.p_world_head - np.median(h.p_world_head, axis=0), axis=1)
+    far = ~(distance <= max_distance_m)  # an overflow to inf is far too
+    if not far.any():
+        return h
+    if not c.lenient:
+        where = _Where(_HEADSET, h.stamps_ns)
+        what = f"is farther than {max_distance_m:g} m from the recording's median head position [m]"
+        _require(where, "distance of pose.position", far, what, distance, reason="implausible")
+    c.drop(_HEADSET, "implausible", int(far.sum()))
+    idx, n = c.kept.get(_HEADSET, (np.arange(len(far)), len(far)))
+    c.kept[_HEADSET] = (idx[~far], n)
+    return HeadsetStream(stamps_ns=h.stamps_ns[~far], p_world_head=h.p_world_head[~far], q_world_head=h.q_world_head[~far])
 
 
 def _decode_camera(c: _Contents, camera: str, rig: Rig) -> KeypointStream:
-    where, messages = c.frames(_CAMERA.format(camera), _CAMERA_KEYPOINTS)
     names = list(rig.keypoint_names)
-    for i, got in enumerate(_column(where, messages, "names")):
-        if got != names:
-            raise where.fail(i, f"keypoint names {got!r:.200} do not match the rig's keypoint_names {names}")
     k = (len(names),)
-    u, v = _field(where, messages, "u", k, _FLOAT), _field(where, messages, "v", k, _FLOAT)
-    return KeypointStream(
-        camera=camera,
-        stamps_ns=where.stamps_ns,
-        pixels=np.stack([u, v], axis=-1),
-        depth=_field(where, messages, "depth", k, _FLOAT),
-        confidence=_field(where, messages, "confidence", k, _FLOAT),
-        visible=_field(where, messages, "visible", k, _BOOL),
-    )
+
+    def decode(where: _Where, messages: _Messages) -> KeypointStream:
+        for i, got in enumerate(_column(where, messages, "names")):
+            if got != names:
+                raise where.fail(i, f"keypoint names {got!r:.200} do not match the rig's keypoint_names {names}")
+        u, v = _field(where, messages, "u", k, _FLOAT), _field(where, messages, "v", k, _FLOAT)
+        stream = KeypointStream(
+            camera=camera,
+            stamps_ns=where.stamps_ns,
+            pixels=np.stack([u, v], axis=-1),
+            depth=_field(where, messages, "depth", k, _FLOAT),
+            confidence=_field(where, messages, "confidence", k, _FLOAT),
+            visible=_field(where, messages, "visible", k, _BOOL),
+        )
+        _validate_keypoints(camera, stream, rig)
+        return stream
+
+    return c.device(_CAMERA.format(camera), _CAMERA_KEYPOINTS, decode)
 
 
-def _decode_imu(c: _Contents, name: str) -> ImuStream:
-    where, messages = c.frames(_IMU.format(name), _IMU_SAMPLE)
-    return ImuStream(
-        name=name,
-        stamps_ns=where.stamps_ns,
-        q_world_sensor=_object_field(where, messages, "orientation", _WXYZ),
-        specific_force=_object_field(where, messages, "specific_force", _XYZ),
-        angular_velocity=_object_field(where, messages, "angular_velocity", _XYZ),
-    )
+def _decode_imu(c: _Contents, name: str, rig: Rig) -> ImuStream:
+    def decode(where: _Where, messages: _Messages) -> ImuStream:
+        stream = ImuStream(
+            name=name,
+            stamps_ns=where.stamps_ns,
+            q_world_sensor=_object_field(where, messages, "orientation", _WXYZ),
+            specific_force=_object_field(where, messages, "specific_force", _XYZ),
+            angular_velocity=_object_field(where, messages, "angular_velocity", _XYZ),
+        )
+        _validate_imu(name, stream, rig)
+        return stream
+
+    return c.device(_IMU.format(name), _IMU_SAMPLE, decode)
 
 
 def _decode_estimate(c: _Contents, rig: Rig, calibration: _Where, doc: dict[str, Any]) -> Estimate:
@@ -1571,20 +1825,55 @@ def _decode_truth(c: _Contents, rig: Rig, calibration: _Where, doc: dict[str, An
     )
 
 
-def read_recording(
-    path: str | os.PathLike[str], *, include_truth: bool = True, include_estimate: bool = True
-) -> Recording:
+@dataclass(frozen=True)
+class ReadReport:
+    """What reading a recording left out.
+
+    Attributes:
+        dropped: topic -> reason -> messages dropped by the lenient reader
+            (reasons as :class:`RecordingError` names them).
+        truth_error: why the file's truth was not read (None: read, or
+            there was none); its channels are then carried as foreign.
+    """
+
+    dropped: dict[str, dict[str, int]] = field(default_factory=dict)
+    truth_error: str | None = None
+
+    @property
+    def messages_dropped(self) -> int:
+        return sum(sum(reasons.values()) for reasons in self.dropped.values())
+
+    def summary(self) -> str:
+        """One line: per channel, the messages dropped by reason."""
+        return "; ".join(
+            f"{topic}: " + ", ".join(f"{n} {reason}" for reason, n in sorted(reasons.items()))
+            for topic, reasons in sorted(self.dropped.items())
+        )
+
+
+def read_recording(path: str | os.PathLike[str], **options: Any) -> Recording:
     """Read an egograph MCAP recording, checked as :func:`write_recording` checks.
 
     Arrays have the shapes, dtypes, units and frames documented in
     :mod:`egograph.recording` (stamps int64 [ns], ``visible`` / ``outliers`` /
-    ``contacts`` bool, ``visibility`` int8, the rest float64). ``/tf`` and
-    channels that this schema version does not know are skipped (the latter
-    with a warning).
+    ``contacts`` bool, ``visibility`` int8, the rest float64). ``/tf`` is
+    skipped; channels that this schema version does not know and metadata
+    records other than egograph's are returned as the recording's
+    ``foreign_channels`` and ``foreign_metadata`` (with a warning), so that
+    writing the recording again carries them over untouched.
 
-    Args:
+    Options (keywords; :func:`read_recording_and_report` also returns what was left out):
         include_truth: read the ``/truth/...`` channels (else ``truth`` is None).
         include_estimate: read the ``/estimate/...`` channels (else ``estimate`` is None).
+        lenient: drop the device channels' bad messages (invalid JSON, bad
+            or repeated stamps, NaN, non-unit quaternions, values out of
+            range, implausible headset poses) instead of refusing the file.
+            A damaged truth is then not read either (as ``truth_errors="warn"``).
+        truth_errors: "raise", or "warn": a truth that cannot be read is
+            left out with a warning and its channels carried as foreign (for
+            jobs that do not need it to run).
+        max_head_distance_m: a headset position farther than this from the
+            recording's median head position is refused (lenient: dropped).
 
     Raises:
         RecordingError: not an MCAP file, truncated or corrupt, newer schema
@@ -1592,31 +1881,62 @@ def read_recording(
             the message.
         OSError: the file cannot be read.
     """
+    return read_recording_and_report(path, **options)[0]
+
+
+def read_recording_and_report(
+    path: str | os.PathLike[str],
+    *,
+    include_truth: bool = True,
+    include_estimate: bool = True,
+    lenient: bool = False,
+    truth_errors: str = "raise",
+    max_head_distance_m: float = MAX_HEAD_DISTANCE_M,
+) -> tuple[Recording, ReadReport]:
+    """:func:`read_recording` (its options), and what it left out (:class:`ReadReport`)."""
+    if truth_errors not in ("raise", "warn"):
+        raise ValueError(f"truth_errors must be 'raise' or 'warn', got {truth_errors!r}")
+    if not max_head_distance_m > 0:
+        raise ValueError(f"max_head_distance_m must be positive, got {max_head_distance_m}")
     skip = (_TF, *(() if include_truth else ("/truth/",)), *(() if include_estimate else ("/estimate/",)))
-    c = _Contents(Path(path), skip)
+    c = _Contents(Path(path), skip, lenient)
     rig = _decode_rig(c)
     cameras = c.names_on(_CAMERA, [cam.name for cam in rig.cameras], "camera")
     imus = c.names_on(_IMU, [imu.name for imu in rig.imus], "IMU")
-    truth = estimate = None
-    if include_truth:
-        truth = c.section("/truth/", _TRUTH_CALIBRATION, _TRUTH_CALIBRATION_SCHEMA, partial(_decode_truth, c, rig))
+    estimate = None
     if include_estimate:
         estimate = c.section(
             "/estimate/", _ESTIMATE_CALIBRATION, _ESTIMATE_CALIBRATION_SCHEMA, partial(_decode_estimate, c, rig)
         )
     recording = Recording(
         rig=rig,
-        headset=_decode_headset(c),
+        headset=_decode_headset(c, max_head_distance_m),
         keypoints={name: _decode_camera(c, name, rig) for name in cameras},
-        imus={name: _decode_imu(c, name) for name in imus},
+        imus={name: _decode_imu(c, name, rig) for name in imus},
         scene=_decode_scene(c),
-        truth=truth,
         estimate=estimate,
         meta=c.meta,
     )
     _validate_recording(recording)
-    for topic in c.unused():
-        log.warning("%s: skipping channel %s, unknown to schema version %d", c.path, topic, SCHEMA_VERSION)
+    truth_error = None
+    if include_truth:
+        try:
+            truth = _read_truth(c, recording)
+        except RecordingError as exc:
+            if truth_errors == "raise" and not lenient:
+                raise
+            truth, truth_error = None, str(exc)
+            c.release("/truth/")
+            log.warning("%s: the truth is not read (%s); its channels are carried over as they are", c.path, exc)
+        recording = dataclasses.replace(recording, truth=truth)
+    recording = dataclasses.replace(recording, foreign_channels=c.foreign(), foreign_metadata=c.foreign_metadata)
+    for fc in recording.foreign_channels:
+        if not (truth_error is not None and fc.topic.startswith("/truth/")):
+            log.warning("%s: channel %s is unknown to schema version %d: carried over, not read",
+                        c.path, fc.topic, SCHEMA_VERSION)
+    report = ReadReport(dropped=c.dropped, truth_error=truth_error)
+    if report.dropped:
+        log.warning("%s: dropped %d bad messages: %s", c.path, report.messages_dropped, report.summary())
     log.info(
         "read %s: %d cameras, %d IMUs, truth %s, estimate %s",
         c.path,
@@ -1625,7 +1945,27 @@ def read_recording(
         recording.truth is not None,
         recording.estimate is not None,
     )
-    return recording
+    return recording, report
+
+
+def _read_truth(c: _Contents, rec: Recording) -> Truth | None:
+    """The truth section, checked against the recording; its raw channels kept until it is."""
+    c.keep_raw = True
+    truth = c.section("/truth/", _TRUTH_CALIBRATION, _TRUTH_CALIBRATION_SCHEMA, partial(_decode_truth, c, rec.rig))
+    c.keep_raw = False
+    if truth is None:
+        return None
+    offsets = dict(truth.imu_heading_offsets)  # one per IMU sample: follow the samples the lenient reader kept
+    for imu, a in offsets.items():
+        idx, n = c.kept.get(_IMU.format(imu), (None, -1))
+        if idx is not None and len(a) == n:
+            offsets[imu] = a[idx]
+    truth = dataclasses.replace(truth, imu_heading_offsets=offsets)
+    _validate_truth(truth, rec)
+    for topic, raw in c._channels.items():
+        if topic.startswith("/truth/"):
+            raw.data = []
+    return truth
 
 
 def read_estimate(path: str | os.PathLike[str]) -> Estimate:

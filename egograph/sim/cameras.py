@@ -143,6 +143,8 @@ def detect(rng: np.random.Generator, view: CameraView, camera: CameraProfile, mo
       the image, depth as a visible one, confidence U(false_visible_confidence),
       flagged visible.
     * otherwise not reported: NaN pixel and depth, confidence 0, not visible.
+    * a noisy depth at or below zero is not reported (NaN), as a range
+      sensor reports none behind its lens; the pixel stays.
 
     Noisy pixels of visible keypoints near the border are not clipped, so
     the pixel noise stays unbiased.
@@ -176,6 +178,6 @@ def detect(rng: np.random.Generator, view: CameraView, camera: CameraProfile, mo
     confidence = np.where(false_visible, false_confidence, confidence)
 
     pixels[~reported] = np.nan
-    depth[~reported] = np.nan
+    depth[~reported | ~(depth > 0)] = np.nan  # a range sensor reports no range at or behind its lens
     confidence[~reported] = 0.0
     return Detections(pixels, depth, confidence, reported, outlier | false_visible)

@@ -51,6 +51,7 @@ at z = 0, start above the origin.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,10 +64,15 @@ from egograph.motion import Motion
 
 log = logging.getLogger(__name__)
 
-__all__ = ["procedural_motion", "sole_points", "MIN_DURATION_S"]
+__all__ = ["procedural_motion", "sole_points", "MIN_DURATION_S", "MAX_DURATION_S"]
 
 MIN_DURATION_S = 8.0
 """Shortest motion [s]: the standing parts take about 5 s, stopping about 1 s."""
+
+MAX_DURATION_S = 3600.0
+"""Longest motion [s], one hour, so that a mistyped duration fails at once
+instead of exhausting memory (its simulation peaks at 3.5 GB,
+docs/decisions.md)."""
 
 # Durations [s] of the standing parts (they share any time the stop leaves over).
 _BOTH_ARMS_S, _ONE_ARM_S, _KNEE_RAISE_S = 2.0, 1.6, 1.5
@@ -434,8 +440,8 @@ def procedural_motion(
     """A deterministic whole-body motion on egograph's template body.
 
     Args:
-        duration_s: length [s], at least :data:`MIN_DURATION_S`.
-        fps: frame rate [1/s].
+        duration_s: length [s], from :data:`MIN_DURATION_S` to :data:`MAX_DURATION_S`.
+        fps: frame rate [1/s], finite.
         height: body height [m] (the template scaled uniformly).
         seed: None gives the reference motion; an integer varies cadence,
             gait and arm-swing amplitude, turn angle, head pitch and starting
@@ -446,10 +452,14 @@ def procedural_motion(
         "egograph", joints ``skeleton.JOINTS``, ``R_world_joint`` = segment
         rotations, world x forward (initial heading), y left, z up, floor z = 0.
     """
-    if not duration_s >= MIN_DURATION_S:
-        raise ValueError(f"duration_s must be at least {MIN_DURATION_S} s, got {duration_s}")
-    if not fps > 0:
-        raise ValueError(f"fps must be positive, got {fps}")
+    if not math.isfinite(duration_s):
+        raise ValueError(f"duration_s must be a finite number of seconds, got {duration_s}")
+    if duration_s < MIN_DURATION_S:
+        raise ValueError(f"duration_s must be at least {MIN_DURATION_S:g} s, got {duration_s:g}")
+    if duration_s > MAX_DURATION_S:
+        raise ValueError(f"duration_s must be at most {MAX_DURATION_S:g} s (one hour), got {duration_s:g}")
+    if not (fps > 0 and math.isfinite(fps)):
+        raise ValueError(f"fps must be positive and finite, got {fps}")
     model = BodyModel.template(height)
     style = _Style.sample(seed, height)
     sched = _Schedule.make(duration_s, style)

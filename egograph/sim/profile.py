@@ -28,11 +28,12 @@ Units: metres, seconds, pixels, degrees only where a field says ``_deg``.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import logging
 import math
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Hashable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -43,6 +44,7 @@ import yaml
 
 from egograph import camera as cam
 from egograph import lie
+from egograph.body import geometry
 from egograph.body import skeleton as sk
 from egograph.recording import FisheyeCamera, ImuPlacement, Rig
 
@@ -78,6 +80,21 @@ _HEAD_ORIGIN = re.compile(r"moved\s+([0-9.]+)\s*m\s+forward\s+and\s+([0-9.]+)\s*
 
 FOV_TOLERANCE_DEG = 1.0
 """Warn when the stated horizontal FOV and the one implied by fx, D disagree by more."""
+
+CAMERA_RATE_HZ = (1.0, 240.0)
+"""Accepted camera (and headset) rate [Hz]: real egocentric cameras run at
+15-120 frames/s; the bound keeps a typo (3000 for 30) from simulating and
+solving 100x the frames."""
+
+IMU_RATE_HZ = (1.0, 2000.0)
+"""Accepted IMU rate [Hz]: wearable IMUs report at 50-1000 Hz; at 2000 Hz a
+10 min recording is already 1.2 M samples per sensor (``1e5`` would make
+the simulator write for minutes)."""
+
+SUGGEST_CUTOFF = 0.8
+"""difflib similarity above which an unknown key gets a "did you mean": one
+or two wrong letters in a key of five or more score above it; looser matches
+mostly name an unrelated key."""
 
 
 class ProfileError(ValueError):
@@ -289,6 +306,42 @@ class SensorProfile:
 # --------------------------------------------------------------------------
 
 
+class _DuplicateKey(yaml.YAMLError):
+    """A key repeated in one YAML mapping (``line`` and ``first`` are 1-based)."""
+
+    def __init__(self, key: Any, line: int, first: int):
+        super().__init__(f"duplicate key {key!r}")
+        self.key, self.line, self.first = key, line, first
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key repeated in one mapping: PyYAML
+    keeps the last value silently, so a pasted-in second ``dropout_rate``
+    would override the first unseen. Keys brought in by a ``<<`` merge may
+    still be overridden, as YAML intends."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            first_line: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=deep)
+                if not isinstance(key, Hashable):
+                    continue  # the base class reports unhashable keys
+                line = key_node.start_mark.line + 1
+                if key in first_line:
+                    raise _DuplicateKey(key, line, first_line[key])
+                first_line[key] = line
+        return super().construct_mapping(node, deep=deep)
+
+
+def _closest(key: Any, known: set[str]) -> str:
+    """The hint ``" (did you mean 'x'?)"`` naming the known key closest to ``key``, or ""."""
+    match = difflib.get_close_matches(str(key), sorted(known), n=1, cutoff=SUGGEST_CUTOFF)
+    return f" (did you mean {match[0]!r}?)" if match else ""
+
+
 class _Reader:
     """Reads typed values from the YAML tree, naming the file and the key path."""
 
@@ -328,6 +381,16 @@ class _Reader:
             raise self.error(path, f"must be <= {hi}, got {v}")
         return v
 
+    def integer(self, node, key, parent, *, lo: int = 1) -> int:
+        """A whole number >= ``lo``; an integer-valued float (640.0) is accepted
+        as that integer, a fractional one (640.7) refused rather than truncated."""
+        v, path = self.value(node, key, parent)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v == int(v)):
+            raise self.error(path, f"expected a whole number, got {v!r}")
+        if v < lo:
+            raise self.error(path, f"must be >= {lo}, got {int(v)}")
+        return int(v)
+
     def vector(self, node, key, parent, n: int, default=...) -> tuple[float, ...]:
         v, path = self.value(node, key, parent, default)
         if not isinstance(v, (list, tuple)) or len(v) != n:
@@ -345,9 +408,13 @@ class _Reader:
         return a, b
 
     def warn_unknown(self, node: Mapping[str, Any], known: set[str], parent: str) -> None:
-        extra = sorted(set(node) - known)
-        if extra:
-            log.warning("%s: %s: ignoring unknown keys %s", self.source, parent or "top level", extra)
+        """Warn once per key of ``node`` not in ``known`` (a typo would otherwise
+        be ignored in silence), with the closest known key when one is close.
+        A warning, not an error: a profile may carry keys for a newer simulator
+        (``egovip-realistic.yaml``'s NEW keys)."""
+        for key in sorted(set(node) - known, key=str):
+            log.warning("%s: %s: ignoring unknown key %r%s", self.source, parent or "top level", key,
+                        _closest(key, known))
 
 
 def _parse_cameras(rd: _Reader, root: Mapping[str, Any]) -> tuple[CameraProfile, ...]:
@@ -356,8 +423,8 @@ def _parse_cameras(rd: _Reader, root: Mapping[str, Any]) -> tuple[CameraProfile,
     if model != "opencv_fisheye":
         raise rd.error("cameras.model", f"only 'opencv_fisheye' is supported, got {model!r}")
     shared = dict(
-        width=int(rd.number(node, "width", "cameras", positive=True)),
-        height=int(rd.number(node, "height", "cameras", positive=True)),
+        width=rd.integer(node, "width", "cameras"),
+        height=rd.integer(node, "height", "cameras"),
         fx=rd.number(node, "fx", "cameras", positive=True),
         fy=rd.number(node, "fy", "cameras", positive=True),
         cx=rd.number(node, "cx", "cameras"),
@@ -431,6 +498,11 @@ def _parse_detections(rd: _Reader, root: Mapping[str, Any]) -> DetectionProfile:
     p = "detections"
     defaults = {f.name: f.default for f in dataclasses.fields(DetectionProfile)}
     radii_node = rd.section(node, "capsule_radius", p)
+    groups = set(geometry.DEFAULT_CAPSULE_RADII)
+    for k in radii_node:
+        if k not in groups:  # an error, not a warning: the simulator would refuse it later
+            hint = _closest(k, groups)
+            raise rd.error(f"{p}.capsule_radius.{k}", f"unknown capsule group{hint}; known: {sorted(groups)}")
     radii = {str(k): rd.number(radii_node, k, f"{p}.capsule_radius", positive=True) for k in radii_node}
     torso, path = rd.value(node, "torso_keypoints", p, list(defaults["torso_keypoints"]))
     if not isinstance(torso, (list, tuple)) or not all(t in sk.JOINT_INDEX for t in torso):
@@ -474,6 +546,7 @@ def _parse(root: Any, source: str) -> SensorProfile:
     if not isinstance(name, str) or not name:
         raise rd.error("name", f"expected a profile name, got {name!r}")
     rates = rd.section(root, "rates_hz")
+    rd.warn_unknown(rates, {"camera", "imu"}, "rates_hz")
     keypoints = root.get("keypoints")
     if not isinstance(keypoints, list) or not keypoints:
         raise rd.error("keypoints", f"expected a list of joint names, got {keypoints!r}")
@@ -481,13 +554,17 @@ def _parse(root: Any, source: str) -> SensorProfile:
     if unknown or len(set(keypoints)) != len(keypoints):
         raise rd.error("keypoints", f"unknown or repeated joints {unknown or keypoints}; known: {list(sk.JOINTS)}")
     hs = rd.section(root, "headset")
+    rd.warn_unknown(hs, {f.name for f in dataclasses.fields(HeadsetProfile)}, "headset")
     headset = HeadsetProfile(
         sigma_t=rd.number(hs, "sigma_t", "headset", lo=0.0),
         sigma_rot_deg=rd.number(hs, "sigma_rot_deg", "headset", lo=0.0),
         drift_t_per_min=rd.number(hs, "drift_t_per_min", "headset", lo=0.0),
         dropout_rate=rd.number(hs, "dropout_rate", "headset", lo=0.0, hi=1.0),
     )
-    plane = rd.section(rd.section(root, "scene"), "ground_plane", "scene")
+    scene = rd.section(root, "scene")
+    rd.warn_unknown(scene, {"ground_plane"}, "scene")
+    plane = rd.section(scene, "ground_plane", "scene")
+    rd.warn_unknown(plane, {"normal", "offset"}, "scene.ground_plane")
     normal = np.array(rd.vector(plane, "normal", "scene.ground_plane", 3))
     if not np.linalg.norm(normal) > 0:
         raise rd.error("scene.ground_plane.normal", "must be non-zero")
@@ -497,8 +574,8 @@ def _parse(root: Any, source: str) -> SensorProfile:
         raise rd.error("eight_imu_variant", f"expected a mapping of placements, got {eight!r}")
     return SensorProfile(
         name=name,
-        camera_rate_hz=rd.number(rates, "camera", "rates_hz", positive=True),
-        imu_rate_hz=rd.number(rates, "imu", "rates_hz", positive=True),
+        camera_rate_hz=rd.number(rates, "camera", "rates_hz", lo=CAMERA_RATE_HZ[0], hi=CAMERA_RATE_HZ[1]),
+        imu_rate_hz=rd.number(rates, "imu", "rates_hz", lo=IMU_RATE_HZ[0], hi=IMU_RATE_HZ[1]),
         head_frame=_parse_head_frame(rd, root),
         cameras=_parse_cameras(rd, root),
         keypoints=tuple(keypoints),
@@ -559,13 +636,22 @@ def load_profile(path: str | os.PathLike | None = None, variant: str | None = No
             ``<name>8`` adds the ``eight_imu_variant`` placements. A file
             whose own ``name`` is ``<something>8`` gets them without asking.
 
+    Unknown keys are logged as warnings (with the closest known key) and
+    ignored; a key repeated in one mapping, a fractional image size and a
+    rate outside :data:`CAMERA_RATE_HZ` / :data:`IMU_RATE_HZ` are errors.
+
     Raises:
         ProfileError: a missing key or an invalid value, naming both.
         FileNotFoundError: no such file or packaged profile.
     """
     file, implied = _resolve(path)
     try:
-        root = yaml.safe_load(file.read_text(encoding="utf-8"))
+        root = yaml.load(file.read_text(encoding="utf-8"), Loader=_UniqueKeyLoader)
+    except _DuplicateKey as exc:
+        raise ProfileError(
+            f"{file}: line {exc.line}: duplicate key {exc.key!r} (first on line {exc.first}); "
+            "YAML would keep only the last"
+        ) from None
     except yaml.YAMLError as exc:
         raise ProfileError(f"{file}: not valid YAML ({exc})") from None
     profile = _parse(root, str(file))

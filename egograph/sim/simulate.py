@@ -61,7 +61,15 @@ from egograph.sim.profile import SensorProfile, rig_from_profile
 
 log = logging.getLogger(__name__)
 
-__all__ = ["simulate", "load_motion", "stream_rng", "foot_contacts", "CONTACT_HEIGHT_M", "CONTACT_SPEED_M_S"]
+__all__ = [
+    "simulate",
+    "load_motion",
+    "stream_rng",
+    "foot_contacts",
+    "estimated_peak_bytes",
+    "CONTACT_HEIGHT_M",
+    "CONTACT_SPEED_M_S",
+]
 
 CONTACT_HEIGHT_M = 0.02
 """A sole point this close to the floor [m] (or below it) may be in contact."""
@@ -74,6 +82,20 @@ RATE_TOLERANCE = 1e-3
 
 PROCEDURAL = "procedural"
 
+PEAK_BASE_BYTES = 200e6
+PEAK_BYTES_PER_MESSAGE = 3e3
+"""Peak memory of :func:`simulate` and writing its recording: the base plus this
+per message simulated (measured, docs/decisions.md)."""
+
+
+def estimated_peak_bytes(duration_s: float, profile: SensorProfile) -> float:
+    """About the peak memory [bytes] of simulating ``duration_s`` of motion on
+    ``profile`` and writing the recording (to refuse a job that cannot fit
+    before it runs, rather than fail with MemoryError an hour in)."""
+    frames = duration_s * profile.camera_rate_hz * (len(profile.cameras) + 1)  # + the headset
+    samples = duration_s * profile.imu_rate_hz * len(profile.imus.placements)
+    return PEAK_BASE_BYTES + PEAK_BYTES_PER_MESSAGE * (frames + samples)
+
 
 def stream_rng(seed: int, stream: str) -> np.random.Generator:
     """The generator of one named stream ("camera/left", "headset", "imu/l_wrist"):
@@ -82,14 +104,27 @@ def stream_rng(seed: int, stream: str) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(key,)))
 
 
-def load_motion(spec: str) -> Motion:
-    """A motion from a spec: a BVH path, or "procedural" / "procedural:<seconds>"."""
+def load_motion(spec: str, *, units: str = "auto", up: str = "y") -> Motion:
+    """A motion from a spec: a BVH path, or "procedural" / "procedural:<seconds>"
+    (the seconds a finite number within the procedural motion's bounds).
+
+    ``units`` and ``up`` are the BVH file's (:func:`egograph.io.bvh.read_bvh`);
+    a procedural motion is in metres with z up, so other values are refused."""
+    if spec.partition(":")[0] == PROCEDURAL and (units, up) != ("auto", "y"):
+        raise ValueError(f"motion spec {spec!r}: units and up (--units, --up) apply to BVH files, "
+                         "a procedural motion is in metres with z up")
     if spec == PROCEDURAL or spec.startswith(PROCEDURAL + ":"):
         from egograph.sim.procedural import procedural_motion
 
-        _, _, duration = spec.partition(":")
+        if spec == PROCEDURAL:
+            return procedural_motion()
+        duration = spec.partition(":")[2]
         try:
-            return procedural_motion(duration_s=float(duration)) if duration else procedural_motion()
+            duration_s = float(duration)
+        except ValueError:
+            raise ValueError(f"motion spec {spec!r}: expected '{PROCEDURAL}:<seconds>', got {duration!r}") from None
+        try:
+            return procedural_motion(duration_s=duration_s)
         except ValueError as exc:
             raise ValueError(f"motion spec {spec!r}: {exc}") from None
     path = Path(spec)
@@ -99,7 +134,7 @@ def load_motion(spec: str) -> Motion:
         raise FileNotFoundError(f"motion file {spec!r} not found")
     from egograph.io.bvh import read_bvh
 
-    return read_bvh(path)
+    return read_bvh(path, units=units, up=up)
 
 
 def _check_motion(motion: Motion, profile: SensorProfile) -> None:

@@ -134,3 +134,35 @@ def test_a_worker_forked_while_the_progress_bar_holds_its_lock_does_not_hang():
         worker.kill()
         worker.join()
     assert not hung and worker.exitcode == 0
+
+
+_ROW = {"method": "filtered", "clip": "d_walk_1", "motion": "walk", "seed": 0, "mpjpe_cm": 5.0}
+
+
+@pytest.mark.parametrize(
+    "rows, message",
+    [
+        ({"method": "filtered"}, r"expected a list of bench rows, got a JSON object"),
+        ([], r"no bench rows \(an empty list\)"),
+        ([{"name": "x", "value": 1.0}], r"row 0 is not a bench row: no 'method', 'clip', 'motion', 'seed'"),
+        ([_ROW, {"clip": "d_walk_1", "motion": "walk", "seed": 0, "mpjpe_cm": 1.0}], r"row 1 .*: no 'method'"),
+        ([_ROW, dict(_ROW, method="magic")], r"row 1 is not a bench row: unknown method 'magic'"),
+        ([_ROW, [1, 2]], r"row 1 is not a bench row: expected an object, got a list"),
+        ([{"method": "triangulate", "dataset": "gaittoolbox-s02-walk"}], r"row 0 .*: unknown method 'triangulate'"),
+    ],
+)
+def test_rows_that_are_not_bench_rows_are_refused(tmp_path, rows, message):
+    """Instead of a table of n/a that looks like a result."""
+    with pytest.raises(bench.BenchError, match=message):
+        bench.summary_markdown(rows)
+    readme = tmp_path / "README.md"
+    text = f"# x\n\n{bench.README_BEGIN}\nold\n{bench.README_END}\n"
+    readme.write_text(text)
+    with pytest.raises(bench.BenchError, match=message):
+        bench.update_readme(readme, rows, "results.json")
+    assert readme.read_text() == text
+
+
+def test_bench_rows_pass_the_check():
+    bench.check_rows([_ROW, {"method": "triangulate", "clip": "c", "motion": "run", "seed": 1, "error": "x"},
+                      {"method": "imu-direct", "dataset": "gaittoolbox-s02-walk", "trial": "t"}])

@@ -14,15 +14,26 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from mcap_edit import edit_at, rewrite
+
 from egograph import lie
 from egograph.body.model import NQ
 from egograph.body.skeleton import NUM_BONES
-from egograph.io.mcap import SCHEMAS, RecordingError, read_estimate, read_recording, write_recording
+from egograph.io.mcap import (
+    SCHEMAS,
+    RecordingError,
+    _increasing_run,
+    read_estimate,
+    read_recording,
+    read_recording_and_report,
+    write_recording,
+)
 from egograph.recording import (
     SCHEMA_VERSION,
     Box,
     Estimate,
     FisheyeCamera,
+    ForeignChannel,
     HeadsetStream,
     ImuPlacement,
     ImuStream,
@@ -156,59 +167,6 @@ def assert_same(expected: Any, actual: Any, path: str = "recording") -> None:
 # --------------------------------------------------------------------------
 # editing a valid file into an invalid one
 # --------------------------------------------------------------------------
-
-Edit = Callable[[str, int, dict[str, Any]], Any]
-
-
-def rewrite(
-    src: Path,
-    dst: Path,
-    edit: Edit = lambda topic, i, msg: msg,
-    *,
-    drop: tuple[str, ...] = (),
-    rename: dict[str, str] | None = None,
-    edit_schema: Callable[[dict[str, Any]], dict[str, Any]] = lambda s: s,
-) -> Path:
-    """Copy an MCAP file message by message; ``edit`` returns a message, raw bytes, or None to drop it."""
-    with open(src, "rb") as f:
-        reader = make_reader(f)
-        metadata = list(reader.iter_metadata())
-        records = list(reader.iter_messages(log_time_order=False))
-    rename = rename or {}
-    with open(dst, "wb") as out:
-        writer = Writer(out)
-        writer.start()
-        channels: dict[int, int] = {}
-        counts: dict[str, int] = {}
-        for schema, channel, message in records:
-            if channel.topic in drop:
-                continue
-            if channel.id not in channels:
-                data = json.dumps(edit_schema(json.loads(schema.data))).encode()
-                schema_id = writer.register_schema(schema.name, schema.encoding, data)
-                topic = rename.get(channel.topic, channel.topic)
-                channels[channel.id] = writer.register_channel(topic, channel.message_encoding, schema_id)
-            i = counts[channel.topic] = counts.get(channel.topic, -1) + 1
-            msg = edit(channel.topic, i, json.loads(message.data))
-            if msg is None:
-                continue
-            data = msg if isinstance(msg, bytes) else json.dumps(msg).encode()
-            writer.add_message(channels[channel.id], message.log_time, data, message.publish_time)
-        for m in metadata:
-            writer.add_metadata(m.name, m.metadata)
-        writer.finish()
-    return dst
-
-
-def edit_at(topic: str, index: int, change: Callable[[dict[str, Any]], Any]) -> Edit:
-    """An edit that applies ``change`` in place to one message."""
-
-    def edit(t: str, i: int, msg: dict[str, Any]) -> Any:
-        if t == topic and i == index:
-            change(msg)
-        return msg
-
-    return edit
 
 
 @pytest.fixture
@@ -524,3 +482,190 @@ def test_failed_write_keeps_the_old_file(
     monkeypatch.undo()
     assert os.listdir(tmp_path) == [valid_file.name]
     assert_same(recording, read_recording(valid_file))
+
+
+# --------------------------------------------------------------------------
+# values no device reports
+# --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("topic", "change", "message"),
+    [
+        ("/camera/left/keypoints", lambda m: m["depth"].__setitem__(1, -0.5), r"depth\[1\] must be in \(0, 100\] m"),
+        ("/camera/left/keypoints", lambda m: m["depth"].__setitem__(1, 0.0), r"depth\[1\] must be in \(0, 100\] m"),
+        ("/camera/left/keypoints", lambda m: m["u"].__setitem__(2, 1e30), r"u\[2\] is farther outside the 640 px image"),
+        ("/imu/l_wrist", lambda m: m["specific_force"].update(x=1e30), r"specific_force magnitude is over 2000"),
+        ("/imu/l_wrist", lambda m: m["angular_velocity"].update(z=-500.0), r"angular_velocity magnitude is over 70"),
+        ("/headset/pose", lambda m: m["pose"]["position"].update(x=1e30), r"farther than 1000 m from the recording's median"),
+    ],
+    ids=["negative_depth", "zero_depth", "huge_pixel", "huge_force", "huge_rate", "far_headset"],
+)
+def test_implausible_values_are_refused(valid_file: Path, tmp_path: Path, topic: str, change: Callable, message: str) -> None:
+    stamp = r"\(stamp \d+ ns\)"
+    with pytest.raises(RecordingError, match=rf"{topic} message 3 {stamp}: .*{message}"):
+        read_recording(rewrite(valid_file, tmp_path / "bad.mcap", edit_at(topic, 3, change)))
+
+
+def test_headset_bound_is_configurable(valid_file: Path, tmp_path: Path) -> None:
+    bad = rewrite(valid_file, tmp_path / "bad.mcap", edit_at("/headset/pose", 3, lambda m: m["pose"]["position"].update(x=50.0)))
+    assert read_recording(bad).headset.p_world_head[3, 0] == 50.0
+    with pytest.raises(RecordingError, match=r"/headset/pose message 3 .*farther than 20 m"):
+        read_recording(bad, max_head_distance_m=20.0)
+
+
+def test_writer_refuses_negative_depth(tmp_path: Path, recording: Recording) -> None:
+    left = recording.keypoints["left"]
+    depth = left.depth.copy()
+    depth[2, np.flatnonzero(np.isfinite(depth[2]))[0]] = -1.0
+    bad = dataclasses.replace(recording, keypoints={**recording.keypoints, "left": dataclasses.replace(left, depth=depth)})
+    with pytest.raises(RecordingError, match=r"/camera/left/keypoints message 2 .*depth"):
+        write_recording(tmp_path / "bad.mcap", bad)
+
+
+# --------------------------------------------------------------------------
+# what egograph does not know is carried over
+# --------------------------------------------------------------------------
+
+
+def foreign_channels() -> tuple[ForeignChannel, ...]:
+    notes = ForeignChannel(
+        topic="/user/notes",
+        message_encoding="json",
+        schema_name="user.Note",
+        schema_encoding="jsonschema",
+        schema_data=b'{"type": "object"}',
+        metadata={"author": "me"},
+        log_times_ns=(T0_NS - 5, T0_NS + 7 * FRAME_NS),
+        publish_times_ns=(T0_NS, T0_NS + 8 * FRAME_NS),
+        sequences=(3, 9),
+        data=(b'{"text": "start"}', b'{"text": "fell over"}'),
+    )
+    raw = ForeignChannel("/user/raw", "cbor", "", "", b"", {}, (T0_NS,), (T0_NS,), (0,), (b"\x00\xff",))
+    return notes, raw
+
+
+def test_foreign_channels_and_metadata_round_trip_untouched(tmp_path: Path, recording: Recording) -> None:
+    rec = dataclasses.replace(recording, foreign_channels=foreign_channels(), foreign_metadata={"user.trial": {"k": "v"}})
+    write_recording(tmp_path / "a.mcap", rec)
+    back = read_recording(tmp_path / "a.mcap")
+    assert_same(rec, back)
+    # read, replace the estimate, write again (what `smooth --force` does): still there
+    write_recording(tmp_path / "b.mcap", dataclasses.replace(back, estimate=None))
+    again = read_recording(tmp_path / "b.mcap")
+    assert_same(rec.foreign_channels, again.foreign_channels)
+    assert again.foreign_metadata == {"user.trial": {"k": "v"}}
+
+
+def test_writer_refuses_a_foreign_channel_on_an_egograph_topic(tmp_path: Path, recording: Recording) -> None:
+    clash = dataclasses.replace(foreign_channels()[0], topic="/headset/pose")
+    with pytest.raises(RecordingError, match="/headset/pose: a foreign channel has the topic"):
+        write_recording(tmp_path / "bad.mcap", dataclasses.replace(recording, foreign_channels=(clash,)))
+    assert not (tmp_path / "bad.mcap").exists()
+
+
+# --------------------------------------------------------------------------
+# the lenient reader
+# --------------------------------------------------------------------------
+
+
+def shift_stamp(ns: int) -> Callable[[dict[str, Any]], None]:
+    def change(msg: dict[str, Any]) -> None:
+        t = msg["timestamp"]["sec"] * 1_000_000_000 + msg["timestamp"]["nsec"] + ns
+        msg["timestamp"] = {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}
+
+    return change
+
+
+DAMAGE: dict[tuple[str, int], Callable[[dict[str, Any]], Any]] = {
+    ("/imu/l_wrist", 3): lambda m: m["orientation"].update(w=None),
+    ("/imu/l_wrist", 5): lambda m: m["orientation"].update(w=1.5),
+    ("/imu/l_wrist", 9): shift_stamp(-FRAME_NS),  # behind message 8: out of order
+    ("/imu/r_shank", 7): shift_stamp(-(FRAME_NS // 2)),  # message 6's stamp: a duplicate
+    ("/imu/r_shank", 12): shift_stamp(10**15),  # far in the future: one message, not the rest
+    ("/camera/left/keypoints", 2): lambda m: m["depth"].__setitem__(0, -1.0),
+    ("/camera/left/keypoints", 4): lambda m: m.pop("u"),
+    ("/headset/pose", 6): lambda m: m["pose"]["position"].update(x=1e30),
+    ("/truth/keypoints", 1): lambda m: m["positions"].pop(),
+}
+"""One bad message each: channel, index -> the damage."""
+
+
+def damaged(valid_file: Path, dst: Path) -> Path:
+    def edit(topic: str, i: int, msg: dict[str, Any]) -> Any:
+        if (topic, i) in DAMAGE:
+            DAMAGE[topic, i](msg)
+        return msg
+
+    return rewrite(valid_file, dst, edit)
+
+
+def test_lenient_reader_drops_bad_messages_and_counts_them(valid_file: Path, tmp_path: Path, recording: Recording) -> None:
+    bad = damaged(valid_file, tmp_path / "bad.mcap")
+    with pytest.raises(RecordingError, match="/headset/pose message 6"):
+        read_recording(bad)
+    rec, report = read_recording_and_report(bad, lenient=True)
+    assert report.dropped == {
+        "/imu/l_wrist": {"not finite": 1, "non-unit quaternion": 1, "out of order": 1},
+        "/imu/r_shank": {"duplicate": 1, "out of order": 1},
+        "/camera/left/keypoints": {"out of range": 1, "malformed": 1},
+        "/headset/pose": {"implausible": 1},
+    }
+    assert report.messages_dropped == 9 - 1 and "/imu/l_wrist: 1 non-unit quaternion" in report.summary()
+
+    def without(a: np.ndarray, dropped: list[int]) -> np.ndarray:
+        return np.delete(a, dropped, axis=0)
+
+    for name, dropped in (("l_wrist", [3, 5, 9]), ("r_shank", [7, 12])):
+        want, got = recording.imus[name], rec.imus[name]
+        np.testing.assert_array_equal(got.stamps_ns, without(want.stamps_ns, dropped))
+        np.testing.assert_array_equal(got.specific_force, without(want.specific_force, dropped))
+    np.testing.assert_array_equal(rec.keypoints["left"].pixels, without(recording.keypoints["left"].pixels, [2, 4]))
+    np.testing.assert_array_equal(rec.headset.stamps_ns, without(recording.headset.stamps_ns, [6]))
+    assert_same(recording.keypoints["right"], rec.keypoints["right"])
+    # the damaged truth is left out, and carried over as it was
+    assert rec.truth is None and "/truth/keypoints" in report.truth_error
+    assert {c.topic for c in rec.foreign_channels} == {t for t in _topics(valid_file) if t.startswith("/truth/")}
+    write_recording(tmp_path / "out.mcap", rec)
+    assert _raw_messages(tmp_path / "out.mcap", "/truth/") == _raw_messages(bad, "/truth/")
+
+
+def test_lenient_reader_keeps_the_truth_in_step_with_the_imu_samples(valid_file: Path, tmp_path: Path, recording: Recording) -> None:
+    edit = edit_at("/imu/l_wrist", 4, lambda m: m["orientation"].update(w=2.0))
+    rec, report = read_recording_and_report(rewrite(valid_file, tmp_path / "bad.mcap", edit), lenient=True)
+    assert report.dropped == {"/imu/l_wrist": {"non-unit quaternion": 1}} and report.truth_error is None
+    offsets = recording.truth.imu_heading_offsets["l_wrist"]
+    np.testing.assert_array_equal(rec.truth.imu_heading_offsets["l_wrist"], np.delete(offsets, 4))
+
+
+def test_a_damaged_truth_can_be_left_out_in_strict_reading(valid_file: Path, tmp_path: Path, recording: Recording) -> None:
+    edit = edit_at("/truth/contacts", 2, lambda m: m.update(left="yes"))
+    bad = rewrite(valid_file, tmp_path / "bad.mcap", edit)
+    with pytest.raises(RecordingError, match="/truth/contacts message 2"):
+        read_recording(bad)
+    rec, report = read_recording_and_report(bad, truth_errors="warn")
+    assert rec.truth is None and "/truth/contacts message 2" in report.truth_error and not report.dropped
+    assert_same(recording.imus, rec.imus)
+
+
+@pytest.mark.parametrize(
+    ("stamps", "kept"),
+    [([1, 2, 3], [0, 1, 2]), ([1, 2, 100, 3, 4], [0, 1, 3, 4]), ([5, 1, 2, 3], [1, 2, 3]), ([1, 1, 2, 2, 3], [0, 2, 4]), ([], [])],
+    ids=["increasing", "forward_glitch", "backward_glitch", "duplicates", "empty"],
+)
+def test_increasing_run_drops_the_fewest_messages(stamps: list[int], kept: list[int]) -> None:
+    assert _increasing_run(np.array(stamps, dtype=np.int64)).tolist() == kept
+
+
+def _topics(path: Path) -> set[str]:
+    with open(path, "rb") as f:
+        return {c.topic for c in make_reader(f).get_summary().channels.values()}
+
+
+def _raw_messages(path: Path, prefix: str) -> dict[str, list[tuple[int, bytes]]]:
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            if channel.topic.startswith(prefix):
+                out.setdefault(channel.topic, []).append((message.log_time, message.data))
+    return out

@@ -7,7 +7,7 @@ import pytest
 
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
-from egograph.sim.procedural import MIN_DURATION_S, _Schedule, _Style, procedural_motion, sole_points
+from egograph.sim.procedural import MAX_DURATION_S, MIN_DURATION_S, _Schedule, _Style, procedural_motion, sole_points
 
 J = sk.JOINT_INDEX
 ON_FLOOR_M = 0.01
@@ -168,3 +168,35 @@ def test_rejects_bad_arguments():
         procedural_motion(fps=0)
     with pytest.raises(ValueError, match="height"):
         procedural_motion(height=3.0)
+
+
+@pytest.mark.parametrize("duration_s", [1e12, MAX_DURATION_S + 1])
+def test_a_duration_beyond_the_maximum_is_refused_before_any_work(duration_s):
+    """1e12 s would otherwise end in a MemoryError."""
+    with pytest.raises(ValueError, match="duration_s must be at most 3600 s"):
+        procedural_motion(duration_s=duration_s)
+
+
+@pytest.mark.parametrize("duration_s", [float("nan"), float("inf"), float("-inf")])
+def test_a_non_finite_duration_is_refused(duration_s):
+    with pytest.raises(ValueError, match="duration_s must be a finite number of seconds"):
+        procedural_motion(duration_s=duration_s)
+    with pytest.raises(ValueError, match="fps must be positive and finite"):
+        procedural_motion(fps=duration_s)
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("procedural:1e12", r"'procedural:1e12': duration_s must be at most 3600 s"),
+        ("procedural:nan", r"'procedural:nan': duration_s must be a finite number"),
+        ("procedural:inf", r"'procedural:inf': duration_s must be a finite number"),
+        ("procedural:abc", r"'procedural:abc': expected 'procedural:<seconds>', got 'abc'"),
+        ("procedural:", r"'procedural:': expected 'procedural:<seconds>', got ''"),
+    ],
+)
+def test_a_bad_procedural_spec_is_refused_clearly(spec, message):
+    from egograph.sim.simulate import load_motion
+
+    with pytest.raises(ValueError, match=message):
+        load_motion(spec)

@@ -1,5 +1,7 @@
 from pathlib import Path
 
+import logging
+
 import numpy as np
 import pytest
 import yaml
@@ -9,6 +11,7 @@ from egograph.sim.profile import ProfileError, load_profile, rig_from_profile
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared"
 SHARED_PROFILE = SHARED / "bench" / "profiles" / "egovip.yaml"
+REALISTIC_PROFILE = SHARED / "bench" / "profiles" / "egovip-realistic.yaml"
 PACKAGED = Path(__file__).resolve().parents[2] / "egograph" / "profiles" / "egovip.yaml"
 
 
@@ -112,6 +115,13 @@ def _write(tmp_path, edit):
         (lambda r: r.update(keypoints=["head", "nose"]), r"keypoints: unknown"),
         (lambda r: r.update(head_frame="somewhere"), r"head_frame: must state"),
         (lambda r: r["headset"].update(sigma_t="big"), r"headset\.sigma_t: expected a finite number"),
+        (lambda r: r["cameras"].update(width=640.7), r"cameras\.width: expected a whole number, got 640\.7"),
+        (lambda r: r["cameras"].update(height=0), r"cameras\.height: must be >= 1, got 0"),
+        (lambda r: r["rates_hz"].update(imu=1e5), r"rates_hz\.imu: must be <= 2000\.0, got 100000\.0"),
+        (lambda r: r["rates_hz"].update(camera=3000), r"rates_hz\.camera: must be <= 240\.0, got 3000\.0"),
+        (lambda r: r["rates_hz"].update(camera=0.5), r"rates_hz\.camera: must be >= 1\.0, got 0\.5"),
+        (lambda r: r["detections"]["capsule_radius"].update(forarm=0.04),
+         r"capsule_radius\.forarm: unknown capsule group \(did you mean 'forearm'\?\)"),
     ],
 )
 def test_clear_errors(tmp_path, edit, message):
@@ -124,3 +134,88 @@ def test_clear_errors(tmp_path, edit, message):
 def test_missing_file():
     with pytest.raises(FileNotFoundError, match="packaged profile"):
         load_profile("no-such-profile")
+
+
+def _section(root, path):
+    for key in path.split(".") if path else ():
+        root = root[key]
+    return root
+
+
+@pytest.mark.parametrize(
+    "section, typo, hint",
+    [
+        ("", "rate_hz", "rates_hz"),
+        ("rates_hz", "imuu", "imu"),
+        ("cameras", "fxx", "fx"),
+        ("cameras.left", "pitch_down", "pitch_down_deg"),
+        ("detections", "pixel_sigm", "pixel_sigma"),
+        ("headset", "dropout_rat", "dropout_rate"),
+        ("imus", "acc_sigm", "acc_sigma"),
+        ("imus.placement.l_wrist", "alng", "along"),
+        ("scene", "ground_plan", "ground_plane"),
+        ("scene.ground_plane", "offest", "offset"),
+        ("eight_imu_variant.l_thigh", "segmnt", "segment"),
+    ],
+)
+def test_an_unknown_key_in_any_section_is_warned_with_the_closest_known_one(tmp_path, caplog, section, typo, hint):
+    path = _write(tmp_path, lambda r: _section(r, section).update({typo: 1.0}))
+    with caplog.at_level(logging.WARNING, logger="egograph.sim.profile"):
+        load_profile(path)
+    expected = f"{path}: {section or 'top level'}: ignoring unknown key {typo!r} (did you mean {hint!r}?)"
+    assert [r.getMessage() for r in caplog.records] == [expected]
+
+
+def test_an_unknown_key_far_from_every_known_one_gets_no_suggestion(tmp_path, caplog):
+    path = _write(tmp_path, lambda r: r["headset"].update(relocalisation_step=0.02))
+    with caplog.at_level(logging.WARNING, logger="egograph.sim.profile"):
+        load_profile(path)
+    assert [r.getMessage() for r in caplog.records] == [f"{path}: headset: ignoring unknown key 'relocalisation_step'"]
+
+
+def test_the_shipped_profiles_load_without_a_warning(caplog):
+    with caplog.at_level(logging.WARNING, logger="egograph.sim.profile"):
+        load_profile()
+        load_profile("egovip8")
+        if SHARED_PROFILE.is_file():
+            load_profile(SHARED_PROFILE)
+    assert caplog.records == []
+
+
+def test_the_realistic_profile_loads_with_a_warning_per_key_not_simulated_yet(caplog):
+    """Its NEW keys are for a simulator to come: warned about, not refused."""
+    if not REALISTIC_PROFILE.is_file():
+        pytest.skip(f"shared profile not found at {REALISTIC_PROFILE}")
+    with caplog.at_level(logging.WARNING, logger="egograph.sim.profile"):
+        p = load_profile(REALISTIC_PROFILE)
+    assert p.name == "egovip-realistic" and p.headset.dropout_rate == 0.01
+    warned = " ".join(r.getMessage() for r in caplog.records)
+    for key in ("'clocks'", "'calibration_error'", "'pixel_noise_dof'", "'drift_rot_deg_per_min'", "'gyro_bias_sigma'"):
+        assert key in warned, key
+
+
+def test_a_repeated_key_is_refused_with_its_line(tmp_path):
+    """PyYAML would keep the second value silently."""
+    lines = PACKAGED.read_text().splitlines()
+    first = next(i for i, line in enumerate(lines) if line.strip().startswith("dropout_rate:"))
+    lines.insert(first + 1, "  dropout_rate: 0.5")
+    path = tmp_path / "profile.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    message = rf"line {first + 2}: duplicate key 'dropout_rate' \(first on line {first + 1}\)"
+    with pytest.raises(ProfileError, match=message) as info:
+        load_profile(path)
+    assert str(path) in str(info.value)
+
+
+def test_a_yaml_merge_may_still_override_a_merged_key(tmp_path):
+    lines = ["headset:\n  <<: {sigma_t: 0.5}" if line.startswith("headset:") else line
+             for line in PACKAGED.read_text().splitlines()]
+    path = tmp_path / "profile.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    assert load_profile(path).headset.sigma_t == 0.005
+
+
+def test_an_integer_valued_image_size_is_accepted_as_an_integer(tmp_path):
+    path = _write(tmp_path, lambda r: r["cameras"].update(width=640.0))
+    width = load_profile(path).cameras[0].width
+    assert width == 640 and type(width) is int

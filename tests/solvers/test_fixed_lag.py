@@ -102,7 +102,7 @@ def test_a_failed_update_rebuilds_the_window_and_the_stream_goes_on(rec, caplog)
     outputs = []
     messages = list(messages_from_recording(dataclasses.replace(rec, truth=None)))
     provoked = False
-    with caplog.at_level(logging.ERROR, logger="egograph.solvers.fixed_lag"):
+    with caplog.at_level(logging.WARNING, logger="egograph.solvers.fixed_lag"):
         for m in messages:
             out = est.push(m)
             if out is not None:
@@ -115,7 +115,11 @@ def test_a_failed_update_rebuilds_the_window_and_the_stream_goes_on(rec, caplog)
                                          {k: far for k in est._static_keys()}, [])
                     provoked = True
     assert est.recoveries >= 1
-    assert any("rebuilding the window" in r.message for r in caplog.records)
+    # one warning line per recovery, with GTSAM's cause, and no error
+    rebuilt = [r for r in caplog.records if "rebuilding the window" in r.getMessage()]
+    assert len(rebuilt) == est.recoveries and all(r.levelno == logging.WARNING for r in rebuilt)
+    assert all("\n" not in r.getMessage() and "RuntimeError: " in r.getMessage() for r in rebuilt)
+    assert not [r for r in caplog.records if r.levelno >= logging.ERROR]
     assert len(outputs) == len({o.newest.frame for o in outputs}) >= 100
     late = [o for o in outputs[40:] if not o.newest.predicted]
     assert late, "frames after the restart are solved again"
@@ -340,3 +344,44 @@ def test_the_motion_prior_follows_the_frame_it_was_predicted_from(rec):
     assert isinstance(first, gtsam.PriorFactorVector)
     no_anchor = FixedLagEstimator(rec.rig, None, FixedLagConfig(lag_s=1.0, anchor_sigma=None))
     assert [type(f) for f in no_anchor._prediction_priors(frame, False, {6})] == [gtsam.BetweenFactorVector]
+
+
+def imus_shifted(rec, shift_ns):
+    """``rec`` with every IMU's stamps shifted by ``shift_ns`` (off the camera frames' grid)."""
+    return dataclasses.replace(
+        rec, imus={k: dataclasses.replace(v, stamps_ns=v.stamps_ns + np.int64(shift_ns)) for k, v in rec.imus.items()}
+    )
+
+
+def test_imus_off_the_camera_grid_stream_without_a_recovery(rec, streamed, caplog):
+    """Every IMU 5 ms after the camera frames: the first frame has no IMU
+    sample, and the calibration keys, in the smoother from the first update,
+    got no prior from it; the next update (the first IMU factors on them) was
+    an indeterminate system, logged as a dozen lines of GTSAM's advice at
+    ERROR, and a recovery. Measured (this 4 s clip, seed 0): causal MPJPE
+    3.07 cm on the grid, 3.15 off it (3.11 with the recovery before the
+    fix); 20 ms off, 3.26."""
+    off = imus_shifted(rec, 5_000_000)
+    first_frame = min(rec.headset.stamps_ns[0], *(k.stamps_ns[0] for k in rec.keypoints.values()))
+    assert all(s.stamps_ns[0] > first_frame for s in off.imus.values())
+    with caplog.at_level(logging.WARNING, logger="egograph.solvers"):
+        causal, _, stats = stream_recording(off, FixedLagConfig(lag_s=1.0))
+    assert stats.recoveries == 0
+    assert not [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING and r.name.startswith("egograph.solvers")]
+    assert mpjpe(rec, causal) < mpjpe(rec, streamed[0]) + 0.5
+
+
+def test_a_failure_is_named_in_one_line():
+    from egograph.solvers.fixed_lag import failure_cause
+
+    graph = gtsam.NonlinearFactorGraph()  # b1 - b0 = 1, and nothing fixes b0: indeterminate
+    graph.push_back(gtsam.BetweenFactorVector(keys.config(0), keys.config(1), np.ones(1), gtsam.noiseModel.Unit.Create(1)))
+    values = gtsam.Values()
+    values.insert(keys.config(0), np.zeros(1))
+    values.insert(keys.config(1), np.zeros(1))
+    with pytest.raises(RuntimeError) as caught:
+        gtsam.GaussNewtonOptimizer(graph, values).optimize()
+    assert len(str(caught.value).strip().splitlines()) > 5  # GTSAM's own message
+    cause = failure_cause(caught.value)
+    assert "\n" not in cause and cause.startswith("RuntimeError: Indeterminate linear system") and "(Symbol: b" in cause
+    assert failure_cause(ValueError("")) == "ValueError"

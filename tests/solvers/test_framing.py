@@ -93,3 +93,82 @@ def test_a_sample_without_a_finite_specific_force_keeps_its_orientation(rec, cap
     owner = next(f for f in frames if f.stamp_ns >= stream.stamps_ns[i])
     assert stream.stamps_ns[i] not in owner.specific_force["l_wrist"][0]
     assert "l_wrist" in owner.R_world_sensor
+
+
+# ------------------------------------------------------------------ wild headset poses
+
+SPIKES = ((40, (3.0, 0.0, 0.0)), (80, (0.0, 0.0, 1e6)))
+"""Headset poses moved far off (a tracker's glitch), by pose index: 3 m sideways, 1000 km up."""
+
+
+def with_headset_moved(rec, moves):
+    p = rec.headset.p_world_head.copy()
+    for i, d in moves:
+        p[i] += d
+    return dataclasses.replace(rec, headset=dataclasses.replace(rec.headset, p_world_head=p))
+
+
+def test_an_implausible_headset_pose_is_dropped_with_a_warning(rec, caplog):
+    assembler = FrameAssembler(rec.rig)
+    with caplog.at_level(logging.WARNING, logger="egograph.solvers.framing"):
+        frames = frames_of(assembler, messages_from_recording(with_headset_moved(rec, SPIKES)))
+    good = frames_of(FrameAssembler(rec.rig), messages_from_recording(rec))
+    assert assembler.counts.implausible == len(SPIKES)
+    assert sum("(implausible)" in r.message for r in caplog.records) == len(SPIKES)
+    wild = {int(rec.headset.stamps_ns[i]) for i, _ in SPIKES}
+    assert [f.stamp_ns for f in frames] == [f.stamp_ns for f in good]  # the frames stay, without a headset pose
+    for f, g in zip(frames, good):
+        if f.stamp_ns in wild:
+            assert f.T_world_head is None
+        elif g.T_world_head is not None:
+            np.testing.assert_array_equal(f.T_world_head, g.T_world_head)
+
+
+def test_a_relocalised_tracker_is_followed_after_a_run_of_agreeing_poses(rec, caplog):
+    from egograph.solvers.problem import HeadsetGateConfig
+
+    n = HeadsetGateConfig().spike_poses
+    moved = rec.headset.p_world_head + np.where(np.arange(len(rec.headset.stamps_ns))[:, None] >= 100, [2.0, 0.0, 0.0], 0.0)
+    stepped = dataclasses.replace(rec, headset=dataclasses.replace(rec.headset, p_world_head=moved))
+    assembler = FrameAssembler(rec.rig)
+    with caplog.at_level(logging.WARNING, logger="egograph.solvers.framing"):
+        frames = frames_of(assembler, messages_from_recording(stepped))
+    assert assembler.counts.implausible == n  # the first n poses after the step, then the step is taken
+    assert sum("relocalisation" in r.message for r in caplog.records) == 1
+    by_stamp = {f.stamp_ns: f for f in frames}
+    for i in range(100 + n, len(moved)):
+        np.testing.assert_allclose(by_stamp[int(rec.headset.stamps_ns[i])].T_world_head[:3, 3], moved[i])
+
+
+def first_seconds(rec, seconds):
+    """``rec``'s device streams cut to their first ``seconds`` (the truth kept whole)."""
+
+    def cut(stream):
+        keep = (stream.stamps_ns - rec.headset.stamps_ns[0]) * 1e-9 < seconds
+        arrays = {f.name: getattr(stream, f.name) for f in dataclasses.fields(stream)}
+        return dataclasses.replace(stream, **{k: v[keep] for k, v in arrays.items() if isinstance(v, np.ndarray)})
+
+    return dataclasses.replace(
+        rec, headset=cut(rec.headset), keypoints={k: cut(v) for k, v in rec.keypoints.items()},
+        imus={k: cut(v) for k, v in rec.imus.items()},
+    )
+
+
+def test_streaming_is_not_carried_away_by_wild_headset_poses(rec):
+    """Without the gate the 1000 km pose took the body with it (causal MPJPE
+    6.9e5 cm, seed 0). Measured (the first 4 s): causal 4.37 cm clean, 4.39
+    with these poses; smoothed 4.05 and 4.07 (seed 0: 3.07, 3.07; 2.78, 2.79)."""
+    from egograph.eval.metrics import evaluate
+    from egograph.solvers.fixed_lag import FixedLagConfig
+    from egograph.solvers.replay import stream_recording
+
+    rec = first_seconds(rec, 4.0)
+    clean, clean_smoothed, _ = stream_recording(rec, FixedLagConfig(lag_s=1.0))
+    causal, smoothed, stats = stream_recording(with_headset_moved(rec, SPIKES), FixedLagConfig(lag_s=1.0))
+    assert stats.dropped_messages["implausible"] == len(SPIKES) and stats.recoveries == 0
+
+    def mpjpe(est):
+        return evaluate(rec.truth, est, scene=rec.scene)["mpjpe_cm"]
+
+    assert mpjpe(causal) < mpjpe(clean) + 0.5, (mpjpe(causal), mpjpe(clean))
+    assert mpjpe(smoothed) < mpjpe(clean_smoothed) + 0.5, (mpjpe(smoothed), mpjpe(clean_smoothed))

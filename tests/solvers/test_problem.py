@@ -12,7 +12,7 @@ from egograph.recording import HeadsetStream, ImuPlacement, ImuStream, KeypointS
 from egograph.sim.profile import load_profile
 from egograph.sim.simulate import load_motion, simulate
 from egograph.solvers.batch import BatchConfig, smooth
-from egograph.solvers.problem import ProblemError, build_problem
+from egograph.solvers.problem import HeadsetGateConfig, ProblemError, build_problem, check_anchored
 
 FAST = BatchConfig(max_iterations=3, progress=False)
 """Few iterations: these tests check that smoothing runs and stays finite, not its accuracy."""
@@ -100,6 +100,20 @@ def test_nothing_anchors_the_body(rec):
         build_problem(dataclasses.replace(blind(rec), keypoints={}, headset=None))
 
 
+def test_cameras_without_the_headset_are_refused(rec):
+    """The cameras see the body from the head: without the head tracking the
+    body's place in the world is undetermined (it gave 165 cm MPJPE)."""
+    h = rec.headset
+    empty = HeadsetStream(h.stamps_ns[:0], h.p_world_head[:0], h.q_world_head[:0])
+    for headset in (None, empty):
+        cameras_only = dataclasses.replace(blind(rec), headset=headset)
+        with pytest.raises(ProblemError, match="camera keypoints but no headset poses.*undetermined"):
+            check_anchored(cameras_only)  # what a stream calls before its first message
+        with pytest.raises(ProblemError, match="camera keypoints but no headset poses"):
+            build_problem(cameras_only)
+    check_anchored(blind(rec))
+
+
 def imu_only(rec):
     """``rec`` (truth removed) without cameras and headset, plus a pelvis IMU
     that reports the true pelvis orientation at the truth's 30 Hz stamps."""
@@ -185,6 +199,110 @@ def test_frame_without_any_keypoint_is_survived(rec, caplog):
     err = np.linalg.norm(est.keypoints - rec.truth.keypoints, axis=-1).mean(axis=1)
     neighbours = err[[SILENT_FRAME - 2, SILENT_FRAME - 1, SILENT_FRAME + 1, SILENT_FRAME + 2]]
     assert err[SILENT_FRAME] < max(2.0 * neighbours.max(), 0.05)
+
+
+def test_an_imu_on_another_clock_is_left_out_with_a_warning(rec, caplog):
+    stream = rec.imus["l_wrist"]
+    late = dataclasses.replace(stream, stamps_ns=stream.stamps_ns + 100_000_000_000)  # 100 s later
+    with caplog.at_level("WARNING", logger="egograph.solvers.problem"):
+        problem = build_problem(dataclasses.replace(blind(rec), imus={**rec.imus, "l_wrist": late}))
+    warned = [r.message for r in caplog.records if "never overlap" in r.message]
+    assert len(warned) == 1 and "IMU l_wrist" in warned[0] and "differ by about 100 s" in warned[0], warned
+    assert len(next(i for i in problem.imus if i.name == "l_wrist").frames) == 0
+
+
+def test_cameras_that_report_no_keypoint_leave_the_estimate_to_the_headset_and_imus(rec, caplog):
+    keypoints = {
+        name: KeypointStream(kp.camera, kp.stamps_ns, np.full_like(kp.pixels, np.nan), np.full_like(kp.depth, np.nan),
+                             np.zeros_like(kp.confidence), np.zeros_like(kp.visible))
+        for name, kp in rec.keypoints.items()
+    }
+    blank = dataclasses.replace(blind(rec), keypoints=keypoints)
+    with caplog.at_level("WARNING", logger="egograph.solvers.problem"):
+        build_problem(blank)
+    warned = [r.message for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warned) == 1 and "report no keypoint at all" in warned[0] and "headset and the IMUs" in warned[0], warned
+    # still solved: a documented degradation (measured with FAST: 14.0 cm against 7.2 with the detections)
+    est, _ = smooth(blank, FAST)
+    assert np.isfinite(est.q).all() and np.isfinite(est.keypoints).all()
+    assert evaluate(rec.truth, est, scene=rec.scene)["mpjpe_cm"] < 25.0
+
+
+# ------------------------------------------------------------------ wild headset poses
+
+SPIKES = ((60, (3.0, 0.0, 0.0)), (150, (0.0, 0.0, 1e6)))
+"""Headset poses moved far off (a tracker's glitch), by pose index: 3 m sideways, 1000 km up."""
+
+
+def with_headset(rec, p_world_head, R_world_head=None):
+    h = rec.headset
+    q = h.q_world_head if R_world_head is None else lie.matrix_to_quat(R_world_head)
+    return dataclasses.replace(blind(rec), headset=HeadsetStream(h.stamps_ns, p_world_head, q))
+
+
+@pytest.fixture(scope="module")
+def wild_rec(rec):
+    p = rec.headset.p_world_head.copy()
+    for i, d in SPIKES:
+        p[i] += d
+    return with_headset(rec, p)
+
+
+def test_headset_spikes_are_dropped_with_one_warning(rec, wild_rec, caplog):
+    with caplog.at_level("WARNING", logger="egograph.solvers.problem"):
+        problem = build_problem(wild_rec)
+    warned = [r.message for r in caplog.records if "spikes" in r.message]
+    assert len(warned) == 1 and "2 of 240 poses dropped" in warned[0], warned
+    wild = [i for i, _ in SPIKES]
+    frames = np.searchsorted(problem.stamps_ns, rec.headset.stamps_ns)
+    for i in wild:
+        assert f"frame {frames[i]} " in warned[0]
+    keep = np.setdiff1d(np.arange(len(frames)), wild)
+    np.testing.assert_array_equal(problem.headset_frames, frames[keep])
+    np.testing.assert_allclose(problem.T_world_head, build_problem(blind(rec)).T_world_head[keep], atol=1e-12)
+    # the first guess of those frames is beside its neighbours', not at a dropped pose (nor at the world's origin)
+    from egograph.factors.headset import HeadsetConfig
+    from egograph.solvers.initialise import initialise
+
+    p_root = initialise(problem, HeadsetConfig()).T_world_pelvis[:, :3, 3]
+    for i in wild:
+        f = frames[i]
+        assert np.linalg.norm(p_root[f] - 0.5 * (p_root[f - 1] + p_root[f + 1])) < 0.1
+
+
+def test_a_tracker_step_and_a_spin_pass_and_the_clean_headset_loses_nothing(rec, caplog):
+    """A step (a relocalisation: the poses after it agree with each other) is
+    kept; a run of up to ``spike_poses`` wild poses is a spike, a longer one a
+    step; the orientation is not gated (a spin turns the head 43 deg a frame)."""
+    n = HeadsetGateConfig().spike_poses
+    p = rec.headset.p_world_head
+    i = np.arange(len(p))[:, None]
+
+    def moved(where):
+        return p + np.where(where, [3.0, 0.0, 0.0], 0.0)
+
+    step, run, longer = moved(i >= 120), moved((i >= 120) & (i < 120 + n)), moved((i >= 120) & (i < 121 + n))
+    spin = np.clip(np.arange(len(p)) - 100, 0, 9) * np.deg2rad(43.0)  # a turn about the vertical, 9 frames
+    R_spun = lie.rot_z(spin) @ lie.quat_to_matrix(rec.headset.q_world_head)
+    with caplog.at_level("WARNING", logger="egograph.solvers.problem"):
+        assert len(build_problem(blind(rec)).headset_frames) == len(p)
+        assert len(build_problem(with_headset(rec, step)).headset_frames) == len(p)
+        assert len(build_problem(with_headset(rec, longer)).headset_frames) == len(p)
+        assert len(build_problem(with_headset(rec, p, R_spun)).headset_frames) == len(p)
+        assert not any("spikes" in r.message for r in caplog.records)
+        assert len(build_problem(with_headset(rec, run)).headset_frames) == len(p) - n
+
+
+def test_smoothing_is_not_carried_away_by_wild_headset_poses(rec, wild_rec):
+    """Without the gate the 1000 km pose took the body with it (MPJPE 6.7e4 cm
+    with FAST). Measured with FAST, seeds 0, 1, 2: 7.24 / 5.22 / 8.26 cm
+    clean, 7.05 / 5.23 / 8.29 with these poses."""
+    clean, _ = smooth(blind(rec), FAST)
+    est, _ = smooth(wild_rec, FAST)
+    assert np.isfinite(est.q).all()
+    m_clean = evaluate(rec.truth, clean, scene=rec.scene)["mpjpe_cm"]
+    m_wild = evaluate(rec.truth, est, scene=rec.scene)["mpjpe_cm"]
+    assert m_wild < m_clean + 1.0, (m_wild, m_clean)
 
 
 def test_the_ankle_imus_measure_each_foots_acceleration(rec):
