@@ -160,7 +160,7 @@ def cmd_smooth(args: argparse.Namespace) -> int:
 
     _check_paths([args.recording], {"--out": args.out, "--bvh": args.bvh, "--rrd": args.rrd}, force=args.force)
     rec, _ = _read_input(args, lenient=args.lenient)
-    est, report, seconds = _smooth(rec, args.iterations, progress=not args.no_progress)
+    est, report, seconds = _smooth(rec, args.iterations, progress=not args.no_progress, linear_solver=args.linear_solver)
     write_recording(args.out, dataclasses.replace(rec, estimate=est))
     outputs = [str(args.out)]
     if args.bvh is not None:
@@ -456,7 +456,7 @@ def _read_input(args: argparse.Namespace, lenient: bool):
     )
 
 
-def _smooth(rec, iterations: int | None, progress: bool):
+def _smooth(rec, iterations: int | None, progress: bool, linear_solver: str = "banded"):
     """Run the batch smoother on ``rec`` with its truth and estimate removed.
 
     Returns (Estimate, SolveReport, wall seconds of the whole smoothing:
@@ -464,7 +464,7 @@ def _smooth(rec, iterations: int | None, progress: bool):
     """
     from egograph.solvers.batch import BatchConfig, smooth
 
-    config = BatchConfig(progress=progress)
+    config = BatchConfig(progress=progress, linear_solver=linear_solver)
     if iterations is not None:
         if iterations < 1:
             raise CliError(f"--iterations must be at least 1, got {iterations}")
@@ -596,6 +596,9 @@ def _visibility_table(rec) -> str:
 
 # ---------------------------------------------------------------- parser
 
+LINEAR_SOLVERS = ("banded", "gtsam")
+"""``smooth --linear-solver`` choices: :data:`egograph.solvers.batch.LINEAR_SOLVERS`
+(repeated here so that building the parser imports no solver)."""
 DEMO_DURATION_S = 10.0
 """Default length [s] of the demo's procedural motion."""
 
@@ -661,6 +664,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, default=None, help="LM iterations at most (default: BatchConfig's)")
     p.add_argument("--lenient", action="store_true",
                    help="drop the recording's bad messages (counted, logged) instead of refusing it")
+    p.add_argument("--linear-solver", choices=LINEAR_SOLVERS, default="banded",
+                   help="the damped system's solver: the compiled block-banded Cholesky (default) or GTSAM's elimination (the reference)")
     _add_input_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_smooth)
@@ -701,7 +706,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", type=Path, default=None, help="sensor profile YAML (default: packaged egovip)")
     p.add_argument("--variant", default=None, help='profile variant, e.g. "egovip8"')
     p.add_argument("--seeds", default="0,1,2", help="comma-separated simulation seeds (default 0,1,2)")
-    p.add_argument("--methods", default=None, help="comma-separated methods (default: all that this version runs)")
+    p.add_argument("--methods", default=None, help="comma-separated methods (default: all that this version runs; also egograph-batch-gtsam, the batch smoother with GTSAM's elimination)")
     p.add_argument("--sweep-clips", type=int, default=2, help="clips of the robustness sweeps (0: none; default 2)")
     p.add_argument("--limit", type=int, default=None, help="only the first N clips")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: every core)")

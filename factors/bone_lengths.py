@@ -90,7 +90,7 @@ def linearize_bone_length_prior(
     sig = template_sigmas(template, config)
     n = raw.shape[0]
     J = np.broadcast_to(np.diag(1.0 / sig), (n, sk.NUM_BONES, sk.NUM_BONES)).copy()
-    return Linearization("bone_length_prior", np.zeros((n, 0), dtype=np.int64), raw / sig, {"lengths": J}, raw=raw)
+    return Linearization.dense("bone_length_prior", np.zeros((n, 0), dtype=np.int64), raw / sig, {"lengths": J}, raw=raw)
 
 
 def linearize_bone_symmetry(lengths: np.ndarray, config: BoneLengthConfig) -> Linearization:
@@ -102,7 +102,7 @@ def linearize_bone_symmetry(lengths: np.ndarray, config: BoneLengthConfig) -> Li
     J1[np.arange(m), SYMMETRY_BONES[:, 1]] = -1.0
     J = np.broadcast_to(J1 / config.sigma_symmetry_m, (n, m, sk.NUM_BONES)).copy()
     s = config.sigma_symmetry_m
-    return Linearization("bone_symmetry", np.zeros((n, 0), dtype=np.int64), raw / s, {"lengths": J}, raw=raw)
+    return Linearization.dense("bone_symmetry", np.zeros((n, 0), dtype=np.int64), raw / s, {"lengths": J}, raw=raw)
 
 
 def make_bone_length_prior_factor(template_lengths: np.ndarray, config: BoneLengthConfig):

@@ -73,7 +73,7 @@ import numpy as np
 
 from egograph.body.geometry import SOLE_POINT_NAMES, foot_geometry
 from egograph.body.model import NV, BodyModel
-from egograph.factors.core import BodyBatch, Linearization, custom_factor, robust_whiten
+from egograph.factors.core import BodyBatch, Linearization, custom_factor, robust_whiten, row_groups
 from egograph.recording import Scene
 
 NUM_FEET = 2
@@ -253,11 +253,12 @@ def linearize_floor_clearance(
     below = (raw > 0.0)[..., None] / config.sigma_clearance_m
     J_cfg = -np.einsum("i,npid->npd", n, Jp) * below
     J_len = -np.einsum("i,npid->npd", n, JL) * below
-    return Linearization(
+    return Linearization.dense(
         "floor_clearance",
         np.asarray(frames)[:, None],
         raw / config.sigma_clearance_m,
         {"frame0": J_cfg, "lengths": J_len},
+        groups=row_groups(NUM_SOLE_POINTS, POINTS_PER_FOOT),  # one foot each: its leg's columns
         raw=raw,
     )
 
@@ -331,7 +332,15 @@ def linearize_contact(
     residual = np.concatenate([r_v, r_h], axis=1) * scale
     jac = {role: np.concatenate([J_v[role], J_h[role]], axis=1) * scale[..., None] for role in ("frame0", "frame1", "lengths")}
     raw = np.concatenate([v.reshape(n_items, -1), h], axis=1)
-    return Linearization("contact", np.asarray(frames), residual, jac, raw=raw, meta={"weights": weights})
+    return Linearization.dense(
+        "contact", np.asarray(frames), residual, jac, groups=CONTACT_GROUPS, raw=raw, meta={"weights": weights}
+    )
+
+
+CONTACT_GROUPS = np.array(
+    [[*range(3 * POINTS_PER_FOOT * foot, 3 * POINTS_PER_FOOT * (foot + 1)), 3 * NUM_SOLE_POINTS + foot] for foot in range(NUM_FEET)]
+)
+"""Rows of a contact item by foot (its points' velocities, then its height): one leg's columns each."""
 
 
 # --------------------------------------------------------------------------

@@ -28,6 +28,7 @@ a per-frame factor is why the kernel is applied here rather than with
 from __future__ import annotations
 
 from collections.abc import Callable
+import dataclasses
 from dataclasses import dataclass, field, fields
 from functools import cached_property
 
@@ -116,6 +117,26 @@ class CalibrationState:
 
 
 @dataclass(frozen=True)
+class Tiles:
+    """One role's Jacobian as dense tiles over its linearisation's row groups.
+
+    ``J[n, groups[g, k], cols[g, i]] = values[n, g, k, i]`` for every item
+    ``n``, group ``g``, row ``k`` and column ``i`` of the group (``groups``
+    and ``cols`` padded with -1, whose entries are zero); every entry of
+    ``J`` outside the tiles is zero. A smoothness prior's per-joint 3 x 3
+    blocks or a keypoint's chain of joints are tiles; the normal equations
+    then cost the tiles' products, not those of dense (m, 75) rows.
+
+    Attributes:
+        cols: (G, c) int64 columns of the role's tangent (-1: padding).
+        values: (N, G, r, c) the tiles.
+    """
+
+    cols: np.ndarray
+    values: np.ndarray
+
+
+@dataclass(frozen=True)
 class Linearization:
     """Whitened residuals of N items of one family and their Jacobians.
 
@@ -123,31 +144,134 @@ class Linearization:
         family: family name (for reporting).
         frames: (N, F) frame index of each frame role of each item.
         residual: (N, m) whitened residual (robust kernel applied).
-        jacobians: role -> (N, m, dim) Jacobian of ``residual``.
+        tiles: role -> its Jacobian (:class:`Tiles`) over ``groups``.
+        groups: (G, r) int64 rows of ``residual`` in each group (-1: padding);
+            the groups are disjoint (rows in none have no Jacobian).
         imu: (N,) IMU index of the ``calibration`` role, if any.
         raw: optional (N, ...) residual in physical units, for inspection.
+
+    :meth:`dense` makes one from dense Jacobians; :attr:`jacobians` gives
+    them back, role -> (N, m, dim).
     """
 
     family: str
     frames: np.ndarray
     residual: np.ndarray
-    jacobians: dict[str, np.ndarray]
+    tiles: dict[str, Tiles]
+    groups: np.ndarray
     imu: np.ndarray | None = None
     raw: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+
+    @classmethod
+    def dense(
+        cls,
+        family: str,
+        frames: np.ndarray,
+        residual: np.ndarray,
+        jacobians: dict[str, np.ndarray],
+        *,
+        groups: np.ndarray | None = None,
+        imu: np.ndarray | None = None,
+        raw: np.ndarray | None = None,
+        meta: dict | None = None,
+    ) -> "Linearization":
+        """From dense Jacobians role -> (N, m, dim), tiled over ``groups``
+        (default: one group of every row): each group's tile keeps the
+        columns that are non-zero in any of its rows and items, so the tiles
+        are exact."""
+        residual = np.asarray(residual, dtype=float)
+        groups = np.arange(residual.shape[1], dtype=np.int64)[None] if groups is None else np.asarray(groups, np.int64)
+        _check_roles(family, residual, jacobians)
+        tiles = {role: tile_dense(J, groups) for role, J in jacobians.items()}
+        return cls(family, np.asarray(frames), residual, tiles, groups, imu, raw, {} if meta is None else meta)
 
     @property
     def cost(self) -> np.ndarray:
         """(N,) cost of each item, 0.5 ||r||^2 (robust cost where a kernel is used)."""
         return 0.5 * np.sum(self.residual**2, axis=1)
 
+    @cached_property
+    def jacobians(self) -> dict[str, np.ndarray]:
+        """role -> (N, m, dim) the dense Jacobian of ``residual``."""
+        n, m = self.residual.shape
+        out = {}
+        for role, t in self.tiles.items():
+            J = np.zeros((n, m + 1, ROLE_DIMS[role] + 1))  # row / column -1 (padding) lands in the extra one
+            rows = self.groups[:, :, None]
+            J[:, rows, t.cols[:, None, :]] = t.values
+            out[role] = J[:, :m, : ROLE_DIMS[role]]
+        return out
+
+    def with_jacobians(self, jacobians: dict[str, np.ndarray], residual: np.ndarray | None = None) -> "Linearization":
+        """The same items with other dense Jacobians (and residual), tiled over the same groups."""
+        r = self.residual if residual is None else residual
+        return Linearization.dense(
+            self.family, self.frames, r, jacobians, groups=self.groups, imu=self.imu, raw=self.raw, meta=self.meta
+        )
+
+    def without(self, role: str) -> "Linearization":
+        """The same items with ``role`` held (its Jacobian dropped)."""
+        return dataclasses.replace(self, tiles={r: t for r, t in self.tiles.items() if r != role})
+
+    def with_items_zeroed(self, role: str, items: np.ndarray) -> "Linearization":
+        """``role``'s Jacobian zeroed on ``items`` (N,) bool: those items no longer inform it."""
+        t = self.tiles[role]
+        values = t.values.copy()
+        values[items] = 0.0
+        return dataclasses.replace(self, tiles={**self.tiles, role: Tiles(t.cols, values)})
+
     def __post_init__(self):
         n, m = self.residual.shape
-        for role, J in self.jacobians.items():
+        G, r = self.groups.shape
+        for role, t in self.tiles.items():
             if role not in ROLE_DIMS:
                 raise ValueError(f"{self.family}: unknown role {role!r}")
-            if J.shape != (n, m, ROLE_DIMS[role]):
-                raise ValueError(f"{self.family}: Jacobian {role} has shape {J.shape}, expected {(n, m, ROLE_DIMS[role])}")
+            if t.cols.shape[0] != G or t.values.shape[:3] != (n, G, r) or t.values.shape[3] != t.cols.shape[1]:
+                raise ValueError(
+                    f"{self.family}: tiles of {role} have cols {t.cols.shape} and values {t.values.shape}, "
+                    f"expected ({G}, c) and ({n}, {G}, {r}, c)"
+                )
+
+
+def _check_roles(family: str, residual: np.ndarray, jacobians: dict[str, np.ndarray]) -> None:
+    n, m = residual.shape
+    for role, J in jacobians.items():
+        if role not in ROLE_DIMS:
+            raise ValueError(f"{family}: unknown role {role!r}")
+        if J.shape != (n, m, ROLE_DIMS[role]):
+            raise ValueError(f"{family}: Jacobian {role} has shape {J.shape}, expected {(n, m, ROLE_DIMS[role])}")
+
+
+def row_groups(m: int, size: int) -> np.ndarray:
+    """(m // size, size) consecutive groups of ``size`` rows of an m-row residual."""
+    return np.arange(m, dtype=np.int64).reshape(-1, size)
+
+
+def tile_dense(J: np.ndarray, groups: np.ndarray) -> Tiles:
+    """Dense (N, m, dim) rows as tiles over ``groups`` (G, r): per group, the
+    columns non-zero in any of its rows and items (in order), -1 padded."""
+    J = np.asarray(J, dtype=float)
+    n, m, dim = J.shape
+    G, r = groups.shape
+    if G * r == m and np.array_equal(groups.reshape(-1), np.arange(m)):
+        rows = J.reshape(n, G, r, dim)  # consecutive groups: a view
+    else:
+        valid = groups >= 0
+        rows = J[:, np.where(valid, groups, 0)] * valid[None, :, :, None]  # (N, G, r, dim)
+    used = np.any(rows, axis=(0, 2))  # (G, dim)
+    width = max(int(used.sum(axis=1).max(initial=0)), 1)
+    if width > TILE_DENSE_FRACTION * dim:
+        return Tiles(np.broadcast_to(np.arange(dim, dtype=np.int64), (G, dim)), rows)
+    order = np.argsort(~used, axis=1, kind="stable")[:, :width]  # the used columns first, in order
+    cols = np.where(np.take_along_axis(used, order, axis=1), order, -1).astype(np.int64)
+    values = np.take_along_axis(rows, order[None, :, None, :], axis=3)  # a padding column is an unused one: zero
+    return Tiles(cols, values)
+
+
+TILE_DENSE_FRACTION = 0.6
+"""A group whose rows use more than this share of the columns keeps them all
+(gathering would cost more than the products it saves)."""
 
 
 # --------------------------------------------------------------------------
@@ -194,8 +318,19 @@ def robust_whiten(
     Jacobian is exact: ``dr = [phi/s (I - u u^T) + phi' u u^T] de``.
     """
     n, P, d = e.shape
+    r, out = robust_whiten_measurements(e, jacobians, kernel, threshold)
+    return r, {role: J.reshape(n, P * d, -1) for role, J in out.items()}
+
+
+def robust_whiten_measurements(
+    e: np.ndarray, jacobians: dict[str, np.ndarray], kernel: str | None, threshold: float
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """:func:`robust_whiten` with each measurement's Jacobian kept apart,
+    role -> (N, P, d, n) (for tiles of one measurement each, where ``n``
+    may be a measurement's own few columns)."""
+    n, P, d = e.shape
     if kernel is None:
-        return e.reshape(n, P * d), {r: J.reshape(n, P * d, -1) for r, J in jacobians.items()}
+        return e.reshape(n, P * d), dict(jacobians)
     s = np.linalg.norm(e, axis=-1)
     rho, drho = _rho(s, kernel, threshold)
     phi = np.sqrt(2.0 * rho)
@@ -209,8 +344,7 @@ def robust_whiten(
     coef = (dphi - scale)[..., None, None]
     M = scale[..., None, None] * np.eye(d) + coef * (u[..., :, None] * u[..., None, :])
     M = np.where(tiny[..., None, None], np.eye(d), M)
-    out = {role: (M @ J).reshape(n, P * d, -1) for role, J in jacobians.items()}
-    return r.reshape(n, P * d), out
+    return r.reshape(n, P * d), {role: M @ J for role, J in jacobians.items()}
 
 
 # --------------------------------------------------------------------------

@@ -134,7 +134,7 @@ def linearize_headset(
     J_cfg = np.concatenate([J_rot, hf.J_pos], axis=1) / sig[None, :, None]
     J_len = np.concatenate([np.zeros((len(frames), 3, sk.NUM_BONES)), hf.J_pos_lengths], axis=1) / sig[None, :, None]
     r, J = robust_whiten(e, {"frame0": J_cfg[:, None], "lengths": J_len[:, None]}, None, 0.0)
-    return Linearization("headset", np.asarray(frames)[:, None], r, J, raw=raw)
+    return Linearization.dense("headset", np.asarray(frames)[:, None], r, J, raw=raw)
 
 
 def make_headset_factor(t: int, T_world_head_meas: np.ndarray, body: BodyModel, config: HeadsetConfig):

@@ -297,7 +297,7 @@ def linearize_imu_acceleration(
     J_cal[:, :, 3] = np.cross(Z_WORLD, v @ lie.rot_z(-h).T) / sig
     jac["calibration"] = J_cal[:, None]
     r, J = robust_whiten((raw / sig)[:, None, :], jac, config.kernel, config.kernel_threshold)
-    return Linearization(
+    return Linearization.dense(
         "imu_acceleration", frames, r, J, imu=np.full(n, imu, dtype=np.int64), raw=raw, meta={"segment": point.segment}
     )
 

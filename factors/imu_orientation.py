@@ -232,7 +232,7 @@ def _linearize(
     r, J = robust_whiten(
         e, {"frame0": (J_cfg / s)[:, None], "calibration": (J_cal / s)[:, None]}, config.kernel, config.kernel_threshold
     )
-    return Linearization(
+    return Linearization.dense(
         "imu_orientation", frames[:, None], r, J, imu=np.full(n, imu, dtype=np.int64), raw=raw, meta={"segment": segment}
     )
 
@@ -300,7 +300,7 @@ def _linearize_prior(R_seg_imu: np.ndarray, heading: np.ndarray, imus: np.ndarra
     J = np.zeros((n, 4, 4))
     J[:, 0:3, 0:3] = lie.so3_right_jacobian_inverse(raw[:, 0:3])
     J[:, 3, 3] = 1.0
-    return Linearization(
+    return Linearization.dense(
         "calibration_prior",
         np.zeros((n, 0), dtype=np.int64),
         raw / sig,
@@ -334,7 +334,7 @@ def linearize_mounting_twist(R_seg_imu: np.ndarray, imus: np.ndarray, axes: np.n
     twist = np.einsum("ki,ki->k", axes, w)
     J = np.zeros((len(imus), 1, 4))
     J[:, 0, :3] = np.einsum("ki,kij->kj", axes, lie.so3_right_jacobian_inverse(w)) / sigmas[:, None]
-    return Linearization(
+    return Linearization.dense(
         "mounting_twist", np.zeros((len(imus), 0), dtype=np.int64), (twist / sigmas)[:, None],
         {"calibration": J}, imu=np.asarray(imus, dtype=np.int64), raw=twist[:, None],
     )

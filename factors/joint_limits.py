@@ -47,7 +47,7 @@ import numpy as np
 from egograph import lie
 from egograph.body.limits import HINGE_LIMITS, HingeLimit, hinge_angles, hinge_excess, limit_violation
 from egograph.body.model import NV, BodyModel, joint_columns
-from egograph.factors.core import BodyBatch, Linearization, custom_factor
+from egograph.factors.core import BodyBatch, Linearization, custom_factor, row_groups
 
 _NO_SWING = 1e-9  # |v_perp| below this: no swing, its axis u is undefined
 _SINGULAR_TWIST_NORM = 5e-9  # t below this: swing ~ pi, twist undefined (as body.limits)
@@ -124,7 +124,7 @@ def linearize_joint_limits(batch: BodyBatch, frames: np.ndarray, config: JointLi
         J[:, 2 * k, cols] = s_flex[:, None] * d_flex[:, k]
         J[:, 2 * k + 1, cols] = s_off[:, None] * d_off[:, k]
     s = config.sigma_rad
-    return Linearization("joint_limits", frames[:, None], raw / s, {"frame0": J / s}, raw=raw)
+    return Linearization.dense("joint_limits", frames[:, None], raw / s, {"frame0": J / s}, groups=row_groups(2 * L, 2), raw=raw)
 
 
 def make_joint_limit_factor(t: int, body: BodyModel, config: JointLimitConfig):

@@ -88,7 +88,7 @@ from egograph import camera as cam
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
-from egograph.factors.core import BodyBatch, Linearization, check_kernel, custom_factor, robust_whiten
+from egograph.factors.core import BodyBatch, Linearization, check_kernel, custom_factor, robust_whiten, row_groups
 from egograph.factors.headset import HEAD_FRAMES, HeadsetConfig, head_frame
 from egograph.recording import FisheyeCamera
 
@@ -261,11 +261,12 @@ def linearize_keypoints(
     J = {"frame0": J_cfg, "lengths": J_len}
     s = np.linalg.norm(e, axis=-1)
     weights = np.where(used, _robust_weights(s, config.kernel, config.kernel_threshold), np.nan)
-    return Linearization(
+    return Linearization.dense(
         "keypoints",
         frames[:, None],
         r,
         J,
+        groups=row_groups(m, RESIDUAL_DIM),  # one keypoint each: its chain's columns and the head's
         raw=np.where(row_ok, raw, np.nan),
         meta={"weights": weights, "used": used, "camera": camera.name},
     )

@@ -35,7 +35,7 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.limits import HINGE_LIMITS, hinge_angles
 from egograph.body.model import NV, BodyModel, joint_columns
-from egograph.factors.core import BodyBatch, Linearization, custom_factor
+from egograph.factors.core import BodyBatch, Linearization, custom_factor, row_groups
 from egograph.factors.joint_limits import hinge_angle_jacobians
 
 _MAX_SIDE_SINE = 1.0 - 1e-9  # child bone along the hinge axis: the angle's derivative is infinite
@@ -130,7 +130,8 @@ def linearize_posture(batch: BodyBatch, frames: np.ndarray, config: PostureConfi
     raw = np.concatenate([twist, side], axis=1)
     residual = np.concatenate([twist / twist_sig, side / hinge_sig], axis=1)
     jac = np.concatenate([J_twist, J_side], axis=1)
-    return Linearization("posture", np.asarray(frames)[:, None], residual, {"frame0": jac}, raw=raw)
+    groups = row_groups(residual.shape[1], 1)  # one joint's angle each
+    return Linearization.dense("posture", np.asarray(frames)[:, None], residual, {"frame0": jac}, groups=groups, raw=raw)
 
 
 def make_posture_factor(t: int, body: BodyModel, config: PostureConfig):

@@ -27,7 +27,7 @@ import numpy as np
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
-from egograph.factors.core import BodyBatch, Linearization, check_kernel, custom_factor, robust_whiten
+from egograph.factors.core import FRAME_ROLES, BodyBatch, Linearization, Tiles, check_kernel, custom_factor, robust_whiten_measurements
 
 
 @dataclass(frozen=True)
@@ -99,27 +99,25 @@ def linearize_smoothness(
     raw = np.concatenate([rot[:, 0], trans, rot[:, 1:].reshape(n, -1)], axis=1)
     sig = np.concatenate([np.repeat(sig_rot[:, :1], 3, 1), np.repeat(sig_trans[:, None], 3, 1), np.repeat(sig_rot[:, 1:], 3, 1)], axis=1)
 
-    # Jacobian blocks w.r.t. each frame's 75-tangent
+    # Jacobian tiles w.r.t. each frame's 75-tangent: residual 3-vector g
+    # (root rotation, root translation, joint g - 2) on the same 3 columns
     rot_blocks = [-Da0 * i0[:, :, None, None], Db1 * i1[:, :, None, None] - Da1 * i0[:, :, None, None], Db2 * i1[:, :, None, None]]
     trans_coef = [i0, -(i0 + i1), i1]
-    J = []
-    for k in range(3):
-        Jk = np.zeros((n, NV, NV))
-        # root rotation rows 0:3 <- root omega cols 0:3
-        Jk[:, 0:3, 0:3] = rot_blocks[k][:, 0]
-        # root translation rows 3:6 <- root v cols 3:6 (dp = R v)
-        Jk[:, 3:6, 3:6] = trans_coef[k][:, :, None] * Rroot[k]
-        for j in range(sk.NUM_BONES):
-            s = slice(6 + 3 * j, 9 + 3 * j)
-            Jk[:, s, s] = rot_blocks[k][:, j + 1]
-        J.append(Jk / sig[:, :, None])
+    sig3 = sig.reshape(n, NV // 3, 3, 1)
+    tiles = {}
+    for k, role in enumerate(FRAME_ROLES):
+        blocks = np.concatenate([rot_blocks[k][:, :1], (trans_coef[k][:, :, None] * Rroot[k])[:, None], rot_blocks[k][:, 1:]], axis=1)
+        tiles[role] = blocks / sig3  # (N, 25, 3, 3)
     # the kernel acts on each 3-vector: root rotation, root translation, each joint
     e = (raw / sig).reshape(n, NV // 3, 3)
-    r, jac = robust_whiten(
-        e, {role: Jk.reshape(n, NV // 3, 3, NV) for role, Jk in zip(("frame0", "frame1", "frame2"), J)},
-        config.kernel, config.kernel_threshold,
+    r, tiles = robust_whiten_measurements(e, tiles, config.kernel, config.kernel_threshold)
+    return Linearization(
+        "smoothness", np.asarray(frames), r, {role: Tiles(TILE_COLUMNS, J) for role, J in tiles.items()}, TILE_COLUMNS, raw=raw
     )
-    return Linearization("smoothness", np.asarray(frames), r, jac, raw=raw)
+
+
+TILE_COLUMNS = np.arange(NV, dtype=np.int64).reshape(NV // 3, 3)
+"""Rows and columns of each tile: residual 3-vector g acts on tangent columns 3g..3g+2."""
 
 
 def make_smoothness_factor(frames: tuple[int, int, int], dt0: float, dt1: float, body: BodyModel, config: SmoothnessConfig):

@@ -57,11 +57,25 @@ from egograph.factors.keypoints import KeypointConfig, linearize_keypoints
 from egograph.factors.posture import PostureConfig, linearize_posture
 from egograph.factors.smoothness import SmoothnessConfig, linearize_smoothness
 from egograph.recording import Estimate, Recording
-from egograph.solvers.assembly import assemble, damped, marquardt_damping, predicted_decrease
+from egograph.solvers import banded
+from egograph.solvers.normal_equations import (
+    CALIBRATION_DIM,
+    BandedSystem,
+    Layout,
+    assemble,
+    marquardt_damping,
+    predicted_decrease,
+    solve_gtsam,
+    to_gtsam,
+)
 from egograph.solvers.initialise import InitConfig, State, height_from_headset, initialise
 from egograph.solvers.problem import Problem, build_problem, segment_seen
 
 log = logging.getLogger(__name__)
+
+LINEAR_SOLVERS = ("banded", "gtsam")
+"""The damped system's solvers: the compiled block-banded Cholesky
+(:mod:`egograph.solvers.banded`) or GTSAM's elimination, the reference."""
 
 BONE_LENGTH_BOUNDS = (0.5, 1.6)
 """Bone lengths stay within these factors of the template's at the headset
@@ -115,9 +129,12 @@ class BatchConfig:
     window_overlap_frames: int = 60
     keypoint_uncertainty: bool = True
     calibrate_on_seen_segments_only: bool = False
+    linear_solver: str = "banded"
     progress: bool = True
 
     def __post_init__(self):
+        if self.linear_solver not in LINEAR_SOLVERS:
+            raise ValueError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {self.linear_solver!r}")
         if not 0 <= 2 * self.window_overlap_frames < self.window_frames:
             raise ValueError(
                 f"window_overlap_frames ({self.window_overlap_frames}) must be >= 0 and under half of window_frames ({self.window_frames})"
@@ -276,53 +293,43 @@ def contact_beliefs(problem: Problem, state: State, config: BatchConfig) -> np.n
 # --------------------------------------------------------------------------
 
 
-def elimination_ordering(problem: Problem, present: set[int]) -> gtsam.Ordering:
-    """Frames in time order, then the static unknowns (lengths, IMU
-    calibrations) that every frame touches, so fill-in stays a band.
-    Only keys in ``present`` (those in the graph) are ordered."""
-    ordering = gtsam.Ordering()
-    static = [keys.lengths()] + [keys.imu_calibration(i) for i in range(len(problem.rig.imus))]
-    for k in [keys.config(t) for t in range(problem.num_frames)] + static:
-        if k in present:
-            ordering.push_back(k)
-    return ordering
+def solve_damped(
+    system: BandedSystem, layout: Layout, damping: tuple[np.ndarray, np.ndarray], active_static: np.ndarray, method: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(G + D) dx = g``: (T, 75) frames, (S,) statics (0 where held), by
+    the compiled block-banded Cholesky ("banded") or GTSAM's multifrontal
+    elimination ("gtsam", the reference). Raises
+    :class:`~egograph.solvers.banded.NotPositiveDefinite`."""
+    if method == "gtsam":
+        return solve_gtsam(system, layout, damping, active_static)
+    factor = banded.factorize(system.band, system.border, system.corner, damping[0], damping[1], active_static)
+    return factor.solve(system.g_frames, system.g_static)
 
 
-def retract(problem: Problem, state: State, delta: gtsam.VectorValues, length_bounds: tuple[np.ndarray, np.ndarray]) -> State:
-    """Apply a solved increment to every unknown (on the manifolds); bone
-    lengths are projected into ``length_bounds`` (min, max) [m]."""
-    T = problem.num_frames
-    dx = np.zeros((T, NV))
-    for t in range(T):
-        k = keys.config(t)
-        if delta.exists(k):
-            dx[t] = delta.at(k)
-    T_new, R_new = retract_configuration(state.T_world_pelvis, state.R_local, dx)
-    lengths = state.lengths + (delta.at(keys.lengths()) if delta.exists(keys.lengths()) else 0.0)
-    lengths = np.clip(lengths, *length_bounds)
-    R_mount = state.calib.R_seg_imu.copy()
-    heading = state.calib.heading.copy()
-    for i in range(len(heading)):
-        k = keys.imu_calibration(i)
-        if delta.exists(k):
-            d = delta.at(k)
-            R_mount[i] = R_mount[i] @ lie.so3_exp(d[:3])
-            heading[i] += d[3]
+def retract(
+    state: State, dx_frames: np.ndarray, dx_static: np.ndarray, layout: Layout, length_bounds: tuple[np.ndarray, np.ndarray]
+) -> State:
+    """Apply a solved increment to every unknown (on the manifolds): (T, 75)
+    frames, (S,) statics in ``layout``; bone lengths are projected into
+    ``length_bounds`` (min, max) [m]."""
+    T_new, R_new = retract_configuration(state.T_world_pelvis, state.R_local, dx_frames)
+    lengths = np.clip(state.lengths + dx_static[layout.length_columns], *length_bounds)
+    calib = dx_static[layout.imu_offset(0):].reshape(layout.num_imus, CALIBRATION_DIM)
+    R_mount = state.calib.R_seg_imu @ lie.so3_exp(calib[:, :3]) if layout.num_imus else state.calib.R_seg_imu.copy()
+    heading = state.calib.heading + calib[:, 3]
     return State(T_new, R_new, lengths, CalibrationState(R_mount, heading))
 
 
 def _without_lengths(lin: Linearization) -> Linearization:
     """``lin`` with the bone lengths held: their Jacobians dropped (a family
     that only has them then adds nothing to the linear system)."""
-    return dataclasses.replace(lin, jacobians={r: J for r, J in lin.jacobians.items() if r != "lengths"})
+    return lin.without("lengths")
 
 
 def _without_calibration(lin: Linearization, items: np.ndarray) -> Linearization:
     """``lin`` with the calibration Jacobian of ``items`` (N,) bool zeroed:
     those items no longer inform the calibration."""
-    J = lin.jacobians["calibration"].copy()
-    J[items] = 0.0
-    return dataclasses.replace(lin, jacobians={**lin.jacobians, "calibration": J})
+    return lin.with_items_zeroed("calibration", items)
 
 
 def total_cost(lins: list[Linearization]) -> float:
@@ -394,10 +401,12 @@ def _levenberg_marquardt(
     its cost and the iterations run.
 
     The damping follows Nielsen's rule (scaled by the gain ratio of actual to
-    predicted decrease). Contacts are re-inferred every
+    predicted decrease); a damped system that is not positive definite
+    counts as a rejected step. Contacts are re-inferred every
     ``config.contact_update_iterations`` accepted steps; the cost is then
     re-evaluated with the new weights.
     """
+    layout = problem_layout(problem)
     bounds = (template * BONE_LENGTH_BOUNDS[0], template * BONE_LENGTH_BOUNDS[1])
     weights = contact_beliefs(problem, state, config)
     lins = linearize_all(problem, state, weights, template, config)
@@ -405,17 +414,22 @@ def _levenberg_marquardt(
     lam, nu, it, accepted = config.initial_lambda, 2.0, 0, 0
     bar = tqdm(total=iterations, desc="smoothing", unit="it", disable=not config.progress, leave=False)
     for it in range(1, iterations + 1):
-        system = assemble([_without_lengths(lin) for lin in lins] if hold_lengths else lins)
-        ordering = elimination_ordering(problem, set(system.diagonal))
+        system = assemble([_without_lengths(lin) for lin in lins] if hold_lengths else lins, layout)
+        active = system.active_static()
         while True:
             damping = marquardt_damping(system, lam)
-            delta = damped(system, damping).optimize(ordering)
-            candidate = retract(problem, state, delta, bounds)
-            cand_lins = linearize_all(problem, candidate, weights, template, config)
-            cand_cost = total_cost(cand_lins)
-            predicted = predicted_decrease(system, delta, damping)
-            rho = (cost - cand_cost) / predicted if predicted > 0 else -1.0
-            log.debug("  lambda %.1e: predicted decrease %.4g, actual %.4g", lam, predicted, cost - cand_cost)
+            try:
+                dx_frames, dx_static = solve_damped(system, layout, damping, active, config.linear_solver)
+            except banded.NotPositiveDefinite as exc:
+                log.warning("LM: the damped system is not positive definite at lambda %.1e (%s): more damping", lam, exc)
+                cand_cost, rho = np.inf, -1.0
+            else:
+                candidate = retract(state, dx_frames, dx_static, layout, bounds)
+                cand_lins = linearize_all(problem, candidate, weights, template, config)
+                cand_cost = total_cost(cand_lins)
+                predicted = predicted_decrease(system, dx_frames, dx_static, damping)
+                rho = (cost - cand_cost) / predicted if predicted > 0 else -1.0
+                log.debug("  lambda %.1e: predicted decrease %.4g, actual %.4g", lam, predicted, cost - cand_cost)
             if rho > 0:
                 lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
                 nu = 2.0
@@ -442,6 +456,11 @@ def _levenberg_marquardt(
             break
     bar.close()
     return state, lins, cost, it
+
+
+def problem_layout(problem: Problem) -> Layout:
+    """The unknowns of ``problem``'s normal equations: its frames, then the statics of its rig's IMUs."""
+    return Layout(problem.num_frames, len(problem.rig.imus))
 
 
 # --------------------------------------------------------------------------
@@ -474,16 +493,17 @@ def keypoint_sigma(problem: Problem, state: State, config: BatchConfig) -> np.nd
     """
     template = problem_template_lengths(problem, config)
     lins = linearize_all(problem, state, contact_beliefs(problem, state, config), template, config)
-    system = assemble([_without_lengths(lin) for lin in lins])
-    ordering = elimination_ordering(problem, set(system.diagonal))
+    layout = problem_layout(problem)
+    system = assemble([_without_lengths(lin) for lin in lins], layout)
+    active = system.active_static()
+    d_frames, d_static = system.diagonal
     for prior_sigma in UNCERTAINTY_PRIOR_SIGMAS:
-        regularised = damped(system, {key: np.full(len(d), prior_sigma**-2) for key, d in system.diagonal.items()})
+        prior = (np.full_like(d_frames, prior_sigma**-2), np.full_like(d_static, prior_sigma**-2))
         try:
-            tree = regularised.eliminateMultifrontal(ordering)
-            cov = np.stack([tree.marginalCovariance(keys.config(t)) for t in range(problem.num_frames)])
+            cov = frame_covariances(system, layout, prior, active, config.linear_solver)
             break
-        except RuntimeError as exc:
-            log.warning("keypoint uncertainty: GTSAM failed with a %.2g prior (%s)", prior_sigma, str(exc).strip().splitlines()[0])
+        except (RuntimeError, banded.NotPositiveDefinite) as exc:
+            log.warning("keypoint uncertainty: failed with a %.2g prior (%s)", prior_sigma, str(exc).strip().splitlines()[0])
     else:
         log.warning("keypoint uncertainty left out of the estimate: the system is too poorly conditioned")
         return None
@@ -491,6 +511,18 @@ def keypoint_sigma(problem: Problem, state: State, config: BatchConfig) -> np.nd
     J = batch.body.keypoint_jacobians(batch.kin)  # (T, 15, 3, 75)
     C = np.einsum("tkia,tab,tkib->tk", J, cov, J)  # traces of J C J^T
     return np.sqrt(np.maximum(C, 0.0) / 3.0)
+
+
+def frame_covariances(
+    system: BandedSystem, layout: Layout, damping: tuple[np.ndarray, np.ndarray], active_static: np.ndarray, method: str
+) -> np.ndarray:
+    """(T, 75, 75) the frames' diagonal blocks of ``(G + D)^-1``: by selected
+    inversion of the banded Cholesky, or (method "gtsam") from GTSAM's Bayes tree."""
+    if method == "gtsam":
+        graph, ordering = to_gtsam(system, layout, damping, active_static)
+        tree = graph.eliminateMultifrontal(ordering)
+        return np.stack([tree.marginalCovariance(keys.config(t)) for t in range(layout.num_frames)])
+    return banded.factorize(system.band, system.border, system.corner, damping[0], damping[1], active_static).frame_covariances()
 
 
 def estimate_from_state(problem: Problem, state: State, method: str, keypoint_sigma: np.ndarray | None = None) -> Estimate:

@@ -644,7 +644,7 @@ class FixedLagEstimator:
         weights = contact_beliefs(problem, state, self.config.factors)
         newest = np.array([len(window) - 1])
         lins = linearize_all(problem, state, weights, self._template, self.config.factors, newest=newest, static=static)
-        lins = [lin for lin in lins if any(r.startswith("frame") for r in lin.jacobians) != static]
+        lins = [lin for lin in lins if any(r.startswith("frame") for r in lin.tiles) != static]
         ids = np.array([f.index for f in window])
         if not static:
             self.last_linearizations = [replace(lin, frames=ids[lin.frames]) for lin in lins]
@@ -673,7 +673,7 @@ class FixedLagEstimator:
         w, V = np.linalg.eigh(S)
         W = V @ (np.swapaxes(V, 1, 2) / np.sqrt(w)[..., None])  # S^-1/2
         jac = {role: W @ J for role, J in lin.jacobians.items()}
-        return replace(lin, residual=(W @ lin.residual[..., None])[..., 0], jacobians=jac)
+        return lin.with_jacobians(jac, residual=(W @ lin.residual[..., None])[..., 0])
 
     def _anchor_jacobians(self, window: list[_Frame]) -> tuple[np.ndarray, ...]:
         """Per window frame, the maps from anchored increments to right
@@ -706,7 +706,7 @@ class FixedLagEstimator:
             elif role == "calibration":
                 J[:, :, 0:3] = J[:, :, 0:3] @ A_mount[lin.imu]
             jac[role] = J
-        return replace(lin, frames=ids[lin.frames], jacobians=jac)
+        return replace(lin.with_jacobians(jac), frames=ids[lin.frames])
 
     def _linearisation_point(self, window: list[_Frame]) -> dict[int, np.ndarray]:
         point = {keys.config(f.index): f.delta for f in window}

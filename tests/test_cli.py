@@ -63,6 +63,19 @@ def test_smooth_writes_the_estimate(smoothed):
     assert motion.family == "egograph" and motion.num_frames == n
 
 
+def test_smooth_with_gtsams_elimination_gives_the_same_estimate(smoothed, tmp_path):
+    from egograph.cli import LINEAR_SOLVERS
+    from egograph.solvers import batch
+
+    assert LINEAR_SOLVERS == batch.LINEAR_SOLVERS
+    rec_path, est_path, _ = smoothed
+    out = tmp_path / "gtsam.mcap"
+    argv = ["smooth", str(rec_path), "--out", str(out), "--iterations", "2", "--no-progress", "--linear-solver", "gtsam"]
+    assert main(argv) == 0
+    ours, reference = read_recording(est_path).estimate, read_recording(out).estimate
+    np.testing.assert_allclose(ours.keypoints, reference.keypoints, rtol=0, atol=1e-8)
+
+
 def test_smooth_without_truth_prints_no_accuracy(tmp_path, capsys):
     from dataclasses import replace
 

@@ -50,6 +50,11 @@ OURS = ("egograph-batch", "egograph-fixedlag", "egograph-fixedlag-smoothed")
 BASELINE_METHODS = ("triangulate", "filtered", "kmeans-calib", "pd-physics")
 METHODS = BASELINE_METHODS + OURS
 """Methods ``egograph bench`` runs by default, in table order."""
+REFERENCE_METHODS = ("egograph-batch-gtsam",)
+"""Methods run only when named in ``--methods``: ``egograph-batch`` with
+GTSAM's elimination as its linear solver (the reference of the compiled
+banded Cholesky: same estimate, its speed side by side)."""
+KNOWN_METHODS = METHODS + REFERENCE_METHODS
 
 UNAVAILABLE = {
     "egograph-physics": "the optimal-control physics stage (solvers/physics.py) is not built yet",
@@ -119,10 +124,11 @@ def run_method(method: str, rec) -> tuple[object, dict]:
     its method-specific speed fields; the streamed methods are :func:`run_stream`'s."""
     if rec.truth is not None:
         raise BenchError("a method must never see the truth")
-    if method == "egograph-batch":
+    if method in ("egograph-batch", "egograph-batch-gtsam"):
         from egograph.solvers.batch import BatchConfig, smooth
 
-        est, _ = smooth(rec, BatchConfig(progress=False))
+        solver = "gtsam" if method == "egograph-batch-gtsam" else "banded"
+        est, _ = smooth(rec, BatchConfig(progress=False, linear_solver=solver))
         return est, {}
     from egograph.eval.baselines import BASELINES
 
@@ -263,7 +269,7 @@ def run_bench(tasks: Sequence[BenchTask], jobs: int | None = None, progress: boo
     tasks of each recording, one job each, one at a time (module docstring)."""
     jobs = jobs or os.cpu_count() or 1
     alone = [[i] for i in range(len(tasks)) if tasks[i].method not in STREAMED]
-    alone.sort(key=lambda job: tasks[job[0]].method not in OURS)  # the heaviest first: the pool must not end on one
+    alone.sort(key=lambda job: tasks[job[0]].method not in OURS + REFERENCE_METHODS)  # the heaviest first: the pool must not end on one
     by_recording: dict[tuple, list[int]] = {}
     for i, task in enumerate(tasks):
         if task.method in STREAMED:
@@ -374,7 +380,7 @@ def _row_problem(row: object) -> str | None:
 
         known, needed = REAL_METHODS, ("method",)
     else:
-        known, needed = METHODS, ROW_KEYS
+        known, needed = KNOWN_METHODS, ROW_KEYS
     missing = [k for k in needed if k not in row]
     if missing:
         return f"no {', '.join(map(repr, missing))} (it has {sorted(map(str, row))})"
@@ -404,7 +410,7 @@ def summary_markdown(rows: Sequence[dict], columns: dict[str, str] | None = None
     rows = [r for r in rows if r.get("dataset") is None]
     main = [r for r in rows if r.get("sweep") is None and "error" not in r]
     out = []
-    order = {m: i for i, m in enumerate(METHODS)}
+    order = {m: i for i, m in enumerate(KNOWN_METHODS)}
     if main:
         present = [k for k in columns if k in ("method", "num_rows") or any(r.get(k) is not None for r in main)]
         cols = {k: columns[k] for k in present}
@@ -471,5 +477,5 @@ def check_methods(methods: Iterable[str]) -> None:
     for m in methods:
         if m in UNAVAILABLE:
             raise BenchError(f"method {m!r} cannot run in this version: {UNAVAILABLE[m]}")
-        if m not in METHODS:
-            raise BenchError(f"unknown method {m!r} (known: {', '.join(METHODS)})")
+        if m not in KNOWN_METHODS:
+            raise BenchError(f"unknown method {m!r} (known: {', '.join(KNOWN_METHODS)})")

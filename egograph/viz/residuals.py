@@ -450,7 +450,7 @@ def items_at(lins: Sequence[Linearization], frame: int) -> list[Linearization]:
         if not np.any(sel):
             continue
         meta = {k: v[sel] if isinstance(v, np.ndarray) and len(v) == n else v for k, v in lin.meta.items()}
-        out.append(Linearization(
+        out.append(Linearization.dense(
             lin.family, frames, lin.residual[sel], {},
             imu=None if lin.imu is None else lin.imu[sel], raw=None if lin.raw is None else lin.raw[sel], meta=meta,
         ))
@@ -474,7 +474,7 @@ def merge_items(lins: Sequence[Linearization]) -> list[Linearization]:
             k: np.concatenate([g.meta[k] for g in group]) if isinstance(v, np.ndarray) and len(v) == len(first.residual) else v
             for k, v in first.meta.items()
         }
-        out.append(Linearization(
+        out.append(Linearization.dense(
             first.family,
             np.concatenate([g.frames for g in group]),
             np.concatenate([g.residual for g in group]),

@@ -219,7 +219,7 @@ def _random_linearization(rng, family, roles, frames, n=4, rows=3, imu=None):
     from egograph.factors.core import ROLE_DIMS, Linearization
 
     jac = {r: rng.normal(size=(n, rows, ROLE_DIMS[r])) for r in roles}
-    return Linearization(family, frames, rng.normal(size=(n, rows)), jac, imu=imu)
+    return Linearization.dense(family, frames, rng.normal(size=(n, rows)), jac, imu=imu)
 
 
 def test_assembly_of_wide_and_narrow_items_is_the_dense_normal_equations():
@@ -362,7 +362,7 @@ def test_keypoint_uncertainty_falls_back_then_is_left_out_with_a_warning(noisy, 
     with caplog.at_level(logging.WARNING):
         sigma = batch.keypoint_sigma(problem, state, CONFIG)
     assert sigma is not None and np.all(np.isfinite(sigma))
-    assert any("GTSAM failed" in r.message for r in caplog.records)
+    assert any("failed with a" in r.message for r in caplog.records)
     monkeypatch.setattr(batch, "UNCERTAINTY_PRIOR_SIGMAS", (1e12,))
     caplog.clear()
     with caplog.at_level(logging.WARNING):
