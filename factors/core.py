@@ -12,11 +12,14 @@ whitened residuals and their Jacobians with respect to named *roles*:
 * ``calibration``: one IMU's [mounting rotation (3, right perturbation of
   ``R_seg_imu``), heading (1, [rad])].
 
-The batch solver stacks these straight into GTSAM ``JacobianFactor``s (one
-numpy call per family for the whole recording); :func:`custom_factor` wraps
-the same function as a nonlinear ``gtsam.CustomFactor`` over the keys of
-:mod:`egograph.keys` for GTSAM's own optimisers and ISAM2. Both therefore
-share one residual and one Jacobian.
+Each Jacobian comes as :class:`Tiles` over row groups of the residual (the
+columns each group touches), which the solvers add straight into the
+block-banded normal equations (:mod:`egograph.solvers.normal_equations`;
+one numpy call per family for the whole recording, the families listed in
+:mod:`egograph.solvers.graph`); :func:`custom_factor` wraps the same
+function as a nonlinear ``gtsam.CustomFactor`` over the keys of
+:mod:`egograph.keys`, for the Jacobian tests. Both therefore share one
+residual and one Jacobian.
 
 Residuals come out whitened: each family divides by sigmas in physical
 units and applies its robust kernel per measurement (:func:`robust_whiten`),

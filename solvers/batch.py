@@ -1,21 +1,19 @@
 """Offline smoothing of a whole recording: Levenberg-Marquardt over every
-frame, driven from Python, on GTSAM's sparse linear solver.
+frame, driven from Python, on a compiled block-banded Cholesky.
 
 Why a Python loop: GTSAM's C++ optimisers hand every Python ``CustomFactor``
 call a copy of the whole ``Values``, so their cost grows with the number of
 variables (measured: 100 factors over 10,000 variables linearise in 4.8 ms
 with ``graph.linearize`` but take 525 ms in one ``GaussNewtonOptimizer``
-iteration). Here each factor family linearises all its factors in one
-vectorised numpy call (:mod:`egograph.factors`); their normal equations go
-into ``gtsam.HessianFactor``s over per-frame tangent increments
-(:mod:`egograph.keys` increment layout, :mod:`egograph.solvers.assembly`); GTSAM eliminates
-the damped system (frames in time order, multifrontal); the step is
+iteration). Here every factor family linearises all its factors in one
+vectorised numpy call (:mod:`egograph.solvers.graph`); their tiles go
+straight into the block-banded normal equations
+(:mod:`egograph.solvers.normal_equations`), which the banded Cholesky
+solves (:mod:`egograph.solvers.banded`; GTSAM's multifrontal elimination of
+the same system is the reference, ``linear_solver="gtsam"``); the step is
 retracted on the manifold in numpy and accepted when the total cost
 decreases. The keypoints' marginal uncertainty comes from the same system
 at the solution (:func:`keypoint_sigma`).
-
-Contacts are inferred, not given: between iterations the contact weights
-are re-estimated from the current estimate's sole heights and speeds.
 """
 
 from __future__ import annotations
@@ -23,10 +21,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import gtsam
 import numpy as np
 from tqdm import tqdm
 
@@ -34,30 +30,19 @@ from egograph import keys, lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
 from egograph.factors.core import BodyBatch, CalibrationState, Linearization, retract_configuration
-from egograph.factors.bone_lengths import BoneLengthConfig, linearize_bone_length_prior, linearize_bone_symmetry
-from egograph.factors.contacts import (
-    ContactConfig,
-    infer_contacts_from_batch,
-    linearize_contact,
-    linearize_floor_clearance,
-    sole_points_local,
-)
-from egograph.factors.headset import HeadsetConfig, linearize_headset
-from egograph.factors.imu_acceleration import ImuAccelerationConfig, linearize_imu_acceleration
-from egograph.factors.imu_orientation import (
-    CalibrationPriorConfig,
-    ImuOrientationConfig,
-    linearize_calibration_prior,
-    linearize_imu_orientation,
-    linearize_mounting_twist,
-    mounting_twist_axes,
-)
-from egograph.factors.joint_limits import JointLimitConfig, linearize_joint_limits
-from egograph.factors.keypoints import KeypointConfig, linearize_keypoints
-from egograph.factors.posture import PostureConfig, linearize_posture
-from egograph.factors.smoothness import SmoothnessConfig, linearize_smoothness
 from egograph.recording import Estimate, Recording
 from egograph.solvers import banded
+from egograph.solvers.graph import (
+    FactorsConfig,
+    body_batch,
+    contact_beliefs,
+    linearize_all,
+    problem_template_lengths,
+    relinearize_contacts,
+    total_cost,
+    without_lengths,
+)
+from egograph.solvers.initialise import initialise
 from egograph.solvers.normal_equations import (
     CALIBRATION_DIM,
     BandedSystem,
@@ -68,8 +53,8 @@ from egograph.solvers.normal_equations import (
     solve_gtsam,
     to_gtsam,
 )
-from egograph.solvers.initialise import InitConfig, State, height_from_headset, initialise
-from egograph.solvers.problem import Problem, build_problem, segment_seen
+from egograph.solvers.problem import Problem, build_problem
+from egograph.solvers.state import State
 
 log = logging.getLogger(__name__)
 
@@ -85,50 +70,38 @@ less, and a bone driven towards zero length would stall the solver."""
 
 @dataclass(frozen=True)
 class BatchConfig:
-    """Settings of the offline smoother; every family's noise in its own config.
+    """Settings of the offline smoother: the factors' (:class:`FactorsConfig`)
+    and the solver's.
 
-    ``imu_acceleration`` None leaves the accelerometers out;
     ``keypoint_uncertainty`` adds each keypoint's marginal standard deviation
-    to the estimate (:func:`keypoint_sigma`, about a tenth of the solve's
-    time). A recording longer than ``window_frames`` frames is solved in windows of
-    that many frames overlapping by ``window_overlap_frames`` (:func:`smooth`),
-    which bounds the memory and the linear solves' size: measured peak RSS
-    of a 900-frame recording, 2.35 GB in one window of 900 frames, 0.94 GB
-    in windows of 300 (the dense 225 x 225 Hessian of each frame's
-    constant-velocity factor and GTSAM's elimination dominate).
-    ``calibrate_on_seen_segments_only``: an IMU orientation factor informs
-    its IMU's calibration (mounting and heading) only on frames where a
-    camera sees both ends of its segment
-    (:func:`~egograph.solvers.problem.segment_seen`; on every frame for a
-    segment without keypoints at both ends, or without cameras); on the
-    others it holds the segment to the current calibration. The streaming
-    estimator's default (:class:`~egograph.solvers.fixed_lag.FixedLagConfig`);
-    offline, where the unseen frames are smoothed from both sides, they
-    inform the calibration well (21 Bandai clips, seed 0: MPJPE 2.80 cm
-    with them, 3.81 without; IMU mounting at the end 10.6 against 13.2 deg).
+    to the estimate (:func:`keypoint_sigma`). A recording longer than
+    ``window_frames`` frames is solved in windows of that many frames
+    overlapping by ``window_overlap_frames`` (:func:`smooth`), which bounds
+    the memory and the linear solves' size. The schedule
+    (:func:`solve_stages`, :func:`_levenberg_marquardt`): at most
+    ``max_iterations`` LM iterations in stages; a stage ends early when an
+    accepted step decreases the cost by less than ``stage_tolerance``
+    (relative; the last stage: ``relative_tolerance``); contacts are
+    re-inferred when a step decreases the cost by less than
+    ``contact_settle_tolerance`` or after ``contact_update_iterations``
+    accepted steps; ``line_search`` retries a rejected step at half its
+    length before solving again with more damping. Settings chosen on
+    the tuning clips: ``docs/decisions.md``.
     """
 
-    headset: HeadsetConfig = field(default_factory=HeadsetConfig)
-    keypoints: KeypointConfig = field(default_factory=KeypointConfig)
-    imu: ImuOrientationConfig = field(default_factory=ImuOrientationConfig)
-    imu_acceleration: ImuAccelerationConfig | None = field(default_factory=ImuAccelerationConfig)
-    calibration_prior: CalibrationPriorConfig = field(default_factory=CalibrationPriorConfig)
-    bone_lengths: BoneLengthConfig = field(default_factory=BoneLengthConfig)
-    joint_limits: JointLimitConfig = field(default_factory=JointLimitConfig)
-    posture: PostureConfig = field(default_factory=PostureConfig)
-    contacts: ContactConfig = field(default_factory=ContactConfig)
-    smoothness: SmoothnessConfig = field(default_factory=SmoothnessConfig)
-    init: InitConfig = field(default_factory=InitConfig)
+    factors: FactorsConfig = field(default_factory=FactorsConfig)
     max_iterations: int = 40
     acceleration_start_iteration: int = 20
     acceleration_lengths_held_iterations: int = 10
     initial_lambda: float = 1e-4
     contact_update_iterations: int = 5
+    contact_settle_tolerance: float = 0.0
+    stage_tolerance: float = 0.0
     relative_tolerance: float = 1e-5
+    line_search: bool = False
     window_frames: int = 300
     window_overlap_frames: int = 60
     keypoint_uncertainty: bool = True
-    calibrate_on_seen_segments_only: bool = False
     linear_solver: str = "banded"
     progress: bool = True
 
@@ -155,137 +128,6 @@ class SolveReport:
     cost_final: float
     family_costs: dict[str, float]
     seconds: float
-
-
-# --------------------------------------------------------------------------
-# linearising every family
-# --------------------------------------------------------------------------
-
-
-def body_batch(state: State) -> BodyBatch:
-    """All frames of ``state`` on the template body with the state's bone lengths."""
-    return BodyBatch(BodyModel.template().with_bone_lengths(state.lengths), state.T_world_pelvis, state.R_local)
-
-
-def linearize_all(
-    problem: Problem,
-    state: State,
-    contact_weights: np.ndarray,
-    template_lengths: np.ndarray,
-    config: BatchConfig,
-    newest: np.ndarray | None = None,
-    static: bool = True,
-) -> list[Linearization]:
-    """Every factor of the recording, linearised at ``state``.
-
-    ``contact_weights`` (T, 2, 4) are the current contact beliefs of the sole points
-    (re-estimated by :func:`optimise` between iterations);
-    ``template_lengths`` (23,) [m] the bone lengths' prior
-    (:func:`problem_template_lengths`). ``newest`` (frame indices) keeps
-    only the items whose latest frame is one of them (a sliding window adds
-    the factors of its new frames this way; default: every frame);
-    ``static`` adds the priors on the bone lengths and IMU calibrations.
-    """
-    batch = body_batch(state)
-    batch.kin  # once for all frames: every family's take() slices it
-    taken: dict[bytes, BodyBatch] = {}
-
-    def take(f: np.ndarray) -> BodyBatch:
-        """One sub-batch per set of frames: families on the same frames share its memos (BodyBatch.memo)."""
-        key = np.asarray(f, dtype=np.int64).tobytes()
-        if key not in taken:
-            taken[key] = batch.take(f)
-        return taken[key]
-
-    T = problem.num_frames
-    frames = np.arange(T) if newest is None else np.unique(np.asarray(newest, dtype=int))
-    keep = np.zeros(T, dtype=bool)
-    keep[frames] = True
-    out: list[Linearization] = []
-    hf = problem.headset_frames[keep[problem.headset_frames]]
-    if len(hf):
-        out.append(linearize_headset(take(hf), hf, problem.T_world_head[keep[problem.headset_frames]], config.headset))
-    for cam in problem.cameras:
-        sel = keep[cam.frames]
-        if np.any(sel):
-            f = cam.frames[sel]
-            out.append(
-                linearize_keypoints(
-                    take(f), f, cam.pixels[sel], cam.depth[sel], cam.confidence[sel], cam.visible[sel], cam.camera, config.keypoints
-                )
-            )
-    for imu in problem.imus:
-        sel = keep[imu.frames]
-        if np.any(sel):
-            f = imu.frames[sel]
-            lin = linearize_imu_orientation(take(f), f, imu.R_world_sensor[sel], imu.segment, imu.index, state.calib, config.imu)
-            seen = segment_seen(problem, imu.segment) if config.calibrate_on_seen_segments_only else None
-            out.append(lin if seen is None else _without_calibration(lin, ~seen[f]))
-        if config.imu_acceleration is not None and imu.point is not None:
-            sel = keep[np.minimum(imu.accel_frames + 1, T - 1)]  # the item's latest frame is t + 1
-            if np.any(sel):
-                t = imu.accel_frames[sel]
-                f = np.stack([t - 1, t, t + 1], axis=1)
-                out.append(
-                    linearize_imu_acceleration(
-                        tuple(take(f[:, k]) for k in range(3)), f, problem.dt_s[t - 1], problem.dt_s[t],
-                        imu.v_world[sel], imu.point, imu.index, state.calib, config.imu_acceleration,
-                    )
-                )
-    if static:
-        if problem.imus:
-            out.append(linearize_calibration_prior(state.calib, config.calibration_prior))
-            held, axes, sigmas = mounting_twist_axes(problem.rig.imus, batch.body, config.calibration_prior)
-            if len(held):
-                out.append(linearize_mounting_twist(state.calib.R_seg_imu[held], held, axes, sigmas))
-        out.append(linearize_bone_length_prior(state.lengths, template_lengths, config.bone_lengths))
-        out.append(linearize_bone_symmetry(state.lengths, config.bone_lengths))
-    out.append(linearize_joint_limits(take(frames), frames, config.joint_limits))
-    out.append(linearize_posture(take(frames), frames, config.posture))
-    out.append(linearize_floor_clearance(take(frames), frames, problem.scene, config.contacts, SOLE))
-    pairs = frames[frames >= 1]
-    if len(pairs):
-        out.append(_linearize_contacts(problem, take, contact_weights, pairs, config))
-    triples = frames[frames >= 2]
-    if len(triples):
-        f = np.stack([triples - 2, triples - 1, triples], axis=1)
-        dt = problem.dt_s
-        out.append(
-            linearize_smoothness(
-                take(f[:, 0]), take(f[:, 1]), take(f[:, 2]), f, dt[triples - 2], dt[triples - 1], config.smoothness
-            )
-        )
-    return out
-
-
-SOLE = sole_points_local(BodyModel.template())
-"""Sole points (segments, offsets) of the template's feet, fixed for the
-contact factors (their offsets do not follow the bone lengths)."""
-
-
-def _linearize_contacts(
-    problem: Problem, take: Callable[[np.ndarray], BodyBatch], contact_weights: np.ndarray, newest: np.ndarray, config: BatchConfig
-) -> Linearization:
-    """Contact factors between each frame of ``newest`` (all >= 1) and the
-    frame before it; ``take(frames)`` gives those frames' sub-batch."""
-    pairs = np.stack([newest - 1, newest], axis=1)
-    return linearize_contact(
-        take(pairs[:, 0]), take(pairs[:, 1]), pairs, problem.dt_s[newest - 1], contact_weights[newest],
-        problem.scene, config.contacts, SOLE,
-    )
-
-
-def problem_template_lengths(problem: Problem, config: BatchConfig) -> np.ndarray:
-    """(23,) prior bone lengths [m]: the template at the height implied by the headset."""
-    return BodyModel.template(height_from_headset(problem, config.headset)).bone_lengths
-
-
-def contact_beliefs(problem: Problem, state: State, config: BatchConfig) -> np.ndarray:
-    """(T, 2, 4) contact weights of the sole points inferred from ``state``
-    and the feet's IMU accelerations."""
-    return infer_contacts_from_batch(
-        body_batch(state), problem.stamps_ns, problem.scene, config.contacts, SOLE, problem.foot_acceleration_mps2
-    )
 
 
 # --------------------------------------------------------------------------
@@ -320,36 +162,22 @@ def retract(
     return State(T_new, R_new, lengths, CalibrationState(R_mount, heading))
 
 
-def _without_lengths(lin: Linearization) -> Linearization:
-    """``lin`` with the bone lengths held: their Jacobians dropped (a family
-    that only has them then adds nothing to the linear system)."""
-    return lin.without("lengths")
-
-
-def _without_calibration(lin: Linearization, items: np.ndarray) -> Linearization:
-    """``lin`` with the calibration Jacobian of ``items`` (N,) bool zeroed:
-    those items no longer inform the calibration."""
-    return lin.with_items_zeroed("calibration", items)
-
-
-def total_cost(lins: list[Linearization]) -> float:
-    return float(sum(np.sum(lin.cost) for lin in lins))
-
-
 def optimise(problem: Problem, state: State, config: BatchConfig, hold_lengths: bool = False) -> tuple[State, SolveReport]:
     """Levenberg-Marquardt from ``state`` (module docstring), in stages when
     the accelerometers are used (:func:`solve_stages`). ``hold_lengths``
     keeps the bone lengths at ``state.lengths`` throughout (they leave the
     linear system)."""
     start = time.perf_counter()
-    template = problem_template_lengths(problem, config)
-    cost0 = total_cost(linearize_all(problem, state, contact_beliefs(problem, state, config), template, config))
+    template = problem_template_lengths(problem, config.factors)
+    cost0 = total_cost(linearize_all(problem, state, contact_beliefs(problem, state, config.factors), template, config.factors))
     iterations = 0
-    for stage_config, n, hold in solve_stages(config):
-        state, lins, cost, it = _levenberg_marquardt(problem, state, stage_config, template, n, hold or hold_lengths)
+    stages = solve_stages(config)
+    for k, (stage_config, n, hold) in enumerate(stages):
+        tolerance = config.relative_tolerance if k == len(stages) - 1 else config.stage_tolerance
+        state, lins, cost, it = _levenberg_marquardt(problem, state, stage_config, template, n, hold or hold_lengths, tolerance)
         iterations += it
     if stage_config is not config:  # the report's cost is the whole objective's
-        lins = linearize_all(problem, state, contact_beliefs(problem, state, config), template, config)
+        lins = linearize_all(problem, state, contact_beliefs(problem, state, config.factors), template, config.factors)
         cost = total_cost(lins)
     families: dict[str, float] = {}
     for lin in lins:
@@ -383,76 +211,116 @@ def solve_stages(config: BatchConfig) -> list[tuple[BatchConfig, int, bool]]:
       keeps the accelerometers' gain (5.04 -> 2.99 cm).
     """
     first = min(config.acceleration_start_iteration, config.max_iterations)
-    if config.imu_acceleration is None or first == 0:
+    if config.factors.imu_acceleration is None or first == 0:
         return [(config, config.max_iterations, False)]
     held = min(config.acceleration_lengths_held_iterations, config.max_iterations - first)
     stages = [
-        (dataclasses.replace(config, imu_acceleration=None), first, False),
+        (dataclasses.replace(config, factors=dataclasses.replace(config.factors, imu_acceleration=None)), first, False),
         (config, held, True),
         (config, config.max_iterations - first - held, False),
     ]
     return [s for s in stages if s[1] > 0]
 
 
-def _levenberg_marquardt(
-    problem: Problem, state: State, config: BatchConfig, template: np.ndarray, iterations: int, hold_lengths: bool
-) -> tuple[State, list[Linearization], float, int]:
-    """Up to ``iterations`` LM steps; returns the state, its linearisations,
-    its cost and the iterations run.
+@dataclass
+class _Damping:
+    """Nielsen's damping state of one stage of a solve."""
 
-    The damping follows Nielsen's rule (scaled by the gain ratio of actual to
-    predicted decrease); a damped system that is not positive definite
-    counts as a rejected step. Contacts are re-inferred every
-    ``config.contact_update_iterations`` accepted steps; the cost is then
-    re-evaluated with the new weights.
+    lam: float
+    nu: float = 2.0
+
+    def accept(self, rho: float) -> None:
+        self.lam = max(self.lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
+        self.nu = 2.0
+
+    def reject(self) -> None:
+        self.lam, self.nu = self.lam * self.nu, self.nu * 2.0
+
+
+def _levenberg_marquardt(
+    problem: Problem,
+    state: State,
+    config: BatchConfig,
+    template: np.ndarray,
+    iterations: int,
+    hold_lengths: bool,
+    tolerance: float,
+) -> tuple[State, list[Linearization], float, int]:
+    """Up to ``iterations`` LM steps, until an accepted step decreases the
+    cost by less than ``tolerance`` (relative); returns the state, its
+    linearisations, its cost and the iterations run.
+
+    The damping follows Nielsen's rule (``lambda`` scaled by the gain ratio
+    ``rho`` of actual to predicted decrease) from ``config.initial_lambda``
+    (each stage changes the objective, so it starts afresh). A rejected step is first retried at half its
+    length (the same direction, no new solve; the model's decrease at
+    ``alpha dx`` is ``alpha g'dx - alpha^2 (g'dx - dx'D dx) / 2``); a damped
+    system that is not positive definite counts as a rejected step.
+    Contacts are re-inferred when the cost has settled (an accepted step's
+    relative decrease under ``config.contact_settle_tolerance``) or after
+    ``config.contact_update_iterations`` accepted steps without; the cost is
+    then re-evaluated with the new weights.
     """
     layout = problem_layout(problem)
     bounds = (template * BONE_LENGTH_BOUNDS[0], template * BONE_LENGTH_BOUNDS[1])
-    weights = contact_beliefs(problem, state, config)
-    lins = linearize_all(problem, state, weights, template, config)
+    factors = config.factors
+    weights = contact_beliefs(problem, state, factors)
+    lins = linearize_all(problem, state, weights, template, factors)
     cost = total_cost(lins)
-    lam, nu, it, accepted = config.initial_lambda, 2.0, 0, 0
+    it, since_contacts = 0, 0
+    damping_state = _Damping(config.initial_lambda)
     bar = tqdm(total=iterations, desc="smoothing", unit="it", disable=not config.progress, leave=False)
+
+    def evaluate(dx_frames: np.ndarray, dx_static: np.ndarray, predicted: float):
+        candidate = retract(state, dx_frames, dx_static, layout, bounds)
+        cand_lins = linearize_all(problem, candidate, weights, template, factors)
+        cand_cost = total_cost(cand_lins)
+        rho = (cost - cand_cost) / predicted if predicted > 0 else -1.0
+        log.debug("  lambda %.1e: predicted decrease %.4g, actual %.4g", damping_state.lam, predicted, cost - cand_cost)
+        return candidate, cand_lins, cand_cost, rho
+
     for it in range(1, iterations + 1):
-        system = assemble([_without_lengths(lin) for lin in lins] if hold_lengths else lins, layout)
+        system = assemble(without_lengths(lins) if hold_lengths else lins, layout)
         active = system.active_static()
-        while True:
-            damping = marquardt_damping(system, lam)
+        cand_cost = np.inf
+        while damping_state.lam <= 1e8:
+            damping = marquardt_damping(system, damping_state.lam)
             try:
                 dx_frames, dx_static = solve_damped(system, layout, damping, active, config.linear_solver)
             except banded.NotPositiveDefinite as exc:
-                log.warning("LM: the damped system is not positive definite at lambda %.1e (%s): more damping", lam, exc)
-                cand_cost, rho = np.inf, -1.0
-            else:
-                candidate = retract(state, dx_frames, dx_static, layout, bounds)
-                cand_lins = linearize_all(problem, candidate, weights, template, config)
-                cand_cost = total_cost(cand_lins)
-                predicted = predicted_decrease(system, dx_frames, dx_static, damping)
-                rho = (cost - cand_cost) / predicted if predicted > 0 else -1.0
-                log.debug("  lambda %.1e: predicted decrease %.4g, actual %.4g", lam, predicted, cost - cand_cost)
+                log.warning("LM: the damped system is not positive definite at lambda %.1e (%s): more damping", damping_state.lam, exc)
+                damping_state.reject()
+                continue
+            predicted = predicted_decrease(system, dx_frames, dx_static, damping)
+            candidate, cand_lins, cand_cost, rho = evaluate(dx_frames, dx_static, predicted)
             if rho > 0:
-                lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
-                nu = 2.0
+                damping_state.accept(rho)
                 break
-            lam, nu = lam * nu, nu * 2.0
-            if lam > 1e8:
-                break
+            if config.line_search:
+                step_damping = float(np.sum(damping[0] * dx_frames**2) + np.sum(damping[1] * dx_static**2))
+                slope = 2.0 * predicted - step_damping  # g'dx
+                half = 0.5 * slope - 0.125 * (slope - step_damping)  # the model's decrease at dx / 2
+                candidate, cand_lins, cand_cost, rho = evaluate(0.5 * dx_frames, 0.5 * dx_static, half)
+                if rho > 0:
+                    damping_state.reject()  # the full step overshot: damp the next one more
+                    break
+            damping_state.reject()
         bar.update(1)
         if cand_cost >= cost:
-            log.info("LM stopped: no decrease at lambda %.1e", lam)
+            log.info("LM stopped: no decrease at lambda %.1e", damping_state.lam)
             break
         improvement = (cost - cand_cost) / max(cost, 1e-12)
         state, lins, cost = candidate, cand_lins, cand_cost
-        accepted += 1
-        if accepted % config.contact_update_iterations == 0 and problem.num_frames >= 2:
+        since_contacts += 1
+        settled = improvement < config.contact_settle_tolerance
+        if problem.num_frames >= 2 and (settled or since_contacts >= config.contact_update_iterations):
             # re-infer the contacts on the current estimate (iteratively re-weighted)
-            weights = contact_beliefs(problem, state, config)
-            contacts = _linearize_contacts(problem, body_batch(state).take, weights, np.arange(1, problem.num_frames), config)
-            lins = [contacts if lin.family == "contact" else lin for lin in lins]
-            cost = total_cost(lins)
+            weights = contact_beliefs(problem, state, factors)
+            lins = relinearize_contacts(lins, problem, state, weights, factors)
+            cost, since_contacts = total_cost(lins), 0
         bar.set_postfix(cost=f"{cost:.4g}")
-        log.debug("LM iteration %d: cost %.6g, lambda %.1e", it, cost, lam)
-        if improvement < config.relative_tolerance:
+        log.debug("LM iteration %d: cost %.6g, lambda %.1e", it, cost, damping_state.lam)
+        if improvement < tolerance:
             break
     bar.close()
     return state, lins, cost, it
@@ -491,10 +359,10 @@ def keypoint_sigma(problem: Problem, state: State, config: BatchConfig) -> np.nd
     Gaussian approximation at the solution: model errors (a template
     skeleton, unseen limbs) are not in it.
     """
-    template = problem_template_lengths(problem, config)
-    lins = linearize_all(problem, state, contact_beliefs(problem, state, config), template, config)
+    template = problem_template_lengths(problem, config.factors)
+    lins = linearize_all(problem, state, contact_beliefs(problem, state, config.factors), template, config.factors)
     layout = problem_layout(problem)
-    system = assemble([_without_lengths(lin) for lin in lins], layout)
+    system = assemble(without_lengths(lins), layout)
     active = system.active_static()
     d_frames, d_static = system.diagonal
     for prior_sigma in UNCERTAINTY_PRIOR_SIGMAS:
@@ -561,7 +429,7 @@ def smooth(rec: Recording, config: BatchConfig = BatchConfig()) -> tuple[Estimat
     estimate's one set of lengths (:func:`_smooth_in_windows`)."""
     problem = build_problem(rec)
     if problem.num_frames <= config.window_frames:
-        state = initialise(problem, config.headset, config.init, config.calibration_prior)
+        state = initialise(problem, config.factors.headset, config.factors.init, config.factors.calibration_prior)
         state, report = optimise(problem, state, config)
         sigma = keypoint_sigma(problem, state, config) if config.keypoint_uncertainty else None
         return estimate_from_state(problem, state, "egograph-batch", sigma), report
@@ -619,7 +487,7 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
     windows = tqdm(total=2 * len(bounds) - 1, desc="smoothing", unit="window", disable=not config.progress)
     for start, stop, keep_start, keep_stop in bounds:
         sub = problem.window(start, stop)
-        state = initialise(sub, config.headset, config.init, config.calibration_prior)
+        state = initialise(sub, config.factors.headset, config.factors.init, config.factors.calibration_prior)
         if previous is not None:
             prev_start, prev = previous
             shared = np.arange(start, prev_start + prev.T_world_pelvis.shape[0])

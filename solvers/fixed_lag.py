@@ -4,7 +4,7 @@ over GTSAM's fixed-lag smoothers, one frame at a time.
 ::
 
     message --> FrameAssembler --> frame t --> predict x_t (last pose, IMU segments turned as their IMUs)
-        --> linearise the factors whose newest frame is t (batch.linearize_all)
+        --> linearise the factors whose newest frame is t (graph.linearize_all)
         --> one LinearContainerFactor over  config(t-2) config(t-1) config(t)  lengths  imu_calibration(i)
         --> IncrementalFixedLagSmoother (ISAM2) | BatchFixedLagSmoother  (lag, e.g. 1 s)
         --> newest frame's estimate now; frames older than the lag: their smoothed estimate
@@ -89,10 +89,12 @@ from egograph.factors.smoothness import SmoothnessConfig
 from egograph.messages import Message
 from egograph.recording import Rig, Scene
 from egograph.solvers.assembly import assemble
-from egograph.solvers.batch import BONE_LENGTH_BOUNDS, BatchConfig, contact_beliefs, linearize_all
+from egograph.solvers.batch import BONE_LENGTH_BOUNDS
+from egograph.solvers.graph import IMU_ORIENTATION, FactorsConfig, contact_beliefs, linearize_all
 from egograph.solvers.framing import FrameAssembler, FrameMeasurements
-from egograph.solvers.initialise import State, height_from_headset, initialise
+from egograph.solvers.initialise import height_from_headset, initialise
 from egograph.solvers.problem import CameraData, ImuData, Problem, ProblemError
+from egograph.solvers.state import State
 
 log = logging.getLogger(__name__)
 
@@ -202,10 +204,9 @@ class FixedLagConfig:
             last pose as the prediction instead of extrapolating [s].
     """
 
-    factors: BatchConfig = field(
-        default_factory=lambda: BatchConfig(
-            progress=False, smoothness=CAUSAL_SMOOTHNESS, contacts=CAUSAL_CONTACTS, imu_acceleration=None,
-            calibrate_on_seen_segments_only=True,
+    factors: FactorsConfig = field(
+        default_factory=lambda: FactorsConfig(
+            smoothness=CAUSAL_SMOOTHNESS, contacts=CAUSAL_CONTACTS, imu_acceleration=None, calibrate_on_seen_segments_only=True
         )
     )
     lag_s: float = 1.0
@@ -666,7 +667,7 @@ class FixedLagEstimator:
 
     def _consider(self, lin: Linearization) -> Linearization:
         """IMU factors down-weighted by their calibration's uncertainty (module docstring)."""
-        if lin.family != "imu_orientation":
+        if lin.family != IMU_ORIENTATION.name:
             return lin
         Jc = lin.jacobians["calibration"]  # (N, 3, 4), whitened
         S = np.eye(3) + Jc @ self._calib_cov[lin.imu] @ np.swapaxes(Jc, 1, 2)

@@ -68,6 +68,7 @@ from egograph.factors.core import CalibrationState
 from egograph.factors.headset import HeadsetConfig
 from egograph.factors.imu_orientation import CalibrationPriorConfig
 from egograph.io.retarget import fit_configuration
+from egograph.solvers.state import State
 
 log = logging.getLogger(__name__)
 
@@ -81,22 +82,6 @@ class InitConfig:
 
     max_range_m: float = 2.5
     median_window: int = 5
-
-
-@dataclass(frozen=True)
-class State:
-    """The unknowns of a whole recording.
-
-    Attributes:
-        T_world_pelvis: (T, 4, 4); R_local: (T, 23, 3, 3).
-        lengths: (23,) bone lengths [m].
-        calib: IMU calibrations, indexed by rig IMU index.
-    """
-
-    T_world_pelvis: np.ndarray
-    R_local: np.ndarray
-    lengths: np.ndarray
-    calib: CalibrationState
 
 
 def detected_points(problem, config: InitConfig = InitConfig()) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,4 @@
-"""Shared test fixtures: locating ../shared/data beside the repository."""
+"""Shared test fixtures: locating ../shared/data beside the repository, and a real recording's linearisation."""
 
 from __future__ import annotations
 
@@ -37,3 +37,24 @@ def pytest_addoption(parser) -> None:
     group.addoption("--fuzz-cases", type=int, default=60, help="mutated recordings through the readers (default 60)")
     group.addoption("--fuzz-seed", type=int, default=0, help="the fuzz suite's seed (default 0)")
     group.addoption("--fuzz-long", action="store_true", help="the long run: 600 reader cases, 12 through the estimators")
+
+
+@pytest.fixture(scope="session")
+def real_lins():
+    """Every family's linearisation of a real recording (12 frames of a simulated procedural clip) and its layout."""
+    import dataclasses
+
+    from egograph.sim.procedural import procedural_motion
+    from egograph.sim.profile import load_profile
+    from egograph.sim.simulate import simulate
+    from egograph.solvers.graph import FactorsConfig, contact_beliefs, linearize_all, problem_template_lengths
+    from egograph.solvers.initialise import initialise
+    from egograph.solvers.normal_equations import Layout
+    from egograph.solvers.problem import build_problem
+
+    rec = simulate(procedural_motion(duration_s=8.0), load_profile(None), seed=3)
+    problem = build_problem(dataclasses.replace(rec, truth=None)).window(100, 112)
+    config = FactorsConfig()
+    state = initialise(problem, config.headset, config.init, config.calibration_prior)
+    lins = linearize_all(problem, state, contact_beliefs(problem, state, config), problem_template_lengths(problem, config), config)
+    return lins, Layout(problem.num_frames, len(problem.rig.imus))

@@ -88,8 +88,10 @@ from egograph.factors.imu_orientation import ImuOrientationConfig
 from egograph.factors.contacts import foot_contact_weights
 from egograph.io.gaittoolbox import DEFAULT_TRIAL, load_gaittoolbox, nominal_sensor_frames
 from egograph.recording import Estimate, ImuStream, Recording, Truth
-from egograph.solvers.batch import BatchConfig, contact_beliefs, estimate_from_state, smooth
-from egograph.solvers.initialise import State, initialise
+from egograph.solvers.batch import BatchConfig, estimate_from_state, smooth
+from egograph.solvers.graph import FactorsConfig, contact_beliefs
+from egograph.solvers.initialise import initialise
+from egograph.solvers.state import State
 from egograph.solvers.problem import build_problem, root_imu
 
 log = logging.getLogger(__name__)
@@ -146,7 +148,7 @@ def default_batch_config() -> BatchConfig:
       without averaging. On simulated sensors it halves the unseen legs'
       error (:func:`egograph.solvers.batch.solve_stages`).
     """
-    return BatchConfig(imu=ImuOrientationConfig(sigma_rad=float(np.deg2rad(4.0))), imu_acceleration=None, progress=False)
+    return BatchConfig(FactorsConfig(imu=ImuOrientationConfig(sigma_rad=float(np.deg2rad(4.0))), imu_acceleration=None), progress=False)
 
 
 @dataclass(frozen=True)
@@ -242,16 +244,17 @@ def _state_of(est: Estimate) -> State:
 def _run_batch(device: Recording, config: RealImuConfig) -> RealRun:
     est, report = smooth(device, config.batch)
     problem = build_problem(device)
-    contacts = foot_contact_weights(contact_beliefs(problem, _state_of(est), config.batch))
+    contacts = foot_contact_weights(contact_beliefs(problem, _state_of(est), config.batch.factors))
     extra = {"iterations": report.iterations, "cost_initial": report.cost_initial, "cost_final": report.cost_final}
     return RealRun(est, contacts, True, extra)
 
 
 def _run_init(device: Recording, config: RealImuConfig) -> RealRun:
     problem = build_problem(device)
-    state = initialise(problem, config.batch.headset, config.batch.init, config.batch.calibration_prior)
+    factors = config.batch.factors
+    state = initialise(problem, factors.headset, factors.init, factors.calibration_prior)
     est = estimate_from_state(problem, state, "egograph-init")
-    return RealRun(est, foot_contact_weights(contact_beliefs(problem, state, config.batch)), True, {})
+    return RealRun(est, foot_contact_weights(contact_beliefs(problem, state, factors)), True, {})
 
 
 def _run_direct(device: Recording, config: RealImuConfig) -> RealRun:

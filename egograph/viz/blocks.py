@@ -24,7 +24,7 @@ from egograph.factors.contacts import POINTS_PER_FOOT, sole_points_local
 from egograph.factors.core import BodyBatch
 from egograph.factors.imu_orientation import placement_segment
 from egograph.recording import Estimate, Truth
-from egograph.solvers.batch import BatchConfig
+from egograph.solvers.graph import FactorsConfig
 from egograph.solvers.problem import Problem
 from egograph.viz.residuals import Residuals, estimate_body, estimate_calibration, reprojections
 
@@ -155,7 +155,7 @@ def estimate_rows(
     problem: Problem,
     estimate: Estimate,
     sensors: SensorRows,
-    config: BatchConfig = BatchConfig(),
+    config: FactorsConfig = FactorsConfig(),
     truth: Truth | None = None,
     capsules: bool = False,
 ) -> EstimateRows:

@@ -59,6 +59,7 @@ calibration prior) hold their one value at every frame.
 from __future__ import annotations
 
 from egograph.body import skeleton as sk
+from egograph.solvers import graph
 
 FRAME_TIMELINE = "frame"
 TIME_TIMELINE = "time"
@@ -118,23 +119,10 @@ def total(family: str) -> str:
     return f"{TOTAL}/{family}"
 
 
-FAMILY_SERIES: dict[str, tuple[str, ...]] = {
-    "headset": ("whitened", "rotation_deg", "position_m"),
-    "keypoints": ("whitened", "pixel_px", "range_m", "weight"),
-    "imu_orientation": ("whitened", "angle_deg"),
-    "imu_acceleration": ("whitened", "error_m_s2"),
-    "calibration_prior": ("whitened", "mounting_deg", "heading_deg"),
-    "mounting_twist": ("whitened", "twist_deg"),
-    "bone_length_prior": ("whitened", "error_m"),
-    "bone_symmetry": ("whitened", "difference_m"),
-    "joint_limits": ("whitened", "excess_deg"),
-    "posture": ("whitened", "twist_deg", "hinge_plane_deg"),
-    "floor_clearance": ("whitened", "penetration_m"),
-    "contact": ("whitened", "velocity_m_s", "height_m"),
-    "smoothness": ("whitened", "root_rotation_deg_s", "root_position_m_s", "joints_deg_s"),
-}
+FAMILY_SERIES: dict[str, tuple[str, ...]] = {f.name: f.series for f in graph.FAMILIES}
 """The residual series of each factor family, under ``/residuals/<family>``
-(per camera for keypoints). Columns: keypoints per keypoint; imu_orientation,
+(per camera for keypoints), from the registry
+(:attr:`egograph.solvers.graph.Family.series`). Columns: keypoints per keypoint; imu_orientation,
 imu_acceleration (the error's norm, counted at the middle frame) and
 calibration_prior and mounting_twist per IMU; bone_length_prior per bone; bone_symmetry per
 left/right pair; joint_limits per limited joint; posture per twisted joint
@@ -148,7 +136,7 @@ this table gets ``whitened`` only."""
 
 def residual_series(family: str, series: str, camera_name: str | None = None) -> str:
     """``/residuals/<family>/<series>``, or ``/residuals/keypoints/<cam>/<series>``."""
-    if family == "keypoints":
+    if family == graph.KEYPOINTS.name:
         if camera_name is None:
             raise ValueError("keypoint residual series are per camera")
         return f"{RESIDUALS}/keypoints/{camera_name}/{series}"
@@ -158,7 +146,7 @@ def residual_series(family: str, series: str, camera_name: str | None = None) ->
 def family_series_paths(family: str, cameras: tuple[str, ...]) -> tuple[str, ...]:
     """Every series path of ``family`` for a rig with ``cameras``."""
     names = FAMILY_SERIES.get(family, ("whitened",))
-    if family == "keypoints":
+    if family == graph.KEYPOINTS.name:
         return tuple(residual_series(family, s, c) for c in cameras for s in names)
     return tuple(residual_series(family, s) for s in names)
 

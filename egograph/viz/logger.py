@@ -38,7 +38,7 @@ from egograph.factors.contacts import ground_plane
 from egograph.factors.core import Linearization
 from egograph.io.atomic import atomic_output
 from egograph.recording import Estimate, Recording, Rig, Truth
-from egograph.solvers.batch import BatchConfig
+from egograph.solvers.graph import FactorsConfig
 from egograph.solvers.problem import Problem, build_problem
 from egograph.viz import entities as ent
 from egograph.viz.blocks import FrameBlock, capsule_geometry, concat_rows, estimate_rows, sensor_rows, truth_rows
@@ -64,7 +64,7 @@ class ViewerConfig:
     """What the viewer shows and how it logs.
 
     Attributes:
-        solver: the factor families' configs the residuals are computed
+        factors: the factor families' configs the residuals are computed
             with (those the estimate was made with; default the smoother's).
         capsules: also log the body's collision capsules every frame.
         outlier_weight: a detection whose robust weight rho'(s)/s is below
@@ -82,7 +82,7 @@ class ViewerConfig:
         floor_margin_m, floor_step_m: floor grid beyond the headset's path, its cell [m].
     """
 
-    solver: BatchConfig = field(default_factory=lambda: BatchConfig(progress=False))
+    factors: FactorsConfig = field(default_factory=FactorsConfig)
     capsules: bool = False
     outlier_weight: float = 0.25
     window_frames: int = WINDOW_FRAMES
@@ -259,7 +259,7 @@ class ViewerLogger:
                 frames = np.arange(a, min(a + self.config.window_frames, T))
                 self.send_block(FrameBlock(frames, problem.stamps_ns[frames], sensor_rows(problem, frames)))
         else:
-            for frames, lins, weights in linearize_estimate(problem, estimate, self.config.solver, self.config.window_frames):
+            for frames, lins, weights in linearize_estimate(problem, estimate, self.config.factors, self.config.window_frames):
                 self.send_block(self._block(problem, frames, estimate_at(estimate, frames), lins, weights, rec.truth))
         if rec.truth is not None:
             self.log_truth(problem, rec.truth)
@@ -286,9 +286,9 @@ class ViewerLogger:
         sensors = sensor_rows(problem, frames)
         est = res = None
         if estimate is not None:
-            est = estimate_rows(problem, estimate, sensors, self.config.solver, truth, self.config.capsules)
+            est = estimate_rows(problem, estimate, sensors, self.config.factors, truth, self.config.capsules)
         if lins:
-            res = residuals_at(lins, frames, problem.rig, self.config.solver)
+            res = residuals_at(lins, frames, problem.rig, self.config.factors)
         return FrameBlock(frames, problem.stamps_ns[frames], sensors, est, res, weights)
 
     # ---------------------------------------------------------------- live
@@ -353,14 +353,14 @@ class ViewerLogger:
                     problem,
                     stack_estimates([p.estimate for p in run]),
                     sensor_rows(problem, np.array([p.frame for p in run])),
-                    self.config.solver,
+                    self.config.factors,
                     first.truth,
                     self.config.capsules,
                 )
                 for run in self._length_runs(pending)
             ])
         if first.items:
-            res = residuals_at(merge_items([i for p in pending for i in p.items]), frames, problem.rig, self.config.solver)
+            res = residuals_at(merge_items([i for p in pending for i in p.items]), frames, problem.rig, self.config.factors)
         if first.weights is not None:
             weights = np.concatenate([p.weights for p in pending])
         self.send_block(FrameBlock(frames, problem.stamps_ns[frames], sensor_rows(problem, frames), est, res, weights))

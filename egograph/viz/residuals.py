@@ -5,13 +5,13 @@
     Estimate --state_from_estimate--> State --linearize_all (windows of frames)--> [Linearization]
         --residuals_at--> Residuals: per family, cost per frame and series (whitened, raw in units)
 
-The linearisations are the solver's own (:func:`egograph.solvers.batch.linearize_all`,
+The linearisations are the solver's own (:func:`egograph.solvers.graph.linearize_all`,
 same configs, same contact inference), so what the viewer shows is what the
 smoother minimised. A recording is linearised in windows of frames (memory:
 a family's Jacobians are (frames, rows, 75)); each window carries one frame
 of context on either side so that the smoothness and contact factors of its
 own frames are exact. Contact weights are inferred once on the whole
-estimate (:func:`egograph.solvers.batch.contact_beliefs`), as the smoother
+estimate (:func:`egograph.solvers.graph.contact_beliefs`), as the smoother
 does between iterations; the smoother's final weights came from an earlier
 iterate, so its contact cost can differ slightly from the one shown here.
 
@@ -36,8 +36,9 @@ from egograph.factors.headset import head_frame
 from egograph.factors.contacts import foot_contact_weights
 from egograph.factors.keypoints import NUM_KEYPOINTS, RESIDUAL_DIM, KeypointConfig, keypoint_residual
 from egograph.recording import Estimate, FisheyeCamera, Rig
-from egograph.solvers.batch import BatchConfig, contact_beliefs, linearize_all, problem_template_lengths
-from egograph.solvers.initialise import State
+from egograph.solvers import graph
+from egograph.solvers.graph import FactorsConfig, contact_beliefs, linearize_all, problem_template_lengths
+from egograph.solvers.state import State
 from egograph.solvers.problem import Problem
 from egograph.viz import entities as ent
 
@@ -46,8 +47,12 @@ log = logging.getLogger(__name__)
 WINDOW_FRAMES = 1000
 """Frames linearised at once by :func:`linearize_estimate` (about 0.5 GB of Jacobians)."""
 
-ATTRIBUTED_ROLE = {"smoothness": 1, "contact": 1, "imu_acceleration": 1}
-"""Which of a multi-frame factor's frames it counts at (default: its first)."""
+def attributed_frames(lin: Linearization) -> np.ndarray:
+    """(N,) the frame each item of ``lin`` counts at: its family's
+    ``attributed_role`` (:class:`~egograph.solvers.graph.Family`; the first
+    frame for a family not in the registry)."""
+    fam = graph.FAMILY_BY_NAME.get(lin.family)
+    return lin.frames[:, min(0 if fam is None else fam.attributed_role, lin.frames.shape[1] - 1)]
 
 
 # --------------------------------------------------------------------------
@@ -124,7 +129,7 @@ def _shifted(lin: Linearization, offset: int) -> Linearization:
 
 
 def linearize_estimate(
-    problem: Problem, estimate: Estimate, config: BatchConfig = BatchConfig(), window_frames: int = WINDOW_FRAMES
+    problem: Problem, estimate: Estimate, config: FactorsConfig = FactorsConfig(), window_frames: int = WINDOW_FRAMES
 ) -> Iterator[tuple[np.ndarray, list[Linearization], np.ndarray]]:
     """Every factor of ``problem`` linearised at ``estimate``, window by window.
 
@@ -200,7 +205,7 @@ def _rows(lin: Linearization, frames: np.ndarray) -> np.ndarray:
     family without frames count at every frame (returns None)."""
     if lin.frames.shape[1] == 0:
         return None
-    f = lin.frames[:, min(ATTRIBUTED_ROLE.get(lin.family, 0), lin.frames.shape[1] - 1)]
+    f = attributed_frames(lin)
     pos = np.searchsorted(frames, f)
     pos = np.minimum(pos, len(frames) - 1)
     return np.where(frames[pos] == f, pos, -1)
@@ -227,7 +232,7 @@ def _whitened(lin: Linearization) -> np.ndarray:
 
 
 def residuals_at(
-    lins: Sequence[Linearization], frames: np.ndarray, rig: Rig, config: BatchConfig = BatchConfig()
+    lins: Sequence[Linearization], frames: np.ndarray, rig: Rig, config: FactorsConfig = FactorsConfig()
 ) -> Residuals:
     """Per-frame residuals of ``lins`` at the sorted problem frames ``frames``
     (items counted at other frames are left out)."""
@@ -240,9 +245,10 @@ def residuals_at(
     series: list[Series] = []
     cameras: dict[str, CameraResiduals] = {}
     for family, group in by_family.items():
-        if len(group) > 1 and family not in _PER_SENSOR:
+        per_sensor = family in graph.FAMILY_BY_NAME and graph.FAMILY_BY_NAME[family].per_sensor
+        if len(group) > 1 and not per_sensor:
             group = merge_items(group)  # e.g. the items of several windows
-        builder = _BUILDERS.get(family, _generic) if len(group) == 1 or family in _PER_SENSOR else _generic
+        builder = _BUILDERS.get(family, _generic) if len(group) == 1 or per_sensor else _generic
         rows = [_rows(lin, frames) for lin in group]
         cost = np.zeros(F)
         counted = np.zeros(F, dtype=bool)
@@ -409,24 +415,23 @@ def _smoothness(family, group, rows, F, rig, config, cameras):
     ])
 
 
-_PER_SENSOR = frozenset({"keypoints", "imu_orientation", "imu_acceleration", "calibration_prior", "mounting_twist"})
-"""Families with one linearisation per camera or IMU (or over all IMUs)."""
-
 _BUILDERS = {
-    "headset": _headset,
-    "keypoints": _keypoints,
-    "imu_orientation": _imu_orientation,
-    "imu_acceleration": _imu_acceleration,
-    "calibration_prior": _calibration_prior,
-    "mounting_twist": _mounting_twist,
-    "bone_length_prior": _bone_length_prior,
-    "bone_symmetry": _bone_symmetry,
-    "joint_limits": _joint_limits,
-    "posture": _posture,
-    "floor_clearance": _floor_clearance,
-    "contact": _contact,
-    "smoothness": _smoothness,
+    graph.HEADSET.name: _headset,
+    graph.KEYPOINTS.name: _keypoints,
+    graph.IMU_ORIENTATION.name: _imu_orientation,
+    graph.IMU_ACCELERATION.name: _imu_acceleration,
+    graph.CALIBRATION_PRIOR.name: _calibration_prior,
+    graph.MOUNTING_TWIST.name: _mounting_twist,
+    graph.BONE_LENGTH_PRIOR.name: _bone_length_prior,
+    graph.BONE_SYMMETRY.name: _bone_symmetry,
+    graph.JOINT_LIMITS.name: _joint_limits,
+    graph.POSTURE.name: _posture,
+    graph.FLOOR_CLEARANCE.name: _floor_clearance,
+    graph.CONTACT.name: _contact,
+    graph.SMOOTHNESS.name: _smoothness,
 }
+"""The viewer's series of each family (its ``series``, in units); a family
+without one shows its whitened residual per frame (:func:`_generic`)."""
 
 
 # --------------------------------------------------------------------------
@@ -445,7 +450,7 @@ def items_at(lins: Sequence[Linearization], frame: int) -> list[Linearization]:
         if lin.frames.shape[1] == 0:
             sel, frames = np.ones(n, dtype=bool), np.full((n, 1), frame, dtype=np.int64)
         else:
-            sel = lin.frames[:, min(ATTRIBUTED_ROLE.get(lin.family, 0), lin.frames.shape[1] - 1)] == frame
+            sel = attributed_frames(lin) == frame
             frames = lin.frames[sel]
         if not np.any(sel):
             continue

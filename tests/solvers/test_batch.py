@@ -21,7 +21,8 @@ from egograph.io.retarget import fit_configuration
 from egograph.sim.profile import load_profile
 from egograph.sim.simulate import load_motion, simulate
 from egograph.solvers.batch import BatchConfig, estimate_from_state, optimise, smooth
-from egograph.solvers.initialise import State, initialise
+from egograph.solvers.initialise import initialise
+from egograph.solvers.state import State
 from egograph.solvers.problem import build_problem
 
 MOTION = "procedural:8"
@@ -49,7 +50,7 @@ def mpjpe_cm(rec, problem, state) -> float:
 def noisy():
     rec = simulate(load_motion(MOTION), load_profile(None), seed=0)
     problem = build_problem(blind(rec))
-    start = initialise(problem, CONFIG.headset, CONFIG.init)
+    start = initialise(problem, CONFIG.factors.headset, CONFIG.factors.init)
     state, report = optimise(problem, start, CONFIG)
     return rec, problem, start, state, report
 
@@ -150,13 +151,14 @@ def outlier_rec():
 
 def test_outliers_do_not_pull_the_estimate(outlier_rec):
     config = dataclasses.replace(CONFIG, max_iterations=5)
-    least_squares = dataclasses.replace(config, keypoints=dataclasses.replace(config.keypoints, kernel=None))
-    assert config.keypoints.kernel is not None
+    keypoints = dataclasses.replace(config.factors.keypoints, kernel=None)
+    least_squares = dataclasses.replace(config, factors=dataclasses.replace(config.factors, keypoints=keypoints))
+    assert config.factors.keypoints.kernel is not None
     robust, _ = smooth(blind(outlier_rec), config)
     plain, _ = smooth(blind(outlier_rec), least_squares)
     m_robust = evaluate(outlier_rec.truth, robust, scene=outlier_rec.scene)["mpjpe_cm"]
     m_plain = evaluate(outlier_rec.truth, plain, scene=outlier_rec.scene)["mpjpe_cm"]
-    assert m_robust < m_plain, f"MPJPE {m_robust:.2f} cm robust ({config.keypoints.kernel}), {m_plain:.2f} cm least squares"
+    assert m_robust < m_plain, f"MPJPE {m_robust:.2f} cm robust ({config.factors.keypoints.kernel}), {m_plain:.2f} cm least squares"
 
 
 @pytest.fixture(scope="module")
@@ -282,13 +284,14 @@ def test_calibration_learns_only_on_seen_segments_when_asked(noisy):
     """With ``calibrate_on_seen_segments_only`` an IMU orientation factor's
     calibration Jacobian is zero exactly on the frames whose segment no
     camera sees both ends of; its residual and frame Jacobian are unchanged."""
-    from egograph.solvers.batch import contact_beliefs, linearize_all, problem_template_lengths
+    from egograph.solvers.graph import contact_beliefs, linearize_all, problem_template_lengths
     from egograph.solvers.problem import segment_seen
 
     _, problem, start, _, _ = noisy
-    args = (problem, start, contact_beliefs(problem, start, CONFIG), problem_template_lengths(problem, CONFIG))
-    every = [lin for lin in linearize_all(*args, CONFIG) if lin.family == "imu_orientation"]
-    seen_only = [lin for lin in linearize_all(*args, dataclasses.replace(CONFIG, calibrate_on_seen_segments_only=True))
+    factors = CONFIG.factors
+    args = (problem, start, contact_beliefs(problem, start, factors), problem_template_lengths(problem, factors))
+    every = [lin for lin in linearize_all(*args, factors) if lin.family == "imu_orientation"]
+    seen_only = [lin for lin in linearize_all(*args, dataclasses.replace(factors, calibrate_on_seen_segments_only=True))
                  if lin.family == "imu_orientation"]
     assert len(every) == len(seen_only) == len(problem.imus)
     for imu, a, b in zip(problem.imus, every, seen_only):
@@ -308,8 +311,9 @@ def test_solve_stages_bring_in_the_accelerometers_after_the_other_families():
 
     config = BatchConfig(max_iterations=40, acceleration_start_iteration=20, acceleration_lengths_held_iterations=10)
     stages = solve_stages(config)
-    assert [(c.imu_acceleration is not None, n, held) for c, n, held in stages] == [(False, 20, False), (True, 10, True), (True, 10, False)]
-    assert solve_stages(dataclasses.replace(config, imu_acceleration=None)) == [(dataclasses.replace(config, imu_acceleration=None), 40, False)]
+    assert [(c.factors.imu_acceleration is not None, n, held) for c, n, held in stages] == [(False, 20, False), (True, 10, True), (True, 10, False)]
+    without = dataclasses.replace(config, factors=dataclasses.replace(config.factors, imu_acceleration=None))
+    assert solve_stages(without) == [(without, 40, False)]
 
 
 def test_accelerometers_steady_the_unseen_joints(noisy):
@@ -318,7 +322,7 @@ def test_accelerometers_steady_the_unseen_joints(noisy):
     rec, problem, start, _, _ = noisy
     config = BatchConfig(max_iterations=24, acceleration_start_iteration=12, acceleration_lengths_held_iterations=4, progress=False)
     with_acc, report = optimise(problem, start, config)
-    without, _ = optimise(problem, start, dataclasses.replace(config, imu_acceleration=None))
+    without, _ = optimise(problem, start, dataclasses.replace(config, factors=dataclasses.replace(config.factors, imu_acceleration=None)))
     m_with = evaluate(rec.truth, estimate_from_state(problem, with_acc, "with"), scene=rec.scene)
     m_without = evaluate(rec.truth, estimate_from_state(problem, without, "without"), scene=rec.scene)
     assert "imu_acceleration" in report.family_costs

@@ -190,12 +190,10 @@ def test_skipped_frames_output_the_prediction_and_never_enter_the_window(rec):
 
 def test_accelerometers_enter_the_window_when_enabled(rec):
     from egograph.factors.imu_acceleration import ImuAccelerationConfig
-    from egograph.solvers.batch import BatchConfig
     from egograph.solvers.fixed_lag import CAUSAL_CONTACTS, CAUSAL_SMOOTHNESS
+    from egograph.solvers.graph import FactorsConfig
 
-    factors = BatchConfig(
-        progress=False, smoothness=CAUSAL_SMOOTHNESS, contacts=CAUSAL_CONTACTS, imu_acceleration=ImuAccelerationConfig()
-    )
+    factors = FactorsConfig(smoothness=CAUSAL_SMOOTHNESS, contacts=CAUSAL_CONTACTS, imu_acceleration=ImuAccelerationConfig())
     est = FixedLagEstimator(rec.rig, None, FixedLagConfig(factors=factors))
     outputs = 0
     for m in messages_from_recording(dataclasses.replace(rec, truth=None)):

@@ -23,8 +23,9 @@ from egograph.body import skeleton as sk
 from egograph.factors.core import CalibrationState
 from egograph.sim.profile import load_profile
 from egograph.sim.simulate import load_motion, simulate
-from egograph.solvers.batch import BatchConfig, body_batch, contact_beliefs, linearize_all, problem_template_lengths
-from egograph.solvers.initialise import State, initialise
+from egograph.solvers.graph import FactorsConfig, body_batch, contact_beliefs, linearize_all, problem_template_lengths
+from egograph.solvers.initialise import initialise
+from egograph.solvers.state import State
 from egograph.solvers.problem import build_problem
 
 MEASUREMENTS = ("headset", "keypoints", "imu_orientation", "imu_acceleration", "contact", "floor_clearance", "smoothness")
@@ -61,7 +62,7 @@ def _turn_forearm_and_mounting(problem, state, imu: str, theta: float) -> State:
 def problem_and_state():
     rec = simulate(load_motion("procedural:8"), load_profile(None), seed=0)
     problem = build_problem(dataclasses.replace(rec, truth=None))
-    config = BatchConfig(progress=False)
+    config = FactorsConfig()
     return problem, initialise(problem, config.headset, config.init, config.calibration_prior), config
 
 

@@ -12,7 +12,7 @@ from egograph.body.model import BodyModel
 from egograph.factors.core import BodyBatch
 from egograph.factors.imu_orientation import imu_orientation_residual
 from egograph.factors.keypoints import KeypointConfig, linearize_keypoints
-from egograph.solvers.batch import BatchConfig, contact_beliefs, linearize_all, problem_template_lengths
+from egograph.solvers.graph import FactorsConfig, contact_beliefs, linearize_all, problem_template_lengths
 from egograph.viz import entities as ent
 from egograph.viz.residuals import (
     estimate_body,
@@ -22,7 +22,7 @@ from egograph.viz.residuals import (
     state_from_estimate,
 )
 
-CONFIG = BatchConfig(progress=False)
+CONFIG = FactorsConfig()
 
 
 def all_residuals(problem, estimate, window_frames):

@@ -1,0 +1,413 @@
+"""The factor graph that the offline smoother, the stream and the viewer
+share: every factor family in one registry, and linearising them all.
+
+::
+
+    Problem + State + contact weights --linearize_all--> [Linearization]   (one or a few per family)
+                                         for family in FAMILIES: family.linearize(Context)
+
+A :class:`Family` says what it acts on (the frames of the graph, or only the
+static unknowns: bone lengths and IMU calibrations), how it linearises its
+items whose newest frame is one of the context's frames (vectorised over
+all of them: one numpy call per family, :mod:`egograph.factors`), the frame
+the viewer attributes an item to, and its viewer series. Adding a family is
+one module in ``factors/`` (residual and Jacobians, with its config) plus
+its config field in :class:`FactorsConfig` and one entry in
+:data:`FAMILIES`; the solvers, the viewer's tables and the Jacobian test
+iterate over the registry.
+
+Contacts are inferred, not given: between iterations the contact weights
+are re-estimated from the current estimate's sole heights and speeds
+(:func:`contact_beliefs`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from egograph.body.model import BodyModel
+from egograph.factors.bone_lengths import BoneLengthConfig, linearize_bone_length_prior, linearize_bone_symmetry
+from egograph.factors.contacts import (
+    ContactConfig,
+    infer_contacts_from_batch,
+    linearize_contact,
+    linearize_floor_clearance,
+    sole_points_local,
+)
+from egograph.factors.core import BodyBatch, Linearization
+from egograph.factors.headset import HeadsetConfig, linearize_headset
+from egograph.factors.imu_acceleration import ImuAccelerationConfig, linearize_imu_acceleration
+from egograph.factors.imu_orientation import (
+    CalibrationPriorConfig,
+    ImuOrientationConfig,
+    linearize_calibration_prior,
+    linearize_imu_orientation,
+    linearize_mounting_twist,
+    mounting_twist_axes,
+)
+from egograph.factors.joint_limits import JointLimitConfig, linearize_joint_limits
+from egograph.factors.keypoints import KeypointConfig, linearize_keypoints
+from egograph.factors.posture import PostureConfig, linearize_posture
+from egograph.factors.smoothness import SmoothnessConfig, linearize_smoothness
+from egograph.solvers.initialise import InitConfig, height_from_headset
+from egograph.solvers.problem import Problem, segment_seen
+from egograph.solvers.state import State
+
+
+@dataclass(frozen=True)
+class FactorsConfig:
+    """Every family's settings (noise, kernels) and the initialiser's: what
+    the offline smoother and the stream share.
+
+    ``imu_acceleration`` None leaves the accelerometers out.
+    ``families``: the graph's families, every registered one
+    (:data:`FAMILIES`) by default; another tuple of :class:`Family` replaces them (e.g. ``FAMILIES + (mine,)``: a
+    family of one's own, its settings bound in its ``linearize``).
+    ``calibrate_on_seen_segments_only``: an IMU orientation factor informs
+    its IMU's calibration (mounting and heading) only on frames where a
+    camera sees both ends of its segment
+    (:func:`~egograph.solvers.problem.segment_seen`; on every frame for a
+    segment without keypoints at both ends, or without cameras); on the
+    others it holds the segment to the current calibration. The streaming
+    estimator's default (:class:`~egograph.solvers.fixed_lag.FixedLagConfig`);
+    offline, where the unseen frames are smoothed from both sides, they
+    inform the calibration well (21 Bandai clips, seed 0: MPJPE 2.80 cm
+    with them, 3.81 without; IMU mounting at the end 10.6 against 13.2 deg).
+    """
+
+    headset: HeadsetConfig = field(default_factory=HeadsetConfig)
+    keypoints: KeypointConfig = field(default_factory=KeypointConfig)
+    imu: ImuOrientationConfig = field(default_factory=ImuOrientationConfig)
+    imu_acceleration: ImuAccelerationConfig | None = field(default_factory=ImuAccelerationConfig)
+    calibration_prior: CalibrationPriorConfig = field(default_factory=CalibrationPriorConfig)
+    bone_lengths: BoneLengthConfig = field(default_factory=BoneLengthConfig)
+    joint_limits: JointLimitConfig = field(default_factory=JointLimitConfig)
+    posture: PostureConfig = field(default_factory=PostureConfig)
+    contacts: ContactConfig = field(default_factory=ContactConfig)
+    smoothness: SmoothnessConfig = field(default_factory=SmoothnessConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    calibrate_on_seen_segments_only: bool = False
+    families: tuple["Family", ...] = field(default_factory=lambda: FAMILIES)
+
+
+SOLE = sole_points_local(BodyModel.template())
+"""Sole points (segments, offsets) of the template's feet, fixed for the
+contact factors (their offsets do not follow the bone lengths)."""
+
+
+# --------------------------------------------------------------------------
+# the registry
+# --------------------------------------------------------------------------
+
+
+@dataclass
+class Context:
+    """What a family linearises from.
+
+    Attributes:
+        problem: the measurements on frames.
+        state: the linearisation point.
+        contact_weights: (T, 2, 4) contact beliefs of the sole points.
+        template_lengths: (23,) the bone lengths' prior [m].
+        config: every family's settings.
+        keep: (T,) bool: the frames whose items are wanted (an item is
+            wanted when its newest frame is kept).
+        batch: the body of every frame of ``state``.
+    """
+
+    problem: Problem
+    state: State
+    contact_weights: np.ndarray
+    template_lengths: np.ndarray
+    config: FactorsConfig
+    keep: np.ndarray
+    batch: BodyBatch
+    _taken: dict[bytes, BodyBatch] = field(default_factory=dict, repr=False)
+
+    @property
+    def frames(self) -> np.ndarray:
+        """The kept frames' indices, ascending."""
+        return np.flatnonzero(self.keep)
+
+    def take(self, frames: np.ndarray) -> BodyBatch:
+        """The sub-batch of ``frames``, one per set of frames: families on
+        the same frames share its memos (:meth:`BodyBatch.memo`)."""
+        key = np.asarray(frames, dtype=np.int64).tobytes()
+        if key not in self._taken:
+            self._taken[key] = self.batch.take(frames)
+        return self._taken[key]
+
+    def newest_in(self, frames: np.ndarray) -> np.ndarray:
+        """(N,) bool: which of ``frames`` (N,) are kept (for items whose
+        newest frame is ``frames``)."""
+        return self.keep[np.asarray(frames, dtype=np.int64)]
+
+
+@dataclass(frozen=True)
+class Family:
+    """One factor family of the graph.
+
+    Attributes:
+        name: the ``family`` of its linearisations.
+        linearize: its linearisations in a :class:`Context` (none where it
+            has no items there).
+        static: it acts on the static unknowns only (bone lengths, IMU
+            calibrations): added once, not per frame.
+        attributed_role: the frame role (0, 1, 2) whose frame an item is
+            counted at in the viewer (e.g. a three-frame term at its middle).
+        series: its residual series under ``/residuals/<name>/`` in the
+            viewer (``whitened`` first; :mod:`egograph.viz.residuals`).
+        per_sensor: one linearisation per camera or IMU (or over all IMUs).
+    """
+
+    name: str
+    linearize: Callable[[Context], list[Linearization]]
+    static: bool = False
+    attributed_role: int = 0
+    series: tuple[str, ...] = ("whitened",)
+    per_sensor: bool = False
+
+
+def _headset(ctx: Context) -> list[Linearization]:
+    p = ctx.problem
+    sel = ctx.newest_in(p.headset_frames)
+    if not np.any(sel):
+        return []
+    f = p.headset_frames[sel]
+    return [linearize_headset(ctx.take(f), f, p.T_world_head[sel], ctx.config.headset)]
+
+
+def _keypoints(ctx: Context) -> list[Linearization]:
+    out = []
+    for cam in ctx.problem.cameras:
+        sel = ctx.newest_in(cam.frames)
+        if np.any(sel):
+            f = cam.frames[sel]
+            out.append(linearize_keypoints(
+                ctx.take(f), f, cam.pixels[sel], cam.depth[sel], cam.confidence[sel], cam.visible[sel], cam.camera,
+                ctx.config.keypoints,
+            ))  # fmt: skip
+    return out
+
+
+def _imu_orientation(ctx: Context) -> list[Linearization]:
+    out = []
+    for imu in ctx.problem.imus:
+        sel = ctx.newest_in(imu.frames)
+        if not np.any(sel):
+            continue
+        f = imu.frames[sel]
+        lin = linearize_imu_orientation(ctx.take(f), f, imu.R_world_sensor[sel], imu.segment, imu.index, ctx.state.calib, ctx.config.imu)
+        if ctx.config.calibrate_on_seen_segments_only:
+            lin = lin.with_items_zeroed("calibration", ~segment_seen(ctx.problem, imu.segment)[f])
+        out.append(lin)
+    return out
+
+
+def _imu_acceleration(ctx: Context) -> list[Linearization]:
+    config, p = ctx.config.imu_acceleration, ctx.problem
+    if config is None:
+        return []
+    out = []
+    for imu in p.imus:
+        if imu.point is None:
+            continue
+        sel = ctx.newest_in(np.minimum(imu.accel_frames + 1, p.num_frames - 1))  # the item's newest frame is t + 1
+        if not np.any(sel):
+            continue
+        t = imu.accel_frames[sel]
+        f = np.stack([t - 1, t, t + 1], axis=1)
+        out.append(linearize_imu_acceleration(
+            tuple(ctx.take(f[:, k]) for k in range(3)), f, p.dt_s[t - 1], p.dt_s[t],
+            imu.v_world[sel], imu.point, imu.index, ctx.state.calib, config,
+        ))  # fmt: skip
+    return out
+
+
+def _calibration_prior(ctx: Context) -> list[Linearization]:
+    if not ctx.problem.imus:
+        return []
+    return [linearize_calibration_prior(ctx.state.calib, ctx.config.calibration_prior)]
+
+
+def _mounting_twist(ctx: Context) -> list[Linearization]:
+    if not ctx.problem.imus:
+        return []
+    held, axes, sigmas = mounting_twist_axes(ctx.problem.rig.imus, ctx.batch.body, ctx.config.calibration_prior)
+    return [linearize_mounting_twist(ctx.state.calib.R_seg_imu[held], held, axes, sigmas)] if len(held) else []
+
+
+def _bone_length_prior(ctx: Context) -> list[Linearization]:
+    return [linearize_bone_length_prior(ctx.state.lengths, ctx.template_lengths, ctx.config.bone_lengths)]
+
+
+def _bone_symmetry(ctx: Context) -> list[Linearization]:
+    return [linearize_bone_symmetry(ctx.state.lengths, ctx.config.bone_lengths)]
+
+
+def _joint_limits(ctx: Context) -> list[Linearization]:
+    return [linearize_joint_limits(ctx.take(ctx.frames), ctx.frames, ctx.config.joint_limits)]
+
+
+def _posture(ctx: Context) -> list[Linearization]:
+    return [linearize_posture(ctx.take(ctx.frames), ctx.frames, ctx.config.posture)]
+
+
+def _floor_clearance(ctx: Context) -> list[Linearization]:
+    return [linearize_floor_clearance(ctx.take(ctx.frames), ctx.frames, ctx.problem.scene, ctx.config.contacts, SOLE)]
+
+
+def _contact(ctx: Context) -> list[Linearization]:
+    newest = ctx.frames[ctx.frames >= 1]
+    return [contact_linearization(ctx, newest)] if len(newest) else []
+
+
+def contact_linearization(ctx: Context, newest: np.ndarray) -> Linearization:
+    """Contact factors between each frame of ``newest`` (all >= 1) and the
+    frame before it, at ``ctx.contact_weights``."""
+    pairs = np.stack([newest - 1, newest], axis=1)
+    return linearize_contact(
+        ctx.take(pairs[:, 0]), ctx.take(pairs[:, 1]), pairs, ctx.problem.dt_s[newest - 1], ctx.contact_weights[newest],
+        ctx.problem.scene, ctx.config.contacts, SOLE,
+    )  # fmt: skip
+
+
+def _smoothness(ctx: Context) -> list[Linearization]:
+    newest = ctx.frames[ctx.frames >= 2]
+    if not len(newest):
+        return []
+    f = np.stack([newest - 2, newest - 1, newest], axis=1)
+    dt = ctx.problem.dt_s
+    return [linearize_smoothness(
+        ctx.take(f[:, 0]), ctx.take(f[:, 1]), ctx.take(f[:, 2]), f, dt[newest - 2], dt[newest - 1], ctx.config.smoothness
+    )]  # fmt: skip
+
+
+HEADSET = Family("headset", _headset, series=("whitened", "rotation_deg", "position_m"))
+KEYPOINTS = Family("keypoints", _keypoints, series=("whitened", "pixel_px", "range_m", "weight"), per_sensor=True)
+IMU_ORIENTATION = Family("imu_orientation", _imu_orientation, series=("whitened", "angle_deg"), per_sensor=True)
+IMU_ACCELERATION = Family(
+    "imu_acceleration", _imu_acceleration, attributed_role=1, series=("whitened", "error_m_s2"), per_sensor=True
+)
+CALIBRATION_PRIOR = Family(
+    "calibration_prior", _calibration_prior, static=True, series=("whitened", "mounting_deg", "heading_deg"), per_sensor=True
+)
+MOUNTING_TWIST = Family("mounting_twist", _mounting_twist, static=True, series=("whitened", "twist_deg"), per_sensor=True)
+BONE_LENGTH_PRIOR = Family("bone_length_prior", _bone_length_prior, static=True, series=("whitened", "error_m"))
+BONE_SYMMETRY = Family("bone_symmetry", _bone_symmetry, static=True, series=("whitened", "difference_m"))
+JOINT_LIMITS = Family("joint_limits", _joint_limits, series=("whitened", "excess_deg"))
+POSTURE = Family("posture", _posture, series=("whitened", "twist_deg", "hinge_plane_deg"))
+FLOOR_CLEARANCE = Family("floor_clearance", _floor_clearance, series=("whitened", "penetration_m"))
+CONTACT = Family("contact", _contact, attributed_role=1, series=("whitened", "velocity_m_s", "height_m"))
+SMOOTHNESS = Family(
+    "smoothness", _smoothness, attributed_role=1,
+    series=("whitened", "root_rotation_deg_s", "root_position_m_s", "joints_deg_s"),
+)  # fmt: skip
+
+FAMILIES: tuple[Family, ...] = (
+    HEADSET,
+    KEYPOINTS,
+    IMU_ORIENTATION,
+    IMU_ACCELERATION,
+    CALIBRATION_PRIOR,
+    MOUNTING_TWIST,
+    BONE_LENGTH_PRIOR,
+    BONE_SYMMETRY,
+    JOINT_LIMITS,
+    POSTURE,
+    FLOOR_CLEARANCE,
+    CONTACT,
+    SMOOTHNESS,
+)
+"""Every family of the graph, in the order they are linearised."""
+
+FAMILY_BY_NAME: dict[str, Family] = {f.name: f for f in FAMILIES}
+"""The registered families by name (the viewer's lookup)."""
+
+
+# --------------------------------------------------------------------------
+# linearising the graph
+# --------------------------------------------------------------------------
+
+
+def body_batch(state: State) -> BodyBatch:
+    """All frames of ``state`` on the template body with the state's bone lengths."""
+    return BodyBatch(BodyModel.template().with_bone_lengths(state.lengths), state.T_world_pelvis, state.R_local)
+
+
+def context(
+    problem: Problem,
+    state: State,
+    contact_weights: np.ndarray,
+    template_lengths: np.ndarray,
+    config: FactorsConfig,
+    newest: np.ndarray | None = None,
+) -> Context:
+    """The :class:`Context` of every frame (``newest`` None) or of the items
+    whose newest frame is one of ``newest`` (frame indices)."""
+    keep = np.zeros(problem.num_frames, dtype=bool)
+    keep[np.arange(problem.num_frames) if newest is None else np.asarray(newest, dtype=int)] = True
+    batch = body_batch(state)
+    batch.kin  # once for all frames: every family's take() slices it
+    return Context(problem, state, contact_weights, template_lengths, config, keep, batch)
+
+
+def linearize_all(
+    problem: Problem,
+    state: State,
+    contact_weights: np.ndarray,
+    template_lengths: np.ndarray,
+    config: FactorsConfig,
+    newest: np.ndarray | None = None,
+    static: bool = True,
+) -> list[Linearization]:
+    """Every factor of ``config``'s families (:data:`FAMILIES` by default), linearised at ``state``.
+
+    ``contact_weights`` (T, 2, 4) are the current contact beliefs of the
+    sole points (:func:`contact_beliefs`); ``template_lengths`` (23,) [m]
+    the bone lengths' prior (:func:`problem_template_lengths`). ``newest``
+    (frame indices) keeps only the items whose newest frame is one of them
+    (a sliding window adds the factors of its new frames this way; default:
+    every frame); ``static`` adds the static families (priors on the bone
+    lengths and IMU calibrations).
+    """
+    ctx = context(problem, state, contact_weights, template_lengths, config, newest)
+    return [lin for fam in config.families if static or not fam.static for lin in fam.linearize(ctx)]
+
+
+def problem_template_lengths(problem: Problem, config: FactorsConfig) -> np.ndarray:
+    """(23,) prior bone lengths [m]: the template at the height implied by the headset."""
+    return BodyModel.template(height_from_headset(problem, config.headset)).bone_lengths
+
+
+def contact_beliefs(problem: Problem, state: State, config: FactorsConfig) -> np.ndarray:
+    """(T, 2, 4) contact weights of the sole points inferred from ``state``
+    and the feet's IMU accelerations."""
+    return infer_contacts_from_batch(
+        body_batch(state), problem.stamps_ns, problem.scene, config.contacts, SOLE, problem.foot_acceleration_mps2
+    )
+
+
+def relinearize_contacts(
+    lins: list[Linearization], problem: Problem, state: State, contact_weights: np.ndarray, config: FactorsConfig
+) -> list[Linearization]:
+    """``lins`` with the contact factors of every frame relinearised at new ``contact_weights``."""
+    if CONTACT not in config.families:
+        return lins
+    (new,) = CONTACT.linearize(context(problem, state, contact_weights, np.zeros(0), config))
+    return [new if lin.family == CONTACT.name else lin for lin in lins]
+
+
+def total_cost(lins: list[Linearization]) -> float:
+    """Sum of every item's cost, 0.5 ||r||^2."""
+    return float(sum(np.sum(lin.cost) for lin in lins))
+
+
+def without_lengths(lins: list[Linearization]) -> list[Linearization]:
+    """``lins`` with the bone lengths held: their Jacobians dropped (a family
+    that only has them then adds nothing to the linear system)."""
+    return [lin.without("lengths") for lin in lins]
+
