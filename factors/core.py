@@ -147,24 +147,46 @@ class Linearization:
         family: family name (for reporting).
         frames: (N, F) frame index of each frame role of each item.
         residual: (N, m) whitened residual (robust kernel applied).
-        tiles: role -> its Jacobian (:class:`Tiles`) over ``groups``.
         groups: (G, r) int64 rows of ``residual`` in each group (-1: padding);
             the groups are disjoint (rows in none have no Jacobian).
         imu: (N,) IMU index of the ``calibration`` role, if any.
         raw: optional (N, ...) residual in physical units, for inspection.
+        given_tiles / given_jacobians: the Jacobians as made, role ->
+            :class:`Tiles` over ``groups`` or role -> dense (N, m, dim);
+            exactly one of them is set.
 
-    :meth:`dense` makes one from dense Jacobians; :attr:`jacobians` gives
-    them back, role -> (N, m, dim).
+    :meth:`tiled` and :meth:`dense` make one; :attr:`tiles` and
+    :attr:`jacobians` give either form, converted on first use (the
+    offline assembly reads the tiles, the stream the dense form, so neither
+    pays for the other's).
     """
 
     family: str
     frames: np.ndarray
     residual: np.ndarray
-    tiles: dict[str, Tiles]
     groups: np.ndarray
     imu: np.ndarray | None = None
     raw: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+    given_tiles: dict[str, Tiles] | None = field(default=None, repr=False)
+    given_jacobians: dict[str, np.ndarray] | None = field(default=None, repr=False)
+
+    @classmethod
+    def tiled(
+        cls,
+        family: str,
+        frames: np.ndarray,
+        residual: np.ndarray,
+        tiles: dict[str, Tiles],
+        groups: np.ndarray,
+        *,
+        imu: np.ndarray | None = None,
+        raw: np.ndarray | None = None,
+        meta: dict | None = None,
+    ) -> "Linearization":
+        """From Jacobians as tiles over ``groups``."""
+        return cls(family, np.asarray(frames), np.asarray(residual, dtype=float), np.asarray(groups, np.int64), imu, raw,
+                   {} if meta is None else meta, given_tiles=tiles)  # fmt: skip
 
     @classmethod
     def dense(
@@ -179,27 +201,44 @@ class Linearization:
         raw: np.ndarray | None = None,
         meta: dict | None = None,
     ) -> "Linearization":
-        """From dense Jacobians role -> (N, m, dim), tiled over ``groups``
-        (default: one group of every row): each group's tile keeps the
-        columns that are non-zero in any of its rows and items, so the tiles
-        are exact."""
+        """From dense Jacobians role -> (N, m, dim), to be tiled over
+        ``groups`` (default: one group of every row): each group's tile keeps
+        the columns that are non-zero in any of its rows and items, so the
+        tiles are exact."""
         residual = np.asarray(residual, dtype=float)
         groups = np.arange(residual.shape[1], dtype=np.int64)[None] if groups is None else np.asarray(groups, np.int64)
-        _check_roles(family, residual, jacobians)
-        tiles = {role: tile_dense(J, groups) for role, J in jacobians.items()}
-        return cls(family, np.asarray(frames), residual, tiles, groups, imu, raw, {} if meta is None else meta)
+        covered = np.zeros(residual.shape[1], dtype=bool)
+        covered[groups[groups >= 0]] = True
+        if not covered.all():  # rows in no group have no Jacobian
+            jacobians = {role: J * covered[None, :, None] for role, J in jacobians.items()}
+        return cls(family, np.asarray(frames), residual, groups, imu, raw, {} if meta is None else meta,
+                   given_jacobians=dict(jacobians))  # fmt: skip
 
     @property
     def cost(self) -> np.ndarray:
         """(N,) cost of each item, 0.5 ||r||^2 (robust cost where a kernel is used)."""
         return 0.5 * np.sum(self.residual**2, axis=1)
 
+    @property
+    def roles(self) -> tuple[str, ...]:
+        """The roles with a Jacobian."""
+        return tuple(self.given_tiles if self.given_tiles is not None else self.given_jacobians)
+
+    @cached_property
+    def tiles(self) -> dict[str, Tiles]:
+        """role -> its Jacobian as :class:`Tiles` over ``groups``."""
+        if self.given_tiles is not None:
+            return self.given_tiles
+        return {role: tile_dense(J, self.groups) for role, J in self.given_jacobians.items()}
+
     @cached_property
     def jacobians(self) -> dict[str, np.ndarray]:
         """role -> (N, m, dim) the dense Jacobian of ``residual``."""
+        if self.given_jacobians is not None:
+            return self.given_jacobians
         n, m = self.residual.shape
         out = {}
-        for role, t in self.tiles.items():
+        for role, t in self.given_tiles.items():
             J = np.zeros((n, m + 1, ROLE_DIMS[role] + 1))  # row / column -1 (padding) lands in the extra one
             rows = self.groups[:, :, None]
             J[:, rows, t.cols[:, None, :]] = t.values
@@ -207,7 +246,7 @@ class Linearization:
         return out
 
     def with_jacobians(self, jacobians: dict[str, np.ndarray], residual: np.ndarray | None = None) -> "Linearization":
-        """The same items with other dense Jacobians (and residual), tiled over the same groups."""
+        """The same items with other dense Jacobians (and residual), over the same groups."""
         r = self.residual if residual is None else residual
         return Linearization.dense(
             self.family, self.frames, r, jacobians, groups=self.groups, imu=self.imu, raw=self.raw, meta=self.meta
@@ -215,19 +254,30 @@ class Linearization:
 
     def without(self, role: str) -> "Linearization":
         """The same items with ``role`` held (its Jacobian dropped)."""
-        return dataclasses.replace(self, tiles={r: t for r, t in self.tiles.items() if r != role})
+        if self.given_tiles is not None:
+            return dataclasses.replace(self, given_tiles={r: t for r, t in self.given_tiles.items() if r != role})
+        return dataclasses.replace(self, given_jacobians={r: J for r, J in self.given_jacobians.items() if r != role})
 
     def with_items_zeroed(self, role: str, items: np.ndarray) -> "Linearization":
         """``role``'s Jacobian zeroed on ``items`` (N,) bool: those items no longer inform it."""
-        t = self.tiles[role]
-        values = t.values.copy()
-        values[items] = 0.0
-        return dataclasses.replace(self, tiles={**self.tiles, role: Tiles(t.cols, values)})
+        if self.given_tiles is not None:
+            t = self.given_tiles[role]
+            values = t.values.copy()
+            values[items] = 0.0
+            return dataclasses.replace(self, given_tiles={**self.given_tiles, role: Tiles(t.cols, values)})
+        J = self.given_jacobians[role].copy()
+        J[items] = 0.0
+        return dataclasses.replace(self, given_jacobians={**self.given_jacobians, role: J})
 
     def __post_init__(self):
+        if (self.given_tiles is None) == (self.given_jacobians is None):
+            raise ValueError(f"{self.family}: give the Jacobians either as tiles or dense, exactly one")
         n, m = self.residual.shape
+        if self.given_jacobians is not None:
+            _check_roles(self.family, self.residual, self.given_jacobians)
+            return
         G, r = self.groups.shape
-        for role, t in self.tiles.items():
+        for role, t in self.given_tiles.items():
             if role not in ROLE_DIMS:
                 raise ValueError(f"{self.family}: unknown role {role!r}")
             if t.cols.shape[0] != G or t.values.shape[:3] != (n, G, r) or t.values.shape[3] != t.cols.shape[1]:

@@ -111,8 +111,8 @@ def linearize_smoothness(
     # the kernel acts on each 3-vector: root rotation, root translation, each joint
     e = (raw / sig).reshape(n, NV // 3, 3)
     r, tiles = robust_whiten_measurements(e, tiles, config.kernel, config.kernel_threshold)
-    return Linearization(
-        "smoothness", np.asarray(frames), r, {role: Tiles(TILE_COLUMNS, J) for role, J in tiles.items()}, TILE_COLUMNS, raw=raw
+    return Linearization.tiled(
+        "smoothness", frames, r, {role: Tiles(TILE_COLUMNS, J) for role, J in tiles.items()}, TILE_COLUMNS, raw=raw
     )
 
 

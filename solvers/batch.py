@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from egograph import keys, lie
 from egograph.body import skeleton as sk
-from egograph.body.model import NV, BodyModel
+from egograph.body.model import BodyModel
 from egograph.factors.core import BodyBatch, CalibrationState, Linearization, retract_configuration
 from egograph.recording import Estimate, Recording
 from egograph.solvers import banded
@@ -85,8 +85,8 @@ class BatchConfig:
     re-inferred when a step decreases the cost by less than
     ``contact_settle_tolerance`` or after ``contact_update_iterations``
     accepted steps; ``line_search`` retries a rejected step at half its
-    length before solving again with more damping. Settings chosen on
-    the tuning clips: ``docs/decisions.md``.
+    length before solving again with more damping. The options as measured
+    on the tuning clips, and why the defaults stay off: ``docs/decisions.md``.
     """
 
     factors: FactorsConfig = field(default_factory=FactorsConfig)
@@ -252,8 +252,8 @@ def _levenberg_marquardt(
 
     The damping follows Nielsen's rule (``lambda`` scaled by the gain ratio
     ``rho`` of actual to predicted decrease) from ``config.initial_lambda``
-    (each stage changes the objective, so it starts afresh). A rejected step is first retried at half its
-    length (the same direction, no new solve; the model's decrease at
+    (each stage changes the objective, so it starts afresh). With ``config.line_search`` a rejected step is
+    first retried at half its length (the same direction, no new solve; the model's decrease at
     ``alpha dx`` is ``alpha g'dx - alpha^2 (g'dx - dx'D dx) / 2``); a damped
     system that is not positive definite counts as a rejected step.
     Contacts are re-inferred when the cost has settled (an accepted step's

@@ -645,7 +645,7 @@ class FixedLagEstimator:
         weights = contact_beliefs(problem, state, self.config.factors)
         newest = np.array([len(window) - 1])
         lins = linearize_all(problem, state, weights, self._template, self.config.factors, newest=newest, static=static)
-        lins = [lin for lin in lins if any(r.startswith("frame") for r in lin.tiles) != static]
+        lins = [lin for lin in lins if any(r.startswith("frame") for r in lin.roles) != static]
         ids = np.array([f.index for f in window])
         if not static:
             self.last_linearizations = [replace(lin, frames=ids[lin.frames]) for lin in lins]
