@@ -160,7 +160,11 @@ def cmd_smooth(args: argparse.Namespace) -> int:
 
     _check_paths([args.recording], {"--out": args.out, "--bvh": args.bvh, "--rrd": args.rrd}, force=args.force)
     rec, _ = _read_input(args, lenient=args.lenient)
-    est, report, seconds = _smooth(rec, args.iterations, progress=not args.no_progress, linear_solver=args.linear_solver)
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers must be at least 1, got {args.workers}")
+    est, report, seconds = _smooth(
+        rec, args.iterations, progress=not args.no_progress, linear_solver=args.linear_solver, workers=args.workers or 0
+    )
     write_recording(args.out, dataclasses.replace(rec, estimate=est))
     outputs = [str(args.out)]
     if args.bvh is not None:
@@ -456,15 +460,16 @@ def _read_input(args: argparse.Namespace, lenient: bool):
     )
 
 
-def _smooth(rec, iterations: int | None, progress: bool, linear_solver: str = "banded"):
-    """Run the batch smoother on ``rec`` with its truth and estimate removed.
+def _smooth(rec, iterations: int | None, progress: bool, linear_solver: str = "banded", workers: int = 0):
+    """Run the batch smoother on ``rec`` with its truth and estimate removed
+    (``workers`` processes for a recording in windows, 0: one per core).
 
     Returns (Estimate, SolveReport, wall seconds of the whole smoothing:
     problem building, initialisation and optimisation).
     """
     from egograph.solvers.batch import BatchConfig, smooth
 
-    config = BatchConfig(progress=progress, linear_solver=linear_solver)
+    config = BatchConfig(progress=progress, linear_solver=linear_solver, workers=workers)
     if iterations is not None:
         if iterations < 1:
             raise CliError(f"--iterations must be at least 1, got {iterations}")
@@ -666,6 +671,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drop the recording's bad messages (counted, logged) instead of refusing it")
     p.add_argument("--linear-solver", choices=LINEAR_SOLVERS, default="banded",
                    help="the damped system's solver: the compiled block-banded Cholesky (default) or GTSAM's elimination (the reference)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes for a recording longer than one window (default: one per core; the estimate does not depend on it)")
     _add_input_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_smooth)

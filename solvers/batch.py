@@ -55,6 +55,7 @@ from egograph.solvers.normal_equations import (
 )
 from egograph.solvers.problem import Problem, build_problem
 from egograph.solvers.state import State
+from egograph.workers import available_cores, can_fork_workers, fork_pool
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +78,8 @@ class BatchConfig:
     to the estimate (:func:`keypoint_sigma`). A recording longer than
     ``window_frames`` frames is solved in windows of that many frames
     overlapping by ``window_overlap_frames`` (:func:`smooth`), which bounds
-    the memory and the linear solves' size. The schedule
+    the memory and the linear solves' size, in ``window_chains`` chains
+    solved on ``workers`` processes (0: one per core). The schedule
     (:func:`solve_stages`, :func:`_levenberg_marquardt`): at most
     ``max_iterations`` LM iterations in stages; a stage ends early when an
     accepted step decreases the cost by less than ``stage_tolerance``
@@ -101,6 +103,8 @@ class BatchConfig:
     line_search: bool = False
     window_frames: int = 300
     window_overlap_frames: int = 60
+    window_chains: int = 4
+    workers: int = 0
     keypoint_uncertainty: bool = True
     linear_solver: str = "banded"
     progress: bool = True
@@ -112,6 +116,8 @@ class BatchConfig:
             raise ValueError(
                 f"window_overlap_frames ({self.window_overlap_frames}) must be >= 0 and under half of window_frames ({self.window_frames})"
             )
+        if self.window_chains < 1 or self.workers < 0:
+            raise ValueError(f"window_chains must be >= 1 and workers >= 0 (0: one per core), got {self.window_chains} and {self.workers}")
 
 
 @dataclass(frozen=True)
@@ -416,17 +422,9 @@ def smooth(rec: Recording, config: BatchConfig = BatchConfig()) -> tuple[Estimat
     """Offline estimate of a whole recording (reads no truth).
 
     Up to ``config.window_frames`` frames: one Levenberg-Marquardt solve over
-    every frame. Longer: consecutive windows of ``window_frames`` frames,
-    each starting where the last one's kept part ends minus the overlap;
-    each window starts from the initialiser, with the previous window's
-    solution on the frames they share and its bone lengths and IMU
-    calibrations; each keeps its frames away from its edges (half the
-    overlap on each side), so every frame is estimated with at least half
-    the overlap of context on both sides. The calibration of each frame is
-    that of its window (the estimate's mountings are then per frame). Then
-    every window but the last is solved again with the last window's bone
-    lengths held, so that every frame's configuration goes with the
-    estimate's one set of lengths (:func:`_smooth_in_windows`)."""
+    every frame. Longer: overlapping windows (:func:`window_bounds`) in
+    chains solved in parallel, all with one set of bone lengths
+    (:func:`_smooth_in_windows`)."""
     problem = build_problem(rec)
     if problem.num_frames <= config.window_frames:
         state = initialise(problem, config.factors.headset, config.factors.init, config.factors.calibration_prior)
@@ -450,91 +448,139 @@ def window_bounds(num_frames: int, window: int, overlap: int) -> list[tuple[int,
     return out
 
 
+@dataclass(frozen=True)
+class _Chain:
+    """Consecutive windows solved one after another (a worker's job): each
+    from the initialiser with the previous window's solution on the frames
+    they share and its calibration; the first from ``state``, or from the
+    initialiser when ``state`` is None."""
+
+    problems: list[Problem]
+    starts: list[int]
+    state: State | None
+    config: BatchConfig
+    hold_lengths: bool
+
+
+def _solve_chain(chain: _Chain) -> list[tuple[State, SolveReport, np.ndarray | None]]:
+    """Each window's solution, report and keypoints' sigma (None unless
+    ``chain.config.keypoint_uncertainty``)."""
+    factors, out = chain.config.factors, []
+    previous: tuple[int, State] | None = None
+    for problem, start in zip(chain.problems, chain.starts):
+        if previous is None and chain.state is not None:
+            state = chain.state
+        else:
+            state = initialise(problem, factors.headset, factors.init, factors.calibration_prior)
+            if previous is not None:
+                prev_start, prev = previous
+                shared = np.arange(start, min(prev_start + prev.T_world_pelvis.shape[0], start + problem.num_frames))
+                state.T_world_pelvis[shared - start] = prev.T_world_pelvis[shared - prev_start]
+                state.R_local[shared - start] = prev.R_local[shared - prev_start]
+                state = dataclasses.replace(state, lengths=prev.lengths.copy(), calib=prev.calib)
+        state, report = optimise(problem, state, chain.config, hold_lengths=chain.hold_lengths)
+        sigma = keypoint_sigma(problem, state, chain.config) if chain.config.keypoint_uncertainty else None
+        out.append((state, report, sigma))
+        previous = (start, state)
+    return out
+
+
+def _solve_chains(chains: list[_Chain], workers: int, bar: tqdm) -> list[list[tuple[State, SolveReport, np.ndarray | None]]]:
+    """Every chain's results in order: on ``workers`` forked processes, or
+    in this one (one worker, one chain, or inside a pool's worker)."""
+    workers = min(workers, len(chains))
+    if workers <= 1 or not can_fork_workers():
+        out = []
+        for chain in chains:
+            out.append(_solve_chain(chain))
+            bar.update(len(chain.problems))
+        return out
+    with fork_pool(workers) as pool:
+        out = []
+        for results in pool.imap(_solve_chain, chains):
+            out.append(results)
+            bar.update(len(results))
+        return out
+
+
 def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate, SolveReport]:
-    """Windows in time order, each started from the previous one's solution
-    and calibration; then every window but the last once more with the last
-    window's bone lengths held. The estimate has one set of bone lengths, so
-    each frame's configuration must be the one solved with them: measured on
-    the 358-frame kick clip (two windows), the first window's frames
-    re-read with the second window's lengths put the soles 30 mm under the
-    floor in 75 % of its frames."""
+    """The windows in ``config.window_chains`` chains of consecutive
+    windows, the chains solved in parallel (``config.workers`` processes,
+    0: one per core); the estimate depends on the chains, not on the
+    processes.
+
+    1. The bone lengths: the first window of each chain solved with its
+       lengths free; the estimate's lengths are their mean.
+    2. Each chain with those lengths held, its first window from its
+       solution above, each next one from the initialiser with the previous
+       window's solution on the frames they share and its calibration. A
+       window keeps its frames away from its edges (half the overlap on
+       each side), so every frame is estimated with at least half the
+       overlap of context on both sides. The calibration of each frame is
+       that of its window (the estimate's mountings are then per frame).
+
+    One set of lengths because the estimate reports one, so each frame's
+    configuration must be the one solved with them (measured on the
+    358-frame kick clip, when windows were solved with their own lengths:
+    the first window's frames re-read with the second's put the soles 30 mm
+    under the floor in 75 % of its frames). The alternatives measured (a 60
+    s recording, 8 windows; a 10-minute one, 75 windows): ``docs/decisions.md``."""
     bounds = window_bounds(problem.num_frames, config.window_frames, config.window_overlap_frames)
-    log.info("%d frames: solved in %d windows of %d frames", problem.num_frames, len(bounds), config.window_frames)
+    splits = np.array_split(np.arange(len(bounds)), min(config.window_chains, len(bounds)))
+    workers = min(config.workers or available_cores(), len(splits))
+    log.info(
+        "%d frames: solved in %d windows of %d frames, in %d chains on %d processes",
+        problem.num_frames, len(bounds), config.window_frames, len(splits), workers,
+    )  # fmt: skip
     inner = dataclasses.replace(config, progress=False)
+    subs = [problem.window(start, stop) for start, stop, _, _ in bounds]
+    starts = [b[0] for b in bounds]
+    bar = tqdm(total=len(splits) + len(bounds), desc="smoothing", unit="window", disable=not config.progress)
+    free = dataclasses.replace(inner, keypoint_uncertainty=False)
+    heads = [_Chain([subs[c[0]]], [starts[c[0]]], None, free, False) for c in splits]
+    first = [results[0] for results in _solve_chains(heads, workers, bar)]
+    lengths = np.mean([state.lengths for state, _, _ in first], axis=0)
+    chains = [
+        _Chain([subs[j] for j in c], [starts[j] for j in c], dataclasses.replace(head, lengths=lengths.copy()), inner, True)
+        for c, (head, _, _) in zip(splits, first)
+    ]
+    second = [result for results in _solve_chains(chains, workers, bar) for result in results]
+    bar.close()
+
     T, n_imu = problem.num_frames, len(problem.rig.imus)
     T_world_pelvis, R_local = np.zeros((T, 4, 4)), np.zeros((T, sk.NUM_BONES, 3, 3))
     R_mount, heading = np.zeros((T, n_imu, 3, 3)), np.zeros((T, n_imu))
-    previous: tuple[int, State] | None = None
-    calibs: list[CalibrationState] = []
-    first_pass: list[SolveReport] = []
-
     sigma = np.full((T, len(sk.KEYPOINTS)), np.nan) if config.keypoint_uncertainty else None
-
-    def keep(state: State, start: int, keep_start: int, keep_stop: int) -> None:
+    for (start, _, keep_start, keep_stop), (state, _, window_sigma) in zip(bounds, second):
         k = np.arange(keep_start, keep_stop)
         T_world_pelvis[k], R_local[k] = state.T_world_pelvis[k - start], state.R_local[k - start]
         R_mount[k], heading[k] = state.calib.R_seg_imu, state.calib.heading
-
-    def keep_sigma(sub: Problem, state: State, start: int, keep_start: int, keep_stop: int) -> None:
-        nonlocal sigma
-        if sigma is not None:
-            window_sigma = keypoint_sigma(sub, state, inner)
-            if window_sigma is None:
-                sigma = None  # one window without: the estimate goes without
-            else:
-                sigma[keep_start:keep_stop] = window_sigma[keep_start - start:keep_stop - start]
-
-    windows = tqdm(total=2 * len(bounds) - 1, desc="smoothing", unit="window", disable=not config.progress)
-    for start, stop, keep_start, keep_stop in bounds:
-        sub = problem.window(start, stop)
-        state = initialise(sub, config.factors.headset, config.factors.init, config.factors.calibration_prior)
-        if previous is not None:
-            prev_start, prev = previous
-            shared = np.arange(start, prev_start + prev.T_world_pelvis.shape[0])
-            state.T_world_pelvis[shared - start] = prev.T_world_pelvis[shared - prev_start]
-            state.R_local[shared - start] = prev.R_local[shared - prev_start]
-            state = dataclasses.replace(state, lengths=prev.lengths.copy(), calib=prev.calib)
-        state, report = optimise(sub, state, inner)
-        keep(state, start, keep_start, keep_stop)
-        calibs.append(state.calib)
-        first_pass.append(report)
-        previous = (start, state)
-        windows.update(1)
-    final = previous[1]
-    last_start, _, last_keep_start, last_keep_stop = bounds[-1]
-    keep_sigma(sub, final, last_start, last_keep_start, last_keep_stop)
-    final_solves = [first_pass[-1]]  # the last solve of each window
-    for (start, stop, keep_start, keep_stop), calib in zip(bounds[:-1], calibs[:-1]):
-        state = State(T_world_pelvis[start:stop].copy(), R_local[start:stop].copy(), final.lengths.copy(), calib)
-        sub = problem.window(start, stop)
-        state, report = optimise(sub, state, inner, hold_lengths=True)
-        keep(state, start, keep_start, keep_stop)
-        keep_sigma(sub, state, start, keep_start, keep_stop)
-        final_solves.append(report)
-        windows.update(1)
-    windows.close()
+        if sigma is not None and window_sigma is None:
+            sigma = None  # one window without: the estimate goes without
+        elif sigma is not None:
+            sigma[k] = window_sigma[k - start]
     families: dict[str, float] = {}
-    for report in final_solves:
+    for _, report, _ in second:
         for k, v in report.family_costs.items():
             families[k] = families.get(k, 0.0) + v
-    kin = BodyBatch(BodyModel.template().with_bone_lengths(final.lengths), T_world_pelvis, R_local).kin
+    kin = BodyBatch(BodyModel.template().with_bone_lengths(lengths), T_world_pelvis, R_local).kin
     names = [p.name for p in problem.rig.imus]
     estimate = Estimate(
         method="egograph-batch",
         stamps_ns=problem.stamps_ns,
         q=BodyModel.to_q(T_world_pelvis, R_local),
         keypoints=kin.keypoints(),
-        bone_lengths=final.lengths.copy(),
+        bone_lengths=lengths.copy(),
         imu_mountings={n: lie.matrix_to_quat(R_mount[:, i]) for i, n in enumerate(names)},
         imu_heading_offsets={n: heading[:, i].copy() for i, n in enumerate(names)},
         keypoint_sigma=sigma,
     )
-    solves = first_pass + final_solves[1:]
+    reports = [r for _, r, _ in first + second]
     report = SolveReport(
-        sum(r.iterations for r in solves),
-        sum(r.cost_initial for r in first_pass),
-        sum(r.cost_final for r in final_solves),
+        sum(r.iterations for r in reports),
+        sum(r.cost_initial for _, r, _ in second),
+        sum(r.cost_final for _, r, _ in second),
         families,
-        sum(r.seconds for r in solves),
+        sum(r.seconds for r in reports),
     )
     return estimate, report

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import multiprocessing
 import os
 import resource
 import time
@@ -43,6 +42,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from tqdm import tqdm
+
+from egograph.workers import fork_pool
 
 log = logging.getLogger(__name__)
 
@@ -281,32 +282,17 @@ def run_bench(tasks: Sequence[BenchTask], jobs: int | None = None, progress: boo
     import egograph.solvers.batch  # noqa: F401
     import egograph.solvers.replay  # noqa: F401
 
-    ctx = multiprocessing.get_context("fork")
     bar = tqdm(total=len(tasks), desc="bench", unit="run", disable=not progress)
     for workers, batch in ((jobs, alone), (1, list(by_recording.values()))):
         if not batch:
             continue
-        with ctx.Pool(workers, initializer=_release_inherited_locks, maxtasksperchild=1) as pool:
+        with fork_pool(workers) as pool:
             for indices, job_rows in pool.imap_unordered(_job, [(job, [tasks[i] for i in job]) for job in batch]):
                 for i, row in zip(indices, job_rows):
                     rows[i] = row
                 bar.update(len(indices))
     bar.close()
     return [r for r in rows if r is not None]
-
-
-def _release_inherited_locks() -> None:
-    """Worker initializer: fresh tqdm write locks. The pool forks each new
-    worker from its own thread while the runner's main thread may be
-    drawing the progress bar, holding tqdm's class-wide thread lock; the
-    child's copy of that lock then stays held for ever and the worker hangs
-    at its first ``tqdm(...)`` (even a disabled one). Seen 2026-12-13: both
-    workers hung in ``tqdm.__new__`` after 320 of 513 runs."""
-    from tqdm import tqdm
-    from tqdm.std import TRLock, TqdmDefaultWriteLock
-
-    TqdmDefaultWriteLock.th_lock = TRLock()
-    tqdm.set_lock(TqdmDefaultWriteLock())
 
 
 def _job(item: tuple[list[int], list[BenchTask]]) -> tuple[list[int], list[dict]]:

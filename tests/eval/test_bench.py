@@ -98,44 +98,6 @@ def test_summary_and_readme_section(tmp_path):
     assert np.isfinite(rows[0]["mpjpe_cm"])
 
 
-def _open_a_progress_bar() -> None:
-    bench._release_inherited_locks()  # the pool's initializer
-    from tqdm import tqdm
-
-    tqdm(disable=True)  # takes tqdm's class lock, as every solver's bar does
-
-
-def test_a_worker_forked_while_the_progress_bar_holds_its_lock_does_not_hang():
-    """Without the initializer the child's copy of tqdm's thread lock stays
-    held for ever (checked by hand: the child then hangs)."""
-    import multiprocessing
-    import threading
-    import time
-
-    from tqdm import tqdm
-
-    tqdm(disable=True)
-    held = threading.Event()
-
-    def draw():  # the runner's progress bar, in another thread than the pool's forks
-        with tqdm.get_lock():
-            held.set()
-            time.sleep(0.3)
-
-    thread = threading.Thread(target=draw)
-    thread.start()
-    held.wait()
-    worker = multiprocessing.get_context("fork").Process(target=_open_a_progress_bar)
-    worker.start()
-    thread.join()
-    worker.join(5.0)
-    hung = worker.is_alive()
-    if hung:
-        worker.kill()
-        worker.join()
-    assert not hung and worker.exitcode == 0
-
-
 _ROW = {"method": "filtered", "clip": "d_walk_1", "motion": "walk", "seed": 0, "mpjpe_cm": 5.0}
 
 

@@ -198,6 +198,18 @@ def test_long_recordings_are_solved_in_overlapping_windows(noisy, windowed):
     assert np.all(jitter[around] < 5 * np.nanmedian(jitter) + 0.01), (jitter[around], np.nanmedian(jitter))
 
 
+def test_windowed_estimate_does_not_depend_on_the_number_of_processes(noisy):
+    """The chains of windows solved in one process or in two forked ones give
+    the same estimate: it is a function of the configuration only."""
+    rec = noisy[0]
+    config = dataclasses.replace(CONFIG, max_iterations=3, window_frames=100, window_overlap_frames=30, keypoint_uncertainty=False)
+    one, report_one = smooth(blind(rec), dataclasses.replace(config, workers=1))
+    two, report_two = smooth(blind(rec), dataclasses.replace(config, workers=2))
+    np.testing.assert_allclose(one.q, two.q, atol=1e-9)
+    np.testing.assert_allclose(one.bone_lengths, two.bone_lengths, atol=1e-12)
+    assert report_one.iterations == report_two.iterations
+
+
 def test_windowed_frames_go_with_the_estimates_bone_lengths(windowed):
     """Every window is solved with the bone lengths the estimate reports: its
     keypoints are the forward kinematics of its configurations with them, and
