@@ -503,9 +503,17 @@ def _solve_chains(chains: list[_Chain], workers: int, bar: tqdm) -> list[list[tu
         return out
 
 
+MIN_CHAIN_WINDOWS = 2
+"""A chain has at least this many windows (so fewer chains than
+``window_chains`` on a short recording): a window started from its
+predecessor's solution ends better than one from the initialiser (the
+8 s procedural recording in three windows of 100 frames: MPJPE 1.69 cm in
+one chain, 1.77 in two, 2.01 in three)."""
+
+
 def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate, SolveReport]:
     """The windows in ``config.window_chains`` chains of consecutive
-    windows, the chains solved in parallel (``config.workers`` processes,
+    windows (of at least :data:`MIN_CHAIN_WINDOWS`), the chains solved in parallel (``config.workers`` processes,
     0: one per core); the estimate depends on the chains, not on the
     processes.
 
@@ -526,7 +534,8 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
     under the floor in 75 % of its frames). The alternatives measured (a 60
     s recording, 8 windows; a 10-minute one, 75 windows): ``docs/decisions.md``."""
     bounds = window_bounds(problem.num_frames, config.window_frames, config.window_overlap_frames)
-    splits = np.array_split(np.arange(len(bounds)), min(config.window_chains, len(bounds)))
+    chains_of_two = max(1, len(bounds) // MIN_CHAIN_WINDOWS)
+    splits = np.array_split(np.arange(len(bounds)), min(config.window_chains, chains_of_two))
     workers = min(config.workers or available_cores(), len(splits))
     log.info(
         "%d frames: solved in %d windows of %d frames, in %d chains on %d processes",

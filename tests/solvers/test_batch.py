@@ -202,7 +202,7 @@ def test_windowed_estimate_does_not_depend_on_the_number_of_processes(noisy):
     """The chains of windows solved in one process or in two forked ones give
     the same estimate: it is a function of the configuration only."""
     rec = noisy[0]
-    config = dataclasses.replace(CONFIG, max_iterations=3, window_frames=100, window_overlap_frames=30, keypoint_uncertainty=False)
+    config = dataclasses.replace(CONFIG, max_iterations=3, window_frames=60, window_overlap_frames=20, keypoint_uncertainty=False)
     one, report_one = smooth(blind(rec), dataclasses.replace(config, workers=1))
     two, report_two = smooth(blind(rec), dataclasses.replace(config, workers=2))
     np.testing.assert_allclose(one.q, two.q, atol=1e-9)
