@@ -540,6 +540,12 @@ def _metrics_table(m: dict, frames_per_s: float | None = None) -> str:
             f"AGP {_fmt(m.get('agp_mm'), ' mm')}",
         ),
         ("foot skate [mm/frame]", _fmt(m.get("foot_skate_mm_per_frame"))),
+        (
+            "feet in contact",
+            f"lowest sole point {_fmt(m.get('sole_height_contact_mm'), ' mm')} above the floor "
+            f"(95th percentile {_fmt(m.get('sole_height_contact_p95_mm'), ' mm')}), contacts found: "
+            f"precision {_fmt(m.get('contact_precision_pct'), ' %', 1)}, recall {_fmt(m.get('contact_recall_pct'), ' %', 1)}",
+        ),
         ("bone length error [cm]", _fmt(m.get("bone_length_cm"))),
     ]
     if frames_per_s is not None:

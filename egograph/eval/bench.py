@@ -319,6 +319,8 @@ SUMMARY_COLUMNS = {
     "agp_mm": "AGP [mm]",
     "ngp_0mm_pct": "NGP<0 [%]",
     "foot_skate_mm_per_frame": "skate [mm/fr]",
+    "sole_height_contact_mm": "sole h. [mm]",
+    "contact_recall_pct": "contact rec. [%]",
     "imu_offset_end_deg": "IMU offset end [deg]",
     "imu_offset_swing_end_deg": "swing",
     "imu_offset_twist_end_deg": "twist",

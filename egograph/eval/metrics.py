@@ -55,6 +55,18 @@ non-finite truth or estimate is skipped; a mean over nothing is ``None``):
   (t-1 -> t, consecutive), feet and sole points of the horizontal
   (perpendicular to n) displacement of the estimate's sole points, over the
   steps where the truth foot is in contact in both frames.
+* **Sole height in contact [mm]** ``sole_height_contact_mm`` (mean) and
+  ``sole_height_contact_p95_mm`` (95th percentile): the height above the
+  ground plane of the estimate's lowest sole point of a foot, over the
+  (frame, foot) entries where the truth foot is in contact (a hovering foot
+  scores here, not in AGP/NGP; negative below the floor).
+* **Contact precision and recall [%]** ``contact_precision_pct``,
+  ``contact_recall_pct``: the estimate's contacts, by the rule that made
+  the truth's (:func:`estimated_contacts`: a foot with a sole point within
+  ``CONTACT_HEIGHT_M`` of the floor and slower than ``CONTACT_SPEED_M_S``),
+  against the truth's, over (frame, foot) entries; None where there is no
+  contact to score (no truth contact for the recall, no estimated contact
+  for the precision).
 * **IMU offset calibration [deg]** ``imu_offset_<T>_deg/<sensor>``: geodesic
   angle between the estimated and the true ``R_segment_sensor`` at
   T = 5 s, 10 s, 30 s after the estimate's first stamp (its frame nearest
@@ -87,6 +99,7 @@ from egograph.body.geometry import foot_geometry
 from egograph.body.limits import hinge_angles
 from egograph.body.model import BodyModel, Kinematics
 from egograph.recording import OCCLUDED, OUTSIDE, VISIBILITY_NAMES, VISIBLE, Estimate, Rig, Scene, Truth
+from egograph.sim.simulate import CONTACT_HEIGHT_M, CONTACT_SPEED_M_S
 
 __all__ = [
     "ORIENTATION_SEGMENTS",
@@ -107,6 +120,9 @@ __all__ = [
     "penetration_depths",
     "ground_penetration",
     "foot_skate_mm_per_frame",
+    "sole_heights_in_contact_mm",
+    "estimated_contacts",
+    "contact_precision_recall_pct",
     "sole_points",
     "frames_at_times",
     "calibration_errors_deg",
@@ -359,6 +375,49 @@ def foot_skate_mm_per_frame(
     return _mean(speed[counted], MM_PER_M)
 
 
+def sole_heights_in_contact_mm(heights_m: np.ndarray, contacts: np.ndarray) -> tuple[float | None, float | None]:
+    """Mean and 95th percentile [mm] of the lowest sole point's height.
+
+    Args:
+        heights_m: (N, F, P) sole-point heights [m] above the ground plane.
+        contacts: (N, F) bool, truth contact of each foot.
+
+    Over the (frame, foot) entries in contact with a finite height; (None,
+    None) when there is none.
+    """
+    lowest = np.min(np.asarray(heights_m, dtype=float), axis=-1)[np.asarray(contacts, dtype=bool)]
+    lowest = lowest[np.isfinite(lowest)]
+    if lowest.size == 0:
+        return None, None
+    return float(np.mean(lowest) * MM_PER_M), float(np.percentile(lowest, 95) * MM_PER_M)
+
+
+def estimated_contacts(heights_m: np.ndarray, p_sole: np.ndarray, stamps_ns: np.ndarray) -> np.ndarray:
+    """(N, F) bool contacts of an estimate's feet by the simulator's rule for
+    the truth (:func:`egograph.sim.simulate.foot_contacts`): a sole point
+    within ``CONTACT_HEIGHT_M`` of the floor and slower than
+    ``CONTACT_SPEED_M_S`` (central differences over ``stamps_ns``).
+
+    Args:
+        heights_m: (N, F, P) sole-point heights [m]; p_sole: (N, F, P, 3)
+            the points [m]; stamps_ns: (N,) their times.
+    """
+    if len(stamps_ns) < 2:
+        return np.zeros(np.shape(heights_m)[:2], dtype=bool)
+    t = np.asarray(stamps_ns, dtype=np.int64)
+    speed = np.linalg.norm(np.gradient(np.asarray(p_sole, dtype=float), (t - t[0]) * 1e-9, axis=0), axis=-1)
+    return np.any((np.asarray(heights_m) < CONTACT_HEIGHT_M) & (speed < CONTACT_SPEED_M_S), axis=-1)
+
+
+def contact_precision_recall_pct(estimated: np.ndarray, truth: np.ndarray) -> tuple[float | None, float | None]:
+    """Precision and recall [%] of (N, F) estimated contacts against the truth's."""
+    estimated, truth = np.asarray(estimated, dtype=bool), np.asarray(truth, dtype=bool)
+    both = float(np.sum(estimated & truth))
+    precision = 100.0 * both / estimated.sum() if estimated.any() else None
+    recall = 100.0 * both / truth.sum() if truth.any() else None
+    return precision, recall
+
+
 def sole_points(body: BodyModel, kin: Kinematics) -> np.ndarray:
     """(N, 2, P, 3) world sole points [m] of the left and right foot (:func:`foot_geometry`)."""
     feet = foot_geometry(body)
@@ -506,13 +565,17 @@ def _bone_metrics(truth: Truth, kin: Kinematics, axes_body: BodyModel, ti: np.nd
 def _contact_metrics(
     truth: Truth, p_sole: np.ndarray, scene: Scene, ti: np.ndarray, tolerance_m: float
 ) -> dict:
-    depths = penetration_depths(plane_heights(p_sole, scene.ground_normal, scene.ground_offset).reshape(len(ti), -1))
-    agp, ngp = ground_penetration(depths, NGP_THRESHOLDS_MM, tolerance_m)
+    heights = plane_heights(p_sole, scene.ground_normal, scene.ground_offset)  # (N, F, P)
+    agp, ngp = ground_penetration(penetration_depths(heights.reshape(len(ti), -1)), NGP_THRESHOLDS_MM, tolerance_m)
     out = {"agp_mm": agp, **{f"ngp_{t:g}mm_pct": v for t, v in ngp.items()}}
-    contacts = None if truth.contacts is None else np.asarray(truth.contacts, dtype=bool)[ti]
-    out["foot_skate_mm_per_frame"] = (
-        None if contacts is None else foot_skate_mm_per_frame(p_sole, contacts, scene.ground_normal, ti)
-    )
+    keys = ("foot_skate_mm_per_frame", "sole_height_contact_mm", "sole_height_contact_p95_mm", "contact_precision_pct", "contact_recall_pct")
+    if truth.contacts is None:
+        return {**out, **dict.fromkeys(keys)}
+    contacts = np.asarray(truth.contacts, dtype=bool)[ti]
+    out["foot_skate_mm_per_frame"] = foot_skate_mm_per_frame(p_sole, contacts, scene.ground_normal, ti)
+    out["sole_height_contact_mm"], out["sole_height_contact_p95_mm"] = sole_heights_in_contact_mm(heights, contacts)
+    estimated = estimated_contacts(heights, p_sole, np.asarray(truth.stamps_ns)[ti])
+    out["contact_precision_pct"], out["contact_recall_pct"] = contact_precision_recall_pct(estimated, contacts)
     return out
 
 

@@ -270,6 +270,47 @@ def test_foot_skate_through_evaluate():
     assert m.evaluate(replace(truth, contacts=None), est)["foot_skate_mm_per_frame"] is None
 
 
+def test_sole_heights_in_contact_score_a_hovering_foot():
+    heights = np.full((4, 2, 3), 0.5)
+    heights[:, 0] = [[0.010, 0.012, 0.030], [0.008, 0.02, 0.02], [0.006, 0.01, 0.01], [0.5, 0.5, 0.5]]  # left hovers
+    contacts = np.array([[True, False], [True, False], [True, False], [False, False]])
+    mean, p95 = m.sole_heights_in_contact_mm(heights, contacts)
+    assert mean == pytest.approx(8.0) and p95 == pytest.approx(np.percentile([10.0, 8.0, 6.0], 95))
+    heights[1, 0, 0] = -0.004  # below the floor counts negative
+    assert m.sole_heights_in_contact_mm(heights, contacts)[0] == pytest.approx(4.0)
+    assert m.sole_heights_in_contact_mm(heights, np.zeros((4, 2), bool)) == (None, None)
+
+
+def test_estimated_contacts_follow_the_truths_rule_and_are_scored():
+    stamps = np.arange(6) * 33_333_333
+    p = np.zeros((6, 1, 1, 3))
+    p[:, 0, 0, 2] = [0.01, 0.01, 0.01, 0.10, 0.01, 0.03]  # low, low, low, lifted, low, too high
+    p[:, 0, 0, 0] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    p[4:, 0, 0, 0] = [0.0, 0.01]  # the last steps slide at 0.3 m/s
+    heights = p[..., 2]
+    contacts = m.estimated_contacts(heights, p, stamps)
+    assert contacts[:, 0].tolist() == [True, True, False, False, False, False]  # frame 2: speed from lifting
+    truth = np.array([[True], [True], [True], [False], [True], [False]])
+    precision, recall = m.contact_precision_recall_pct(contacts, truth)
+    assert precision == pytest.approx(100.0) and recall == pytest.approx(50.0)
+    assert m.contact_precision_recall_pct(np.zeros((6, 1), bool), truth) == (None, 0.0)
+
+
+def test_contact_metrics_through_evaluate():
+    n = 5
+    contacts = np.zeros((n, 2), bool)
+    contacts[:, 0] = True
+    truth, est, _ = make_pair(*configuration(n, spread=0.0), contacts=contacts)
+    row = m.evaluate(truth, est)
+    for key in ["sole_height_contact_mm", "sole_height_contact_p95_mm", "contact_precision_pct", "contact_recall_pct"]:
+        assert row[key] is not None, key
+    assert abs(row["sole_height_contact_mm"]) < 1e-6  # the rest pose's soles are on the floor
+    assert row["contact_recall_pct"] == pytest.approx(100.0)  # standing still on the floor
+    assert row["contact_precision_pct"] == pytest.approx(50.0)  # the right foot stands too, not in the truth
+    none = m.evaluate(replace(truth, contacts=None), est)
+    assert none["sole_height_contact_mm"] is None and none["contact_recall_pct"] is None
+
+
 # ------------------------------------------------------------------ calibration, bone lengths
 
 
