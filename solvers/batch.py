@@ -513,9 +513,9 @@ one chain, 1.77 in two, 2.01 in three)."""
 
 def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate, SolveReport]:
     """The windows in ``config.window_chains`` chains of consecutive
-    windows (of at least :data:`MIN_CHAIN_WINDOWS`), the chains solved in parallel (``config.workers`` processes,
-    0: one per core); the estimate depends on the chains, not on the
-    processes.
+    windows (at least :data:`MIN_CHAIN_WINDOWS` each), the chains solved in
+    parallel (``config.workers`` processes, 0: one per core); the estimate
+    depends on the chains, not on the processes.
 
     1. The bone lengths: the first window of each chain solved with its
        lengths free; the estimate's lengths are their mean.
