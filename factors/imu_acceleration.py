@@ -22,8 +22,10 @@ is exact for the estimator's frames at any spacing (30 Hz cameras, gaps) and
 the measurement side is the same average of the accelerometer samples in
 that span (trapezoidal weights, normalised; at 60 Hz IMU / 30 Hz frames the
 weights are 1/4, 1/2, 1/4 on the samples at t - dt/2, t, t + dt/2). A span
-with a gap in the IMU stream longer than :data:`MAX_GAP_PERIODS` sample periods
-gives no measurement (logged by the problem builder).
+with a gap in the IMU stream longer than
+:data:`~egograph.solvers.alignment.MAX_GAP_PERIODS` sample periods gives no
+measurement (logged by the problem builder; the averaging is in
+:mod:`egograph.solvers.alignment`).
 
 Frames. The sensor's reported orientation ``R_meas = Rz(h) R_world_sensor``
 (:mod:`egograph.factors.imu_orientation`) rotates its specific force
@@ -56,17 +58,12 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.factors.core import BodyBatch, CalibrationState, Linearization, check_kernel, custom_factor, robust_whiten
-from egograph.recording import ImuPlacement, ImuStream
+from egograph.recording import ImuPlacement
 
 GRAVITY_WORLD = np.array([0.0, 0.0, -9.81])
 """Gravity [m/s^2] in the world frame (z up)."""
 
 Z_WORLD = np.array([0.0, 0.0, 1.0])
-
-MAX_GAP_PERIODS = 1.5
-"""Longest gap between IMU samples (or between a frame and the nearest
-sample inside its span), in median sample periods, that still gives a frame
-its measurement: the hat average needs the span covered."""
 
 
 @dataclass(frozen=True)
@@ -114,116 +111,6 @@ def imu_point(placement: ImuPlacement) -> ImuPoint:
     if s not in sk.PRIMARY_CHILD:
         return ImuPoint(s, s, 0.0)
     return ImuPoint(s, sk.PRIMARY_CHILD[s], float(placement.along))
-
-
-# --------------------------------------------------------------------------
-# measurements
-# --------------------------------------------------------------------------
-
-
-def acceleration_measurements(frame_stamps_ns: np.ndarray, stream: ImuStream) -> tuple[np.ndarray, np.ndarray]:
-    """Each interior frame's hat-weighted average of ``R_meas f`` (module docstring).
-
-    Args:
-        frame_stamps_ns: (T,) int64 increasing frame stamps [ns].
-        stream: the IMU's samples (stamps non-decreasing); samples whose
-            specific force is not finite are left out.
-
-    Returns:
-        ``(frames (K,), v_world (K, 3))``, see :func:`hat_averages`.
-    """
-    if len(stream.stamps_ns) < 2:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
-    s, rotated = rotated_specific_force(stream)
-    return hat_averages(frame_stamps_ns, s, rotated, float(np.median(np.diff(stream.stamps_ns))))
-
-
-def rotated_specific_force(stream: ImuStream) -> tuple[np.ndarray, np.ndarray]:
-    """The samples with a finite specific force: stamps (M,) [ns] and
-    ``R_meas f`` (M, 3) [m/s^2] (module docstring); stamps must be non-decreasing."""
-    s = np.asarray(stream.stamps_ns, dtype=np.int64)
-    if np.any(np.diff(s) < 0):
-        raise ValueError(f"IMU {stream.name}: stamps must be non-decreasing")
-    force = np.asarray(stream.specific_force, dtype=float)
-    ok = np.all(np.isfinite(force), axis=1)
-    q = lie.check_unit_quaternions(stream.q_world_sensor[ok], f"IMU {stream.name} q_world_sensor")
-    return s[ok], np.einsum("nij,nj->ni", lie.quat_to_matrix(q), force[ok])
-
-
-def acceleration_magnitudes(v_samples: np.ndarray) -> np.ndarray:
-    """(M,) acceleration magnitudes ``|a|`` [m/s^2] of the sensor point from
-    samples ``v = R_meas f`` (M, 3): ``|v + g|``, since the heading error
-    turns about gravity (``Rz(-h) v + g = a``, module docstring) and leaves
-    the magnitude alone: no calibration is needed."""
-    return np.linalg.norm(np.asarray(v_samples, dtype=float).reshape(-1, 3) + GRAVITY_WORLD, axis=1)
-
-
-def peak_accelerations(frame_stamps_ns: np.ndarray, sample_stamps_ns: np.ndarray, v_samples: np.ndarray) -> np.ndarray:
-    """(T,) largest :func:`acceleration_magnitudes` [m/s^2] of the samples in
-    each frame's interval ``(t-1, t]``; NaN for frame 0 and for intervals
-    without a sample."""
-    f = np.asarray(frame_stamps_ns, dtype=np.int64)
-    s = np.asarray(sample_stamps_ns, dtype=np.int64)
-    out = np.full(len(f), np.nan)
-    if len(f) < 2 or len(s) == 0:
-        return out
-    k = np.searchsorted(f, s, side="left")  # f[k-1] < s <= f[k]
-    inside = (k >= 1) & (k < len(f))
-    np.fmax.at(out, k[inside], acceleration_magnitudes(np.asarray(v_samples)[inside]))
-    return out
-
-
-def hat_averages(
-    frame_stamps_ns: np.ndarray, sample_stamps_ns: np.ndarray, v_samples: np.ndarray, period_ns: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Hat-weighted averages of samples on the frames (module docstring).
-
-    Args:
-        frame_stamps_ns: (T,) int64 increasing frame stamps [ns].
-        sample_stamps_ns: (M,) int64 non-decreasing sample stamps [ns].
-        v_samples: (M, 3) ``R_meas f`` [m/s^2] of each sample.
-        period_ns: the IMU's sample period [ns] (for the gap rule,
-            :data:`MAX_GAP_PERIODS`).
-
-    Returns:
-        ``(frames (K,), v_world (K, 3))``: the frames ``1 <= t <= T - 2``
-        whose span ``(t-1, t+1)`` is covered by samples, and their averages.
-    """
-    f_stamps = np.asarray(frame_stamps_ns, dtype=np.int64)
-    s = np.asarray(sample_stamps_ns, dtype=np.int64)
-    T = len(f_stamps)
-    if T < 3 or len(s) == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
-    # each sample in interval k = [f_k, f_k+1) feeds the falling hat of frame k and the rising one of k + 1
-    k = np.searchsorted(f_stamps, s, side="right") - 1
-    inside = (k >= 0) & (k < T - 1)
-    s, rotated, k = s[inside], np.asarray(v_samples, dtype=float)[inside], k[inside]
-    rising = (s - f_stamps[k]) / (f_stamps[k + 1] - f_stamps[k]).astype(float)
-    w = np.zeros(T)
-    v = np.zeros((T, 3))
-    np.add.at(w, k, 1.0 - rising)
-    np.add.at(w, k + 1, rising)
-    np.add.at(v, k, (1.0 - rising)[:, None] * rotated)
-    np.add.at(v, k + 1, rising[:, None] * rotated)
-    covered = _intervals_covered(f_stamps, s, MAX_GAP_PERIODS * period_ns)
-    frames = np.arange(1, T - 1)
-    frames = frames[covered[frames - 1] & covered[frames] & (w[frames] > 0)]
-    return frames.astype(np.int64), v[frames] / w[frames, None]
-
-
-def _intervals_covered(f_stamps: np.ndarray, s: np.ndarray, max_gap_ns: float) -> np.ndarray:
-    """(T-1,) whether each frame interval has no gap longer than ``max_gap_ns``
-    between its ends and the samples inside it."""
-    points = np.concatenate([f_stamps, s])
-    is_frame = np.concatenate([np.ones(len(f_stamps), bool), np.zeros(len(s), bool)])
-    order = np.lexsort((~is_frame, points))  # a sample on a frame stamp comes after the frame
-    points = points[order]
-    interval = np.searchsorted(f_stamps, points[:-1], side="right") - 1
-    gaps = np.diff(points).astype(float)
-    widest = np.zeros(len(f_stamps) - 1)
-    valid = (interval >= 0) & (interval < len(f_stamps) - 1)
-    np.maximum.at(widest, interval[valid], gaps[valid])
-    return widest <= max_gap_ns
 
 
 # --------------------------------------------------------------------------
@@ -277,7 +164,7 @@ def linearize_imu_acceleration(
         frames: (N, 3) those frame indices.
         dt0_s, dt1_s: (N,) intervals [s] (t-1, t) and (t, t+1).
         v_world_meas: (N, 3) averaged ``R_meas f`` [m/s^2] at frame t
-            (:func:`acceleration_measurements`).
+            (:func:`~egograph.solvers.alignment.acceleration_measurements`).
         point: where the IMU sits (:func:`imu_point`).
         imu: IMU index; its heading ``calib.heading[imu]`` is used.
     """

@@ -59,7 +59,7 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.factors.core import BodyBatch, CalibrationState, Linearization, check_kernel, custom_factor, robust_whiten
-from egograph.recording import ImuPlacement, ImuStream
+from egograph.recording import ImuPlacement
 
 Z_WORLD = np.array([0.0, 0.0, 1.0])
 
@@ -124,64 +124,8 @@ class CalibrationPriorConfig:
 
 
 # --------------------------------------------------------------------------
-# measurements
+# placement
 # --------------------------------------------------------------------------
-
-
-def nearest_samples(
-    frame_stamps_ns: np.ndarray, imu_stamps_ns: np.ndarray, max_offset_ns: int | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Match frames to the IMU sample nearest in time.
-
-    Args:
-        frame_stamps_ns: (F,) int64 frame stamps [ns].
-        imu_stamps_ns: (M,) int64 IMU sample stamps [ns], non-decreasing.
-        max_offset_ns: largest accepted |frame - sample| [ns]; default half
-            the median IMU period (so a sample is used only for the frames
-            within +- half a period of it).
-
-    Returns:
-        ``(frame_idx, sample_idx)``: (K,) int64 indices of the frames that
-        have a sample within ``max_offset_ns``, in frame order, and the index
-        of that sample (ties go to the earlier sample).
-    """
-    f = np.asarray(frame_stamps_ns)
-    s = np.asarray(imu_stamps_ns)
-    if f.ndim != 1 or s.ndim != 1:
-        raise ValueError("stamps must be 1-D arrays")
-    if not (np.issubdtype(f.dtype, np.integer) and np.issubdtype(s.dtype, np.integer)):
-        raise TypeError("stamps must be integer nanoseconds")
-    f = f.astype(np.int64)
-    s = s.astype(np.int64)
-    if np.any(np.diff(s) < 0):
-        raise ValueError("IMU stamps must be non-decreasing")
-    empty = np.zeros(0, dtype=np.int64)
-    if len(f) == 0 or len(s) == 0:
-        return empty, empty
-    if max_offset_ns is None:
-        if len(s) < 2:
-            raise ValueError("max_offset_ns is needed with fewer than 2 IMU samples")
-        max_offset_ns = int(np.median(np.diff(s))) // 2
-    if max_offset_ns < 0:
-        raise ValueError("max_offset_ns must be >= 0")
-    right = np.clip(np.searchsorted(s, f, side="left"), 0, len(s) - 1)
-    left = np.clip(right - 1, 0, len(s) - 1)
-    d_left = np.abs(f - s[left])
-    d_right = np.abs(s[right] - f)
-    pick = np.where(d_left <= d_right, left, right)
-    offset = np.minimum(d_left, d_right)
-    keep = offset <= max_offset_ns
-    return np.nonzero(keep)[0].astype(np.int64), pick[keep].astype(np.int64)
-
-
-def orientation_measurements(
-    frame_stamps_ns: np.ndarray, stream: ImuStream, max_offset_ns: int | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """``(frame_idx (K,), R_world_sensor_meas (K, 3, 3))`` of the frames that
-    have a sample of ``stream`` within ``max_offset_ns`` (see :func:`nearest_samples`)."""
-    frame_idx, sample_idx = nearest_samples(frame_stamps_ns, stream.stamps_ns, max_offset_ns)
-    q = lie.check_unit_quaternions(stream.q_world_sensor[sample_idx], f"IMU {stream.name} q_world_sensor")
-    return frame_idx, lie.quat_to_matrix(q)
 
 
 def placement_segment(placement: ImuPlacement) -> int:
@@ -252,7 +196,7 @@ def linearize_imu_orientation(
         batch: those frames' configurations (N items).
         frames: (N,) their frame indices.
         R_world_sensor_meas: (N, 3, 3) reported orientations (sensor to world)
-            at those frames (:func:`orientation_measurements`).
+            at those frames (:func:`~egograph.solvers.alignment.orientation_measurements`).
         segment: segment index of the IMU (:func:`placement_segment`).
         imu: IMU index; ``calib.R_seg_imu[imu]``, ``calib.heading[imu]`` are used.
         calib: current calibration of the rig's IMUs.

@@ -82,14 +82,16 @@ from egograph import keys, lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
 from egograph.factors.core import CalibrationState, Linearization
-from egograph.factors.contacts import NUM_FEET, ContactConfig, foot_of_imu_segment
-from egograph.factors.imu_acceleration import acceleration_magnitudes, hat_averages, imu_point
+from egograph.factors.contacts import NUM_FEET, ContactConfig
+from egograph.factors.imu_acceleration import imu_point
 from egograph.factors.imu_orientation import placement_segment
 from egograph.factors.smoothness import SmoothnessConfig
 from egograph.messages import Message
 from egograph.recording import Rig, Scene
+from egograph.solvers.alignment import acceleration_magnitudes, hat_averages
 from egograph.solvers.assembly import assemble
 from egograph.solvers.batch import BONE_LENGTH_BOUNDS
+from egograph.solvers.contact_inference import foot_of_imu_segment
 from egograph.solvers.graph import IMU_ORIENTATION, FactorsConfig, contact_beliefs, linearize_all
 from egograph.solvers.framing import FrameAssembler, FrameMeasurements
 from egograph.solvers.initialise import height_from_headset, initialise
@@ -112,7 +114,7 @@ Bandai clips 9.57 against 9.19 cm with the offline default."""
 CAUSAL_CONTACTS = ContactConfig(still_acceleration_mps2=3.0)
 """The streaming estimator's contact inference: where a foot's IMU (shank or
 foot) measured the frame interval, its stillness takes the place of the
-estimate's sole speed (:func:`~egograph.factors.contacts.foot_stillness`):
+estimate's sole speed (:func:`~egograph.solvers.contact_inference.foot_stillness`):
 the newest frame's speed is its prediction's, and an unseen foot held at
 its last pose looked planted and stayed pinned while the body walked on
 (measured in :class:`~egograph.factors.contacts.ContactConfig` and at

@@ -32,7 +32,6 @@ from egograph.body.model import BodyModel
 from egograph.factors.bone_lengths import BoneLengthConfig, linearize_bone_length_prior, linearize_bone_symmetry
 from egograph.factors.contacts import (
     ContactConfig,
-    infer_contacts_from_batch,
     linearize_contact,
     linearize_floor_clearance,
     sole_points_local,
@@ -52,6 +51,7 @@ from egograph.factors.joint_limits import JointLimitConfig, linearize_joint_limi
 from egograph.factors.keypoints import KeypointConfig, linearize_keypoints
 from egograph.factors.posture import PostureConfig, linearize_posture
 from egograph.factors.smoothness import SmoothnessConfig, linearize_smoothness
+from egograph.solvers.contact_inference import infer_contacts_from_batch
 from egograph.solvers.initialise import InitConfig, height_from_headset
 from egograph.solvers.problem import Problem, segment_seen
 from egograph.solvers.state import State

@@ -47,16 +47,17 @@ import numpy as np
 
 from egograph import lie
 from egograph.body import skeleton as sk
-from egograph.factors.contacts import NUM_FEET, foot_of_imu_segment
-from egograph.factors.imu_acceleration import (
-    ImuPoint,
+from egograph.factors.contacts import NUM_FEET
+from egograph.factors.imu_acceleration import ImuPoint, imu_point
+from egograph.factors.imu_orientation import placement_segment
+from egograph.recording import FisheyeCamera, Recording, Rig, Scene
+from egograph.solvers.alignment import (
     acceleration_measurements,
-    imu_point,
+    orientation_measurements,
     peak_accelerations,
     rotated_specific_force,
 )
-from egograph.factors.imu_orientation import orientation_measurements, placement_segment
-from egograph.recording import FisheyeCamera, Recording, Rig, Scene
+from egograph.solvers.contact_inference import foot_of_imu_segment
 
 log = logging.getLogger(__name__)
 
@@ -130,7 +131,7 @@ class ImuData:
             None: no acceleration term).
         accel_frames: (A,) interior frames t with a specific-force measurement
             over (t-1, t+1); v_world: (A, 3) its hat-weighted ``R_meas f``
-            [m/s^2] (:func:`~egograph.factors.imu_acceleration.acceleration_measurements`).
+            [m/s^2] (:func:`~egograph.solvers.alignment.acceleration_measurements`).
     """
 
     index: int
@@ -157,7 +158,7 @@ class Problem:
             IMUs on each foot's shank or foot over (t-1, t] (left, right;
             the largest where several), NaN where none measured it; None:
             no such IMU. The contact inference's stillness evidence
-            (:func:`egograph.factors.contacts.foot_stillness`).
+            (:func:`egograph.solvers.contact_inference.foot_stillness`).
     """
 
     rig: Rig

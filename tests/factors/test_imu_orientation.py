@@ -16,11 +16,9 @@ from egograph.factors.imu_orientation import (
     make_imu_orientation_factor,
     make_mounting_twist_factor,
     mounting_twist_axes,
-    nearest_samples,
-    orientation_measurements,
     placement_segment,
 )
-from egograph.recording import ImuPlacement, ImuStream
+from egograph.recording import ImuPlacement
 
 from jacobian_check import assert_factor_jacobians, random_values
 
@@ -118,37 +116,6 @@ def test_rejects_mismatched_measurements():
         ImuOrientationConfig(kernel="tukey")
 
 
-def test_nearest_samples_half_period():
-    period = 16_666_667  # 60 Hz [ns]
-    imu = np.arange(10, dtype=np.int64) * period + 1_000_000_000
-    frames = np.array([imu[0] - period, imu[0], imu[2] + period // 2 - 1, imu[2] + period // 2, imu[9] + 3_000_000,
-                       imu[9] + period], dtype=np.int64)
-    f, s = nearest_samples(frames, imu, period // 2)
-    np.testing.assert_array_equal(f, [1, 2, 3, 4])
-    np.testing.assert_array_equal(s, [0, 2, 2, 9])  # tie at exactly half a period: the earlier sample
-    f2, s2 = nearest_samples(frames, imu)  # default: half the median period
-    np.testing.assert_array_equal(f2, f)
-    np.testing.assert_array_equal(s2, s)
-    e, _ = nearest_samples(frames, np.zeros(0, dtype=np.int64), 10)
-    assert e.shape == (0,)
-    with pytest.raises(TypeError):
-        nearest_samples(frames.astype(float), imu, 10)
-    with pytest.raises(ValueError):
-        nearest_samples(frames, imu[::-1], 10)
-
-
-def test_orientation_measurements_and_segment():
-    rng = np.random.default_rng(5)
-    R = lie.so3_exp(rng.normal(size=(4, 3)))
-    stream = ImuStream("l_wrist", np.arange(4, dtype=np.int64) * 10, lie.matrix_to_quat(R), np.zeros((4, 3)), np.zeros((4, 3)))
-    f, R_meas = orientation_measurements(np.array([1, 19, 42], dtype=np.int64), stream)
-    np.testing.assert_array_equal(f, [0, 1])
-    np.testing.assert_allclose(R_meas, R[[0, 2]], atol=1e-12)
-    assert placement_segment(ImuPlacement("l_wrist", "l_forearm", 0.9)) == SEG
-    with pytest.raises(ValueError):
-        placement_segment(ImuPlacement("x", "tail", 0.5))
-
-
 def test_calibration_prior():
     cfg = CalibrationPriorConfig()
     calib = CalibrationState(np.tile(np.eye(3), (3, 1, 1)), np.zeros(3))
@@ -186,3 +153,9 @@ def test_mounting_twist_prior_holds_only_the_turn_about_the_limb():
     assert len(mounting_twist_axes(rig, body, none)[0]) == 0
     with pytest.raises(ValueError, match="long axis"):
         CalibrationPriorConfig(sigma_twist_rad={"l_toes_tip": 0.1})
+
+
+def test_placement_segment():
+    assert placement_segment(ImuPlacement("l_wrist", "l_forearm", 0.9)) == SEG
+    with pytest.raises(ValueError):
+        placement_segment(ImuPlacement("x", "tail", 0.5))

@@ -101,8 +101,9 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.eval.baselines import _common
 from egograph.eval.baselines.filtered import FilteredConfig, FilteredKeypoints, filter_keypoints
-from egograph.factors.imu_orientation import orientation_measurements, placement_segment
+from egograph.factors.imu_orientation import placement_segment
 from egograph.recording import Estimate, ImuStream, Recording
+from egograph.solvers.alignment import orientation_measurements
 from egograph.solvers.initialise import HEADING_GRID
 
 log = logging.getLogger(__name__)

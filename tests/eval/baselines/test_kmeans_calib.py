@@ -172,7 +172,7 @@ def test_lower_bones_follow_eq_5_16(noisy, result):
     body = BodyModel.template().with_bone_lengths(est.bone_lengths)
     kin = body.forward_kinematics(*BodyModel.from_q(est.q))
     np.testing.assert_allclose(kin.keypoints(), est.keypoints, atol=1e-9)
-    from egograph.factors.imu_orientation import orientation_measurements
+    from egograph.solvers.alignment import orientation_measurements
 
     for placement in noisy.rig.imus:
         frames, R_meas = orientation_measurements(est.stamps_ns, noisy.imus[placement.name])
