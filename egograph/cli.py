@@ -158,10 +158,10 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     from egograph.eval.metrics import evaluate
     from egograph.io.mcap import write_recording
 
-    _check_paths([args.recording], {"--out": args.out, "--bvh": args.bvh, "--rrd": args.rrd}, force=args.force)
-    rec, _ = _read_input(args, lenient=args.lenient)
     if args.workers is not None and args.workers < 1:
         raise CliError(f"--workers must be at least 1, got {args.workers}")
+    _check_paths([args.recording], {"--out": args.out, "--bvh": args.bvh, "--rrd": args.rrd}, force=args.force)
+    rec, _ = _read_input(args, lenient=args.lenient)
     est, report, seconds = _smooth(
         rec, args.iterations, progress=not args.no_progress, linear_solver=args.linear_solver, workers=args.workers or 0
     )

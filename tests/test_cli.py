@@ -145,6 +145,12 @@ def test_eval_needs_an_estimate_and_a_truth(smoothed, capsys):
     assert "holds no /estimate" in capsys.readouterr().err
 
 
+def test_smooth_refuses_no_workers_before_reading(tmp_path, capsys):
+    missing = tmp_path / "never_read.mcap"  # not read: the option is refused first
+    assert main(["smooth", str(missing), "--out", str(tmp_path / "est.mcap"), "--workers", "0", "--no-progress"]) == 2
+    assert "--workers must be at least 1, got 0" in capsys.readouterr().err
+
+
 def test_smooth_of_nothing_is_reported(tmp_path, capsys):
     from dataclasses import replace
 
