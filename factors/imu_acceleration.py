@@ -147,7 +147,8 @@ def _point(batch: BodyBatch, point: ImuPoint) -> tuple[np.ndarray, np.ndarray, n
 
 
 def linearize_imu_acceleration(
-    batches: tuple[BodyBatch, BodyBatch, BodyBatch],
+    batch: BodyBatch,
+    rows: np.ndarray,
     frames: np.ndarray,
     dt0_s: np.ndarray,
     dt1_s: np.ndarray,
@@ -160,7 +161,10 @@ def linearize_imu_acceleration(
     """Specific-force factors of N frame triples of IMU ``imu``.
 
     Args:
-        batches: the configurations of frames t-1, t, t+1 (N items each).
+        batch: the configurations of the items' distinct frames, so that
+            each frame's sensor point and its Jacobians are computed once
+            (a frame is in up to three items).
+        rows: (N, 3) the rows of ``batch`` holding frames t-1, t, t+1.
         frames: (N, 3) those frame indices.
         dt0_s, dt1_s: (N,) intervals [s] (t-1, t) and (t, t+1).
         v_world_meas: (N, 3) averaged ``R_meas f`` [m/s^2] at frame t
@@ -168,18 +172,19 @@ def linearize_imu_acceleration(
         point: where the IMU sits (:func:`imu_point`).
         imu: IMU index; its heading ``calib.heading[imu]`` is used.
     """
-    n = batches[0].num_frames
+    rows = np.asarray(rows, dtype=np.int64)
+    n = rows.shape[0]
     frames = np.asarray(frames)
     v = np.asarray(v_world_meas, dtype=float)
-    if frames.shape != (n, 3) or v.shape != (n, 3):
-        raise ValueError(f"imu_acceleration: expected frames ({n}, 3) and v ({n}, 3), got {frames.shape}, {v.shape}")
+    if rows.shape != (n, 3) or frames.shape != (n, 3) or v.shape != (n, 3):
+        raise ValueError(f"imu_acceleration: expected rows, frames and v of ({n}, 3), got {rows.shape}, {frames.shape}, {v.shape}")
     h = float(calib.heading[imu])
-    parts = [_point(b, point) for b in batches]
+    p, J, JL = _point(batch, point)
     c = difference_weights(dt0_s, dt1_s)
-    raw = imu_acceleration_residual(np.stack([p for p, _, _ in parts], axis=1), dt0_s, dt1_s, v, h)
+    raw = imu_acceleration_residual(p[rows], dt0_s, dt1_s, v, h)
     sig = config.sigma_mps2
-    jac = {f"frame{k}": (c[:, k, None, None] * parts[k][1] / sig)[:, None] for k in range(3)}
-    jac["lengths"] = (sum(c[:, k, None, None] * parts[k][2] for k in range(3)) / sig)[:, None]
+    jac = {f"frame{k}": (c[:, k, None, None] * J[rows[:, k]] / sig)[:, None] for k in range(3)}
+    jac["lengths"] = (np.einsum("nk,nkid->nid", c, JL[rows]) / sig)[:, None]
     J_cal = np.zeros((n, 3, 4))
     J_cal[:, :, 3] = np.cross(Z_WORLD, v @ lie.rot_z(-h).T) / sig
     jac["calibration"] = J_cal[:, None]
@@ -206,7 +211,8 @@ def make_imu_acceleration_factor(
 
     def one(batches, lengths, calib):
         # custom_factor's calibration holds this one IMU at index 0
-        b = tuple(batches[f"frame{k}"] for k in range(3))
-        return linearize_imu_acceleration(b, frames, np.array([dt0_s]), np.array([dt1_s]), v, point, 0, calib, config)
+        b = [batches[f"frame{k}"] for k in range(3)]
+        three = BodyBatch(b[0].body, np.concatenate([x.T_world_pelvis for x in b]), np.concatenate([x.R_local for x in b]))
+        return linearize_imu_acceleration(three, np.array([[0, 1, 2]]), frames, np.array([dt0_s]), np.array([dt1_s]), v, point, 0, calib, config)
 
     return custom_factor(one, body, (t - 1, t, t + 1), 3, uses_lengths=True, imu=imu)

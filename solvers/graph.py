@@ -220,8 +220,9 @@ def _imu_acceleration(ctx: Context) -> list[Linearization]:
             continue
         t = imu.accel_frames[sel]
         f = np.stack([t - 1, t, t + 1], axis=1)
+        distinct, rows = np.unique(f, return_inverse=True)
         out.append(linearize_imu_acceleration(
-            tuple(ctx.take(f[:, k]) for k in range(3)), f, p.dt_s[t - 1], p.dt_s[t],
+            ctx.take(distinct), rows.reshape(f.shape), f, p.dt_s[t - 1], p.dt_s[t],
             imu.v_world[sel], imu.point, imu.index, ctx.state.calib, config,
         ))  # fmt: skip
     return out

@@ -80,9 +80,7 @@ def test_zero_residual_at_consistent_measurements():
     calib = CalibrationState(np.stack([np.eye(3)] * 2), np.array([0.0, -0.4]))
     v = (a - GRAVITY_WORLD) @ lie.rot_z(-0.4).T
     f = np.stack([t - 1, t, t + 1], axis=1)
-    lin = linearize_imu_acceleration(
-        tuple(batch.take(f[:, k]) for k in range(3)), f, dt[t - 1], dt[t], v, SHANK, 1, calib, ImuAccelerationConfig()
-    )
+    lin = linearize_imu_acceleration(batch, f, f, dt[t - 1], dt[t], v, SHANK, 1, calib, ImuAccelerationConfig())
     np.testing.assert_allclose(lin.residual, 0, atol=1e-9)
     assert set(lin.jacobians) == {"frame0", "frame1", "frame2", "lengths", "calibration"}
     np.testing.assert_array_equal(lin.imu, 1)
