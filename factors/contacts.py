@@ -264,8 +264,8 @@ def linearize_floor_clearance(
 
 
 def linearize_contact(
-    batch_prev: BodyBatch,
     batch: BodyBatch,
+    rows: np.ndarray,
     frames: np.ndarray,
     dt_s: np.ndarray,
     weights: np.ndarray,
@@ -276,7 +276,11 @@ def linearize_contact(
     """Contact factors of N frame pairs.
 
     Args:
-        batch_prev, batch: configurations at t-1 (role frame0) and t (frame1).
+        batch: the configurations of the items' distinct frames, so that
+            each frame's sole points and their Jacobians are computed once
+            (shared with the floor clearance of the same frames).
+        rows: (N, 2) the rows of ``batch`` holding frames t-1 (role frame0)
+            and t (frame1).
         frames: (N, 2) frame indices (t-1, t).
         dt_s: (N,) intervals [s], from the stamps.
         weights: (N, 2, 4) contact weight of each sole point in [0, 1]
@@ -292,7 +296,10 @@ def linearize_contact(
     """
     dt_s = np.asarray(dt_s, dtype=float)
     weights = np.asarray(weights, dtype=float)
-    n_items = batch.num_frames
+    rows = np.asarray(rows, dtype=np.int64)
+    n_items = rows.shape[0]
+    if rows.shape != (n_items, 2):
+        raise ValueError(f"rows must be (N, 2), got {rows.shape}")
     if dt_s.shape != (n_items,) or not np.all(dt_s > 0):
         raise ValueError(f"dt_s must be ({n_items},) positive seconds, got {dt_s}")
     if weights.shape == (n_items, NUM_FEET):
@@ -300,8 +307,8 @@ def linearize_contact(
     if weights.shape != (n_items, NUM_FEET, POINTS_PER_FOOT) or not np.all((weights >= 0) & (weights <= 1)):
         raise ValueError(f"weights must be ({n_items}, 2, {POINTS_PER_FOOT}) in [0, 1], got {weights}")
     segments, p_seg = _sole(batch, sole)
-    p0, J0, L0 = batch_prev.points(segments, p_seg)
-    p1, J1, L1 = batch.points(segments, p_seg)
+    p, J, L = batch.points(segments, p_seg)
+    (p0, p1), (J0, J1), (L0, L1) = ((a[rows[:, 0]], a[rows[:, 1]]) for a in (p, J, L))
     n, offset = ground_plane(scene)
     shape = (n_items, NUM_FEET, POINTS_PER_FOOT)
     v, h = contact_residual(p0.reshape(shape + (3,)), p1.reshape(shape + (3,)), dt_s, n, offset, config.height_softmin_m)
@@ -380,6 +387,8 @@ def make_contact_factor(
     w = w[None]
 
     def one(batches, lengths, calib):
-        return linearize_contact(batches["frame0"], batches["frame1"], fr, dt_s, w, scene, config, sole)
+        b0, b1 = batches["frame0"], batches["frame1"]
+        two = BodyBatch(b0.body, np.concatenate([b0.T_world_pelvis, b1.T_world_pelvis]), np.concatenate([b0.R_local, b1.R_local]))
+        return linearize_contact(two, np.array([[0, 1]]), fr, dt_s, w, scene, config, sole)
 
     return custom_factor(one, body, (t_prev, t), CONTACT_DIM, uses_lengths=True)

@@ -270,8 +270,9 @@ def contact_linearization(ctx: Context, newest: np.ndarray) -> Linearization:
     """Contact factors between each frame of ``newest`` (all >= 1) and the
     frame before it, at ``ctx.contact_weights``."""
     pairs = np.stack([newest - 1, newest], axis=1)
+    distinct, rows = np.unique(pairs, return_inverse=True)
     return linearize_contact(
-        ctx.take(pairs[:, 0]), ctx.take(pairs[:, 1]), pairs, ctx.problem.dt_s[newest - 1], ctx.contact_weights[newest],
+        ctx.take(distinct), rows.reshape(pairs.shape), pairs, ctx.problem.dt_s[newest - 1], ctx.contact_weights[newest],
         ctx.problem.scene, ctx.config.contacts, SOLE,
     )  # fmt: skip
 

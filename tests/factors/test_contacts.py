@@ -110,7 +110,7 @@ def test_standing_still_costs_nothing():
     cfg = ContactConfig()
     clear = linearize_floor_clearance(b, np.array([0, 1]), FLOOR, cfg)
     np.testing.assert_allclose(clear.residual, 0, atol=1e-12)
-    contact = linearize_contact(b.take([0]), b.take([1]), np.array([[0, 1]]), np.array([DT]), np.ones((1, 2)), FLOOR, cfg)
+    contact = linearize_contact(b, np.array([[0, 1]]), np.array([[0, 1]]), np.array([DT]), np.ones((1, 2)), FLOOR, cfg)
     assert contact.residual.shape == (1, CONTACT_DIM)
     np.testing.assert_allclose(contact.residual, 0, atol=1e-12)
     # the nonlinear factors agree
@@ -137,7 +137,7 @@ def _slide(body, speed, weights, cfg=ContactConfig()):
     T, R = _rest(body, 2)
     T[1, 0, 3] += speed * DT
     b = BodyBatch(body, T, R)
-    return linearize_contact(b.take([0]), b.take([1]), np.array([[0, 1]]), np.array([DT]), np.array([weights]), FLOOR, cfg)
+    return linearize_contact(b, np.array([[0, 1]]), np.array([[0, 1]]), np.array([DT]), np.array([weights]), FLOOR, cfg)
 
 
 def test_sliding_foot_velocity_residual_proportional_to_speed():
@@ -160,7 +160,7 @@ def test_weight_zero_kills_the_contact_residual():
     T, R = _rest(body, 2, dz=0.1)
     T[1, 0, 3] += 0.05
     b = BodyBatch(body, T, R)
-    lin = linearize_contact(b.take([0]), b.take([1]), np.array([[0, 1]]), np.array([DT]), np.zeros((1, 2)), FLOOR, ContactConfig())
+    lin = linearize_contact(b, np.array([[0, 1]]), np.array([[0, 1]]), np.array([DT]), np.zeros((1, 2)), FLOOR, ContactConfig())
     assert np.all(lin.residual == 0)
     for J in lin.jacobians.values():
         assert np.all(J == 0)
@@ -185,7 +185,7 @@ def test_vectorised_contacts_match_the_factors():
     dt = np.array([DT, 2 * DT, DT])
     w = rng.uniform(size=(3, 2))
     sole = sole_points_local(body)
-    lin = linearize_contact(batch.take(idx[:, 0]), batch.take(idx[:, 1]), pairs, dt, w, FLOOR, cfg, sole)
+    lin = linearize_contact(batch, idx, pairs, dt, w, FLOOR, cfg, sole)
     for i, (t0, t1) in enumerate(pairs):
         np.testing.assert_allclose(lin.residual[i], make_contact_factor(t0, t1, dt[i], w[i], body, FLOOR, cfg).whitenedError(values), rtol=1e-12, atol=1e-12)
     clear = linearize_floor_clearance(batch, np.array(frames), FLOOR, cfg, sole)
@@ -213,11 +213,11 @@ def test_a_rolling_foot_pins_only_its_points_on_the_floor():
     batch = BodyBatch(body, T, R)
     w = np.ones((1, 2, 4))
     w[0, 0, 0] = 0.0  # left heel free
-    lin = linearize_contact(batch.take([0]), batch.take([1]), np.array([[0, 1]]), np.array([DT]), w, FLOOR, cfg)
+    lin = linearize_contact(batch, np.array([[0, 1]]), np.array([[0, 1]]), np.array([DT]), w, FLOOR, cfg)
     rows = np.abs(lin.jacobians["frame1"][0]).sum(axis=1)
     assert np.all(rows[0:3] == 0) and np.all(rows[3:24] > 0)  # the left heel's velocity rows are off
-    same = linearize_contact(batch.take([0]), batch.take([1]), np.array([[0, 1]]), np.array([DT]), np.ones((1, 2)), FLOOR, cfg)
-    full = linearize_contact(batch.take([0]), batch.take([1]), np.array([[0, 1]]), np.array([DT]), np.ones((1, 2, 4)), FLOOR, cfg)
+    same = linearize_contact(batch, np.array([[0, 1]]), np.array([[0, 1]]), np.array([DT]), np.ones((1, 2)), FLOOR, cfg)
+    full = linearize_contact(batch, np.array([[0, 1]]), np.array([[0, 1]]), np.array([DT]), np.ones((1, 2, 4)), FLOOR, cfg)
     np.testing.assert_array_equal(same.jacobians["frame1"], full.jacobians["frame1"])  # (N, 2): one weight per foot
 
 
