@@ -299,6 +299,7 @@ def _live_viewer(rec, args: argparse.Namespace):
 def cmd_bench(args: argparse.Namespace) -> int:
     from egograph.eval import bench
     from egograph.io.atomic import atomic_output
+    from egograph.workers import available_cores
 
     if args.motions is None and args.real is None:
         raise CliError("give --motions (the simulated benchmark) and/or --real gaittoolbox (the real IMU trial)")
@@ -318,7 +319,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         except bench.BenchError as exc:
             raise CliError(str(exc)) from None
         print(f"bench: {len(clips)} clips x {len(seeds)} seeds x {len(methods)} methods"
-              f" + {len(tasks) - len(clips) * len(seeds) * len(methods)} sweep runs on {args.jobs or os.cpu_count()} processes")
+              f" + {len(tasks) - len(clips) * len(seeds) * len(methods)} sweep runs on {args.jobs or available_cores()} processes")
         rows += bench.run_bench(tasks, jobs=args.jobs, progress=not args.no_progress)
     if args.real is not None:
         # --methods picks among the real methods only when no simulated benchmark runs beside it

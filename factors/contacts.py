@@ -387,8 +387,7 @@ def make_contact_factor(
     w = w[None]
 
     def one(batches, lengths, calib):
-        b0, b1 = batches["frame0"], batches["frame1"]
-        two = BodyBatch(b0.body, np.concatenate([b0.T_world_pelvis, b1.T_world_pelvis]), np.concatenate([b0.R_local, b1.R_local]))
+        two = BodyBatch.concatenate([batches["frame0"], batches["frame1"]])
         return linearize_contact(two, np.array([[0, 1]]), fr, dt_s, w, scene, config, sole)
 
     return custom_factor(one, body, (t_prev, t), CONTACT_DIM, uses_lengths=True)

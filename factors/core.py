@@ -69,6 +69,15 @@ class BodyBatch:
     def num_frames(self) -> int:
         return int(self.T_world_pelvis.shape[0])
 
+    @staticmethod
+    def concatenate(batches: "list[BodyBatch]") -> "BodyBatch":
+        """The frames of ``batches`` (one body) in order, as one batch."""
+        return BodyBatch(
+            batches[0].body,
+            np.concatenate([b.T_world_pelvis for b in batches]),
+            np.concatenate([b.R_local for b in batches]),
+        )
+
     def take(self, frames: np.ndarray) -> "BodyBatch":
         """The configurations of ``frames`` (indices into this batch), with
         their share of the forward kinematics where it is already computed

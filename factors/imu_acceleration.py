@@ -211,8 +211,7 @@ def make_imu_acceleration_factor(
 
     def one(batches, lengths, calib):
         # custom_factor's calibration holds this one IMU at index 0
-        b = [batches[f"frame{k}"] for k in range(3)]
-        three = BodyBatch(b[0].body, np.concatenate([x.T_world_pelvis for x in b]), np.concatenate([x.R_local for x in b]))
+        three = BodyBatch.concatenate([batches[f"frame{k}"] for k in range(3)])
         return linearize_imu_acceleration(three, np.array([[0, 1, 2]]), frames, np.array([dt0_s]), np.array([dt1_s]), v, point, 0, calib, config)
 
     return custom_factor(one, body, (t - 1, t, t + 1), 3, uses_lengths=True, imu=imu)

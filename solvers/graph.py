@@ -140,6 +140,13 @@ class Context:
             self._taken[key] = self.batch.take(frames)
         return self._taken[key]
 
+    def take_distinct(self, frames: np.ndarray) -> tuple[BodyBatch, np.ndarray]:
+        """The sub-batch of the distinct frames of ``frames`` (N, k) and the
+        row of each entry in it (N, k): a family whose items share frames
+        (t-1, t, t+1) computes each frame's kinematic terms once."""
+        distinct, rows = np.unique(np.asarray(frames, dtype=np.int64), return_inverse=True)
+        return self.take(distinct), rows.reshape(np.shape(frames))
+
     def newest_in(self, frames: np.ndarray) -> np.ndarray:
         """(N,) bool: which of ``frames`` (N,) are kept (for items whose
         newest frame is ``frames``)."""
@@ -220,9 +227,8 @@ def _imu_acceleration(ctx: Context) -> list[Linearization]:
             continue
         t = imu.accel_frames[sel]
         f = np.stack([t - 1, t, t + 1], axis=1)
-        distinct, rows = np.unique(f, return_inverse=True)
         out.append(linearize_imu_acceleration(
-            ctx.take(distinct), rows.reshape(f.shape), f, p.dt_s[t - 1], p.dt_s[t],
+            *ctx.take_distinct(f), f, p.dt_s[t - 1], p.dt_s[t],
             imu.v_world[sel], imu.point, imu.index, ctx.state.calib, config,
         ))  # fmt: skip
     return out
@@ -270,9 +276,8 @@ def contact_linearization(ctx: Context, newest: np.ndarray) -> Linearization:
     """Contact factors between each frame of ``newest`` (all >= 1) and the
     frame before it, at ``ctx.contact_weights``."""
     pairs = np.stack([newest - 1, newest], axis=1)
-    distinct, rows = np.unique(pairs, return_inverse=True)
     return linearize_contact(
-        ctx.take(distinct), rows.reshape(pairs.shape), pairs, ctx.problem.dt_s[newest - 1], ctx.contact_weights[newest],
+        *ctx.take_distinct(pairs), pairs, ctx.problem.dt_s[newest - 1], ctx.contact_weights[newest],
         ctx.problem.scene, ctx.config.contacts, SOLE,
     )  # fmt: skip
 

@@ -43,7 +43,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from egograph.workers import fork_pool
+from egograph.workers import available_cores, fork_pool
 
 log = logging.getLogger(__name__)
 
@@ -268,7 +268,7 @@ def run_bench(tasks: Sequence[BenchTask], jobs: int | None = None, progress: boo
     Every task but the streamed ones is a job, run on ``jobs`` workers
     (default: every core), the offline smoother's first; then the streamed
     tasks of each recording, one job each, one at a time (module docstring)."""
-    jobs = jobs or os.cpu_count() or 1
+    jobs = jobs or available_cores()
     alone = [[i] for i in range(len(tasks)) if tasks[i].method not in STREAMED]
     alone.sort(key=lambda job: tasks[job[0]].method not in OURS + REFERENCE_METHODS)  # the heaviest first: the pool must not end on one
     by_recording: dict[tuple, list[int]] = {}
