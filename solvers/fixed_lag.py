@@ -89,7 +89,7 @@ from egograph.factors.smoothness import SmoothnessConfig
 from egograph.messages import Message
 from egograph.recording import Rig, Scene
 from egograph.solvers.alignment import acceleration_magnitudes, hat_averages
-from egograph.solvers.assembly import assemble
+from egograph.solvers.assembly import StackedSystem, stack
 from egograph.solvers.batch import BONE_LENGTH_BOUNDS
 from egograph.solvers.contact_inference import foot_of_imu_segment
 from egograph.solvers.graph import IMU_ORIENTATION, FactorsConfig, contact_beliefs, linearize_all
@@ -378,11 +378,16 @@ class FixedLagEstimator:
         self._updates = 0
         self.recoveries = 0
         self.skipped = 0
-        self.last_linearizations: list[Linearization] = []
-        """The newest frame's factors at its last linearisation (whitened and
-        raw residuals, frames numbered as the stream's), e.g. for the viewer."""
+        self._last: tuple[list[Linearization], np.ndarray] = ([], np.zeros(0, dtype=np.int64))
 
     # ------------------------------------------------------------ public
+
+    @property
+    def last_linearizations(self) -> list[Linearization]:
+        """The newest frame's factors at its last linearisation (whitened and
+        raw residuals, frames numbered as the stream's), e.g. for the viewer."""
+        lins, ids = self._last
+        return [replace(lin, frames=ids[lin.frames]) for lin in lins]
 
     @property
     def dropped_messages(self):
@@ -648,18 +653,16 @@ class FixedLagEstimator:
         newest = np.array([len(window) - 1])
         lins = linearize_all(problem, state, weights, self._template, self.config.factors, newest=newest, static=static)
         lins = [lin for lin in lins if any(r.startswith("frame") for r in lin.roles) != static]
-        ids = np.array([f.index for f in window])
         if not static:
-            self.last_linearizations = [replace(lin, frames=ids[lin.frames]) for lin in lins]
-        to_anchor = self._anchor_jacobians(window)
-        lins = [self._to_anchor_coordinates(self._consider(lin), to_anchor, ids) for lin in lins]
-        graph = assemble(lins).graph
+            self._last = (lins, np.array([f.index for f in window]))
+        system = stack([self._consider(lin) for lin in lins], [keys.config(f.index) for f in window], len(self.rig.imus))
+        self._to_anchor_coordinates(system, window)
         out = gtsam.NonlinearFactorGraph()
-        if graph.size() == 0:
-            return out
         # one Hessian over every key the frame's factors touch: one smoother
         # slot per iteration (ISAM2 never reuses the slots of removed factors)
-        factor = gtsam.HessianFactor(graph)
+        factor = system.hessian_factor()
+        if factor is None:
+            return out
         point = self._linearisation_point(window)
         lp = gtsam.Values()
         for k in factor.keys():
@@ -678,38 +681,29 @@ class FixedLagEstimator:
         jac = {role: W @ J for role, J in lin.jacobians.items()}
         return lin.with_jacobians(jac, residual=(W @ lin.residual[..., None])[..., 0])
 
-    def _anchor_jacobians(self, window: list[_Frame]) -> tuple[np.ndarray, ...]:
-        """Per window frame, the maps from anchored increments to right
-        perturbations at the current estimate: root rotation (F, 3, 3), root
-        position (F, 3, 3) (``R^T``), joints (F, 23, 3, 3); and per IMU the
-        mounting's (I, 3, 3)."""
+    def _to_anchor_coordinates(self, system: StackedSystem, window: list[_Frame]) -> None:
+        """``system``'s Jacobians from right perturbations at the current
+        estimate to the anchored increments of the keys, in place: per
+        window frame, root rotation ``J_r(delta_root)``, root position
+        ``R_root^T`` (world increment to body-frame perturbation), each joint
+        ``J_r(delta_j)``; per IMU the mounting's ``J_r(d)``
+        (:func:`~egograph.lie.so3_right_jacobian`)."""
         d = np.stack([f.delta for f in window])
-        A_root = lie.so3_right_jacobian(d[:, 0:3])
-        Rt_root = np.stack([np.swapaxes(f.configuration()[0][:3, :3], 0, 1) for f in window])
-        A_joint = lie.so3_right_jacobian(d[:, 6:].reshape(len(window), sk.NUM_BONES, 3))
+        A = np.zeros((len(window), NV, NV))  # per frame, block-diagonal
+        A[:, 0:3, 0:3] = lie.so3_right_jacobian(d[:, 0:3])
+        A[:, 3:6, 3:6] = np.stack([f.configuration()[0][:3, :3].T for f in window])
+        rows = 6 + 3 * np.arange(sk.NUM_BONES)[:, None, None] + np.arange(3)[:, None]  # (bones, 3, 1)
+        cols = 6 + 3 * np.arange(sk.NUM_BONES)[:, None, None] + np.arange(3)  # (bones, 1, 3)
+        A[:, rows, cols] = lie.so3_right_jacobian(d[:, 6:].reshape(len(window), sk.NUM_BONES, 3))
+        for w, f in enumerate(window):
+            if keys.config(f.index) in system.columns:
+                cs = system.columns[keys.config(f.index)]
+                system.J[:, cs] = system.J[:, cs] @ A[w]
         A_mount = lie.so3_right_jacobian(self._calib_delta[:, :3])
-        return A_root, Rt_root, A_joint, A_mount
-
-    @staticmethod
-    def _to_anchor_coordinates(lin: Linearization, to_anchor: tuple[np.ndarray, ...], ids: np.ndarray) -> Linearization:
-        """Jacobians from right perturbations at the current estimate to the
-        anchored increments of the keys (:meth:`_anchor_jacobians`); frame
-        roles renumbered from window positions to stream frames ``ids``."""
-        A_root, Rt_root, A_joint, A_mount = to_anchor
-        jac = {}
-        for role, J in lin.jacobians.items():
-            J = J.copy()
-            if role.startswith("frame"):
-                f = lin.frames[:, int(role[-1])]
-                J[:, :, 0:3] = J[:, :, 0:3] @ A_root[f]
-                J[:, :, 3:6] = J[:, :, 3:6] @ Rt_root[f]
-                n, m = J.shape[:2]
-                Jj = J[:, :, 6:].reshape(n, m, sk.NUM_BONES, 3)
-                J[:, :, 6:] = np.einsum("nmjk,njkl->nmjl", Jj, A_joint[f]).reshape(n, m, -1)
-            elif role == "calibration":
-                J[:, :, 0:3] = J[:, :, 0:3] @ A_mount[lin.imu]
-            jac[role] = J
-        return replace(lin.with_jacobians(jac), frames=ids[lin.frames])
+        for i in range(len(self.rig.imus)):
+            if keys.imu_calibration(i) in system.columns:
+                J = system.block(keys.imu_calibration(i))
+                J[:, 0:3] = J[:, 0:3] @ A_mount[i]
 
     def _linearisation_point(self, window: list[_Frame]) -> dict[int, np.ndarray]:
         point = {keys.config(f.index): f.delta for f in window}

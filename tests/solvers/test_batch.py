@@ -236,35 +236,43 @@ def _random_linearization(rng, family, roles, frames, n=4, rows=3, imu=None):
     return Linearization.dense(family, frames, rng.normal(size=(n, rows)), jac, imu=imu)
 
 
-def test_assembly_of_wide_and_narrow_items_is_the_dense_normal_equations():
+def test_stream_system_of_wide_narrow_and_tiled_items_is_the_dense_normal_equations():
     """A five-role item (three frames, lengths, calibration: the accelerometer's
-    shape) split by blocks sums to the same Hessian and gradient as the dense
-    stacked Jacobian, next to three-role items over the same frames (one
-    set of frames twice in one family); the per-key diagonals and gradients
-    are its blocks, and a damped step's predicted decrease is the linearised
-    cost's."""
-    from egograph.factors.core import ROLE_DIMS
-    from egograph.solvers.assembly import assemble, damped, marquardt_damping, predicted_decrease
+    shape), three-role items over the same frames, a tiled family and a
+    unary item stack into the Jacobian of their rows; its HessianFactor has
+    the dense normal equations and the linearised cost. Keys no role touches
+    get no columns; a touched key whose Jacobian is zero keeps its columns;
+    an item whose frame roles repeat a frame is refused."""
+    from egograph.factors.core import ROLE_DIMS, Linearization, tile_dense
+    from egograph.solvers.assembly import stack
 
     rng = np.random.default_rng(4)
     triples = np.array([[0, 1, 2], [1, 2, 3], [0, 1, 2], [2, 3, 4]])
     wide = _random_linearization(rng, "wide", ["frame0", "frame1", "frame2", "lengths", "calibration"], triples,
                                  imu=np.array([0, 1, 1, 0]))
     narrow = _random_linearization(rng, "narrow", ["frame0", "frame1", "frame2"], triples[:2], n=2, rows=5)
-    unary = _random_linearization(rng, "unary", ["frame0", "calibration"], np.array([[4]]), n=1, imu=np.array([1]))
-    system = assemble([wide, narrow, unary])
-    graph = system.graph
+    # sparse columns; row 5 in no group of the tiles, so without a Jacobian
+    sparse = {r: rng.normal(size=(3, 6, 75)) * (rng.random(75) < 0.3) * (np.arange(6) < 5)[:, None] for r in ["frame0", "frame1"]}
+    dense = Linearization.dense("tiled", triples[:3, 1:], rng.normal(size=(3, 6)), sparse)
+    groups = np.array([[0, 1, 2], [3, 4, -1]])
+    tiled = Linearization.tiled("tiled", dense.frames, dense.residual,
+                                {r: tile_dense(J, groups) for r, J in dense.jacobians.items()}, groups)
+    unary = Linearization.dense("unary", np.array([[4]]), rng.normal(size=(1, 3)),
+                                {"frame0": rng.normal(size=(1, 3, 75)), "calibration": np.zeros((1, 3, 4))}, imu=np.array([2]))
+    frame_keys = [keys.config(10 + t) for t in range(6)]  # frame 5 is in no item
+    system = stack([wide, narrow, tiled, unary], frame_keys, num_imus=4)
 
-    ordered = [keys.config(t) for t in range(5)] + [keys.lengths(), keys.imu_calibration(0), keys.imu_calibration(1)]
-    dims = [75] * 5 + [ROLE_DIMS["lengths"], 4, 4]
+    ordered = frame_keys[:5] + [keys.lengths()] + [keys.imu_calibration(i) for i in range(3)]
+    dims = [75] * 5 + [ROLE_DIMS["lengths"], 4, 4, 4]
+    assert system.keys == ordered
     offset = dict(zip(ordered, np.cumsum([0] + dims[:-1])))
     J_rows, b_rows = [], []
-    for lin in (wide, narrow, unary):
+    for lin in (wide, narrow, dense, unary):
         for i in range(lin.residual.shape[0]):
             J = np.zeros((lin.residual.shape[1], sum(dims)))
             for role, Jr in lin.jacobians.items():
                 if role.startswith("frame"):
-                    k = keys.config(lin.frames[i, int(role[-1])])
+                    k = frame_keys[lin.frames[i, int(role[-1])]]
                 elif role == "lengths":
                     k = keys.lengths()
                 else:
@@ -273,23 +281,29 @@ def test_assembly_of_wide_and_narrow_items_is_the_dense_normal_equations():
             J_rows.append(J)
             b_rows.append(-lin.residual[i])
     J, b = np.concatenate(J_rows), np.concatenate(b_rows)
+    np.testing.assert_allclose(system.J, J, atol=1e-12)
+    np.testing.assert_allclose(system.b, b, atol=1e-12)
+
+    factor = system.hessian_factor()
+    assert sorted(factor.keys()) == sorted(ordered)
+    graph = gtsam.GaussianFactorGraph()
+    graph.push_back(factor)
     ordering = gtsam.Ordering()
     for k in ordered:
         ordering.push_back(k)
     H, eta = graph.hessian(ordering)
     np.testing.assert_allclose(H, J.T @ J, atol=1e-9)
     np.testing.assert_allclose(eta, J.T @ b, atol=1e-9)
-    zero = gtsam.VectorValues()
+    dx = gtsam.VectorValues()
+    step = rng.normal(size=sum(dims))
     for k, d in zip(ordered, dims):
-        zero.insert(k, np.zeros(d))
-    assert graph.error(zero) == pytest.approx(0.5 * b @ b)
-    for k, d in zip(ordered, dims):
-        np.testing.assert_allclose(system.diagonal[k], np.diag(J.T @ J)[offset[k]:offset[k] + d], atol=1e-9)
-        np.testing.assert_allclose(system.gradient[k], (J.T @ b)[offset[k]:offset[k] + d], atol=1e-9)
-    # the damped step's predicted decrease from the gradient equals the linearised cost's
-    damping = marquardt_damping(system, 0.3)
-    delta = damped(system, damping).optimize(ordering)
-    assert predicted_decrease(system, delta, damping) == pytest.approx(0.5 * b @ b - graph.error(delta), rel=1e-9)
+        dx.insert(k, step[offset[k]:offset[k] + d])
+    assert graph.error(dx) == pytest.approx(0.5 * np.sum((J @ step - b) ** 2), rel=1e-9)
+
+    repeated = _random_linearization(rng, "repeated", ["frame0", "frame1"], np.array([[1, 2], [3, 3]]), n=2)
+    with pytest.raises(ValueError, match="repeat a frame"):
+        stack([repeated], frame_keys, num_imus=4)
+    assert stack([], frame_keys, num_imus=4).hessian_factor() is None
 
 
 def test_calibration_learns_only_on_seen_segments_when_asked(noisy):
