@@ -27,6 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.signal
 
 from egograph import camera as cam
 from egograph.body import geometry
@@ -81,6 +82,8 @@ class Detections:
     confidence: np.ndarray
     visible: np.ndarray
     outlier: np.ndarray
+    frame_reported: np.ndarray
+    """(T,) the frames the camera reported at all; the (T, K) arrays cover every frame."""
 
 
 def body_occluders(
@@ -129,7 +132,9 @@ def view_keypoints(
     return CameraView(uv, in_front, np.linalg.norm(p_cam, axis=-1), visibility)
 
 
-def detect(rng: np.random.Generator, view: CameraView, camera: CameraProfile, model: DetectionProfile) -> Detections:
+def detect(
+    rng: np.random.Generator, view: CameraView, camera: CameraProfile, model: DetectionProfile, frame_time_s: float
+) -> Detections:
     """Simulate the detector on one camera's view (the profile's ``detections``).
 
     * VISIBLE: true pixel + N(0, pixel_sigma) per axis, depth = range +
@@ -147,15 +152,22 @@ def detect(rng: np.random.Generator, view: CameraView, camera: CameraProfile, mo
       sensor reports none behind its lens; the pixel stays.
 
     Noisy pixels of visible keypoints near the border are not clipped, so
-    the pixel noise stays unbiased.
+    the pixel noise stays unbiased. The realistic detector's terms
+    (:class:`~egograph.sim.profile.DetectionProfile`): the unit pixel and
+    depth noise Student-t with ``pixel_noise_dof`` (times
+    ``sqrt((dof - 2) / dof)``, unit variance) and AR(1) in time,
+    ``e_t = a e_{t-1} + sqrt(1 - a^2) w_t`` with ``a = exp(-frame_time_s /
+    noise_correlation_s)``; a share ``confidence_overlap`` of false
+    detections with a true one's confidence; a share ``frame_drop_rate`` of
+    frames not reported at all (``Detections.frame_reported``).
 
     Every random draw is made for all (T, K) entries in a fixed order, so
     the stream depends only on ``rng`` and the shapes.
     """
     shape = view.visibility.shape
     lo, hi = image_bounds(camera)
-    pixel_noise = rng.normal(0.0, 1.0, shape + (2,)) * model.pixel_sigma
-    depth_noise = rng.normal(0.0, 1.0, shape)
+    pixel_noise = _unit_noise(rng, shape + (2,), model, frame_time_s) * model.pixel_sigma
+    depth_noise = _unit_noise(rng, shape, model, frame_time_s)
     confidence = rng.uniform(*model.confidence_visible, shape)
     outlier_draw = rng.random(shape)
     outlier_uv = rng.uniform(lo, hi, shape + (2,))
@@ -175,9 +187,27 @@ def detect(rng: np.random.Generator, view: CameraView, camera: CameraProfile, mo
     pixels = np.where(false_visible[..., None], np.clip(view.uv + offset, lo, hi), view.uv + pixel_noise)
     pixels = np.where(outlier[..., None], outlier_uv, pixels)
     depth = np.where(outlier, outlier_depth, depth)
-    confidence = np.where(false_visible, false_confidence, confidence)
+    overlap = rng.random(shape) < model.confidence_overlap if model.confidence_overlap > 0 else np.zeros(shape, bool)
+    confidence = np.where(false_visible & ~overlap, false_confidence, confidence)
+    frame_reported = rng.random(shape[0]) >= model.frame_drop_rate if model.frame_drop_rate > 0 else np.ones(shape[0], bool)
 
     pixels[~reported] = np.nan
     depth[~reported | ~(depth > 0)] = np.nan  # a range sensor reports no range at or behind its lens
     confidence[~reported] = 0.0
-    return Detections(pixels, depth, confidence, reported, outlier | false_visible)
+    return Detections(pixels, depth, confidence, reported, outlier | false_visible, frame_reported)
+
+
+def _unit_noise(rng: np.random.Generator, shape: tuple[int, ...], model: DetectionProfile, frame_time_s: float) -> np.ndarray:
+    """Unit-variance noise over frames (axis 0): Gaussian, or Student-t with
+    ``model.pixel_noise_dof``, AR(1) in time when ``model.noise_correlation_s``
+    is set (:func:`detect`)."""
+    if model.pixel_noise_dof is None:
+        w = rng.normal(0.0, 1.0, shape)
+    else:
+        dof = model.pixel_noise_dof
+        w = rng.standard_t(dof, shape) * np.sqrt((dof - 2.0) / dof)
+    if model.noise_correlation_s > 0:
+        a = np.exp(-frame_time_s / model.noise_correlation_s)
+        w[1:] *= np.sqrt(1.0 - a * a)  # w[0] unscaled: the first frame is stationary already
+        w = scipy.signal.lfilter([1.0], [1.0, -a], w, axis=0)
+    return w

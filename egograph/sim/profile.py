@@ -179,6 +179,21 @@ class DetectionProfile:
         false_visible_confidence: (lo, hi) its uniform confidence.
         torso_keypoints: keypoints labelled visible whenever inside the image,
             even if occluded (the profile's rule, as in the dissertation's data).
+
+    A real detector's imperfections (``egovip-realistic``; off by default):
+
+        pixel_noise_dof: None (Gaussian) or the degrees of freedom (> 2) of
+            Student-t pixel and depth noise, scaled to unit variance so that
+            its std stays ``pixel_sigma`` (depth: its sigma) with heavy tails.
+        noise_correlation_s: time constant [s] of AR(1) pixel and depth
+            noise (0: independent frames), stationary at the same variance.
+        keypoint_bias_m: size [m] of a constant offset per keypoint, random
+            direction in the frame of the segment that starts at its joint,
+            between the detector's notion of the joint and the mocap joint.
+        confidence_overlap: share of false detections whose confidence is
+            drawn like a true one's (outliers always are).
+        frame_drop_rate: share of camera frames missing as a whole (per
+            camera, independent).
     """
 
     pixel_sigma: float
@@ -192,6 +207,11 @@ class DetectionProfile:
     false_visible_error_px: float = 40.0
     false_visible_confidence: tuple[float, float] = (0.1, 0.5)
     torso_keypoints: tuple[str, ...] = ("neck", "pelvis", "l_shoulder", "r_shoulder", "l_hip", "r_hip")
+    pixel_noise_dof: float | None = None
+    noise_correlation_s: float = 0.0
+    keypoint_bias_m: float = 0.0
+    confidence_overlap: float = 0.0
+    frame_drop_rate: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -287,11 +307,12 @@ class SensorProfile:
     def without_noise(self) -> "SensorProfile":
         """The same profile with every random measurement error switched off:
         pixel/depth/orientation/acc/gyro/headset noise, outliers, false
-        visibles, drift, dropouts and time jitter. The calibration unknowns
+        visibles, keypoint biases, dropped frames, drift, dropouts and time
+        jitter. The calibration unknowns
         (IMU mounting and initial heading offsets) stay."""
         d = dataclasses.replace(
             self.detections, pixel_sigma=0.0, depth_sigma_rel=0.0, depth_sigma_min=0.0,
-            outlier_rate=0.0, false_visible_rate=0.0,
+            outlier_rate=0.0, false_visible_rate=0.0, keypoint_bias_m=0.0, frame_drop_rate=0.0,
         )
         h = HeadsetProfile(0.0, 0.0, 0.0, 0.0)
         i = dataclasses.replace(
@@ -347,6 +368,7 @@ class _Reader:
 
     def __init__(self, source: str):
         self.source = source
+        self.unknown: list[str] = []
 
     def error(self, key: str, msg: str) -> ProfileError:
         return ProfileError(f"{self.source}: {key}: {msg}")
@@ -407,14 +429,19 @@ class _Reader:
             raise self.error(path, f"range [{a}, {b}] must lie within [{lo}, {hi}]")
         return a, b
 
-    def warn_unknown(self, node: Mapping[str, Any], known: set[str], parent: str) -> None:
-        """Warn once per key of ``node`` not in ``known`` (a typo would otherwise
-        be ignored in silence), with the closest known key when one is close.
-        A warning, not an error: a profile may carry keys for a newer simulator
-        (``egovip-realistic.yaml``'s NEW keys)."""
+    def note_unknown(self, node: Mapping[str, Any], known: set[str], parent: str) -> None:
+        """Note every key of ``node`` not in ``known``, with the closest known
+        key when one is close; :meth:`refuse_unknown` raises on them."""
         for key in sorted(set(node) - known, key=str):
-            log.warning("%s: %s: ignoring unknown key %r%s", self.source, parent or "top level", key,
-                        _closest(key, known))
+            self.unknown.append(f"{parent + '.' if parent else ''}{key}{_closest(key, known)}")
+
+    def refuse_unknown(self) -> None:
+        """A key the simulator does not implement is an error, never ignored:
+        a typo, or an imperfection of a real device (``egovip-realistic.yaml``'s
+        NEW keys) that a benchmark would otherwise silently leave out."""
+        if self.unknown:
+            raise ProfileError(f"{self.source}: keys the simulator does not implement (it refuses the profile "
+                               f"rather than simulate without them): {'; '.join(self.unknown)}")
 
 
 def _parse_cameras(rd: _Reader, root: Mapping[str, Any]) -> tuple[CameraProfile, ...]:
@@ -435,12 +462,12 @@ def _parse_cameras(rd: _Reader, root: Mapping[str, Any]) -> tuple[CameraProfile,
     names = [k for k in _YAW_SIGN if k in node]
     if not names:
         raise rd.error("cameras", f"needs at least one of {sorted(_YAW_SIGN)}")
-    rd.warn_unknown(node, {"model", *shared, *_YAW_SIGN}, "cameras")
+    rd.note_unknown(node, {"model", *shared, *_YAW_SIGN}, "cameras")
     cameras = []
     for name in names:
         path = f"cameras.{name}"
         c = rd.section(node, name, "cameras")
-        rd.warn_unknown(c, {"t", "pitch_down_deg", "yaw_out_deg"}, path)
+        rd.note_unknown(c, {"t", "pitch_down_deg", "yaw_out_deg"}, path)
         cp = CameraProfile(
             name=name,
             t_head_cam=rd.vector(c, "t", path, 3),
@@ -467,7 +494,7 @@ def _parse_placements(rd: _Reader, node: Mapping[str, Any], parent: str) -> tupl
         if sk.SEGMENT_INDEX[segment] not in sk.PRIMARY_CHILD:
             raise rd.error(f"{path}.segment", f"segment {segment!r} has no long axis to place an IMU along")
         along = rd.number(spec, "along", path, lo=0.0, hi=1.0)
-        rd.warn_unknown(spec, {"segment", "along"}, path)
+        rd.note_unknown(spec, {"segment", "along"}, path)
         out.append(ImuPlacement(str(name), segment, along))
     return tuple(out)
 
@@ -477,7 +504,7 @@ def _parse_imus(rd: _Reader, root: Mapping[str, Any]) -> ImuProfile:
     p = "imus"
     known = {"placement", "mounting_offset_deg", "heading_offset_deg", "heading_drift_deg_per_min",
              "orientation_sigma_deg", "acc_sigma", "gyro_sigma", "time_jitter"}
-    rd.warn_unknown(node, known, p)
+    rd.note_unknown(node, known, p)
     placements = _parse_placements(rd, rd.section(node, "placement", p), f"{p}.placement")
     if not placements:
         raise rd.error(f"{p}.placement", "needs at least one IMU")
@@ -507,7 +534,7 @@ def _parse_detections(rd: _Reader, root: Mapping[str, Any]) -> DetectionProfile:
     torso, path = rd.value(node, "torso_keypoints", p, list(defaults["torso_keypoints"]))
     if not isinstance(torso, (list, tuple)) or not all(t in sk.JOINT_INDEX for t in torso):
         raise rd.error(path, f"expected a list of joint names, got {torso!r}")
-    rd.warn_unknown(node, set(defaults), p)
+    rd.note_unknown(node, set(defaults), p)
     return DetectionProfile(
         pixel_sigma=rd.number(node, "pixel_sigma", p, lo=0.0),
         depth_sigma_rel=rd.number(node, "depth_sigma_rel", p, lo=0.0),
@@ -522,7 +549,20 @@ def _parse_detections(rd: _Reader, root: Mapping[str, Any]) -> DetectionProfile:
         false_visible_confidence=rd.interval(node, "false_visible_confidence", p, lo=0.0, hi=1.0,
                                              default=defaults["false_visible_confidence"]),
         torso_keypoints=tuple(torso),
+        pixel_noise_dof=None if "pixel_noise_dof" not in node else _dof(rd, node, p),
+        noise_correlation_s=rd.number(node, "noise_correlation_s", p, lo=0.0, default=0.0),
+        keypoint_bias_m=rd.number(node, "keypoint_bias_m", p, lo=0.0, hi=0.2, default=0.0),
+        confidence_overlap=rd.number(node, "confidence_overlap", p, lo=0.0, hi=1.0, default=0.0),
+        frame_drop_rate=rd.number(node, "frame_drop_rate", p, lo=0.0, hi=0.9, default=0.0),
     )
+
+
+def _dof(rd: _Reader, node: Mapping[str, Any], parent: str) -> float:
+    """Student-t degrees of freedom: above 2, where its variance is finite."""
+    dof = rd.number(node, "pixel_noise_dof", parent)
+    if not dof > 2:
+        raise rd.error(f"{parent}.pixel_noise_dof", f"must be > 2 (finite variance), got {dof}")
+    return dof
 
 
 def _parse_head_frame(rd: _Reader, root: Mapping[str, Any]) -> HeadFrameProfile:
@@ -541,12 +581,12 @@ def _parse(root: Any, source: str) -> SensorProfile:
         raise ProfileError(f"{source}: expected a YAML mapping at the top level")
     known = {"name", "rates_hz", "head_frame", "cameras", "keypoints", "detections", "headset", "imus",
              "scene", "eight_imu_variant"}
-    rd.warn_unknown(root, known, "")
+    rd.note_unknown(root, known, "")
     name = root.get("name")
     if not isinstance(name, str) or not name:
         raise rd.error("name", f"expected a profile name, got {name!r}")
     rates = rd.section(root, "rates_hz")
-    rd.warn_unknown(rates, {"camera", "imu"}, "rates_hz")
+    rd.note_unknown(rates, {"camera", "imu"}, "rates_hz")
     keypoints = root.get("keypoints")
     if not isinstance(keypoints, list) or not keypoints:
         raise rd.error("keypoints", f"expected a list of joint names, got {keypoints!r}")
@@ -554,7 +594,7 @@ def _parse(root: Any, source: str) -> SensorProfile:
     if unknown or len(set(keypoints)) != len(keypoints):
         raise rd.error("keypoints", f"unknown or repeated joints {unknown or keypoints}; known: {list(sk.JOINTS)}")
     hs = rd.section(root, "headset")
-    rd.warn_unknown(hs, {f.name for f in dataclasses.fields(HeadsetProfile)}, "headset")
+    rd.note_unknown(hs, {f.name for f in dataclasses.fields(HeadsetProfile)}, "headset")
     headset = HeadsetProfile(
         sigma_t=rd.number(hs, "sigma_t", "headset", lo=0.0),
         sigma_rot_deg=rd.number(hs, "sigma_rot_deg", "headset", lo=0.0),
@@ -562,9 +602,9 @@ def _parse(root: Any, source: str) -> SensorProfile:
         dropout_rate=rd.number(hs, "dropout_rate", "headset", lo=0.0, hi=1.0),
     )
     scene = rd.section(root, "scene")
-    rd.warn_unknown(scene, {"ground_plane"}, "scene")
+    rd.note_unknown(scene, {"ground_plane"}, "scene")
     plane = rd.section(scene, "ground_plane", "scene")
-    rd.warn_unknown(plane, {"normal", "offset"}, "scene.ground_plane")
+    rd.note_unknown(plane, {"normal", "offset"}, "scene.ground_plane")
     normal = np.array(rd.vector(plane, "normal", "scene.ground_plane", 3))
     if not np.linalg.norm(normal) > 0:
         raise rd.error("scene.ground_plane.normal", "must be non-zero")
@@ -572,7 +612,7 @@ def _parse(root: Any, source: str) -> SensorProfile:
     eight = root.get("eight_imu_variant") or {}
     if not isinstance(eight, Mapping):
         raise rd.error("eight_imu_variant", f"expected a mapping of placements, got {eight!r}")
-    return SensorProfile(
+    profile = SensorProfile(
         name=name,
         camera_rate_hz=rd.number(rates, "camera", "rates_hz", lo=CAMERA_RATE_HZ[0], hi=CAMERA_RATE_HZ[1]),
         imu_rate_hz=rd.number(rates, "imu", "rates_hz", lo=IMU_RATE_HZ[0], hi=IMU_RATE_HZ[1]),
@@ -587,6 +627,8 @@ def _parse(root: Any, source: str) -> SensorProfile:
         eight_imu_variant=_parse_placements(rd, eight, "eight_imu_variant"),
         source=source,
     )
+    rd.refuse_unknown()
+    return profile
 
 
 def _with_eight_imus(profile: SensorProfile, name: str) -> SensorProfile:
@@ -636,9 +678,10 @@ def load_profile(path: str | os.PathLike | None = None, variant: str | None = No
             ``<name>8`` adds the ``eight_imu_variant`` placements. A file
             whose own ``name`` is ``<something>8`` gets them without asking.
 
-    Unknown keys are logged as warnings (with the closest known key) and
-    ignored; a key repeated in one mapping, a fractional image size and a
-    rate outside :data:`CAMERA_RATE_HZ` / :data:`IMU_RATE_HZ` are errors.
+    Keys the simulator does not implement (all named in one error, with the
+    closest known key), a key repeated in one mapping, a fractional image
+    size and a rate outside :data:`CAMERA_RATE_HZ` / :data:`IMU_RATE_HZ`
+    are errors.
 
     Raises:
         ProfileError: a missing key or an invalid value, naming both.

@@ -36,6 +36,7 @@ errs towards contact.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import zlib
 from pathlib import Path
@@ -201,13 +202,22 @@ def simulate(motion: Motion, profile: SensorProfile, seed: int) -> Recording:
     kp_joints = np.array([sk.JOINT_INDEX[k] for k in profile.keypoints])
     p_world_kp = P[:, kp_joints]
     det = profile.detections
+    # the detector's notion of each joint: a constant offset in the frame of the segment starting there
+    direction = stream_rng(seed, "keypoint_bias").normal(size=(len(kp_joints), 3))
+    bias = det.keypoint_bias_m * direction / np.linalg.norm(direction, axis=-1, keepdims=True)
+    p_detected_kp = p_world_kp + np.einsum("tkij,kj->tki", R_seg[:, kp_joints], bias)
     occluders = cameras.body_occluders(ret.body, Kinematics(R_seg, P), dict(det.capsule_radius), kp_joints)
     always_visible = np.isin(np.array(profile.keypoints), det.torso_keypoints)
     keypoint_streams, visibility, outliers = {}, {}, {}
     for c in profile.cameras:
         view = cameras.view_keypoints(c, T_world_head, p_world_kp, occluders, always_visible)
-        d = cameras.detect(stream_rng(seed, f"camera/{c.name}"), view, c, det)
-        keypoint_streams[c.name] = KeypointStream(c.name, stamps, d.pixels, d.depth, d.confidence, d.visible)
+        # the detector sees the biased points with the true joints' visibility classes
+        seen = view if det.keypoint_bias_m == 0 else dataclasses.replace(
+            cameras.view_keypoints(c, T_world_head, p_detected_kp, occluders, always_visible), visibility=view.visibility
+        )  # fmt: skip
+        d = cameras.detect(stream_rng(seed, f"camera/{c.name}"), seen, c, det, motion.frame_time_s)
+        f = d.frame_reported
+        keypoint_streams[c.name] = KeypointStream(c.name, stamps[f], d.pixels[f], d.depth[f], d.confidence[f], d.visible[f])
         visibility[c.name] = view.visibility
         outliers[c.name] = d.outlier
 

@@ -158,19 +158,22 @@ def _section(root, path):
         ("eight_imu_variant.l_thigh", "segmnt", "segment"),
     ],
 )
-def test_an_unknown_key_in_any_section_is_warned_with_the_closest_known_one(tmp_path, caplog, section, typo, hint):
+def test_an_unknown_key_in_any_section_is_refused_with_the_closest_known_one(tmp_path, section, typo, hint):
     path = _write(tmp_path, lambda r: _section(r, section).update({typo: 1.0}))
-    with caplog.at_level(logging.WARNING, logger="egograph.sim.profile"):
+    expected = f"{section + '.' if section else ''}{typo} (did you mean {hint!r}?)"
+    with pytest.raises(ProfileError, match="does not implement") as info:
         load_profile(path)
-    expected = f"{path}: {section or 'top level'}: ignoring unknown key {typo!r} (did you mean {hint!r}?)"
-    assert [r.getMessage() for r in caplog.records] == [expected]
+    assert str(info.value).endswith(expected) and str(path) in str(info.value)
 
 
-def test_an_unknown_key_far_from_every_known_one_gets_no_suggestion(tmp_path, caplog):
-    path = _write(tmp_path, lambda r: r["headset"].update(relocalisation_step=0.02))
-    with caplog.at_level(logging.WARNING, logger="egograph.sim.profile"):
-        load_profile(path)
-    assert [r.getMessage() for r in caplog.records] == [f"{path}: headset: ignoring unknown key 'relocalisation_step'"]
+def test_every_unknown_key_is_named_in_one_error_without_a_suggestion_when_none_is_close(tmp_path):
+    def edit(root):
+        root["headset"].update(relocalisation_step=0.02)
+        root["clocks"] = {"drift_ppm": 20}
+
+    with pytest.raises(ProfileError) as info:
+        load_profile(_write(tmp_path, edit))
+    assert str(info.value).endswith(": clocks; headset.relocalisation_step")
 
 
 def test_the_shipped_profiles_load_without_a_warning(caplog):
@@ -182,16 +185,25 @@ def test_the_shipped_profiles_load_without_a_warning(caplog):
     assert caplog.records == []
 
 
-def test_the_realistic_profile_loads_with_a_warning_per_key_not_simulated_yet(caplog):
-    """Its NEW keys are for a simulator to come: warned about, not refused."""
+def test_the_realistic_profile_is_refused_naming_its_imperfections_not_simulated_yet():
+    """Ignoring its NEW keys would benchmark the idealised device under the realistic name."""
     if not REALISTIC_PROFILE.is_file():
         pytest.skip(f"shared profile not found at {REALISTIC_PROFILE}")
-    with caplog.at_level(logging.WARNING, logger="egograph.sim.profile"):
-        p = load_profile(REALISTIC_PROFILE)
-    assert p.name == "egovip-realistic" and p.headset.dropout_rate == 0.01
-    warned = " ".join(r.getMessage() for r in caplog.records)
-    for key in ("'clocks'", "'calibration_error'", "'pixel_noise_dof'", "'drift_rot_deg_per_min'", "'gyro_bias_sigma'"):
-        assert key in warned, key
+    with pytest.raises(ProfileError, match="does not implement") as info:
+        load_profile(REALISTIC_PROFILE)
+    for key in ("clocks", "cameras.calibration_error", "headset.drift_rot_deg_per_min", "imus.gyro_bias_sigma"):
+        assert key in str(info.value), key
+    assert "detections." not in str(info.value)  # the detector's imperfections are simulated
+
+
+def test_the_detector_imperfections_are_read_and_checked(tmp_path):
+    keys = dict(pixel_noise_dof=4, noise_correlation_s=0.15, keypoint_bias_m=0.02, confidence_overlap=0.1,
+                frame_drop_rate=0.02)
+    d = load_profile(_write(tmp_path, lambda r: r["detections"].update(keys))).detections
+    assert {k: getattr(d, k) for k in keys} == keys
+    assert load_profile().detections.pixel_noise_dof is None
+    with pytest.raises(ProfileError, match=r"detections.pixel_noise_dof: must be > 2"):
+        load_profile(_write(tmp_path, lambda r: r["detections"].update(pixel_noise_dof=2)))
 
 
 def test_a_repeated_key_is_refused_with_its_line(tmp_path):

@@ -320,3 +320,98 @@ def test_visibility_pattern_over_shared_clips(shared_shares):
     np.testing.assert_allclose(s.pooled.sum(axis=1), 1.0)
     table = format_table(s, "egovip")
     assert table.count("\n") == 3 + len(s.keypoints)
+
+
+# ------------------------------------------------------------------ a real detector's imperfections
+
+
+def _synthetic_view(frames=20000, keypoints=2, visibility=VISIBLE):
+    from egograph.sim.cameras import CameraView
+
+    shape = (frames, keypoints)
+    uv = np.broadcast_to(np.array([320.0, 240.0]), shape + (2,)).copy()
+    return CameraView(uv, np.ones(shape, bool), np.ones(shape), np.full(shape, visibility, np.int8))
+
+
+def _detect(profile, view, **changes):
+    from egograph.sim.cameras import detect
+
+    model = dataclasses.replace(profile.detections, outlier_rate=0.0, false_visible_rate=0.0, **changes)
+    return detect(np.random.default_rng(0), view, profile.cameras[0], model, 1.0 / FPS)
+
+
+def test_student_t_detection_noise_keeps_its_sigma_with_heavy_tails(profile):
+    view = _synthetic_view()
+    sigma = profile.detections.pixel_sigma
+    for dof, heavy in ((None, False), (5.0, True)):
+        e = (_detect(profile, view, pixel_noise_dof=dof).pixels - view.uv).ravel()
+        assert np.std(e) == pytest.approx(sigma, rel=0.04)
+        kurtosis = np.mean(e**4) / np.mean(e**2) ** 2  # Gaussian 3, Student-t(5) 9
+        assert (kurtosis > 5) == heavy, kurtosis
+
+
+def test_correlated_detection_noise_is_ar1_with_its_time_constant(profile):
+    view = _synthetic_view()
+    for tau, expected in ((0.0, 0.0), (0.15, np.exp(-1.0 / FPS / 0.15))):
+        d = _detect(profile, view, noise_correlation_s=tau)
+        for e in (d.pixels - view.uv, d.depth - view.range_m):
+            e = e.reshape(len(e), -1)
+            lag1 = np.mean(e[1:] * e[:-1]) / np.mean(e * e)
+            assert lag1 == pytest.approx(expected, abs=0.02)
+        assert np.std(d.pixels - view.uv) == pytest.approx(profile.detections.pixel_sigma, rel=0.08)
+
+
+def test_confidence_overlap_gives_false_detections_true_confidences(profile):
+    from egograph.sim.cameras import detect
+
+    view = _synthetic_view(visibility=OCCLUDED)
+    lo, hi = profile.detections.confidence_visible
+    for overlap in (0.0, 0.1):
+        model = dataclasses.replace(profile.detections, outlier_rate=0.0, false_visible_rate=1.0, confidence_overlap=overlap)
+        d = detect(np.random.default_rng(0), view, profile.cameras[0], model, 1.0 / FPS)
+        assert d.visible.all()
+        true_like = d.confidence >= lo
+        assert np.mean(true_like) == pytest.approx(overlap, abs=0.01)
+        assert np.all(d.confidence[true_like] <= hi)
+
+
+def test_dropped_camera_frames_are_missing_from_their_stream_only(quiet):
+    motion = load_motion("procedural")
+    dropping = dataclasses.replace(quiet, detections=dataclasses.replace(quiet.detections, frame_drop_rate=0.1))
+    full, rec = simulate(motion, quiet, 0), simulate(motion, dropping, 0)
+    n = motion.num_frames
+    kept = {}
+    for name, stream in rec.keypoints.items():
+        kept[name] = np.isin(full.keypoints[name].stamps_ns, stream.stamps_ns)
+        assert 0.05 * n < n - kept[name].sum() < 0.15 * n
+        np.testing.assert_array_equal(stream.pixels, full.keypoints[name].pixels[kept[name]])
+    assert not np.array_equal(kept["left"], kept["right"])  # independent per camera
+    np.testing.assert_array_equal(rec.headset.stamps_ns, full.headset.stamps_ns)
+    assert rec.truth.visibility["left"].shape == full.truth.visibility["left"].shape
+
+
+def test_keypoint_bias_is_constant_in_its_segment_frame(posed, quiet):
+    motion, _ = posed
+    size = 0.02
+    biased = dataclasses.replace(quiet, detections=dataclasses.replace(quiet.detections, keypoint_bias_m=size))
+    rec = simulate(motion, biased, 0)
+    R_seg = lie.quat_to_matrix(rec.truth.q_world_segment)
+    joints = [J[k] for k in quiet.keypoints]
+    checked = 0
+    for camera, stream in rec.keypoints.items():
+        c = rec.rig.camera(camera)
+        T = lie.make_pose(lie.quat_to_matrix(rec.truth.q_world_head), rec.truth.p_world_head) @ c.T_head_cam
+        ray = cam.unproject(c.K, c.D, stream.pixels)
+        p_cam = ray / np.linalg.norm(ray, axis=-1, keepdims=True) * stream.depth[..., None]
+        p_world = np.einsum("tij,tkj->tki", T[:, :3, :3], p_cam) + T[:, None, :3, 3]
+        offset_seg = np.einsum("tkji,tkj->tki", R_seg[:, joints], p_world - rec.truth.keypoints)
+        for k in range(len(joints)):
+            seen = stream.visible[:, k]
+            if seen.sum() < 2:
+                continue
+            np.testing.assert_allclose(np.linalg.norm(offset_seg[seen, k], axis=-1), size, atol=1e-6)
+            np.testing.assert_allclose(offset_seg[seen, k], np.broadcast_to(offset_seg[seen, k][0], (seen.sum(), 3)), atol=1e-6)
+            checked += 1
+    assert checked >= 10
+    # the truth's keypoints and visibility stay the mocap joints'
+    np.testing.assert_array_equal(rec.truth.visibility["left"], simulate(motion, quiet, 0).truth.visibility["left"])
