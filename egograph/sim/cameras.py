@@ -24,17 +24,19 @@ even if occluded: the profile's rule, recorded as such in the truth too.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.signal
 
 from egograph import camera as cam
+from egograph import lie
 from egograph.body import geometry
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel, Kinematics
-from egograph.recording import OCCLUDED, OUTSIDE, VISIBLE
-from egograph.sim.profile import CameraProfile, DetectionProfile
+from egograph.recording import OCCLUDED, OUTSIDE, VISIBLE, FisheyeCamera
+from egograph.sim.profile import CalibrationErrorProfile, DetectionProfile
 
 PIXEL_CENTRE_MARGIN = 0.5
 """The image extends half a pixel beyond the outermost pixel centres [px]."""
@@ -102,7 +104,26 @@ def body_occluders(
     return Occluders(a, b, r, geometry.adjacent_exclusion(capsules, keypoint_joints))
 
 
-def image_bounds(camera: CameraProfile) -> tuple[np.ndarray, np.ndarray]:
+def true_camera(rng: np.random.Generator, nominal: FisheyeCamera, error: CalibrationErrorProfile) -> FisheyeCamera:
+    """The camera as it really is, ``error`` away from its ``nominal``
+    calibration: centre moved N(0, translation_sigma) per axis, rotated by
+    N(0, rotation_sigma_deg) about a random axis of its own frame, fx and fy
+    scaled by 1 + N(0, focal_sigma_rel), cx and cy moved N(0,
+    principal_point_sigma). The nominal camera itself when ``error`` is none."""
+    if error == CalibrationErrorProfile():
+        return nominal
+    axis = rng.normal(size=3)
+    R = lie.so3_exp(axis / np.linalg.norm(axis) * rng.normal(0.0, np.radians(error.rotation_sigma_deg)))
+    T = nominal.T_head_cam.copy()
+    T[:3, :3] = T[:3, :3] @ R
+    T[:3, 3] += rng.normal(0.0, error.translation_sigma, 3)
+    K = nominal.K.copy()
+    K[[0, 1], [0, 1]] *= 1.0 + rng.normal(0.0, error.focal_sigma_rel, 2)
+    K[[0, 1], [2, 2]] += rng.normal(0.0, error.principal_point_sigma, 2)
+    return dataclasses.replace(nominal, K=K, T_head_cam=T)
+
+
+def image_bounds(camera: FisheyeCamera) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) (2,) pixel bounds [px] of the image (module docstring)."""
     lo = np.full(2, -PIXEL_CENTRE_MARGIN)
     hi = np.array([camera.width, camera.height], dtype=float) - PIXEL_CENTRE_MARGIN
@@ -110,7 +131,7 @@ def image_bounds(camera: CameraProfile) -> tuple[np.ndarray, np.ndarray]:
 
 
 def view_keypoints(
-    camera: CameraProfile,
+    camera: FisheyeCamera,
     T_world_head: np.ndarray,
     p_world_kp: np.ndarray,
     occluders: Occluders,
@@ -133,7 +154,7 @@ def view_keypoints(
 
 
 def detect(
-    rng: np.random.Generator, view: CameraView, camera: CameraProfile, model: DetectionProfile, frame_time_s: float
+    rng: np.random.Generator, view: CameraView, camera: FisheyeCamera, model: DetectionProfile, frame_time_s: float
 ) -> Detections:
     """Simulate the detector on one camera's view (the profile's ``detections``).
 

@@ -59,10 +59,16 @@ def headset_measurements(
     """The headset's report of ``T_world_head`` (T, 4, 4), one per camera frame.
 
     Position: truth + white noise ``sigma_t`` per axis + a random-walk drift
-    from zero whose std per axis reaches ``drift_t_per_min`` after 60 s.
-    Orientation: ``R_world_head @ Exp(delta)``, delta a rotation vector with
-    ``sigma_rot_deg`` per axis (head-frame perturbation). A frame is dropped
-    with probability ``dropout_rate``.
+    from zero whose std per axis reaches ``drift_t_per_min`` after 60 s +
+    relocalisation jumps (Poisson, ``relocalisation_rate_per_min``; each
+    moves it by ``relocalisation_step`` in a random horizontal direction
+    from then on). Orientation: ``Exp(drift) R_world_head Exp(delta)``:
+    delta a rotation vector with ``sigma_rot_deg`` per axis (head-frame
+    perturbation), drift a world-frame random walk from zero reaching
+    ``drift_rot_deg_per_min`` about z and a fifth of it about x and y after
+    60 s. Frames are lost in bursts: a two-state Markov chain whose lost
+    share is ``dropout_rate`` and whose bursts last ``dropout_burst_s`` on
+    average (0: each frame on its own, i.i.d.).
 
     Returns:
         kept: (N,) indices of the reported frames; p_world_head (N, 3) [m];
@@ -73,7 +79,45 @@ def headset_measurements(
     white_r = rng.normal(0.0, np.radians(noise.sigma_rot_deg), (n, 3))
     step = rng.normal(0.0, noise.drift_t_per_min * np.sqrt(frame_time_s / 60.0), (n, 3))
     drift = np.cumsum(step, axis=0) - step[0]  # zero at the first frame
-    kept = np.flatnonzero(rng.random(n) >= noise.dropout_rate)
-    p = T_world_head[:, :3, 3] + white_t + drift
-    R = T_world_head[:, :3, :3] @ lie.so3_exp(white_r)
+    lost = _bursts(rng.random(n), noise.dropout_rate, noise.dropout_burst_s / frame_time_s)
+    kept = np.flatnonzero(~lost)
+    # the realistic terms draw after the others, so a profile without them simulates as before
+    rot_sigma = np.radians(noise.drift_rot_deg_per_min) * np.sqrt(frame_time_s / 60.0) * np.array([0.2, 0.2, 1.0])
+    rot_step = rng.normal(0.0, 1.0, (n, 3)) * rot_sigma
+    rot_drift = np.cumsum(rot_step, axis=0) - rot_step[0]
+    jumps = rng.random(n) < noise.relocalisation_rate_per_min * frame_time_s / 60.0
+    heading = rng.uniform(0.0, 2.0 * np.pi, n)
+    jump = noise.relocalisation_step * np.stack([np.cos(heading), np.sin(heading), np.zeros(n)], axis=-1)
+    relocalised = np.cumsum(jump * jumps[:, None], axis=0)
+    p = T_world_head[:, :3, 3] + white_t + drift + relocalised
+    R = lie.so3_exp(rot_drift) @ T_world_head[:, :3, :3] @ lie.so3_exp(white_r)
     return kept, p[kept], lie.matrix_to_quat(R[kept])
+
+
+def _bursts(u: np.ndarray, rate: float, burst_frames: float) -> np.ndarray:
+    """(n,) lost flags from uniforms ``u``: lost with probability ``stay``
+    after a lost frame and ``enter`` after a kept one, where ``stay = 1 -
+    1 / burst_frames`` (mean burst length) and ``enter`` keeps the
+    stationary lost share at ``rate``; i.i.d. (``u < rate``) when bursts are
+    at most one frame long."""
+    if burst_frames <= 1.0 or rate <= 0.0 or rate >= 1.0:
+        return u < rate
+    leave = 1.0 / burst_frames
+    enter = min(1.0, rate * leave / (1.0 - rate))
+    lost = np.empty(len(u), dtype=bool)
+    state = bool(u[0] < rate) if len(u) else False
+    for i, x in enumerate(u):
+        state = bool(x < (1.0 - leave if state else enter)) if i else state
+        lost[i] = state
+    return lost
+
+
+def poses_at(T_world_head: np.ndarray, times_s: np.ndarray, query_s: np.ndarray) -> np.ndarray:
+    """(Q, 4, 4) head poses at ``query_s`` (clipped to the span of ``times_s``):
+    positions linear, rotations by scipy's C2 ``RotationSpline``."""
+    from scipy.spatial.transform import Rotation, RotationSpline
+
+    q = np.clip(query_s, times_s[0], times_s[-1])
+    p = np.stack([np.interp(q, times_s, T_world_head[:, k, 3]) for k in range(3)], axis=-1)
+    R = RotationSpline(times_s, Rotation.from_matrix(T_world_head[:, :3, :3]))(q).as_matrix()
+    return lie.make_pose(R, p)

@@ -13,8 +13,10 @@
         q_world_sensor = Rz(heading_j) R_world_sensor Exp(n_ori)    (reported, heading error)
 
 Stamps are the nominal ones: jitter models the sampling-clock error that a
-real IMU's timestamps do not reveal (jittered times are clipped to the mocap
-span). Noise: ``n_acc``, ``n_gyro`` white per axis; ``n_ori`` a rotation
+real IMU's timestamps do not reveal, and a clock offset and drift
+(``clocks``) make each stamp's true time differ from it (true times are
+clipped to the mocap span). Biases, a slipping mounting and a strap off the
+bone axis are the realistic profile's (:func:`simulate_imu`). Noise: ``n_acc``, ``n_gyro`` white per axis; ``n_ori`` a rotation
 vector, white per axis, applied in the sensor frame; the heading error starts
 at a random-sign U(heading_offset_deg) and random-walks.
 
@@ -42,7 +44,7 @@ from scipy.spatial.transform import Rotation, RotationSpline
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.recording import ImuPlacement, ImuStream
-from egograph.sim.profile import ImuProfile
+from egograph.sim.profile import ClockProfile, ImuProfile
 
 GRAVITY_WORLD = np.array([0.0, 0.0, -9.81])
 """Gravity [m/s^2] in the world frame (z up)."""
@@ -72,6 +74,19 @@ def imu_point(p_world_joint: np.ndarray, placement: ImuPlacement) -> np.ndarray:
     s = sk.SEGMENT_INDEX[placement.segment]
     p0 = p_world_joint[:, s]
     return p0 + placement.along * (p_world_joint[:, sk.PRIMARY_CHILD[s]] - p0)
+
+
+def off_axis_offset(
+    rng: np.random.Generator, p_world_joint: np.ndarray, R_world_seg: np.ndarray, placement: ImuPlacement, distance_m: float
+) -> np.ndarray:
+    """(T, 3) world offset [m] of a strap ``distance_m`` off the bone axis:
+    a random direction perpendicular to the bone, fixed in the segment's frame."""
+    s = sk.SEGMENT_INDEX[placement.segment]
+    bone = R_world_seg[0, s].T @ (p_world_joint[0, sk.PRIMARY_CHILD[s]] - p_world_joint[0, s])
+    bone /= np.linalg.norm(bone)
+    v = rng.normal(size=3)
+    u = v - (v @ bone) * bone
+    return R_world_seg[:, s] @ (distance_m * u / np.linalg.norm(u))
 
 
 def _check_times(times_s: np.ndarray) -> np.ndarray:
@@ -117,6 +132,7 @@ def simulate_imu(
     R_world_seg: np.ndarray,
     stamps_ns: np.ndarray,
     model: ImuProfile,
+    clock: ClockProfile = ClockProfile(),
 ) -> tuple[ImuStream, np.ndarray, np.ndarray]:
     """One IMU's samples (module docstring).
 
@@ -128,10 +144,18 @@ def simulate_imu(
         R_world_seg: (T, 3, 3) canonical rotation of its segment.
         stamps_ns: (M,) nominal sample stamps [ns] within the mocap span.
         model: the profile's error model.
+        clock: the IMU clocks' offsets and drift: the sample stamped ``s``
+            was taken at true time ``(s - offset) / (1 + drift)``, offset
+            U(``imu_offset_s``), drift ``+-drift_ppm`` 1e-6.
+
+    A real IMU's terms (:class:`~egograph.sim.profile.ImuProfile`): the
+    gyroscope reads ``omega + b_g + walk(t)``, the accelerometer ``f + b_a``;
+    the mounting slips, ``R_seg_imu(t) = R_seg_imu Exp(slip(t))``, a random
+    walk of the rotation vector.
 
     Returns:
-        stream; q_seg_imu (4,) true mounting (w, x, y, z); heading (M,) [rad]
-        heading error of each sample.
+        stream; q_seg_imu (4,) true mounting (w, x, y, z) at the first sample;
+        heading (M,) [rad] heading error of each sample.
     """
     t = _check_times(times_s)
     m = stamps_ns.shape[0]
@@ -145,17 +169,26 @@ def simulate_imu(
     n_ori = rng.normal(0.0, np.radians(model.orientation_sigma_deg), (m, 3))
     n_acc = rng.normal(0.0, model.acc_sigma, (m, 3))
     n_gyro = rng.normal(0.0, model.gyro_sigma, (m, 3))
+    # the realistic terms draw after the others, so a profile without them simulates as before
+    b_gyro = rng.normal(0.0, model.gyro_bias_sigma, 3) + np.cumsum(rng.normal(0.0, model.gyro_bias_walk * np.sqrt(dt), (m, 3)), axis=0)
+    b_acc = rng.normal(0.0, model.acc_bias_sigma, 3)
+    slip_steps = rng.normal(0.0, np.radians(model.strap_slip_deg_per_min) * np.sqrt(dt / 60.0 / 3.0), (m, 3))
+    offset_s = rng.uniform(*clock.imu_offset_s)
+    drift = rng.choice([-1.0, 1.0]) * clock.drift_ppm * 1e-6
 
-    t_sample = np.clip(stamps_ns * 1e-9 + jitter, t[0], t[-1])
+    t_true = (stamps_ns * 1e-9 - offset_s) / (1.0 + drift) if (offset_s or drift) else stamps_ns * 1e-9
+    t_sample = np.clip(t_true + jitter, t[0], t[-1])
     rotations = RotationSpline(t, Rotation.from_matrix(R_world_seg))
     R_seg = rotations(t_sample).as_matrix()
     omega_seg = rotations(t_sample, 1)
     a_world = smoothed_trajectory(t, p_world_imu)(t_sample, 2)
 
-    R_true = R_seg @ R_seg_imu
+    R_mount = R_seg_imu if model.strap_slip_deg_per_min == 0 else R_seg_imu @ lie.so3_exp(np.cumsum(slip_steps, axis=0) - slip_steps[0])
+    R_true = R_seg @ R_mount
     heading = heading0 + np.cumsum(steps) - steps[0]
-    f = np.einsum("mji,mj->mi", R_true, a_world - GRAVITY_WORLD) + n_acc
-    omega = omega_seg @ R_seg_imu + n_gyro  # R_seg_imu^T omega_seg, row-wise
+    f = np.einsum("mji,mj->mi", R_true, a_world - GRAVITY_WORLD) + n_acc + b_acc
+    # R_mount^T omega_seg, row-wise
+    omega = (omega_seg @ R_mount if R_mount.ndim == 2 else np.einsum("mji,mj->mi", R_mount, omega_seg)) + n_gyro + b_gyro
     R_reported = lie.rot_z(heading) @ R_true @ lie.so3_exp(n_ori)
     stream = ImuStream(
         name=placement.name,

@@ -22,6 +22,12 @@ Head frame: the profile states it in prose; the origin offsets ("moved
 0.09 m forward and 0.07 m up") are read from that sentence so that the YAML
 stays the single source.
 
+Realistic imperfections (``egovip-realistic.yaml``'s NEW keys: the true
+cameras' calibration error, the detector's, headset's and IMUs' further
+errors, the devices' clocks) are fields with defaults that switch them off,
+so a profile without them simulates as egovip always did. A key the
+simulator does not know is an error, never ignored.
+
 Units: metres, seconds, pixels, degrees only where a field says ``_deg``.
 """
 
@@ -57,6 +63,8 @@ __all__ = [
     "HeadFrameProfile",
     "HeadsetProfile",
     "ImuProfile",
+    "ClockProfile",
+    "CalibrationErrorProfile",
     "SensorProfile",
     "load_profile",
     "rig_from_profile",
@@ -233,12 +241,27 @@ class HeadsetProfile:
         drift_t_per_min: std [m] per axis of the random-walk position drift
             after one minute.
         dropout_rate: share of frames not reported.
+
+    A real tracker's imperfections (``egovip-realistic``; off by default):
+
+        drift_rot_deg_per_min: std [deg] after one minute of a random-walk
+            orientation drift about gravity (a fifth of it about each
+            horizontal axis), world frame.
+        dropout_burst_s: mean length [s] of a burst of lost frames (0: each
+            frame lost on its own); ``dropout_rate`` stays the share lost.
+        relocalisation_rate_per_min: jumps per minute (a loop closure moves
+            the reported position by ``relocalisation_step`` [m], random
+            horizontal direction, from then on).
     """
 
     sigma_t: float
     sigma_rot_deg: float
     drift_t_per_min: float
     dropout_rate: float
+    drift_rot_deg_per_min: float = 0.0
+    dropout_burst_s: float = 0.0
+    relocalisation_rate_per_min: float = 0.0
+    relocalisation_step: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -256,6 +279,16 @@ class ImuProfile:
         acc_sigma: specific-force noise per axis [m/s^2].
         gyro_sigma: angular-velocity noise per axis [rad/s].
         time_jitter: std [s] of the sampling-time error of each sample.
+
+    A real IMU's imperfections (``egovip-realistic``; off by default):
+
+        gyro_bias_sigma: std [rad/s] per axis of a constant gyroscope bias,
+            plus a random walk of ``gyro_bias_walk`` [rad/s/sqrt(s)].
+        acc_bias_sigma: std [m/s^2] per axis of a constant accelerometer bias.
+        off_axis_m: distance [m] of the sensor from the bone axis (random
+            direction about it, fixed in the segment).
+        strap_slip_deg_per_min: std [deg] after one minute of a random walk
+            of the true mounting (rotation vector, segment frame).
     """
 
     placements: tuple[ImuPlacement, ...]
@@ -266,6 +299,47 @@ class ImuProfile:
     acc_sigma: float
     gyro_sigma: float
     time_jitter: float
+    gyro_bias_sigma: float = 0.0
+    gyro_bias_walk: float = 0.0
+    acc_bias_sigma: float = 0.0
+    off_axis_m: float = 0.0
+    strap_slip_deg_per_min: float = 0.0
+
+
+@dataclass(frozen=True)
+class ClockProfile:
+    """The devices' clocks against true time (``egovip-realistic``'s ``clocks``;
+    default: one shared clock).
+
+    Attributes:
+        imu_offset_s: (lo, hi) uniform constant offset [s] per IMU: its
+            stamps = true time + offset.
+        headset_offset_s: constant offset [s] of the headset's stamps.
+        drift_ppm: each IMU's clock runs this many parts per million fast or
+            slow (random sign).
+    """
+
+    imu_offset_s: tuple[float, float] = (0.0, 0.0)
+    headset_offset_s: float = 0.0
+    drift_ppm: float = 0.0
+
+
+@dataclass(frozen=True)
+class CalibrationErrorProfile:
+    """How each camera's true calibration differs from the nominal rig the
+    estimator gets (``cameras.calibration_error``; default: none).
+
+    Attributes:
+        translation_sigma: std [m] per axis of the camera centre's error.
+        rotation_sigma_deg: std [deg] of its rotation error (random axis).
+        focal_sigma_rel: fx, fy scaled by ``1 + N(0, focal_sigma_rel)``.
+        principal_point_sigma: std [px] per axis of cx, cy.
+    """
+
+    translation_sigma: float = 0.0
+    rotation_sigma_deg: float = 0.0
+    focal_sigma_rel: float = 0.0
+    principal_point_sigma: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -281,6 +355,8 @@ class SensorProfile:
         detections, headset, imus: error models.
         ground_normal: (3,) unit floor normal; ground_offset: [m].
         eight_imu_variant: the extra placements of the ``<name>8`` variant.
+        clocks: the devices' clock offsets and drift.
+        calibration_error: the true cameras' deviation from the nominal rig.
         source: where it was read from.
     """
 
@@ -296,6 +372,8 @@ class SensorProfile:
     ground_normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
     ground_offset: float = 0.0
     eight_imu_variant: tuple[ImuPlacement, ...] = ()
+    clocks: ClockProfile = ClockProfile()
+    calibration_error: CalibrationErrorProfile = CalibrationErrorProfile()
     source: str = field(default="", compare=False)
 
     def camera(self, name: str) -> CameraProfile:
@@ -307,9 +385,11 @@ class SensorProfile:
     def without_noise(self) -> "SensorProfile":
         """The same profile with every random measurement error switched off:
         pixel/depth/orientation/acc/gyro/headset noise, outliers, false
-        visibles, keypoint biases, dropped frames, drift, dropouts and time
-        jitter. The calibration unknowns
-        (IMU mounting and initial heading offsets) stay."""
+        visibles, keypoint biases, dropped frames, drift (the headset's, the
+        IMU heading's, a slipping strap's), dropouts, relocalisations, IMU
+        biases and time jitter. The calibration unknowns (IMU mounting,
+        initial heading, strap off the bone axis, clock offsets, the true
+        cameras' calibration error) stay."""
         d = dataclasses.replace(
             self.detections, pixel_sigma=0.0, depth_sigma_rel=0.0, depth_sigma_min=0.0,
             outlier_rate=0.0, false_visible_rate=0.0, keypoint_bias_m=0.0, frame_drop_rate=0.0,
@@ -318,6 +398,7 @@ class SensorProfile:
         i = dataclasses.replace(
             self.imus, heading_drift_deg_per_min=0.0, orientation_sigma_deg=0.0,
             acc_sigma=0.0, gyro_sigma=0.0, time_jitter=0.0,
+            gyro_bias_sigma=0.0, gyro_bias_walk=0.0, acc_bias_sigma=0.0, strap_slip_deg_per_min=0.0,
         )
         return dataclasses.replace(self, detections=d, headset=h, imus=i)
 
@@ -462,7 +543,7 @@ def _parse_cameras(rd: _Reader, root: Mapping[str, Any]) -> tuple[CameraProfile,
     names = [k for k in _YAW_SIGN if k in node]
     if not names:
         raise rd.error("cameras", f"needs at least one of {sorted(_YAW_SIGN)}")
-    rd.note_unknown(node, {"model", *shared, *_YAW_SIGN}, "cameras")
+    rd.note_unknown(node, {"model", "calibration_error", *shared, *_YAW_SIGN}, "cameras")
     cameras = []
     for name in names:
         path = f"cameras.{name}"
@@ -503,7 +584,7 @@ def _parse_imus(rd: _Reader, root: Mapping[str, Any]) -> ImuProfile:
     node = rd.section(root, "imus")
     p = "imus"
     known = {"placement", "mounting_offset_deg", "heading_offset_deg", "heading_drift_deg_per_min",
-             "orientation_sigma_deg", "acc_sigma", "gyro_sigma", "time_jitter"}
+             "orientation_sigma_deg", "acc_sigma", "gyro_sigma", "time_jitter", *_IMU_IMPERFECTIONS}
     rd.note_unknown(node, known, p)
     placements = _parse_placements(rd, rd.section(node, "placement", p), f"{p}.placement")
     if not placements:
@@ -517,7 +598,13 @@ def _parse_imus(rd: _Reader, root: Mapping[str, Any]) -> ImuProfile:
         acc_sigma=rd.number(node, "acc_sigma", p, lo=0.0),
         gyro_sigma=rd.number(node, "gyro_sigma", p, lo=0.0),
         time_jitter=rd.number(node, "time_jitter", p, lo=0.0),
+        **{k: rd.number(node, k, p, lo=0.0, hi=hi, default=0.0) for k, hi in _IMU_IMPERFECTIONS.items()},
     )
+
+
+_IMU_IMPERFECTIONS = {"gyro_bias_sigma": 1.0, "gyro_bias_walk": 0.1, "acc_bias_sigma": 5.0, "off_axis_m": 0.2,
+                      "strap_slip_deg_per_min": 90.0}
+"""The IMU's realistic keys and their upper bounds (rad/s, rad/s/sqrt(s), m/s^2, m, deg)."""
 
 
 def _parse_detections(rd: _Reader, root: Mapping[str, Any]) -> DetectionProfile:
@@ -565,6 +652,28 @@ def _dof(rd: _Reader, node: Mapping[str, Any], parent: str) -> float:
     return dof
 
 
+def _parse_clocks(rd: _Reader, root: Mapping[str, Any]) -> ClockProfile:
+    if "clocks" not in root:
+        return ClockProfile()
+    node, p = rd.section(root, "clocks"), "clocks"
+    rd.note_unknown(node, {f.name for f in dataclasses.fields(ClockProfile)}, p)
+    return ClockProfile(
+        imu_offset_s=rd.interval(node, "imu_offset_s", p, lo=-1.0, hi=1.0, default=(0.0, 0.0)),
+        headset_offset_s=rd.number(node, "headset_offset_s", p, lo=-1.0, hi=1.0, default=0.0),
+        drift_ppm=rd.number(node, "drift_ppm", p, lo=0.0, hi=1000.0, default=0.0),
+    )
+
+
+def _parse_calibration_error(rd: _Reader, cameras: Mapping[str, Any]) -> CalibrationErrorProfile:
+    if "calibration_error" not in cameras:
+        return CalibrationErrorProfile()
+    p = "cameras.calibration_error"
+    node = rd.section(cameras, "calibration_error", "cameras")
+    fields = {f.name for f in dataclasses.fields(CalibrationErrorProfile)}
+    rd.note_unknown(node, fields, p)
+    return CalibrationErrorProfile(**{k: rd.number(node, k, p, lo=0.0, default=0.0) for k in sorted(fields)})
+
+
 def _parse_head_frame(rd: _Reader, root: Mapping[str, Any]) -> HeadFrameProfile:
     if "head_frame" not in root:
         raise rd.error("head_frame", "missing key")
@@ -580,7 +689,7 @@ def _parse(root: Any, source: str) -> SensorProfile:
     if not isinstance(root, Mapping):
         raise ProfileError(f"{source}: expected a YAML mapping at the top level")
     known = {"name", "rates_hz", "head_frame", "cameras", "keypoints", "detections", "headset", "imus",
-             "scene", "eight_imu_variant"}
+             "scene", "eight_imu_variant", "clocks"}
     rd.note_unknown(root, known, "")
     name = root.get("name")
     if not isinstance(name, str) or not name:
@@ -600,6 +709,10 @@ def _parse(root: Any, source: str) -> SensorProfile:
         sigma_rot_deg=rd.number(hs, "sigma_rot_deg", "headset", lo=0.0),
         drift_t_per_min=rd.number(hs, "drift_t_per_min", "headset", lo=0.0),
         dropout_rate=rd.number(hs, "dropout_rate", "headset", lo=0.0, hi=1.0),
+        drift_rot_deg_per_min=rd.number(hs, "drift_rot_deg_per_min", "headset", lo=0.0, default=0.0),
+        dropout_burst_s=rd.number(hs, "dropout_burst_s", "headset", lo=0.0, default=0.0),
+        relocalisation_rate_per_min=rd.number(hs, "relocalisation_rate_per_min", "headset", lo=0.0, default=0.0),
+        relocalisation_step=rd.number(hs, "relocalisation_step", "headset", lo=0.0, hi=1.0, default=0.0),
     )
     scene = rd.section(root, "scene")
     rd.note_unknown(scene, {"ground_plane"}, "scene")
@@ -625,6 +738,8 @@ def _parse(root: Any, source: str) -> SensorProfile:
         ground_normal=tuple(float(x) for x in normal / np.linalg.norm(normal)),
         ground_offset=rd.number(plane, "offset", "scene.ground_plane"),
         eight_imu_variant=_parse_placements(rd, eight, "eight_imu_variant"),
+        clocks=_parse_clocks(rd, root),
+        calibration_error=_parse_calibration_error(rd, rd.section(root, "cameras")),
         source=source,
     )
     rd.refuse_unknown()

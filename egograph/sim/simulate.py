@@ -209,7 +209,9 @@ def simulate(motion: Motion, profile: SensorProfile, seed: int) -> Recording:
     occluders = cameras.body_occluders(ret.body, Kinematics(R_seg, P), dict(det.capsule_radius), kp_joints)
     always_visible = np.isin(np.array(profile.keypoints), det.torso_keypoints)
     keypoint_streams, visibility, outliers = {}, {}, {}
-    for c in profile.cameras:
+    rig = rig_from_profile(profile)  # nominal: what the estimator gets
+    for nominal in rig.cameras:
+        c = cameras.true_camera(stream_rng(seed, f"rig/{nominal.name}"), nominal, profile.calibration_error)
         view = cameras.view_keypoints(c, T_world_head, p_world_kp, occluders, always_visible)
         # the detector sees the biased points with the true joints' visibility classes
         seen = view if det.keypoint_bias_m == 0 else dataclasses.replace(
@@ -221,8 +223,11 @@ def simulate(motion: Motion, profile: SensorProfile, seed: int) -> Recording:
         visibility[c.name] = view.visibility
         outliers[c.name] = d.outlier
 
+    # the headset's clock: the pose stamped t was tracked at true time t - offset
+    offset = profile.clocks.headset_offset_s
+    T_tracked = T_world_head if offset == 0 else head.poses_at(T_world_head, times_s, times_s - offset)
     kept, p_head, q_head = head.headset_measurements(
-        stream_rng(seed, "headset"), T_world_head, motion.frame_time_s, profile.headset
+        stream_rng(seed, "headset"), T_tracked, motion.frame_time_s, profile.headset
     )
     headset = HeadsetStream(stamps[kept], p_head, q_head)
 
@@ -230,9 +235,14 @@ def simulate(motion: Motion, profile: SensorProfile, seed: int) -> Recording:
     imu_streams, mountings, headings = {}, {}, {}
     for placement in profile.imus.placements:
         s = sk.SEGMENT_INDEX[placement.segment]
+        p_imu = imus.imu_point(P, placement)
+        if profile.imus.off_axis_m > 0:
+            p_imu = p_imu + imus.off_axis_offset(
+                stream_rng(seed, f"imu_strap/{placement.name}"), P, R_seg, placement, profile.imus.off_axis_m
+            )  # fmt: skip
         stream, mounting, heading = imus.simulate_imu(
             stream_rng(seed, f"imu/{placement.name}"), placement, times_s,
-            imus.imu_point(P, placement), R_seg[:, s], imu_stamps, profile.imus,
+            p_imu, R_seg[:, s], imu_stamps, profile.imus, profile.clocks,
         )
         imu_streams[placement.name] = stream
         mountings[placement.name] = mounting
@@ -254,7 +264,7 @@ def simulate(motion: Motion, profile: SensorProfile, seed: int) -> Recording:
     )
     _log_summary(motion, profile, seed, visibility, truth.contacts)
     return Recording(
-        rig=rig_from_profile(profile),
+        rig=rig,
         headset=headset,
         keypoints=keypoint_streams,
         imus=imu_streams,

@@ -168,12 +168,12 @@ def test_an_unknown_key_in_any_section_is_refused_with_the_closest_known_one(tmp
 
 def test_every_unknown_key_is_named_in_one_error_without_a_suggestion_when_none_is_close(tmp_path):
     def edit(root):
-        root["headset"].update(relocalisation_step=0.02)
-        root["clocks"] = {"drift_ppm": 20}
+        root["headset"].update(loop_closures=2)
+        root["vicon"] = {"markers": 39}
 
     with pytest.raises(ProfileError) as info:
         load_profile(_write(tmp_path, edit))
-    assert str(info.value).endswith(": clocks; headset.relocalisation_step")
+    assert str(info.value).endswith(": vicon; headset.loop_closures")
 
 
 def test_the_shipped_profiles_load_without_a_warning(caplog):
@@ -185,15 +185,17 @@ def test_the_shipped_profiles_load_without_a_warning(caplog):
     assert caplog.records == []
 
 
-def test_the_realistic_profile_is_refused_naming_its_imperfections_not_simulated_yet():
-    """Ignoring its NEW keys would benchmark the idealised device under the realistic name."""
+def test_the_realistic_profile_loads_with_every_imperfection_read():
     if not REALISTIC_PROFILE.is_file():
         pytest.skip(f"shared profile not found at {REALISTIC_PROFILE}")
-    with pytest.raises(ProfileError, match="does not implement") as info:
-        load_profile(REALISTIC_PROFILE)
-    for key in ("clocks", "cameras.calibration_error", "headset.drift_rot_deg_per_min", "imus.gyro_bias_sigma"):
-        assert key in str(info.value), key
-    assert "detections." not in str(info.value)  # the detector's imperfections are simulated
+    p = load_profile(REALISTIC_PROFILE)
+    assert p.name == "egovip-realistic"
+    assert (p.detections.pixel_noise_dof, p.detections.frame_drop_rate) == (4.0, 0.02)
+    assert (p.headset.drift_rot_deg_per_min, p.headset.dropout_burst_s, p.headset.relocalisation_step) == (1.0, 0.5, 0.02)
+    assert (p.imus.gyro_bias_walk, p.imus.off_axis_m, p.imus.strap_slip_deg_per_min) == (0.0005, 0.02, 2.0)
+    assert (p.clocks.imu_offset_s, p.clocks.headset_offset_s, p.clocks.drift_ppm) == ((-0.03, 0.03), 0.005, 20.0)
+    assert p.calibration_error.rotation_sigma_deg == 1.0 and p.calibration_error.principal_point_sigma == 2.0
+    assert load_profile().clocks.drift_ppm == 0 and load_profile().calibration_error.translation_sigma == 0
 
 
 def test_the_detector_imperfections_are_read_and_checked(tmp_path):

@@ -415,3 +415,133 @@ def test_keypoint_bias_is_constant_in_its_segment_frame(posed, quiet):
     assert checked >= 10
     # the truth's keypoints and visibility stay the mocap joints'
     np.testing.assert_array_equal(rec.truth.visibility["left"], simulate(motion, quiet, 0).truth.visibility["left"])
+
+
+# ------------------------------------------------------------------ the headset's, IMUs', clocks' and rig's imperfections
+
+
+def _tracked(noise, n=36000):
+    """A still head reported by the headset with ``noise`` (20 min at 30 Hz)."""
+    from egograph.sim.head import headset_measurements
+
+    T = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    return headset_measurements(np.random.default_rng(1), T, 1.0 / FPS, noise)
+
+
+def test_headset_orientation_drift_is_a_world_random_walk_mostly_about_gravity():
+    from egograph.sim.profile import HeadsetProfile
+
+    kept, p, q = _tracked(HeadsetProfile(0.0, 0.0, 0.0, 0.0, drift_rot_deg_per_min=1.0))
+    assert len(kept) == 36000 and np.all(p == 0)
+    drift = lie.so3_log(lie.quat_to_matrix(q))
+    np.testing.assert_allclose(drift[0], 0, atol=1e-12)
+    steps = np.std(np.diff(drift, axis=0), axis=0)
+    per_step = np.radians(1.0) * np.sqrt(1.0 / FPS / 60.0)
+    np.testing.assert_allclose(steps, per_step * np.array([0.2, 0.2, 1.0]), rtol=0.05)
+
+
+def test_headset_dropouts_come_in_bursts_of_the_stated_mean_length():
+    from egograph.sim.profile import HeadsetProfile
+
+    n = 300000
+    for burst_s, mean_frames in ((0.0, 1.0 / 0.99), (0.5, 0.5 * FPS)):
+        kept, _, _ = _tracked(HeadsetProfile(0.0, 0.0, 0.0, 0.01, dropout_burst_s=burst_s), n)
+        lost = np.ones(n, bool)
+        lost[kept] = False
+        assert np.mean(lost) == pytest.approx(0.01, rel=0.3)
+        starts = np.flatnonzero(lost[1:] & ~lost[:-1])
+        assert np.sum(lost) / len(starts) == pytest.approx(mean_frames, rel=0.25)
+
+
+def test_headset_relocalisations_are_lasting_horizontal_jumps_of_the_stated_step():
+    from egograph.sim.profile import HeadsetProfile
+
+    _, p, _ = _tracked(HeadsetProfile(0.0, 0.0, 0.0, 0.0, relocalisation_rate_per_min=0.5, relocalisation_step=0.02))
+    jumps = np.diff(p, axis=0)
+    moved = np.linalg.norm(jumps, axis=-1) > 0
+    assert 3 <= moved.sum() <= 25  # 10 expected in 20 minutes
+    np.testing.assert_allclose(np.linalg.norm(jumps[moved], axis=-1), 0.02)
+    assert np.all(jumps[:, 2] == 0)
+
+
+def _imus(motion, profile, **imu_changes):
+    changed = dataclasses.replace(profile, imus=dataclasses.replace(profile.imus, **imu_changes))
+    return simulate(motion, profile, 0).imus, simulate(motion, changed, 0).imus
+
+
+def test_imu_biases_add_to_the_gyroscope_and_accelerometer_only(quiet):
+    motion = load_motion("procedural")
+    plain, biased = _imus(motion, quiet, gyro_bias_sigma=0.005, acc_bias_sigma=0.1)
+    for name in plain:
+        b_g = biased[name].angular_velocity - plain[name].angular_velocity
+        b_a = biased[name].specific_force - plain[name].specific_force
+        np.testing.assert_allclose(b_g, np.broadcast_to(b_g[0], b_g.shape), atol=1e-12)  # constant without a walk
+        np.testing.assert_allclose(b_a, np.broadcast_to(b_a[0], b_a.shape), atol=1e-12)
+        assert 0 < np.abs(b_g[0]).max() < 0.03 and 0 < np.abs(b_a[0]).max() < 0.6
+        np.testing.assert_array_equal(biased[name].q_world_sensor, plain[name].q_world_sensor)
+    _, walking = _imus(motion, quiet, gyro_bias_walk=0.0005)
+    w = walking["l_wrist"].angular_velocity - plain["l_wrist"].angular_velocity
+    per_sample = 0.0005 * np.sqrt(1.0 / quiet.imu_rate_hz)
+    assert np.std(np.diff(w, axis=0)) == pytest.approx(per_sample, rel=0.1)
+
+
+def test_a_slipping_strap_turns_the_true_mounting_slowly(quiet):
+    motion = load_motion("procedural")
+    plain, slipping = _imus(motion, quiet, strap_slip_deg_per_min=30.0)
+    for name in plain:
+        R0, R1 = (lie.quat_to_matrix(s[name].q_world_sensor) for s in (plain, slipping))
+        slip = lie.so3_log(np.swapaxes(R0, 1, 2) @ R1)  # R0^T R1 = Exp(slip(t)), sensor frame
+        np.testing.assert_allclose(slip[0], 0, atol=1e-9)
+        per_axis = np.radians(30.0) * np.sqrt(1.0 / quiet.imu_rate_hz / 60.0 / 3.0)
+        assert np.std(np.diff(slip, axis=0)) == pytest.approx(per_axis, rel=0.1)
+
+
+def test_a_strap_off_the_bone_axis_moves_only_the_accelerometer(quiet):
+    motion = load_motion("procedural")
+    plain, off = _imus(motion, quiet, off_axis_m=0.02)
+    for name in plain:
+        np.testing.assert_array_equal(off[name].q_world_sensor, plain[name].q_world_sensor)
+        np.testing.assert_array_equal(off[name].angular_velocity, plain[name].angular_velocity)
+        assert np.abs(off[name].specific_force - plain[name].specific_force).max() > 0.01
+
+
+def test_clock_offsets_shift_what_each_stamp_measured(quiet):
+    from egograph.sim.profile import ClockProfile
+
+    motion = load_motion("procedural")
+    plain = simulate(motion, quiet, 0)
+    two_imu_samples, one_frame = 2.0 / quiet.imu_rate_hz, 1.0 / quiet.camera_rate_hz
+    clocks = ClockProfile(imu_offset_s=(two_imu_samples, two_imu_samples), headset_offset_s=one_frame)
+    late = simulate(motion, dataclasses.replace(quiet, clocks=clocks), 0)
+    for name, s in late.imus.items():
+        np.testing.assert_array_equal(s.stamps_ns, plain.imus[name].stamps_ns)
+        np.testing.assert_allclose(s.q_world_sensor[2:], plain.imus[name].q_world_sensor[:-2], atol=1e-6)
+    np.testing.assert_array_equal(late.headset.stamps_ns, plain.headset.stamps_ns)
+    np.testing.assert_allclose(late.headset.p_world_head[1:], plain.headset.p_world_head[:-1], atol=1e-6)
+    drifting = simulate(motion, dataclasses.replace(quiet, clocks=ClockProfile(drift_ppm=1000.0)), 0)
+    gap = np.abs(drifting.imus["l_ankle"].specific_force - plain.imus["l_ankle"].specific_force).max(axis=-1)
+    assert gap[:60].max() < gap[-120:].max()  # the clock error grows with time
+
+
+def test_the_true_cameras_differ_from_the_nominal_rig_the_estimator_gets(quiet):
+    from egograph.sim.cameras import true_camera
+    from egograph.sim.profile import CalibrationErrorProfile, rig_from_profile
+    from egograph.sim.simulate import stream_rng
+
+    motion = load_motion("procedural")
+    error = CalibrationErrorProfile(0.003, 1.0, 0.01, 2.0)
+    rec = simulate(motion, dataclasses.replace(quiet, calibration_error=error), 0)
+    nominal = rig_from_profile(quiet)
+    for c, n in zip(rec.rig.cameras, nominal.cameras):
+        np.testing.assert_array_equal(c.K, n.K)
+        np.testing.assert_array_equal(c.T_head_cam, n.T_head_cam)
+    for name, stream in rec.keypoints.items():
+        seen = stream.visible
+        nominal_view = _truth_view(rec, name)
+        off = np.linalg.norm(stream.pixels[seen] - nominal_view["uv"][seen], axis=-1)
+        assert np.median(off) > 0.5  # pixels the nominal rig does not explain
+        true = true_camera(stream_rng(0, f"rig/{name}"), rec.rig.camera(name), error)
+        T = lie.make_pose(lie.quat_to_matrix(rec.truth.q_world_head), rec.truth.p_world_head) @ true.T_head_cam
+        p_cam = np.einsum("tji,tkj->tki", T[:, :3, :3], rec.truth.keypoints - T[:, None, :3, 3])
+        uv, _ = cam.project(true.K, true.D, p_cam)
+        np.testing.assert_allclose(stream.pixels[seen], uv[seen], atol=1e-6)
