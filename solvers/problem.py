@@ -218,10 +218,12 @@ def segment_seen(problem: Problem, segment: int) -> np.ndarray | None:
     """(T,) whether a camera detects both ends of ``segment`` (the keypoints
     at its joint and at its primary child's) in each frame, i.e. whether the
     cameras see the segment's direction; None when no keypoint sits at one
-    of its ends or the recording has no camera (nothing visual to compare
-    the segment's IMU with)."""
+    of its ends or the rig has no camera (nothing visual to compare the
+    segment's IMU with). A rig camera without detections in ``problem``
+    (say a stream's window whose camera frames were all dropped) sees
+    nothing: False."""
     child = sk.PRIMARY_CHILD.get(segment)
-    if not problem.cameras or segment not in _KEYPOINT_OF_JOINT or child not in _KEYPOINT_OF_JOINT:
+    if not problem.rig.cameras or segment not in _KEYPOINT_OF_JOINT or child not in _KEYPOINT_OF_JOINT:
         return None
     ends = [_KEYPOINT_OF_JOINT[segment], _KEYPOINT_OF_JOINT[child]]
     seen = np.zeros(problem.num_frames, dtype=bool)

@@ -15,10 +15,11 @@
 Stamps are the nominal ones: jitter models the sampling-clock error that a
 real IMU's timestamps do not reveal, and a clock offset and drift
 (``clocks``) make each stamp's true time differ from it (true times are
-clipped to the mocap span). Biases, a slipping mounting and a strap off the
-bone axis are the realistic profile's (:func:`simulate_imu`). Noise: ``n_acc``, ``n_gyro`` white per axis; ``n_ori`` a rotation
-vector, white per axis, applied in the sensor frame; the heading error starts
-at a random-sign U(heading_offset_deg) and random-walks.
+clipped to the mocap span). Noise: ``n_acc``, ``n_gyro`` white per axis;
+``n_ori`` a rotation vector, white per axis, applied in the sensor frame;
+the heading error starts at a random-sign U(heading_offset_deg) and
+random-walks. Biases, a slipping mounting and a strap off the bone axis are
+the realistic profile's (:func:`simulate_imu`, :func:`off_axis_offset`).
 
 Smoothing: accelerations are second derivatives of 30 Hz mocap, so the IMU
 point's trajectory is fitted by a cubic smoothing spline whose penalty gives
@@ -170,7 +171,8 @@ def simulate_imu(
     n_acc = rng.normal(0.0, model.acc_sigma, (m, 3))
     n_gyro = rng.normal(0.0, model.gyro_sigma, (m, 3))
     # the realistic terms draw after the others, so a profile without them simulates as before
-    b_gyro = rng.normal(0.0, model.gyro_bias_sigma, 3) + np.cumsum(rng.normal(0.0, model.gyro_bias_walk * np.sqrt(dt), (m, 3)), axis=0)
+    b_gyro = rng.normal(0.0, model.gyro_bias_sigma, 3)
+    b_gyro = b_gyro + np.cumsum(rng.normal(0.0, model.gyro_bias_walk * np.sqrt(dt), (m, 3)), axis=0)
     b_acc = rng.normal(0.0, model.acc_bias_sigma, 3)
     slip_steps = rng.normal(0.0, np.radians(model.strap_slip_deg_per_min) * np.sqrt(dt / 60.0 / 3.0), (m, 3))
     offset_s = rng.uniform(*clock.imu_offset_s)
@@ -183,12 +185,14 @@ def simulate_imu(
     omega_seg = rotations(t_sample, 1)
     a_world = smoothed_trajectory(t, p_world_imu)(t_sample, 2)
 
-    R_mount = R_seg_imu if model.strap_slip_deg_per_min == 0 else R_seg_imu @ lie.so3_exp(np.cumsum(slip_steps, axis=0) - slip_steps[0])
+    R_mount = R_seg_imu  # (3, 3), or (M, 3, 3) while the strap slips
+    if model.strap_slip_deg_per_min > 0:
+        R_mount = R_seg_imu @ lie.so3_exp(np.cumsum(slip_steps, axis=0) - slip_steps[0])
     R_true = R_seg @ R_mount
     heading = heading0 + np.cumsum(steps) - steps[0]
     f = np.einsum("mji,mj->mi", R_true, a_world - GRAVITY_WORLD) + n_acc + b_acc
-    # R_mount^T omega_seg, row-wise
-    omega = (omega_seg @ R_mount if R_mount.ndim == 2 else np.einsum("mji,mj->mi", R_mount, omega_seg)) + n_gyro + b_gyro
+    omega_sensor = omega_seg @ R_mount if R_mount.ndim == 2 else np.einsum("mji,mj->mi", R_mount, omega_seg)
+    omega = omega_sensor + n_gyro + b_gyro  # R_mount^T omega_seg, row-wise
     R_reported = lie.rot_z(heading) @ R_true @ lie.so3_exp(n_ori)
     stream = ImuStream(
         name=placement.name,

@@ -14,7 +14,8 @@ a joint the skeleton lacks, such as Bandai's third spine joint, is placed
 between its mapped neighbours and only shapes the torso capsules), the
 canonical segment frames of that same skeleton and its bone lengths, never
 for egograph's template body. The recording's rig is the nominal
-calibration of the profile; the true IMU mountings, heading errors,
+calibration of the profile (the cameras that see may be off it:
+``calibration_error``); the true IMU mountings, heading errors,
 visibility classes and outlier flags go to :class:`Truth`.
 
 Determinism: every stream draws from its own generator, a child of
@@ -219,7 +220,9 @@ def simulate(motion: Motion, profile: SensorProfile, seed: int) -> Recording:
         )  # fmt: skip
         d = cameras.detect(stream_rng(seed, f"camera/{c.name}"), seen, c, det, motion.frame_time_s)
         f = d.frame_reported
-        keypoint_streams[c.name] = KeypointStream(c.name, stamps[f], d.pixels[f], d.depth[f], d.confidence[f], d.visible[f])
+        keypoint_streams[c.name] = KeypointStream(
+            c.name, stamps[f], d.pixels[f], d.depth[f], d.confidence[f], d.visible[f]
+        )  # fmt: skip
         visibility[c.name] = view.visibility
         outliers[c.name] = d.outlier
 

@@ -152,6 +152,23 @@ def test_a_stream_that_starts_with_nothing_in_view_recovers_when_the_body_appear
     assert late < 0.6 * blind and late < 0.10, (blind, late)
 
 
+def test_a_stream_whose_first_camera_frames_are_missing_starts_on_the_headset_and_imus(rec):
+    """Cameras that drop their frames (the realistic profile's frame_drop_rate):
+    a window with no camera frame at all, while the rig has cameras, sees
+    no segment, so the IMU calibrations are held, not informed."""
+    t0 = rec.headset.stamps_ns[0]
+
+    def drop_first(kp, seconds=0.2):
+        keep = (kp.stamps_ns - t0) * 1e-9 >= seconds
+        fields = {f.name: getattr(kp, f.name) for f in dataclasses.fields(kp)}
+        return dataclasses.replace(kp, **{k: v[keep] for k, v in fields.items() if isinstance(v, np.ndarray)})
+
+    dropped = dataclasses.replace(rec, keypoints={k: drop_first(v) for k, v in rec.keypoints.items()})
+    causal, _, stats = stream_recording(dropped, FixedLagConfig(lag_s=1.0))
+    assert stats.recoveries == 0 and len(causal.stamps_ns) == len(rec.headset.stamps_ns)
+    assert mpjpe(rec, causal) < 1.5 * mpjpe(rec, stream_recording(rec, FixedLagConfig(lag_s=1.0))[0])
+
+
 def test_config_is_validated():
     with pytest.raises(ValueError, match="backend"):
         FixedLagConfig(backend="kalman")
