@@ -298,6 +298,7 @@ def _live_viewer(rec, args: argparse.Namespace):
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from egograph.eval import bench
+    from egograph.eval.split import select
     from egograph.io.atomic import atomic_output
     from egograph.workers import available_cores
 
@@ -312,6 +313,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         methods = bench.parse_list(args.methods) or list(bench.METHODS)
         seeds = bench.parse_list(args.seeds, int) or [0, 1, 2]
         clips = bench.clips_in(args.motions)
+        if args.split != "all":
+            chosen = set(select([c.stem for c in clips], args.split))
+            clips = [c for c in clips if c.stem in chosen]
+            if not clips:
+                raise CliError(f"--motions {args.motions} holds no clip of the {args.split} split (egograph/eval/split.py)")
         if args.limit is not None:
             clips = clips[: args.limit]
         try:
@@ -722,6 +728,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", default="0,1,2", help="comma-separated simulation seeds (default 0,1,2)")
     p.add_argument("--methods", default=None, help="comma-separated methods (default: all that this version runs; also egograph-batch-gtsam, the batch smoother with GTSAM's elimination)")
     p.add_argument("--sweep-clips", type=int, default=2, help="clips of the robustness sweeps (0: none; default 2)")
+    p.add_argument("--split", choices=("all", "tuning", "test"), default="all",
+                   help="the shared clips' tuning or test split (egograph/eval/split.py; default all)")
     p.add_argument("--limit", type=int, default=None, help="only the first N clips")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: every core)")
     p.add_argument("--out", required=True, type=Path, help="JSON rows; the Markdown summary goes beside it (.md)")

@@ -128,3 +128,32 @@ def test_rows_that_are_not_bench_rows_are_refused(tmp_path, rows, message):
 def test_bench_rows_pass_the_check():
     bench.check_rows([_ROW, {"method": "triangulate", "clip": "c", "motion": "run", "seed": 1, "error": "x"},
                       {"method": "imu-direct", "dataset": "gaittoolbox-s02-walk", "trial": "t"}])
+
+
+def test_the_split_covers_every_shared_clip_once_a_third_for_tuning():
+    from pathlib import Path
+
+    from egograph.eval import split
+
+    assert not set(split.TUNING_CLIPS) & set(split.TEST_CLIPS)
+    shared = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "mocap" / "bandai-namco"
+    if shared.is_dir():
+        assert {p.stem for p in bench.clips_in(shared)} == set(split.TUNING_CLIPS) | set(split.TEST_CLIPS)
+    assert len(split.TUNING_CLIPS) * 3 == len(split.TUNING_CLIPS) + len(split.TEST_CLIPS)
+    kinds = " ".join(split.TUNING_CLIPS)
+    assert all(k in kinds for k in ("walk", "hand", "kick", "run"))  # walking, arm, whole-body motions
+    names = ["dataset-1_walk_normal_001", "dataset-1_bow_normal_001", "dataset-9_walk_normal_001"]
+    assert split.select(names, "tuning") == names[:1] and split.select(names, "test") == names[1:2]
+    assert split.select(names, "all") == names and split.split_of(names[2]) is None
+    with pytest.raises(ValueError, match="unknown split"):
+        split.select(names, "train")
+
+
+def test_the_summary_has_the_test_and_tuning_means_of_shared_clips():
+    rows = [{"method": "egograph-batch", "clip": c, "motion": "m", "seed": 0, "sweep": None, "mpjpe_cm": v}
+            for c, v in [("dataset-1_walk_normal_001", 2.0), ("dataset-1_bow_normal_001", 4.0),
+                         ("dataset-2_walk_normal_001", 6.0), ("dataset-9_walk_normal_001", 100.0)]]
+    md = bench.summary_markdown(rows)
+    assert "| test | egograph-batch | 2 | 5.00 |" in md and "| tuning | egograph-batch | 1 | 2.00 |" in md
+    assert md.index("| test |") < md.index("| tuning |")
+    assert "split" not in bench.summary_markdown(rows[-1:])
