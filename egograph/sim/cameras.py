@@ -28,7 +28,6 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.signal
 
 from egograph import camera as cam
 from egograph import lie
@@ -230,5 +229,6 @@ def _unit_noise(rng: np.random.Generator, shape: tuple[int, ...], model: Detecti
     if model.noise_correlation_s > 0:
         a = np.exp(-frame_time_s / model.noise_correlation_s)
         w[1:] *= np.sqrt(1.0 - a * a)  # w[0] unscaled: the first frame is stationary already
-        w = scipy.signal.lfilter([1.0], [1.0, -a], w, axis=0)
+        for t in range(1, len(w)):  # a loop, not scipy.signal.lfilter: that import costs every worker 24 MB
+            w[t] += a * w[t - 1]
     return w
