@@ -211,6 +211,8 @@ def test_bench_and_report_end_to_end(tmp_path, capsys):
     capsys.readouterr()
     assert main(["bench", "--motions", str(motions), "--methods", "egograph-physics", "--out", str(out)]) == 2
     assert "not built yet" in capsys.readouterr().err
+    assert main(["bench", "--motions", str(motions), "--split", "test", "--out", str(out)]) == 2
+    assert "holds no clip of the test split" in capsys.readouterr().err
 
 
 def test_soak_loops_clips_and_writes_stats(tmp_path, capsys):
