@@ -105,9 +105,9 @@ def _bursts(u: np.ndarray, rate: float, burst_frames: float) -> np.ndarray:
     leave = 1.0 / burst_frames
     enter = min(1.0, rate * leave / (1.0 - rate))
     lost = np.empty(len(u), dtype=bool)
-    state = bool(u[0] < rate) if len(u) else False
+    state = False
     for i, x in enumerate(u):
-        state = bool(x < (1.0 - leave if state else enter)) if i else state
+        state = bool(x < (rate if i == 0 else 1.0 - leave if state else enter))  # the first frame: stationary
         lost[i] = state
     return lost
 
