@@ -442,6 +442,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     metrics = evaluate(back.truth, est, scene=back.scene, rig=back.rig)
     print("accuracy against the simulator's truth (not used by the smoother):")
     print(_metrics_table(metrics, frames_per_s=len(est.stamps_ns) / seconds))
+    print("(the procedural motion moves egograph's own template body, so the body model fits it exactly and these "
+          "figures flatter the estimator; on real mocap of other bodies see the README's Results)")
     return 0
 
 

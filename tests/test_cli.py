@@ -34,6 +34,7 @@ def test_demo_simulates_smooths_and_scores(tmp_path, capsys):
     assert "2 iterations" in printed and "frames/s" in printed
     for label in ("MPJPE [cm]", "occluded", "outside", "bone orientation", "jitter", "truth's", "IMU mounting", "NGP<0mm"):
         assert label in printed, label
+    assert "flatter the estimator" in printed
 
 
 @pytest.fixture(scope="module")
