@@ -10,7 +10,8 @@ names to those ``run`` functions with their default configuration.
   filter per keypoint + exponential smoothing, IK.
 * ``kmeans-calib`` (:mod:`.kmeans_calib`): ``filtered`` + online k-means IMU
   calibration, lower bones from the IMUs (eq. 5.16).
-* ``pd-physics``: the chapter 6 control loop (its own module, registered below).
+* ``pd-physics``: the chapter 6 control loop on the ``kmeans-calib`` estimate
+  (EgoVIP's output, as PhysEgo takes it).
 """
 
 from __future__ import annotations

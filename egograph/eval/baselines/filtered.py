@@ -37,12 +37,14 @@ from the headset, as in ``triangulate``):
    detections then failed the gate.
 3. **Exponential smoothing** of the filtered positions,
    ``s_t = alpha p_t + (1 - alpha) s_{t-1}`` with alpha = 0.5, starting
-   (again) at a track's first filtered position. It runs in the world
-   (default), where it also smooths the headset's noise, which every
-   keypoint carries, but lags by ``(1 - alpha) / alpha`` = 1 frame: 4 cm at
-   walking speed. ``smoothing_frame="head"`` smooths the keypoints relative
-   to the head instead: no lag from the body's translation, but the
-   headset's noise passes through unsmoothed.
+   (again) at a track's first filtered position. It runs relative to the
+   head (default): no lag from the body's translation, but the headset's
+   noise passes through unsmoothed. ``smoothing_frame="world"`` smooths in
+   the world instead, where it also smooths the headset's noise, which
+   every keypoint carries, but lags by ``(1 - alpha) / alpha`` = 1 frame:
+   4 cm at walking speed. The head frame was chosen on the benchmark's
+   tuning clips (lower MPJPE for ``filtered``, ``kmeans-calib`` and
+   ``pd-physics``; ``docs/decisions.md``).
 4. **Fill and IK.** Where a keypoint has no track (before its first
    measurement, after a deletion) it keeps its last smoothed position held
    in the head frame, or before that the first one (``triangulate``'s rule
@@ -105,7 +107,7 @@ class FilteredConfig:
     max_coast_s: a track coasting longer than this without a used measurement is deleted [s].
     reacquire_frames: rejected measurements in a row after which a track restarts.
     alpha: exponential smoothing weight of the newest filtered position.
-    smoothing_frame: "world" (default) or "head": the frame in which the
+    smoothing_frame: "head" (default) or "world": the frame in which the
         exponential smoothing runs (module docstring, step 3).
     """
 
@@ -116,7 +118,7 @@ class FilteredConfig:
     max_coast_s: float = 0.1
     reacquire_frames: int = 10
     alpha: float = 0.5
-    smoothing_frame: str = "world"
+    smoothing_frame: str = "head"
 
     def __post_init__(self) -> None:
         if not (self.accel_psd_m2_s3 > 0 and self.sigma_v0_m_s > 0 and self.gate_chi2 > 0):

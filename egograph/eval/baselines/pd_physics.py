@@ -2,7 +2,7 @@
 
 ::
 
-    reference Estimate (camera rate, kinematic: EgoVIP's output, or the ``filtered`` baseline)
+    reference Estimate (camera rate, kinematic: EgoVIP's output, here the ``kmeans-calib`` baseline)
         |  eq. 6.2: R_ref_t = slerp(R_ref_{t-1}, R_meas_t, alpha) per rotation, root position lerp
         |  slerp upsampling to the simulation clock (60 Hz, 4 control iterations per frame = 240 Hz)
         v
@@ -795,10 +795,12 @@ def run(rec: Recording, config: PdPhysicsConfig = PdPhysicsConfig(), reference: 
 
     Args:
         rec: the recording (its scene gives the floor; without ``reference``
-            also the sensors the ``filtered`` baseline estimates from).
+            also the sensors its reference baseline estimates from).
         config: the control loop's settings.
         reference: the kinematic estimate to make physical (PhysEgo takes
-            EgoVIP's output); default: the ``filtered`` baseline of ``rec``.
+            EgoVIP's output); default: the ``kmeans-calib`` baseline of
+            ``rec`` (EgoVIP's method here), or ``filtered`` for a recording
+            without IMUs.
 
     Returns:
         An :class:`Estimate` with method ``"pd-physics"`` at the reference's
@@ -809,12 +811,13 @@ def run(rec: Recording, config: PdPhysicsConfig = PdPhysicsConfig(), reference: 
         ValueError: the reference has no (or one) frame, non-finite values,
             non-increasing stamps, or bad bone lengths.
     """
-    from egograph.eval.baselines import _common, filtered
+    from egograph.eval.baselines import _common, filtered, kmeans_calib
 
     rec = _common.blind(rec)
     if reference is None:
-        reference = filtered.run(rec)
-        log.info("pd-physics: reference from the filtered baseline (%d frames)", len(reference.stamps_ns))
+        with_imus = bool(rec.imus and rec.rig.imus)
+        reference = kmeans_calib.run(rec) if with_imus else filtered.run(rec)
+        log.info("pd-physics: reference from the %s baseline (%d frames)", reference.method, len(reference.stamps_ns))
     q = simulate_reference(reference, rec.scene, config)
     lengths = np.asarray(reference.bone_lengths, dtype=float).copy()
     body = BodyModel.template(total_mass=config.body_mass_kg).with_bone_lengths(lengths)

@@ -131,10 +131,10 @@ def test_filtered_jitters_much_less_than_triangulate(rows):
     assert row_f["mpjpe_visible_cm"] < 5.0
 
 
-def test_smoothing_in_the_head_frame(noisy):
+def test_smoothing_in_the_head_frame_is_the_default(noisy):
     blind = _common.blind(noisy)
-    head = fl.filter_keypoints(blind, fl.FilteredConfig(smoothing_frame="head"))
-    world = fl.filter_keypoints(blind)
+    head = fl.filter_keypoints(blind)
+    world = fl.filter_keypoints(blind, fl.FilteredConfig(smoothing_frame="world"))
     np.testing.assert_array_equal(head.tracks.p_world, world.tracks.p_world)  # only step 3 differs
     assert not np.allclose(head.p_smooth, world.p_smooth, equal_nan=True)
 

@@ -360,27 +360,32 @@ def test_bad_input_is_refused(walk):
         pd.PdPhysicsConfig(control_iterations=0)
 
 
-# ------------------------------------------------------------------ on the filtered baseline (table 6.2)
+# ------------------------------------------------------------------ on the kmeans-calib baseline (table 6.2)
 
 
 @pytest.fixture(scope="module")
 def simulated():
-    """A simulated recording without its truth, the truth, the filtered
-    baseline's estimate and pd-physics with its default reference."""
-    filtered = pytest.importorskip("egograph.eval.baselines.filtered", reason="the filtered baseline is not there yet")
+    """A simulated recording without its truth, the truth, the kmeans-calib
+    baseline's estimate (EgoVIP's) and pd-physics with its default reference."""
+    from egograph.eval.baselines import kmeans_calib
+
     rec = simulate(load_motion("procedural:8"), load_profile(None), seed=0)
     blind = dataclasses.replace(rec, truth=None, estimate=None)
-    return blind, rec.truth, filtered.run(blind), pd.run(blind)
+    return blind, rec.truth, kmeans_calib.run(blind), pd.run(blind)
 
 
-def test_default_reference_is_the_filtered_baseline(simulated):
+def test_default_reference_is_the_kmeans_calib_baseline_or_without_imus_filtered(simulated):
+    from egograph.eval.baselines import filtered
+
     rec, _, ref, out = simulated
     np.testing.assert_array_equal(out.stamps_ns, ref.stamps_ns)
     np.testing.assert_array_equal(out.bone_lengths, ref.bone_lengths)
     np.testing.assert_array_equal(out.q, pd.run(rec, reference=ref).q)
+    no_imus = dataclasses.replace(rec, imus={})
+    np.testing.assert_array_equal(pd.run(no_imus).q, pd.run(no_imus, reference=filtered.run(no_imus)).q)
 
 
-def test_makes_the_filtered_baseline_physical(simulated):
+def test_makes_the_kmeans_calib_baseline_physical(simulated):
     """The point of the baseline (table 6.2): less jitter and less ground
     penetration than its input."""
     rec, truth, ref, out = simulated
