@@ -70,7 +70,7 @@ class FactorsConfig:
     its IMU's calibration (mounting and heading) only on frames where a
     camera sees both ends of its segment
     (:func:`~egograph.solvers.problem.segment_seen`; on every frame for a
-    segment without keypoints at both ends, or without cameras); on the
+    segment without keypoints at both ends, or a rig without cameras); on the
     others it holds the segment to the current calibration. The streaming
     estimator's default (:class:`~egograph.solvers.fixed_lag.FixedLagConfig`);
     offline, where the unseen frames are smoothed from both sides, they

@@ -347,7 +347,9 @@ def test_specific_force_is_attached_to_interior_frames_and_windows_keep_whole_sp
 def test_a_segment_is_seen_where_a_camera_detects_both_its_ends(rec):
     """The left forearm is seen exactly on the frames where some camera
     reports both the left elbow and the left wrist; the pelvis (no keypoint
-    at its child, the lower spine) and a camera-less recording give None."""
+    at its child, the lower spine) and a camera-less rig give None; a rig
+    camera without detections here (a stream window whose camera frames
+    were all dropped) sees nothing."""
     from egograph.body import skeleton as sk
     from egograph.solvers.problem import segment_seen
 
@@ -361,4 +363,6 @@ def test_a_segment_is_seen_where_a_camera_detects_both_its_ends(rec):
     np.testing.assert_array_equal(seen, expected)
     assert 0 < seen.sum() < problem.num_frames  # both cases occur in this recording
     assert segment_seen(problem, sk.SEGMENT_INDEX["pelvis"]) is None
-    assert segment_seen(dataclasses.replace(problem, cameras=()), forearm) is None
+    camera_less = dataclasses.replace(problem, rig=dataclasses.replace(problem.rig, cameras=()), cameras=())
+    assert segment_seen(camera_less, forearm) is None
+    np.testing.assert_array_equal(segment_seen(dataclasses.replace(problem, cameras=()), forearm), False)
