@@ -697,8 +697,8 @@ class FixedLagEstimator:
         A[:, rows, cols] = lie.so3_right_jacobian(d[:, 6:].reshape(len(window), sk.NUM_BONES, 3))
         for w, f in enumerate(window):
             if keys.config(f.index) in system.columns:
-                cs = system.columns[keys.config(f.index)]
-                system.J[:, cs] = system.J[:, cs] @ A[w]
+                J = system.block(keys.config(f.index))
+                J[:] = J @ A[w]
         A_mount = lie.so3_right_jacobian(self._calib_delta[:, :3])
         for i in range(len(self.rig.imus)):
             if keys.imu_calibration(i) in system.columns:

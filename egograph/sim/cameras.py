@@ -207,9 +207,10 @@ def detect(
     pixels = np.where(false_visible[..., None], np.clip(view.uv + offset, lo, hi), view.uv + pixel_noise)
     pixels = np.where(outlier[..., None], outlier_uv, pixels)
     depth = np.where(outlier, outlier_depth, depth)
-    overlap = rng.random(shape) < model.confidence_overlap if model.confidence_overlap > 0 else np.zeros(shape, bool)
+    # drawn after the others, so a profile without them simulates as before
+    overlap = rng.random(shape) < model.confidence_overlap
     confidence = np.where(false_visible & ~overlap, false_confidence, confidence)
-    frame_reported = rng.random(shape[0]) >= model.frame_drop_rate if model.frame_drop_rate > 0 else np.ones(shape[0], bool)
+    frame_reported = rng.random(shape[0]) >= model.frame_drop_rate
 
     pixels[~reported] = np.nan
     depth[~reported | ~(depth > 0)] = np.nan  # a range sensor reports no range at or behind its lens

@@ -178,7 +178,7 @@ def simulate_imu(
     offset_s = rng.uniform(*clock.imu_offset_s)
     drift = rng.choice([-1.0, 1.0]) * clock.drift_ppm * 1e-6
 
-    t_true = (stamps_ns * 1e-9 - offset_s) / (1.0 + drift) if (offset_s or drift) else stamps_ns * 1e-9
+    t_true = (stamps_ns * 1e-9 - offset_s) / (1.0 + drift)  # exactly the stamps when both are 0
     t_sample = np.clip(t_true + jitter, t[0], t[-1])
     rotations = RotationSpline(t, Rotation.from_matrix(R_world_seg))
     R_seg = rotations(t_sample).as_matrix()
