@@ -22,7 +22,9 @@ still (:mod:`egograph.solvers.contact_inference`).
             w (T, 2, 4) in [0, 1] --> contact factors of the next solve
 
 The floor is the scene's ground plane ``normal . p = offset`` [m] (normalised
-here, so any positive multiple of the normal works). The sole points are the
+here, so any positive multiple of the normal works), raised by
+``floor_margin_m`` for these factors: heights ``h`` below are above that
+raised plane. The sole points are the
 four of :func:`egograph.body.geometry.foot_geometry` per foot, left then
 right, each foot in :data:`~egograph.body.geometry.SOLE_POINT_NAMES` order
 (heel, medial ball, lateral ball, toe).
@@ -38,6 +40,11 @@ Choices:
   unlike a hard minimum or a "points below a margin" selection, whose
   discontinuities would upset Gauss-Newton. Floor clearance keeps every
   point from sinking in, so together they place the lowest point on the floor.
+* The margin (``floor_margin_m``, 2 mm): both terms are soft, so at their
+  balance a foot in contact sits a little below the plane they aim at;
+  aimed at the scene's floor itself, most standing frames ended a fraction
+  of a millimetre under it. Aimed 2 mm above, the soles stand on the floor
+  (the margin is the sole height error it costs).
 * The velocity term asks each sole point in contact (3D) to stand still
   over the interval, each with its own weight: a flat foot has all four
   points planted, a rolling foot (heel-off, toe pivot) only those on the
@@ -58,11 +65,19 @@ Choices:
   times its (robust) cost; a foot's height term takes the largest weight of
   its points. They are not hand weights but the contact probability of the
   current estimate (iteratively re-weighted least squares).
-* The foot geometry (sole points in the foot frames) is taken from the body
-  the factor is built with and held fixed: :meth:`BodyBatch.points` holds a
-  point's segment offset fixed when bone lengths change, and
-  ``foot_geometry`` scales with the body, so a geometry recomputed from the
-  current lengths would not match the length Jacobian.
+* The foot geometry (sole points in the foot frames) is the body's own,
+  :func:`~egograph.body.geometry.foot_geometry` of the batch's body (its
+  current bone lengths; a ``sole`` argument overrides it): the feet the
+  benchmark scores and the viewer draws, so the soles these factors put on
+  the floor are the soles that are measured. It follows the lengths from one
+  linearisation to the next, but its own dependence on them is left out of
+  the length Jacobian (:meth:`BodyBatch.points` holds a point's segment
+  offset fixed): the feet scale with the summed bone lengths (0.08 m of
+  ankle height per 4.45 m), so a 1 cm change of any bone moves the soles
+  0.2 mm in their foot frame, a Gauss-Newton approximation whose cost the
+  solver checks.
+  The nonlinear factors (:func:`make_contact_factor`) hold the feet of the
+  body they are built with.
 """
 
 from __future__ import annotations
@@ -99,6 +114,8 @@ class ContactConfig:
         sigma_velocity_mps: sole point velocity of a foot in contact [m/s] per axis.
         sigma_height_m: contact height of a foot in contact [m].
         height_softmin_m: temperature ``tau`` of the soft-lowest sole height [m].
+        floor_margin_m: height [m] above the scene's floor of the plane that
+            the clearance and contact height terms aim at (module docstring).
         kernel: robust kernel of the contact terms ("huber", "cauchy" or None);
             per sole point velocity and per foot height.
         kernel_threshold: kernel width [sigmas].
@@ -132,6 +149,7 @@ class ContactConfig:
     sigma_velocity_mps: float = 0.05
     sigma_height_m: float = 0.02
     height_softmin_m: float = 0.005
+    floor_margin_m: float = 0.002
     kernel: str | None = None
     kernel_threshold: float = 3.0
     contact_height_m: float = 0.03
@@ -243,12 +261,13 @@ def linearize_floor_clearance(
     """Floor clearance of N frames (``batch``, frame indices ``frames`` (N,)).
 
     ``sole``: the sole points (:func:`sole_points_local`), held fixed;
-    default those of ``batch.body``. The hinge's Jacobian is zero above the
+    default those of ``batch.body`` (its current lengths). The hinge's Jacobian is zero above the
     floor (one-sided; at ``h = 0`` exactly, the inactive side is taken).
     """
     segments, p_seg = _sole(batch, sole)
     p, Jp, JL = batch.points(segments, p_seg)
     n, offset = ground_plane(scene)
+    offset += config.floor_margin_m
     raw = floor_clearance_residual(p, n, offset)
     below = (raw > 0.0)[..., None] / config.sigma_clearance_m
     J_cfg = -np.einsum("i,npid->npd", n, Jp) * below
@@ -286,7 +305,7 @@ def linearize_contact(
         weights: (N, 2, 4) contact weight of each sole point in [0, 1]
             ((N, 2): one per foot, for all its points).
         sole: the sole points (:func:`sole_points_local`), held fixed;
-            default those of ``batch.body``.
+            default those of ``batch.body`` (its current lengths).
 
     Residual rows (:data:`CONTACT_DIM`): 24 sole velocity components
     (left 4 points x xyz, then right), then the 2 contact heights, each
@@ -310,6 +329,7 @@ def linearize_contact(
     p, J, L = batch.points(segments, p_seg)
     (p0, p1), (J0, J1), (L0, L1) = ((a[rows[:, 0]], a[rows[:, 1]]) for a in (p, J, L))
     n, offset = ground_plane(scene)
+    offset += config.floor_margin_m
     shape = (n_items, NUM_FEET, POINTS_PER_FOOT)
     v, h = contact_residual(p0.reshape(shape + (3,)), p1.reshape(shape + (3,)), dt_s, n, offset, config.height_softmin_m)
 

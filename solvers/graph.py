@@ -34,7 +34,6 @@ from egograph.factors.contacts import (
     ContactConfig,
     linearize_contact,
     linearize_floor_clearance,
-    sole_points_local,
 )
 from egograph.factors.core import BodyBatch, Linearization
 from egograph.factors.headset import HeadsetConfig, linearize_headset
@@ -91,11 +90,6 @@ class FactorsConfig:
     init: InitConfig = field(default_factory=InitConfig)
     calibrate_on_seen_segments_only: bool = False
     families: tuple["Family", ...] = field(default_factory=lambda: FAMILIES)
-
-
-SOLE = sole_points_local(BodyModel.template())
-"""Sole points (segments, offsets) of the template's feet, fixed for the
-contact factors (their offsets do not follow the bone lengths)."""
 
 
 # --------------------------------------------------------------------------
@@ -264,7 +258,7 @@ def _posture(ctx: Context) -> list[Linearization]:
 
 
 def _floor_clearance(ctx: Context) -> list[Linearization]:
-    return [linearize_floor_clearance(ctx.take(ctx.frames), ctx.frames, ctx.problem.scene, ctx.config.contacts, SOLE)]
+    return [linearize_floor_clearance(ctx.take(ctx.frames), ctx.frames, ctx.problem.scene, ctx.config.contacts)]
 
 
 def _contact(ctx: Context) -> list[Linearization]:
@@ -278,7 +272,7 @@ def contact_linearization(ctx: Context, newest: np.ndarray) -> Linearization:
     pairs = np.stack([newest - 1, newest], axis=1)
     return linearize_contact(
         *ctx.take_distinct(pairs), pairs, ctx.problem.dt_s[newest - 1], ctx.contact_weights[newest],
-        ctx.problem.scene, ctx.config.contacts, SOLE,
+        ctx.problem.scene, ctx.config.contacts,
     )  # fmt: skip
 
 
@@ -394,7 +388,7 @@ def contact_beliefs(problem: Problem, state: State, config: FactorsConfig) -> np
     """(T, 2, 4) contact weights of the sole points inferred from ``state``
     and the feet's IMU accelerations."""
     return infer_contacts_from_batch(
-        body_batch(state), problem.stamps_ns, problem.scene, config.contacts, SOLE, problem.foot_acceleration_mps2
+        body_batch(state), problem.stamps_ns, problem.scene, config.contacts, foot_acceleration_mps2=problem.foot_acceleration_mps2
     )
 
 

@@ -29,10 +29,11 @@ TILTED = Scene(ground_normal=np.array([0.05, -0.03, 1.0]), ground_offset=0.01)
 
 
 def _rest(body, n=1, dz=0.0, dx=0.0):
-    """n rest-pose configurations standing on z = 0, shifted by dz up and dx forward [m]."""
+    """n rest-pose configurations standing on the factors' floor (the default
+    margin above z = 0), shifted by dz up and dx forward [m]."""
     T = np.tile(np.eye(4), (n, 1, 1))
     T[:, 0, 3] = dx
-    T[:, 2, 3] = geometry.rest_pose_root_height(body) + dz
+    T[:, 2, 3] = geometry.rest_pose_root_height(body) + ContactConfig().floor_margin_m + dz
     return T, np.tile(np.eye(3), (n, sk.NUM_BONES, 1, 1))
 
 
@@ -100,7 +101,7 @@ def test_sole_points_local():
     assert segments.shape == (NUM_SOLE_POINTS,) and p_seg.shape == (NUM_SOLE_POINTS, 3)
     assert list(segments) == [sk.SEGMENT_INDEX["l_foot"]] * 4 + [sk.SEGMENT_INDEX["r_foot"]] * 4
     T, R = _rest(body)
-    np.testing.assert_allclose(_sole_heights(body, body.bone_lengths, T[0], R[0], FLOOR), 0, atol=1e-12)
+    np.testing.assert_allclose(_sole_heights(body, body.bone_lengths, T[0], R[0], FLOOR), ContactConfig().floor_margin_m, atol=1e-12)
 
 
 def test_standing_still_costs_nothing():
@@ -117,6 +118,21 @@ def test_standing_still_costs_nothing():
     values = _values({0: (T[0], R[0]), 1: (T[1], R[1])}, body.bone_lengths)
     np.testing.assert_allclose(make_floor_clearance_factor(1, body, FLOOR, cfg).whitenedError(values), 0, atol=1e-12)
     np.testing.assert_allclose(make_contact_factor(0, 1, DT, np.ones(2), body, FLOOR, cfg).whitenedError(values), 0, atol=1e-12)
+
+
+def test_soles_on_the_floor_are_below_the_margin():
+    """The factors' floor is the margin above the scene's: soles exactly on
+    the scene's floor penetrate it by the margin (so that the estimate's soles
+    stay above the scene's floor, not a rounding error under it)."""
+    body = BodyModel.template()
+    cfg = ContactConfig()
+    assert cfg.floor_margin_m > 0
+    T, R = _rest(body, 2, dz=-cfg.floor_margin_m)
+    b = BodyBatch(body, T, R)
+    clear = linearize_floor_clearance(b, np.array([0, 1]), FLOOR, cfg)
+    np.testing.assert_allclose(clear.raw, cfg.floor_margin_m, atol=1e-12)
+    contact = linearize_contact(b, np.array([[0, 1]]), np.array([[0, 1]]), np.array([DT]), np.ones((1, 2)), FLOOR, cfg)
+    np.testing.assert_allclose(contact.raw[0, -2:], -cfg.floor_margin_m, atol=1e-12)
 
 
 def test_clearance_positive_below_zero_above():

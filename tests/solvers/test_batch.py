@@ -69,6 +69,21 @@ def test_report_names_every_family(noisy):
     assert sum(report.family_costs.values()) == pytest.approx(report.cost_final, rel=1e-9)
 
 
+def test_a_smaller_body_stands_on_its_own_soles():
+    """A 1.55 m body (feet 11 % smaller than the 1.75 m template's): the
+    contact factors stand the estimate's own feet (the feet the benchmark
+    scores) on the floor while the truth foot is planted. Measured, mean
+    height of the lowest sole point in contact: 6.7 mm after these 8
+    iterations (2.3 mm after the default 40), against 15.3 (11.4) while the
+    factors used the template's feet."""
+    from egograph.sim.procedural import procedural_motion
+
+    rec = simulate(procedural_motion(8.0, height=1.55), load_profile(None), seed=0)
+    est, _ = smooth(blind(rec), CONFIG)
+    row = evaluate(rec.truth, est, scene=rec.scene)
+    assert 0.0 <= row["sole_height_contact_mm"] < 10.0, row["sole_height_contact_mm"]
+
+
 # ------------------------------------------------------------------ calibration
 
 
