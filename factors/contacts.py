@@ -189,6 +189,13 @@ def ground_plane(scene: Scene) -> tuple[np.ndarray, float]:
     return n / norm, float(scene.ground_offset) / norm
 
 
+def target_plane(scene: Scene, config: ContactConfig) -> tuple[np.ndarray, float]:
+    """The plane the clearance and contact height terms aim at: the scene's
+    floor raised by ``config.floor_margin_m`` (unit normal (3,), offset [m])."""
+    n, offset = ground_plane(scene)
+    return n, offset + config.floor_margin_m
+
+
 def sole_heights(p_world_sole: np.ndarray, n_world_ground: np.ndarray, ground_offset_m: float) -> np.ndarray:
     """(...) signed height [m] above the floor of world points (..., 3)."""
     return p_world_sole @ n_world_ground - ground_offset_m
@@ -266,8 +273,7 @@ def linearize_floor_clearance(
     """
     segments, p_seg = _sole(batch, sole)
     p, Jp, JL = batch.points(segments, p_seg)
-    n, offset = ground_plane(scene)
-    offset += config.floor_margin_m
+    n, offset = target_plane(scene, config)
     raw = floor_clearance_residual(p, n, offset)
     below = (raw > 0.0)[..., None] / config.sigma_clearance_m
     J_cfg = -np.einsum("i,npid->npd", n, Jp) * below
@@ -328,8 +334,7 @@ def linearize_contact(
     segments, p_seg = _sole(batch, sole)
     p, J, L = batch.points(segments, p_seg)
     (p0, p1), (J0, J1), (L0, L1) = ((a[rows[:, 0]], a[rows[:, 1]]) for a in (p, J, L))
-    n, offset = ground_plane(scene)
-    offset += config.floor_margin_m
+    n, offset = target_plane(scene, config)
     shape = (n_items, NUM_FEET, POINTS_PER_FOOT)
     v, h = contact_residual(p0.reshape(shape + (3,)), p1.reshape(shape + (3,)), dt_s, n, offset, config.height_softmin_m)
 
