@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -34,6 +35,7 @@ from egograph.factors.contacts import (
     ContactConfig,
     linearize_contact,
     linearize_floor_clearance,
+    sole_points_local,
 )
 from egograph.factors.core import BodyBatch, Linearization
 from egograph.factors.headset import HeadsetConfig, linearize_headset
@@ -120,6 +122,12 @@ class Context:
     keep: np.ndarray
     batch: BodyBatch
     _taken: dict[bytes, BodyBatch] = field(default_factory=dict, repr=False)
+
+    @cached_property
+    def sole(self) -> tuple[np.ndarray, np.ndarray]:
+        """The sole points of the body's own feet at the state's lengths
+        (:func:`sole_points_local`), once for the floor and contact families."""
+        return sole_points_local(self.batch.body)
 
     @property
     def frames(self) -> np.ndarray:
@@ -258,7 +266,7 @@ def _posture(ctx: Context) -> list[Linearization]:
 
 
 def _floor_clearance(ctx: Context) -> list[Linearization]:
-    return [linearize_floor_clearance(ctx.take(ctx.frames), ctx.frames, ctx.problem.scene, ctx.config.contacts)]
+    return [linearize_floor_clearance(ctx.take(ctx.frames), ctx.frames, ctx.problem.scene, ctx.config.contacts, ctx.sole)]
 
 
 def _contact(ctx: Context) -> list[Linearization]:
@@ -272,7 +280,7 @@ def contact_linearization(ctx: Context, newest: np.ndarray) -> Linearization:
     pairs = np.stack([newest - 1, newest], axis=1)
     return linearize_contact(
         *ctx.take_distinct(pairs), pairs, ctx.problem.dt_s[newest - 1], ctx.contact_weights[newest],
-        ctx.problem.scene, ctx.config.contacts,
+        ctx.problem.scene, ctx.config.contacts, ctx.sole,
     )  # fmt: skip
 
 
