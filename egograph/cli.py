@@ -543,6 +543,7 @@ def _metrics_table(m: dict, frames_per_s: float | None = None) -> str:
             f"(swing of the limb axis {_fmt(m.get('imu_offset_swing_end_deg'))}, "
             f"twist about it {_fmt(m.get('imu_offset_twist_end_deg'))})",
         ),
+        ("IMU clock offset error [ms]", f"{_fmt(m.get('imu_clock_end_ms'))} at the end"),
         (
             "ground penetration",
             f"NGP<0mm {_fmt(m.get('ngp_0mm_pct'), ' %', 1)} of frames, NGP<5mm {_fmt(m.get('ngp_5mm_pct'), ' %', 1)}, "

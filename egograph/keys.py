@@ -5,11 +5,12 @@ Two layouts of the same unknowns:
 * **nonlinear** (``gtsam.Values``, for CustomFactors and ISAM2):
   ``root(t)`` Pose3 ``T_world_pelvis``, ``joint(t, j)`` Rot3 ``R_local[j]``
   (j = 1..23), ``lengths()`` Vector(23) bone lengths [m],
-  ``mounting(i)`` Rot3 ``R_seg_imu``, ``heading(i)`` Vector(1) [rad];
+  ``mounting(i)`` Rot3 ``R_seg_imu``, ``heading(i)`` Vector(1) [rad],
+  ``clock_offset(i)`` Vector(1) [s];
 * **increment** (the batch solver's linear systems): one tangent vector per
   frame ``config(t)`` (75 = root 6 + joints 69, the layout of
   :mod:`egograph.body.model`), ``lengths()`` (23) and ``imu_calibration(i)``
-  (4 = mounting rotation 3 + heading 1).
+  (5 = mounting rotation 3 + heading 1 + clock offset 1).
 
 Frame indices ``t`` are recording frame indices (integers), IMU indices
 ``i`` positions in the rig's IMU list.
@@ -62,6 +63,11 @@ def heading(i: int) -> int:
     return gtsam.symbol("h", int(i))
 
 
+def clock_offset(i: int) -> int:
+    """Vector(1) clock offset [s] of IMU ``i`` (its stamps minus true time)."""
+    return gtsam.symbol("o", int(i))
+
+
 def imu_calibration(i: int) -> int:
-    """4-vector increment [mounting rotation (3), heading (1)] of IMU ``i`` (batch solver)."""
+    """5-vector increment [mounting rotation (3), heading (1), clock offset (1)] of IMU ``i`` (batch solver)."""
     return gtsam.symbol("c", int(i))

@@ -47,13 +47,14 @@ class KeypointMessage:
 @dataclass(frozen=True)
 class ImuMessage:
     """One IMU sample: orientation ``q_world_sensor`` (4,) (w, x, y, z), sensor
-    to world, and ``specific_force`` (3,) [m/s^2] in the sensor frame (None
-    when the device does not send it)."""
+    to world, ``specific_force`` (3,) [m/s^2] and ``angular_velocity`` (3,)
+    [rad/s] in the sensor frame (each None when the device does not send it)."""
 
     sensor: str
     stamp_ns: int
     q_world_sensor: np.ndarray
     specific_force: np.ndarray | None = None
+    angular_velocity: np.ndarray | None = None
 
 
 Message = HeadsetMessage | KeypointMessage | ImuMessage
@@ -78,7 +79,7 @@ def messages_from_recording(rec: Recording) -> Iterator[Message]:
     def imu(name: str) -> Iterator[Message]:
         s = rec.imus[name]
         for i in range(len(s.stamps_ns)):
-            yield ImuMessage(name, int(s.stamps_ns[i]), s.q_world_sensor[i], s.specific_force[i])
+            yield ImuMessage(name, int(s.stamps_ns[i]), s.q_world_sensor[i], s.specific_force[i], s.angular_velocity[i])
 
     streams: list[Iterator[Message]] = [imu(n) for n in rec.imus]
     if rec.headset is not None:

@@ -168,6 +168,8 @@ class Truth:
         imu_mountings: sensor name -> (4,) true R_segment_sensor (w, x, y, z).
         imu_heading_offsets: sensor name -> (M,) heading error [rad] at each
             IMU sample of that sensor.
+        imu_clock_offsets: sensor name -> (M,) each sample's stamp minus the
+            true time it was taken at [s] (the IMU clock's offset and drift).
         visibility: camera name -> (N, K) int8 class (VISIBLE, OCCLUDED, OUTSIDE).
         outliers: camera name -> (N, K) bool, detection replaced by an outlier
             or reported although invisible.
@@ -193,6 +195,7 @@ class Truth:
     p_world_head: np.ndarray | None = None
     q_world_head: np.ndarray | None = None
     imu_world_alignment: dict[str, np.ndarray] = field(default_factory=dict)
+    imu_clock_offsets: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -209,6 +212,8 @@ class Estimate:
             (4,) for a static calibration or (N, 4) per frame (online
             estimators, whose calibration evolves).
         imu_heading_offsets: sensor name -> (N,) heading offset [rad] per frame.
+        imu_clock_offsets: sensor name -> (N,) the IMU's clock offset [s]
+            (its stamps minus camera time) per frame, where estimated.
         keypoint_sigma: (N, K) marginal standard deviation [m] of each keypoint
             position (sqrt of the mean eigenvalue), or None.
     """
@@ -221,6 +226,7 @@ class Estimate:
     imu_mountings: dict[str, np.ndarray] = field(default_factory=dict)
     imu_heading_offsets: dict[str, np.ndarray] = field(default_factory=dict)
     keypoint_sigma: np.ndarray | None = None
+    imu_clock_offsets: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,8 @@ whitened residuals and their Jacobians with respect to named *roles*:
   root [omega, v], then the 23 joint rotations, all right perturbations),
 * ``lengths``: the 23 bone lengths [m],
 * ``calibration``: one IMU's [mounting rotation (3, right perturbation of
-  ``R_seg_imu``), heading (1, [rad])].
+  ``R_seg_imu``), heading (1, [rad]), clock offset (1, [s])]
+  (:data:`CALIBRATION_DIM`).
 
 Each Jacobian comes as :class:`Tiles` over row groups of the residual (the
 columns each group touches), which the solvers add straight into the
@@ -43,7 +44,10 @@ from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel, Kinematics
 
 FRAME_ROLES = ("frame0", "frame1", "frame2")
-ROLE_DIMS = {"frame0": NV, "frame1": NV, "frame2": NV, "lengths": sk.NUM_BONES, "calibration": 4}
+CALIBRATION_DIM = 5
+"""One IMU's calibration tangent: mounting rotation (3), heading (1) [rad],
+clock offset (1) [s]."""
+ROLE_DIMS = {"frame0": NV, "frame1": NV, "frame2": NV, "lengths": sk.NUM_BONES, "calibration": CALIBRATION_DIM}
 KERNELS = ("huber", "cauchy")
 
 
@@ -122,10 +126,24 @@ class BodyBatch:
 
 @dataclass(frozen=True)
 class CalibrationState:
-    """Current IMU calibration: ``R_seg_imu`` (I, 3, 3) and heading [rad] (I,)."""
+    """Current IMU calibration: ``R_seg_imu`` (I, 3, 3), heading [rad] (I,)
+    and clock offset [s] (I,): IMU ``i``'s stamps are true (camera) time plus
+    ``clock_offset_s[i]``; None means 0 for every IMU."""
 
     R_seg_imu: np.ndarray
     heading: np.ndarray
+    clock_offset_s: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.clock_offset_s is None:
+            object.__setattr__(self, "clock_offset_s", np.zeros(np.shape(self.heading)))
+
+    def retract(self, delta: np.ndarray) -> "CalibrationState":
+        """The calibration moved by increments (I, :data:`CALIBRATION_DIM`):
+        ``R_seg_imu Exp(d[0:3])``, ``heading + d[3]``, ``clock_offset_s + d[4]``."""
+        d = np.asarray(delta, dtype=float).reshape(-1, CALIBRATION_DIM)
+        R = self.R_seg_imu @ lie.so3_exp(d[:, :3]) if len(d) else np.array(self.R_seg_imu, dtype=float, copy=True)
+        return CalibrationState(R, self.heading + d[:, 3], self.clock_offset_s + d[:, 4])
 
 
 @dataclass(frozen=True)
@@ -447,7 +465,7 @@ def custom_factor(
     if uses_lengths:
         factor_keys.append(keys.lengths())
     if imu is not None:
-        factor_keys += [keys.mounting(imu), keys.heading(imu)]
+        factor_keys += [keys.mounting(imu), keys.heading(imu), keys.clock_offset(imu)]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
         b = body
@@ -461,6 +479,7 @@ def custom_factor(
             calib = CalibrationState(
                 values.atRot3(keys.mounting(imu)).matrix()[None],
                 np.asarray(values.atVector(keys.heading(imu)), dtype=float),
+                np.asarray(values.atVector(keys.clock_offset(imu)), dtype=float),
             )
         lin = linearize_one(batches, lengths, calib)
         if H is not None:
@@ -472,7 +491,7 @@ def custom_factor(
                 blocks.append(lin.jacobians["lengths"][0])
             if imu is not None:
                 Jc = lin.jacobians["calibration"][0]
-                blocks += [Jc[:, 0:3], Jc[:, 3:4]]
+                blocks += [Jc[:, 0:3], Jc[:, 3:4], Jc[:, 4:5]]
             for i, block in enumerate(blocks):
                 H[i] = np.ascontiguousarray(block)
         return lin.residual[0]

@@ -8,7 +8,7 @@
 
     samples j in (t-1, t+1):  f_j (sensor frame), R_world_sensor_j (reported, heading error h)
         --hat-weighted sum--> v(t) = sum_j w_j R_meas_j f_j      (heading-rotated world frame)
-    heading(i) (calibration role) --> a_meas(t) = Rz(-h) v(t) + g_world
+    heading(i), clock offset(i) (calibration role) --> a_meas(t) = Rz(-h) (v(t) + delta v'(t)) + g_world
 
 Residual (3) per IMU and interior frame: ``(a_model - a_meas) / sigma`` [m/s^2]
 before whitening, Huber per frame (heel strikes, soft-tissue shocks).
@@ -27,6 +27,15 @@ with a gap in the IMU stream longer than
 measurement (logged by the problem builder; the averaging is in
 :mod:`egograph.solvers.alignment`).
 
+Clocks. The IMU's stamps are true time plus its clock offset ``delta``
+(:mod:`egograph.factors.imu_orientation`), so the samples averaged over a
+frame's span on the IMU's clock are those of the true span shifted by
+``delta``; to first order the true span's average is ``v(t) + delta v'(t)``,
+``v'`` the averages' rate of change over the neighbouring frames
+(:func:`~egograph.solvers.alignment.rates_of_change`). Exact for a
+constant rate, and small against the noise otherwise (a wrist's 50 m/s^3
+over 30 ms is 1.5 m/s^2, the second-order term a few percent of it).
+
 Frames. The sensor's reported orientation ``R_meas = Rz(h) R_world_sensor``
 (:mod:`egograph.factors.imu_orientation`) rotates its specific force
 ``f = R_world_sensor^T (a - g)`` into the world up to that heading error:
@@ -43,9 +52,9 @@ Jacobians (``c = (c0, c1, c2)`` the divided-difference weights,
 :meth:`BodyModel.point_jacobians` / :meth:`BodyModel.length_jacobians`):
 
 * frame k: ``c_k J_imu(x_k) / sigma``; lengths: ``sum_k c_k J_imu,L(x_k) / sigma``;
-* heading (``Rz(-(h + dh)) v = Exp(-z dh) Rz(-h) v``):
-  ``d(-Rz(-h) v)/dh = z x (Rz(-h) v)``, divided by sigma; the mounting
-  columns are zero.
+* heading (``Rz(-(h + dh)) v = Exp(-z dh) Rz(-h) v``, ``v`` here the
+  shifted average): ``d(-Rz(-h) v)/dh = z x (Rz(-h) v)``, divided by
+  sigma; clock offset: ``-Rz(-h) v' / sigma``; the mounting columns are zero.
 """
 
 from __future__ import annotations
@@ -57,7 +66,15 @@ import numpy as np
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
-from egograph.factors.core import BodyBatch, CalibrationState, Linearization, check_kernel, custom_factor, robust_whiten
+from egograph.factors.core import (
+    CALIBRATION_DIM,
+    BodyBatch,
+    CalibrationState,
+    Linearization,
+    check_kernel,
+    custom_factor,
+    robust_whiten,
+)
 from egograph.recording import ImuPlacement
 
 GRAVITY_WORLD = np.array([0.0, 0.0, -9.81])
@@ -153,10 +170,12 @@ def linearize_imu_acceleration(
     dt0_s: np.ndarray,
     dt1_s: np.ndarray,
     v_world_meas: np.ndarray,
+    v_rate: np.ndarray,
     point: ImuPoint,
     imu: int,
     calib: CalibrationState,
     config: ImuAccelerationConfig,
+    aligned_offset_s: float = 0.0,
 ) -> Linearization:
     """Specific-force factors of N frame triples of IMU ``imu``.
 
@@ -167,26 +186,34 @@ def linearize_imu_acceleration(
         rows: (N, 3) the rows of ``batch`` holding frames t-1, t, t+1.
         frames: (N, 3) those frame indices.
         dt0_s, dt1_s: (N,) intervals [s] (t-1, t) and (t, t+1).
-        v_world_meas: (N, 3) averaged ``R_meas f`` [m/s^2] at frame t
+        v_world_meas: (N, 3) averaged ``R_meas f`` [m/s^2] at frame t and
+            v_rate (N, 3) its rate of change [m/s^3]
             (:func:`~egograph.solvers.alignment.acceleration_measurements`).
         point: where the IMU sits (:func:`imu_point`).
-        imu: IMU index; its heading ``calib.heading[imu]`` is used.
+        imu: IMU index; its heading and clock offset in ``calib`` are used.
+        aligned_offset_s: the clock offset [s] ``v_world_meas`` was averaged
+            at: the term's shift is ``(delta - aligned_offset_s) v_rate``.
     """
     rows = np.asarray(rows, dtype=np.int64)
     n = rows.shape[0]
     frames = np.asarray(frames)
+    v_rate = np.asarray(v_rate, dtype=float)
     v = np.asarray(v_world_meas, dtype=float)
-    if rows.shape != (n, 3) or frames.shape != (n, 3) or v.shape != (n, 3):
-        raise ValueError(f"imu_acceleration: expected rows, frames and v of ({n}, 3), got {rows.shape}, {frames.shape}, {v.shape}")
+    if rows.shape != (n, 3) or frames.shape != (n, 3) or v.shape != (n, 3) or v_rate.shape != (n, 3):
+        raise ValueError(
+            f"imu_acceleration: expected rows, frames, v and v_rate of ({n}, 3), got {rows.shape}, {frames.shape}, {v.shape}, {v_rate.shape}"
+        )
     h = float(calib.heading[imu])
+    v = v + (float(calib.clock_offset_s[imu]) - aligned_offset_s) * v_rate
     p, J, JL = _point(batch, point)
     c = difference_weights(dt0_s, dt1_s)
     raw = imu_acceleration_residual(p[rows], dt0_s, dt1_s, v, h)
     sig = config.sigma_mps2
     jac = {f"frame{k}": (c[:, k, None, None] * J[rows[:, k]] / sig)[:, None] for k in range(3)}
     jac["lengths"] = (np.einsum("nk,nkid->nid", c, JL[rows]) / sig)[:, None]
-    J_cal = np.zeros((n, 3, 4))
+    J_cal = np.zeros((n, 3, CALIBRATION_DIM))
     J_cal[:, :, 3] = np.cross(Z_WORLD, v @ lie.rot_z(-h).T) / sig
+    J_cal[:, :, 4] = -(v_rate @ lie.rot_z(-h).T) / sig
     jac["calibration"] = J_cal[:, None]
     r, J = robust_whiten((raw / sig)[:, None, :], jac, config.kernel, config.kernel_threshold)
     return Linearization.dense(
@@ -199,19 +226,21 @@ def make_imu_acceleration_factor(
     dt0_s: float,
     dt1_s: float,
     v_world_meas: np.ndarray,
+    v_rate: np.ndarray,
     point: ImuPoint,
     imu: int,
     body: BodyModel,
     config: ImuAccelerationConfig,
 ):
     """Nonlinear specific-force factor at frame ``t`` (keys: frames t-1, t,
-    t+1, the bone lengths, mounting(imu) and heading(imu)); ``v_world_meas`` (3,)."""
+    t+1, the bone lengths and IMU ``imu``'s calibration); ``v_world_meas``, ``v_rate`` (3,)."""
     v = np.asarray(v_world_meas, dtype=float).reshape(1, 3)
+    rate = np.asarray(v_rate, dtype=float).reshape(1, 3)
     frames = np.array([[t - 1, t, t + 1]])
 
     def one(batches, lengths, calib):
         # custom_factor's calibration holds this one IMU at index 0
         three = BodyBatch.concatenate([batches[f"frame{k}"] for k in range(3)])
-        return linearize_imu_acceleration(three, np.array([[0, 1, 2]]), frames, np.array([dt0_s]), np.array([dt1_s]), v, point, 0, calib, config)
+        return linearize_imu_acceleration(three, np.array([[0, 1, 2]]), frames, np.array([dt0_s]), np.array([dt1_s]), v, rate, point, 0, calib, config)
 
     return custom_factor(one, body, (t - 1, t, t + 1), 3, uses_lengths=True, imu=imu)

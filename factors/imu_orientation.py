@@ -3,13 +3,27 @@
 ::
 
     frame0 (root + joints) --FK--> R_world_seg --R_seg_imu (mounting i)--> R_world_imu
-        --Rz(heading i)--> R_world_sensor_est  <->  measured R_world_sensor (sample nearest the frame)
+        --Rz(heading i)--> R_world_sensor_est  <->  measured R_world_sensor, carried to the frame's
+                                                    time on the IMU's clock (clock offset i, gyroscope)
 
-    mounting i, heading i  -->  calibration prior (toward identity and 0)
+    mounting i, heading i, clock offset i  -->  calibration prior (toward identity, 0 and 0)
 
-Orientation residual (3): ``Log(R_meas^T R_est) / sigma`` with
+Orientation residual (3): ``Log(M^T R_est) / sigma`` with
 
     R_est = Rz(h) R_world_seg(x) R_seg_imu,
+    M     = R_k Exp(omega_k (lead_k + delta)),
+
+``R_k`` the reported orientation of the sample next to the frame, ``omega_k``
+its gyroscope rate [rad/s] (sensor frame: the right rate of the reported
+orientation), ``lead_k`` [s] the frame's stamp minus the sample's and
+``delta`` [s] the IMU's clock offset (its stamps = true time + delta, so the
+frame's instant is stamped ``t + delta`` on the IMU's clock). ``M`` is the
+reported orientation at that instant, at constant rate from the sample:
+exact for a constant rate, within ``|omega_dot| tau^2 / 2`` otherwise (tau
+the whole extrapolation, under 40 ms for offsets of +-30 ms: 0.4 deg at a
+wrist's 10 rad/s^2). Why: the nearest 60 Hz sample is up to 8 ms off the
+frame, and a real IMU's clock tens of ms off the cameras' (Kalibr and
+VINS-Mono estimate the same temporal offset).
 
 the model of the sensor's own fusion output (see :mod:`egograph.sim.imus` and
 the profile's ``imus`` block): ``R_seg_imu`` is the unknown mounting of IMU
@@ -30,11 +44,14 @@ Jacobian of SO(3) at ``e``; every perturbation is written as a right one of
   ``de/dd = Jr^-1(e)``;
 * heading (``h <- h + dh``, the Vector(1) key; ``Rz(h + dh) = Exp(z dh) Rz(h)``
   is a rotation about world z on the left): ``Exp(z dh) R_est =
-  R_est Exp(R_est^T z dh)``, so ``de/dh = Jr^-1(e) R_est^T z``.
+  R_est Exp(R_est^T z dh)``, so ``de/dh = Jr^-1(e) R_est^T z``;
+* clock offset (``M <- M Exp(omega_k d_delta)``): ``E = M^T R_est`` becomes
+  ``Exp(-omega_k d_delta) E = E Exp(-E^T omega_k d_delta)``, so
+  ``de/d_delta = -Jr^-1(e) E^T omega_k``.
 
-Calibration prior (4): ``[Log(R_seg_imu) / sigma_mounting ; h / sigma_heading]``,
-Jacobian ``[Jr^-1(Log R_seg_imu) / sigma_mounting, 1 / sigma_heading]``;
-role ``calibration`` only (no frames).
+Calibration prior (5): ``[Log(R_seg_imu) / sigma_mounting ; h / sigma_heading ;
+delta / sigma_clock]``, Jacobian ``diag(Jr^-1(Log R_seg_imu) / sigma_mounting,
+1 / sigma_heading, 1 / sigma_clock)``; role ``calibration`` only (no frames).
 
 Mounting twist prior (1, only for the segments of
 ``CalibrationPriorConfig.sigma_twist_rad``): ``a . Log(R_seg_imu) / sigma_twist``,
@@ -58,7 +75,15 @@ import numpy as np
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
-from egograph.factors.core import BodyBatch, CalibrationState, Linearization, check_kernel, custom_factor, robust_whiten
+from egograph.factors.core import (
+    CALIBRATION_DIM,
+    BodyBatch,
+    CalibrationState,
+    Linearization,
+    check_kernel,
+    custom_factor,
+    robust_whiten,
+)
 from egograph.recording import ImuPlacement
 
 Z_WORLD = np.array([0.0, 0.0, 1.0])
@@ -95,6 +120,10 @@ class CalibrationPriorConfig:
             identity: mountings are within tens of degrees of nominal.
         sigma_heading_rad: spread [rad] of the heading error about 0 (what
             a heading reset leaves, plus drift).
+        sigma_clock_offset_s: spread [s] of the IMU's clock offset against
+            the cameras about 0 (wireless IMUs synchronised to tens of ms;
+            the orientation factor's model holds for offsets of a few
+            frames, so a larger known offset belongs in the stamps).
         sigma_twist_rad: segment name -> spread [rad] of the mounting's twist
             about that segment's long axis, for segments whose own turn no
             sensor of the rig sees (the forearms: no hand keypoint), so the
@@ -109,18 +138,44 @@ class CalibrationPriorConfig:
 
     sigma_mounting_rad: float = float(np.deg2rad(30.0))
     sigma_heading_rad: float = float(np.deg2rad(45.0))
+    sigma_clock_offset_s: float = 0.05
     sigma_twist_rad: dict[str, float] = field(
         default_factory=lambda: {"l_forearm": float(np.deg2rad(2.0)), "r_forearm": float(np.deg2rad(2.0))}
     )
 
     def __post_init__(self) -> None:
-        if not (self.sigma_mounting_rad > 0 and self.sigma_heading_rad > 0):
+        if not (self.sigma_mounting_rad > 0 and self.sigma_heading_rad > 0 and self.sigma_clock_offset_s > 0):
             raise ValueError("CalibrationPriorConfig sigmas must be > 0")
         unknown = sorted(set(self.sigma_twist_rad) - {s for s in sk.SEGMENT_INDEX if sk.SEGMENT_INDEX[s] in sk.PRIMARY_CHILD})
         if unknown:
             raise ValueError(f"CalibrationPriorConfig.sigma_twist_rad: {unknown} are not segments with a long axis")
         if not all(v > 0 for v in self.sigma_twist_rad.values()):
             raise ValueError("CalibrationPriorConfig.sigma_twist_rad: sigmas must be > 0")
+
+
+@dataclass(frozen=True)
+class ImuOrientationMeasurements:
+    """N reported samples, each next to one frame (module docstring).
+
+    Attributes:
+        R_world_sensor: (N, 3, 3) reported orientations ``R_k``.
+        omega_sensor: (N, 3) their gyroscope rates [rad/s], sensor frame
+            (0 where the sample has none: no carrying to the frame).
+        lead_s: (N,) the frame's stamp minus the sample's [s].
+    """
+
+    R_world_sensor: np.ndarray
+    omega_sensor: np.ndarray
+    lead_s: np.ndarray
+
+    @staticmethod
+    def at_stamps(R_world_sensor: np.ndarray) -> "ImuOrientationMeasurements":
+        """Samples taken at their frames' stamps, no rate."""
+        R = np.asarray(R_world_sensor, dtype=float).reshape(-1, 3, 3)
+        return ImuOrientationMeasurements(R, np.zeros((len(R), 3)), np.zeros(len(R)))
+
+    def take(self, rows: np.ndarray) -> "ImuOrientationMeasurements":
+        return ImuOrientationMeasurements(self.R_world_sensor[rows], self.omega_sensor[rows], self.lead_s[rows])
 
 
 # --------------------------------------------------------------------------
@@ -140,10 +195,20 @@ def placement_segment(placement: ImuPlacement) -> int:
 # --------------------------------------------------------------------------
 
 
+def measured_at_frame(
+    R_world_sensor_meas: np.ndarray, omega_sensor: np.ndarray, lead_s: np.ndarray, clock_offset_s: float | np.ndarray
+) -> np.ndarray:
+    """(N, 3, 3) ``M = R_k Exp(omega_k (lead_k + delta))``: the reported
+    orientation at the frames' instants on the IMU's clock (module docstring)."""
+    tau = np.asarray(lead_s, dtype=float) + clock_offset_s
+    return R_world_sensor_meas @ lie.so3_exp(np.asarray(omega_sensor, dtype=float) * tau[..., None])
+
+
 def imu_orientation_residual(
     R_world_sensor_meas: np.ndarray, R_world_seg: np.ndarray, R_seg_imu: np.ndarray, heading_rad: float | np.ndarray
 ) -> np.ndarray:
-    """(N, 3) raw residual [rad]: ``Log(R_meas^T Rz(heading) R_world_seg R_seg_imu)``."""
+    """(N, 3) raw residual [rad]: ``Log(M^T Rz(heading) R_world_seg R_seg_imu)``,
+    ``M`` the measurement at the frame (:func:`measured_at_frame`)."""
     R_est = lie.rot_z(heading_rad) @ R_world_seg @ R_seg_imu
     return lie.so3_log(np.swapaxes(R_world_sensor_meas, -1, -2) @ R_est)
 
@@ -151,26 +216,30 @@ def imu_orientation_residual(
 def _linearize(
     batch: BodyBatch,
     frames: np.ndarray,
-    R_meas: np.ndarray,
+    meas: ImuOrientationMeasurements,
     segment: int,
-    R_seg_imu: np.ndarray,
-    heading: float,
+    calib: CalibrationState,
     imu: int,
     config: ImuOrientationConfig,
 ) -> Linearization:
     n = batch.num_frames
     frames = np.asarray(frames)
-    R_meas = np.asarray(R_meas, dtype=float)
-    if frames.shape != (n,) or R_meas.shape != (n, 3, 3):
-        raise ValueError(f"imu_orientation: expected frames ({n},) and R_meas ({n}, 3, 3), got {frames.shape}, {R_meas.shape}")
+    if frames.shape != (n,) or meas.R_world_sensor.shape != (n, 3, 3):
+        raise ValueError(
+            f"imu_orientation: expected frames ({n},) and R_meas ({n}, 3, 3), got {frames.shape}, {meas.R_world_sensor.shape}"
+        )
+    R_seg_imu, heading = np.asarray(calib.R_seg_imu[imu], dtype=float), float(calib.heading[imu])
+    M = measured_at_frame(meas.R_world_sensor, meas.omega_sensor, meas.lead_s, float(calib.clock_offset_s[imu]))
     R_ws = batch.kin.R_world_seg[:, segment]
-    raw = imu_orientation_residual(R_meas, R_ws, R_seg_imu, heading)
-    R_est = lie.rot_z(heading) @ R_ws @ R_seg_imu  # for the heading Jacobian
+    R_est = lie.rot_z(heading) @ R_ws @ R_seg_imu
+    E = np.swapaxes(M, -1, -2) @ R_est
+    raw = lie.so3_log(E)
     Jr_inv = lie.so3_right_jacobian_inverse(raw)  # (N, 3, 3)
     J_seg = batch.body.rotation_jacobians(batch.kin, np.array([segment]))[:, 0]  # (N, 3, 75)
     J_cfg = Jr_inv @ (R_seg_imu.T @ J_seg)
-    J_heading = np.einsum("nij,nkj,k->ni", Jr_inv, R_est, Z_WORLD)[..., None]  # Jr^-1 R_est^T z
-    J_cal = np.concatenate([Jr_inv, J_heading], axis=-1)
+    J_heading = np.einsum("nij,nkj,k->ni", Jr_inv, R_est, Z_WORLD)  # Jr^-1 R_est^T z
+    J_clock = -np.einsum("nij,nkj,nk->ni", Jr_inv, E, meas.omega_sensor)  # -Jr^-1 E^T omega
+    J_cal = np.concatenate([Jr_inv, J_heading[..., None], J_clock[..., None]], axis=-1)
     s = config.sigma_rad
     e = (raw / s)[:, None, :]
     r, J = robust_whiten(
@@ -184,7 +253,7 @@ def _linearize(
 def linearize_imu_orientation(
     batch: BodyBatch,
     frames: np.ndarray,
-    R_world_sensor_meas: np.ndarray,
+    meas: ImuOrientationMeasurements,
     segment: int,
     imu: int,
     calib: CalibrationState,
@@ -195,30 +264,24 @@ def linearize_imu_orientation(
     Args:
         batch: those frames' configurations (N items).
         frames: (N,) their frame indices.
-        R_world_sensor_meas: (N, 3, 3) reported orientations (sensor to world)
-            at those frames (:func:`~egograph.solvers.alignment.orientation_measurements`).
+        meas: the samples next to those frames (N items,
+            :func:`~egograph.solvers.alignment.orientation_measurements`).
         segment: segment index of the IMU (:func:`placement_segment`).
-        imu: IMU index; ``calib.R_seg_imu[imu]``, ``calib.heading[imu]`` are used.
+        imu: IMU index; its mounting, heading and clock offset in ``calib`` are used.
         calib: current calibration of the rig's IMUs.
     """
-    return _linearize(
-        batch, frames, R_world_sensor_meas, segment,
-        np.asarray(calib.R_seg_imu[imu], dtype=float), float(calib.heading[imu]), imu, config,
-    )
+    return _linearize(batch, frames, meas, segment, calib, imu, config)
 
 
 def make_imu_orientation_factor(
-    t: int, R_world_sensor_meas: np.ndarray, segment: int, imu: int, body: BodyModel, config: ImuOrientationConfig
+    t: int, meas: ImuOrientationMeasurements, segment: int, imu: int, body: BodyModel, config: ImuOrientationConfig
 ):
     """Nonlinear orientation factor of frame ``t`` and IMU ``imu`` (keys: frame t,
-    mounting(imu), heading(imu)); ``R_world_sensor_meas`` (3, 3)."""
-    R_meas = np.asarray(R_world_sensor_meas, dtype=float).reshape(1, 3, 3)
+    mounting(imu), heading(imu), clock_offset(imu)); ``meas`` holds one sample."""
 
     def one(batches, lengths, calib):
         # custom_factor's calibration holds this one IMU at index 0
-        return _linearize(
-            batches["frame0"], np.array([t]), R_meas, segment, calib.R_seg_imu[0], float(calib.heading[0]), imu, config
-        )
+        return _linearize(batches["frame0"], np.array([t]), meas, segment, calib, 0, config)
 
     return custom_factor(one, body, (t,), 3, imu=imu)
 
@@ -228,22 +291,28 @@ def make_imu_orientation_factor(
 # --------------------------------------------------------------------------
 
 
-def calibration_prior_residual(R_seg_imu: np.ndarray, heading_rad: np.ndarray) -> np.ndarray:
-    """(I, 4) raw residual: mounting rotation vector ``Log(R_seg_imu)`` [rad] and heading [rad]."""
-    return np.concatenate([lie.so3_log(R_seg_imu), np.asarray(heading_rad, dtype=float)[:, None]], axis=-1)
+def calibration_prior_residual(R_seg_imu: np.ndarray, heading_rad: np.ndarray, clock_offset_s: np.ndarray) -> np.ndarray:
+    """(I, 5) raw residual: mounting rotation vector ``Log(R_seg_imu)`` [rad], heading [rad], clock offset [s]."""
+    return np.concatenate(
+        [lie.so3_log(R_seg_imu), np.asarray(heading_rad, dtype=float)[:, None], np.asarray(clock_offset_s, dtype=float)[:, None]],
+        axis=-1,
+    )
 
 
-def _linearize_prior(R_seg_imu: np.ndarray, heading: np.ndarray, imus: np.ndarray, config: CalibrationPriorConfig) -> Linearization:
+def _linearize_prior(
+    R_seg_imu: np.ndarray, heading: np.ndarray, clock_offset_s: np.ndarray, imus: np.ndarray, config: CalibrationPriorConfig
+) -> Linearization:
     R_seg_imu = np.asarray(R_seg_imu, dtype=float).reshape(-1, 3, 3)
     heading = np.asarray(heading, dtype=float).reshape(-1)
     n = len(R_seg_imu)
-    if heading.shape != (n,):
-        raise ValueError(f"calibration_prior: {n} mountings but {heading.shape} headings")
-    raw = calibration_prior_residual(R_seg_imu, heading)
-    sig = np.array([config.sigma_mounting_rad] * 3 + [config.sigma_heading_rad])
-    J = np.zeros((n, 4, 4))
+    clock = np.asarray(clock_offset_s, dtype=float).reshape(-1)
+    if heading.shape != (n,) or clock.shape != (n,):
+        raise ValueError(f"calibration_prior: {n} mountings but {heading.shape} headings, {clock.shape} clock offsets")
+    raw = calibration_prior_residual(R_seg_imu, heading, clock)
+    sig = np.array([config.sigma_mounting_rad] * 3 + [config.sigma_heading_rad, config.sigma_clock_offset_s])
+    J = np.zeros((n, CALIBRATION_DIM, CALIBRATION_DIM))
     J[:, 0:3, 0:3] = lie.so3_right_jacobian_inverse(raw[:, 0:3])
-    J[:, 3, 3] = 1.0
+    J[:, 3, 3] = J[:, 4, 4] = 1.0
     return Linearization.dense(
         "calibration_prior",
         np.zeros((n, 0), dtype=np.int64),
@@ -257,7 +326,7 @@ def _linearize_prior(R_seg_imu: np.ndarray, heading: np.ndarray, imus: np.ndarra
 def linearize_calibration_prior(calib: CalibrationState, config: CalibrationPriorConfig) -> Linearization:
     """Calibration priors of every IMU of ``calib`` (item i = IMU i, frames (I, 0))."""
     R = np.asarray(calib.R_seg_imu, dtype=float).reshape(-1, 3, 3)
-    return _linearize_prior(R, calib.heading, np.arange(len(R)), config)
+    return _linearize_prior(R, calib.heading, calib.clock_offset_s, np.arange(len(R)), config)
 
 
 def mounting_twist_axes(imus: Sequence[ImuPlacement], body: BodyModel, config: CalibrationPriorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -276,7 +345,7 @@ def linearize_mounting_twist(R_seg_imu: np.ndarray, imus: np.ndarray, axes: np.n
     sigmas (K,) [rad]; ``raw`` holds the twists [rad]."""
     w = lie.so3_log(np.asarray(R_seg_imu, dtype=float).reshape(-1, 3, 3))
     twist = np.einsum("ki,ki->k", axes, w)
-    J = np.zeros((len(imus), 1, 4))
+    J = np.zeros((len(imus), 1, CALIBRATION_DIM))
     J[:, 0, :3] = np.einsum("ki,kij->kj", axes, lie.so3_right_jacobian_inverse(w)) / sigmas[:, None]
     return Linearization.dense(
         "mounting_twist", np.zeros((len(imus), 0), dtype=np.int64), (twist / sigmas)[:, None],
@@ -295,11 +364,11 @@ def make_mounting_twist_factor(imu: int, axis: np.ndarray, sigma: float):
 
 
 def make_calibration_prior_factor(imu: int, config: CalibrationPriorConfig):
-    """Nonlinear calibration prior of IMU ``imu`` (keys: mounting(imu), heading(imu))."""
+    """Nonlinear calibration prior of IMU ``imu`` (keys: mounting(imu), heading(imu), clock_offset(imu))."""
 
     def one(batches, lengths, calib):
-        return _linearize_prior(calib.R_seg_imu, calib.heading, np.array([imu]), config)
+        return _linearize_prior(calib.R_seg_imu, calib.heading, calib.clock_offset_s, np.array([imu]), config)
 
     # no frame and no length key: custom_factor never touches the body
-    return custom_factor(one, None, (), 4, imu=imu)
+    return custom_factor(one, None, (), CALIBRATION_DIM, imu=imu)
 

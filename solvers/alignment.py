@@ -3,8 +3,8 @@ and the stream do before any factor sees a measurement.
 
 ::
 
-    IMU samples (stamps, q_world_sensor, f) --nearest_samples--------> R_world_sensor per frame   (orientation factors)
-                                            --hat_averages-----------> v(t) per interior frame     (accelerometer factors)
+    IMU samples (stamps, q_world_sensor, f, omega) --nearest_samples--> R_k, omega_k, lead per frame   (orientation factors)
+                                            --hat_averages-----------> v(t), dv/dt per interior frame (accelerometer factors)
                                             --peak_accelerations-----> |a| per frame interval      (contact inference)
 
 Why here and not in ``factors/``: a factor module holds residuals and
@@ -21,6 +21,7 @@ import numpy as np
 
 from egograph import lie
 from egograph.factors.imu_acceleration import GRAVITY_WORLD
+from egograph.factors.imu_orientation import ImuOrientationMeasurements
 from egograph.recording import ImuStream
 
 
@@ -76,13 +77,24 @@ def nearest_samples(
 
 
 def orientation_measurements(
-    frame_stamps_ns: np.ndarray, stream: ImuStream, max_offset_ns: int | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """``(frame_idx (K,), R_world_sensor_meas (K, 3, 3))`` of the frames that
-    have a sample of ``stream`` within ``max_offset_ns`` (see :func:`nearest_samples`)."""
-    frame_idx, sample_idx = nearest_samples(frame_stamps_ns, stream.stamps_ns, max_offset_ns)
+    frame_stamps_ns: np.ndarray, stream: ImuStream, max_offset_ns: int | None = None, clock_offset_s: float = 0.0
+) -> tuple[np.ndarray, ImuOrientationMeasurements]:
+    """``(frame_idx (K,), samples)`` of the frames that have a sample of
+    ``stream`` within ``max_offset_ns`` of their instant on the IMU's clock
+    (frame stamp + ``clock_offset_s``; see :func:`nearest_samples`): each
+    one's reported orientation, gyroscope rate (0 where not finite) and the
+    frame's stamp minus the sample's [s] (:class:`~egograph.factors.imu_orientation.ImuOrientationMeasurements`)."""
+    frames = np.asarray(frame_stamps_ns, dtype=np.int64)
+    frame_idx, sample_idx = nearest_samples(frames + _ns(clock_offset_s), stream.stamps_ns, max_offset_ns)
     q = lie.check_unit_quaternions(stream.q_world_sensor[sample_idx], f"IMU {stream.name} q_world_sensor")
-    return frame_idx, lie.quat_to_matrix(q)
+    omega = np.asarray(stream.angular_velocity, dtype=float)[sample_idx].reshape(-1, 3)
+    omega = np.where(np.all(np.isfinite(omega), axis=1, keepdims=True), omega, 0.0)
+    lead = (frames[frame_idx] - np.asarray(stream.stamps_ns, dtype=np.int64)[sample_idx]) * 1e-9
+    return frame_idx, ImuOrientationMeasurements(lie.quat_to_matrix(q), omega, lead)
+
+
+def _ns(seconds: float) -> int:
+    return int(round(float(seconds) * 1e9))
 
 
 # --------------------------------------------------------------------------
@@ -96,21 +108,50 @@ sample inside its span), in median sample periods, that still gives a frame
 its measurement: the hat average needs the span covered."""
 
 
-def acceleration_measurements(frame_stamps_ns: np.ndarray, stream: ImuStream) -> tuple[np.ndarray, np.ndarray]:
-    """Each interior frame's hat-weighted average of ``R_meas f`` (:mod:`egograph.factors.imu_acceleration`).
+def acceleration_measurements(
+    frame_stamps_ns: np.ndarray, stream: ImuStream, clock_offset_s: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each interior frame's hat-weighted average of ``R_meas f`` (:mod:`egograph.factors.imu_acceleration`)
+    and its rate of change.
 
     Args:
         frame_stamps_ns: (T,) int64 increasing frame stamps [ns].
         stream: the IMU's samples (stamps non-decreasing); samples whose
             specific force is not finite are left out.
+        clock_offset_s: the IMU's clock offset [s]: sample stamp ``s`` is
+            averaged at true time ``s - clock_offset_s``.
 
     Returns:
-        ``(frames (K,), v_world (K, 3))``, see :func:`hat_averages`.
+        ``(frames (K,), v_world (K, 3), v_rate (K, 3))``, see
+        :func:`hat_averages` and :func:`rates_of_change`.
     """
     if len(stream.stamps_ns) < 2:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3))
     s, rotated = rotated_specific_force(stream)
-    return hat_averages(frame_stamps_ns, s, rotated, float(np.median(np.diff(stream.stamps_ns))))
+    frames, v = hat_averages(frame_stamps_ns, s - _ns(clock_offset_s), rotated, float(np.median(np.diff(stream.stamps_ns))))
+    return frames, v, rates_of_change(frame_stamps_ns, frames, v)
+
+
+def rates_of_change(frame_stamps_ns: np.ndarray, frames: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """(K, d) rate [unit/s] of ``values`` (K, d) given on ``frames`` (K,)
+    ascending: the central difference over the neighbouring frames where
+    both have a value, one-sided where one has, 0 where neither (the
+    accelerometer term's first-order model of a clock offset,
+    :mod:`egograph.factors.imu_acceleration`)."""
+    frames = np.asarray(frames, dtype=np.int64)
+    values = np.asarray(values, dtype=float)
+    t = np.asarray(frame_stamps_ns, dtype=np.int64)[frames] * 1e-9
+    out = np.zeros_like(values)
+    if len(frames) < 2:
+        return out
+    has_prev = np.r_[False, np.diff(frames) == 1]
+    has_next = np.r_[np.diff(frames) == 1, False]
+    lo = np.where(has_prev, np.arange(len(frames)) - 1, np.arange(len(frames)))
+    hi = np.where(has_next, np.arange(len(frames)) + 1, np.arange(len(frames)))
+    span = t[hi] - t[lo]
+    ok = span > 0
+    out[ok] = (values[hi[ok]] - values[lo[ok]]) / span[ok, None]
+    return out
 
 
 def rotated_specific_force(stream: ImuStream) -> tuple[np.ndarray, np.ndarray]:

@@ -29,7 +29,7 @@ from tqdm import tqdm
 from egograph import keys, lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
-from egograph.factors.core import BodyBatch, CalibrationState, Linearization, retract_configuration
+from egograph.factors.core import BodyBatch, Linearization, retract_configuration
 from egograph.recording import Estimate, Recording
 from egograph.solvers import banded
 from egograph.solvers.graph import (
@@ -87,7 +87,8 @@ class BatchConfig:
     re-inferred when a step decreases the cost by less than
     ``contact_settle_tolerance`` or after ``contact_update_iterations``
     accepted steps; ``line_search`` retries a rejected step at half its
-    length before solving again with more damping. The options as measured
+    length before solving again with more damping; ``clock_offsets_held_first``
+    holds the IMUs' clock offsets through the first stage of a staged solve. The options as measured
     on the tuning clips, and why the defaults stay off: ``docs/decisions.md``.
     """
 
@@ -101,6 +102,7 @@ class BatchConfig:
     stage_tolerance: float = 0.0
     relative_tolerance: float = 1e-5
     line_search: bool = False
+    clock_offsets_held_first: bool = True
     window_frames: int = 300
     window_overlap_frames: int = 60
     window_chains: int = 4
@@ -162,25 +164,28 @@ def retract(
     ``length_bounds`` (min, max) [m]."""
     T_new, R_new = retract_configuration(state.T_world_pelvis, state.R_local, dx_frames)
     lengths = np.clip(state.lengths + dx_static[layout.length_columns], *length_bounds)
-    calib = dx_static[layout.imu_offset(0):].reshape(layout.num_imus, CALIBRATION_DIM)
-    R_mount = state.calib.R_seg_imu @ lie.so3_exp(calib[:, :3]) if layout.num_imus else state.calib.R_seg_imu.copy()
-    heading = state.calib.heading + calib[:, 3]
-    return State(T_new, R_new, lengths, CalibrationState(R_mount, heading))
+    calib = state.calib.retract(dx_static[layout.imu_offset(0):].reshape(layout.num_imus, CALIBRATION_DIM))
+    return State(T_new, R_new, lengths, calib)
 
 
 def optimise(problem: Problem, state: State, config: BatchConfig, hold_lengths: bool = False) -> tuple[State, SolveReport]:
     """Levenberg-Marquardt from ``state`` (module docstring), in stages when
-    the accelerometers are used (:func:`solve_stages`). ``hold_lengths``
-    keeps the bone lengths at ``state.lengths`` throughout (they leave the
-    linear system)."""
+    the accelerometers are used (:func:`solve_stages`), each stage on the
+    IMU samples nearest the frames at the state's clock offsets
+    (:meth:`Problem.realigned`). ``hold_lengths`` keeps the bone lengths at
+    ``state.lengths`` throughout (they leave the linear system)."""
     start = time.perf_counter()
     template = problem_template_lengths(problem, config.factors)
     cost0 = total_cost(linearize_all(problem, state, contact_beliefs(problem, state, config.factors), template, config.factors))
     iterations = 0
     stages = solve_stages(config)
-    for k, (stage_config, n, hold) in enumerate(stages):
+    for k, stage in enumerate(stages):
+        stage_config = stage.config
         tolerance = config.relative_tolerance if k == len(stages) - 1 else config.stage_tolerance
-        state, lins, cost, it = _levenberg_marquardt(problem, state, stage_config, template, n, hold or hold_lengths, tolerance)
+        problem = problem.realigned(state.calib.clock_offset_s)  # each stage's samples nearest its clock offsets
+        state, lins, cost, it = _levenberg_marquardt(
+            problem, state, stage_config, template, stage.iterations, stage.hold_lengths or hold_lengths, tolerance, stage.hold_clocks
+        )  # fmt: skip
         iterations += it
     if stage_config is not config:  # the report's cost is the whole objective's
         lins = linearize_all(problem, state, contact_beliefs(problem, state, config.factors), template, config.factors)
@@ -193,11 +198,23 @@ def optimise(problem: Problem, state: State, config: BatchConfig, hold_lengths: 
     return state, report
 
 
-def solve_stages(config: BatchConfig) -> list[tuple[BatchConfig, int, bool]]:
-    """(families, iterations, bone lengths held) of each stage of a solve.
+@dataclass(frozen=True)
+class Stage:
+    """One stage of a solve: its families, iterations, and whether the bone
+    lengths and the IMUs' clock offsets are held."""
+
+    config: BatchConfig
+    iterations: int
+    hold_lengths: bool = False
+    hold_clocks: bool = False
+
+
+def solve_stages(config: BatchConfig) -> list[Stage]:
+    """The stages of a solve.
 
     Without accelerometers, one stage of ``max_iterations``. With them:
-    ``acceleration_start_iteration`` iterations without them, then
+    ``acceleration_start_iteration`` iterations without them (and the clock
+    offsets held with ``clock_offsets_held_first``), then
     ``acceleration_lengths_held_iterations`` with them and the bone lengths
     held, then the rest with everything free (stages without iterations
     left out). Measured on the benchmark's clips (seed 0), reasons for each
@@ -218,14 +235,15 @@ def solve_stages(config: BatchConfig) -> list[tuple[BatchConfig, int, bool]]:
     """
     first = min(config.acceleration_start_iteration, config.max_iterations)
     if config.factors.imu_acceleration is None or first == 0:
-        return [(config, config.max_iterations, False)]
+        return [Stage(config, config.max_iterations)]
     held = min(config.acceleration_lengths_held_iterations, config.max_iterations - first)
     stages = [
-        (dataclasses.replace(config, factors=dataclasses.replace(config.factors, imu_acceleration=None)), first, False),
-        (config, held, True),
-        (config, config.max_iterations - first - held, False),
-    ]
-    return [s for s in stages if s[1] > 0]
+        Stage(dataclasses.replace(config, factors=dataclasses.replace(config.factors, imu_acceleration=None)), first,
+              hold_clocks=config.clock_offsets_held_first),
+        Stage(config, held, hold_lengths=True),
+        Stage(config, config.max_iterations - first - held),
+    ]  # fmt: skip
+    return [s for s in stages if s.iterations > 0]
 
 
 @dataclass
@@ -251,6 +269,7 @@ def _levenberg_marquardt(
     iterations: int,
     hold_lengths: bool,
     tolerance: float,
+    hold_clocks: bool = False,
 ) -> tuple[State, list[Linearization], float, int]:
     """Up to ``iterations`` LM steps, until an accepted step decreases the
     cost by less than ``tolerance`` (relative); returns the state, its
@@ -288,6 +307,8 @@ def _levenberg_marquardt(
     for it in range(1, iterations + 1):
         system = assemble(without_lengths(lins) if hold_lengths else lins, layout)
         active = system.active_static()
+        if hold_clocks:
+            active[layout.clock_columns()] = False
         cand_cost = np.inf
         while damping_state.lam <= 1e8:
             damping = marquardt_damping(system, damping_state.lam)
@@ -406,6 +427,7 @@ def estimate_from_state(problem: Problem, state: State, method: str, keypoint_si
     names = [p.name for p in problem.rig.imus]
     mountings = {n: lie.matrix_to_quat(state.calib.R_seg_imu[i]) for i, n in enumerate(names)}
     headings = {n: np.full(problem.num_frames, state.calib.heading[i]) for i, n in enumerate(names)}
+    clocks = {n: np.full(problem.num_frames, state.calib.clock_offset_s[i]) for i, n in enumerate(names)}
     return Estimate(
         method=method,
         stamps_ns=problem.stamps_ns,
@@ -415,6 +437,7 @@ def estimate_from_state(problem: Problem, state: State, method: str, keypoint_si
         imu_mountings=mountings,
         imu_heading_offsets=headings,
         keypoint_sigma=keypoint_sigma,
+        imu_clock_offsets=clocks,
     )
 
 
@@ -558,12 +581,12 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
 
     T, n_imu = problem.num_frames, len(problem.rig.imus)
     T_world_pelvis, R_local = np.zeros((T, 4, 4)), np.zeros((T, sk.NUM_BONES, 3, 3))
-    R_mount, heading = np.zeros((T, n_imu, 3, 3)), np.zeros((T, n_imu))
+    R_mount, heading, clock = np.zeros((T, n_imu, 3, 3)), np.zeros((T, n_imu)), np.zeros((T, n_imu))
     sigma = np.full((T, len(sk.KEYPOINTS)), np.nan) if config.keypoint_uncertainty else None
     for (start, _, keep_start, keep_stop), (state, _, window_sigma) in zip(bounds, second):
         k = np.arange(keep_start, keep_stop)
         T_world_pelvis[k], R_local[k] = state.T_world_pelvis[k - start], state.R_local[k - start]
-        R_mount[k], heading[k] = state.calib.R_seg_imu, state.calib.heading
+        R_mount[k], heading[k], clock[k] = state.calib.R_seg_imu, state.calib.heading, state.calib.clock_offset_s
         if sigma is not None and window_sigma is None:
             sigma = None  # one window without: the estimate goes without
         elif sigma is not None:
@@ -583,6 +606,7 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
         imu_mountings={n: lie.matrix_to_quat(R_mount[:, i]) for i, n in enumerate(names)},
         imu_heading_offsets={n: heading[:, i].copy() for i, n in enumerate(names)},
         keypoint_sigma=sigma,
+        imu_clock_offsets={n: clock[:, i].copy() for i, n in enumerate(names)},
     )
     reports = [r for _, r, _ in first + second]
     report = SolveReport(

@@ -30,8 +30,9 @@ Variables. Each frame is one Vector(75) key ``config(t)``: an increment
 prediction): root ``R = R_a Exp(delta[0:3])``, ``p = p_a + delta[3:6]``
 (world), joints ``R_j = R_a,j Exp(delta_j)``. The families' Jacobians (right
 perturbations at the current estimate) are carried to these coordinates by
-the SO(3) right Jacobian of ``delta``. IMU calibrations are Vector(4) keys on
-an anchor likewise (mounting ``R_a Exp(d[0:3])``, heading ``h_a + d[3]``),
+the SO(3) right Jacobian of ``delta``. IMU calibrations are Vector(5) keys on
+an anchor likewise (mounting ``R_a Exp(d[0:3])``, heading ``h_a + d[3]``,
+clock offset ``o_a + d[4]``),
 the bone lengths a Vector(23) key. The static keys (lengths, calibrations)
 are re-stamped with the newest time on every update so the smoother never
 marginalises them; the information of the frames it marginalises stays on
@@ -81,7 +82,7 @@ import numpy as np
 from egograph import keys, lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
-from egograph.factors.core import CalibrationState, Linearization
+from egograph.factors.core import CALIBRATION_DIM, CalibrationState, Linearization
 from egograph.factors.contacts import NUM_FEET, ContactConfig
 from egograph.factors.imu_acceleration import imu_point
 from egograph.factors.imu_orientation import placement_segment
@@ -243,7 +244,8 @@ class FrameEstimate:
         frame: frame number in the stream (0, 1, ...); stamp_ns: its stamp.
         T_world_pelvis: (4, 4); R_local: (23, 3, 3); keypoints: (15, 3) [m], world.
         bone_lengths: (23,) [m].
-        R_seg_imu: (I, 3, 3) mountings and heading: (I,) [rad], in rig IMU order.
+        R_seg_imu: (I, 3, 3) mountings, heading: (I,) [rad] and
+            clock_offset_s: (I,) [s], in rig IMU order.
         predicted: True when the frame was not solved (skipped after a failure).
     """
 
@@ -255,6 +257,7 @@ class FrameEstimate:
     bone_lengths: np.ndarray
     R_seg_imu: np.ndarray
     heading: np.ndarray
+    clock_offset_s: np.ndarray
     predicted: bool = False
 
 
@@ -368,9 +371,9 @@ class FixedLagEstimator:
         self._lengths_raw: np.ndarray | None = None
         n_imu = len(rig.imus)
         self._calib_anchor = CalibrationState(np.tile(np.eye(3), (n_imu, 1, 1)), np.zeros(n_imu))
-        self._calib_delta = np.zeros((n_imu, 4))
+        self._calib_delta = np.zeros((n_imu, CALIBRATION_DIM))
         prior = config.factors.calibration_prior
-        sigma0 = np.array([prior.sigma_mounting_rad] * 3 + [prior.sigma_heading_rad])
+        sigma0 = np.array([prior.sigma_mounting_rad] * 3 + [prior.sigma_heading_rad, prior.sigma_clock_offset_s])
         self._calib_cov = np.tile(np.diag(sigma0**2), (n_imu, 1, 1))
         self._lengths_cov: np.ndarray | None = None
         self._smoother = None
@@ -424,12 +427,12 @@ class FixedLagEstimator:
 
     def calibration(self) -> CalibrationState:
         """The current IMU calibrations (rig IMU order)."""
-        R = self._calib_anchor.R_seg_imu @ lie.so3_exp(self._calib_delta[:, :3])
-        return CalibrationState(R, self._calib_anchor.heading + self._calib_delta[:, 3])
+        return self._calib_anchor.retract(self._calib_delta)
 
-    def calibration_sigma_rad(self) -> np.ndarray:
-        """(I, 4) marginal standard deviations of the calibrations [rad]
-        (mounting rotation vector, heading); the prior's until the first refresh."""
+    def calibration_sigma(self) -> np.ndarray:
+        """(I, 5) marginal standard deviations of the calibrations (mounting
+        rotation vector [rad], heading [rad], clock offset [s]); the prior's
+        until the first refresh."""
         return np.sqrt(np.maximum(np.diagonal(self._calib_cov, axis1=1, axis2=2), 0.0))
 
     # ------------------------------------------------------------ one frame
@@ -553,8 +556,9 @@ class FixedLagEstimator:
                     rotated = np.concatenate([rf for _, rf in parts])
                     accel_frames, v_world = hat_averages(stamps, sample_ns, rotated, float(np.median(np.diff(sample_ns))))
             imus.append(ImuData(
-                i, p.name, self._segments[i], last, meas.R_world_sensor[p.name][None], self._points[i], accel_frames, v_world
-            ))
+                i, p.name, self._segments[i], last, meas.R_world_sensor[p.name][None], self._points[i], accel_frames, v_world,
+                meas.omega_sensor[p.name][None], np.array([meas.imu_lead_s[p.name]]),
+            ))  # fmt: skip
         if meas.T_world_head is not None:
             h_frames, T_head = last, meas.T_world_head[None]
         else:
@@ -674,7 +678,7 @@ class FixedLagEstimator:
         """IMU factors down-weighted by their calibration's uncertainty (module docstring)."""
         if lin.family != IMU_ORIENTATION.name:
             return lin
-        Jc = lin.jacobians["calibration"]  # (N, 3, 4), whitened
+        Jc = lin.jacobians["calibration"]  # (N, 3, CALIBRATION_DIM), whitened
         S = np.eye(3) + Jc @ self._calib_cov[lin.imu] @ np.swapaxes(Jc, 1, 2)
         w, V = np.linalg.eigh(S)
         W = V @ (np.swapaxes(V, 1, 2) / np.sqrt(w)[..., None])  # S^-1/2
@@ -924,4 +928,7 @@ class FixedLagEstimator:
         body = BodyModel.template().with_bone_lengths(self._lengths)
         kp = body.forward_kinematics(T[None], R[None]).keypoints()[0]
         calib = self.calibration()
-        return FrameEstimate(f.index, f.stamp_ns, T, R, kp, self._lengths.copy(), calib.R_seg_imu, calib.heading.copy(), not f.solved)
+        return FrameEstimate(
+            f.index, f.stamp_ns, T, R, kp, self._lengths.copy(), calib.R_seg_imu, calib.heading.copy(),
+            calib.clock_offset_s.copy(), not f.solved,
+        )  # fmt: skip

@@ -51,7 +51,9 @@ class FrameMeasurements:
         stamp_ns: frame stamp.
         T_world_head: (4, 4) headset pose, or None.
         detections: camera name -> its detections at this stamp.
-        R_world_sensor: IMU name -> (3, 3) orientation of its latest sample.
+        R_world_sensor: IMU name -> (3, 3) orientation of its latest sample,
+            omega_sensor: its gyroscope rate (3,) [rad/s] (0 if it has none
+            finite) and imu_lead_s: this frame's stamp minus its stamp [s].
         specific_force: IMU name -> (stamps (n,) int64 [ns], ``R_meas f``
             (n, 3) [m/s^2]) of the samples after the previous frame's stamp
             up to this one's (those with a finite specific force).
@@ -61,6 +63,8 @@ class FrameMeasurements:
     T_world_head: np.ndarray | None = None
     detections: dict[str, KeypointMessage] = field(default_factory=dict)
     R_world_sensor: dict[str, np.ndarray] = field(default_factory=dict)
+    omega_sensor: dict[str, np.ndarray] = field(default_factory=dict)
+    imu_lead_s: dict[str, float] = field(default_factory=dict)
     specific_force: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
 
@@ -90,7 +94,8 @@ class FrameAssembler:
         self._imus = {p.name for p in rig.imus}
         self._pending: FrameMeasurements | None = None
         self._last_closed_ns: int | None = None
-        self._imu_last: dict[str, tuple[int, np.ndarray]] = {}
+        self._imu_last: dict[str, tuple[int, np.ndarray, np.ndarray]] = {}
+        self._rateless: set[str] = set()  # IMUs already logged for a sample without a finite rate
         self._forces: dict[str, list[tuple[int, np.ndarray]]] = {}
 
     def push(self, message: Message) -> FrameMeasurements | None:
@@ -125,9 +130,11 @@ class FrameAssembler:
 
     def _close(self) -> FrameMeasurements:
         frame, self._pending = self._pending, None
-        for name, (stamp, R) in self._imu_last.items():
+        for name, (stamp, R, omega) in self._imu_last.items():
             if frame.stamp_ns - stamp <= self.imu_max_age_ns:
                 frame.R_world_sensor[name] = R
+                frame.omega_sensor[name] = omega
+                frame.imu_lead_s[name] = (frame.stamp_ns - stamp) * 1e-9
         for name, samples in self._forces.items():
             if samples:
                 frame.specific_force[name] = (
@@ -153,7 +160,16 @@ class FrameAssembler:
         # a sample after the pending frame's stamp belongs to the next frame:
         # the pending frame was closed before this call took it
         R = lie.quat_to_matrix(q)
-        self._imu_last[m.sensor] = (int(m.stamp_ns), R)
+        omega = np.zeros(3) if m.angular_velocity is None else np.asarray(m.angular_velocity, dtype=float).reshape(-1)
+        if omega.shape != (3,) or not np.all(np.isfinite(omega)):
+            if m.sensor not in self._rateless:
+                log.warning(
+                    "IMU %s sample at %d ns: angular velocity %s is not a finite 3-vector; such samples are not carried "
+                    "to their frame's instant (logged once per IMU)", m.sensor, m.stamp_ns, omega,
+                )  # fmt: skip
+                self._rateless.add(m.sensor)
+            omega = np.zeros(3)
+        self._imu_last[m.sensor] = (int(m.stamp_ns), R, omega)
         if m.specific_force is not None:
             f = np.asarray(m.specific_force, dtype=float)
             if f.shape == (3,) and np.all(np.isfinite(f)):

@@ -209,7 +209,7 @@ def _imu_orientation(ctx: Context) -> list[Linearization]:
         if not np.any(sel):
             continue
         f = imu.frames[sel]
-        lin = linearize_imu_orientation(ctx.take(f), f, imu.R_world_sensor[sel], imu.segment, imu.index, ctx.state.calib, ctx.config.imu)
+        lin = linearize_imu_orientation(ctx.take(f), f, imu.orientations.take(sel), imu.segment, imu.index, ctx.state.calib, ctx.config.imu)
         if ctx.config.calibrate_on_seen_segments_only:
             lin = lin.with_items_zeroed("calibration", ~segment_seen(ctx.problem, imu.segment)[f])
         out.append(lin)
@@ -231,7 +231,7 @@ def _imu_acceleration(ctx: Context) -> list[Linearization]:
         f = np.stack([t - 1, t, t + 1], axis=1)
         out.append(linearize_imu_acceleration(
             *ctx.take_distinct(f), f, p.dt_s[t - 1], p.dt_s[t],
-            imu.v_world[sel], imu.point, imu.index, ctx.state.calib, config,
+            imu.v_world[sel], imu.v_rate[sel], imu.point, imu.index, ctx.state.calib, config, imu.aligned_offset_s,
         ))  # fmt: skip
     return out
 

@@ -19,7 +19,8 @@ is that of the Jacobians' non-zero blocks (a smoothness prior's 3 x 3 blocks
 per joint, a keypoint's chain), not of dense 75-column rows.
 
 Static layout (:class:`Layout`): the 23 bone lengths first, then each IMU's
-[mounting rotation (3), heading (1)].
+[mounting rotation (3), heading (1), clock offset (1)]
+(:data:`~egograph.factors.core.CALIBRATION_DIM`).
 """
 
 from __future__ import annotations
@@ -33,11 +34,10 @@ from numba import njit
 from egograph import keys
 from egograph.body import skeleton as sk
 from egograph.body.model import NV
-from egograph.factors.core import Linearization
+from egograph.factors.core import CALIBRATION_DIM, Linearization
 
 BANDWIDTH = 2
 """Largest frame distance within one item: smoothness spans three consecutive frames."""
-CALIBRATION_DIM = 4
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,10 @@ class Layout:
     def imu_offset(self, imu: np.ndarray | int) -> np.ndarray | int:
         """Index of IMU ``imu``'s first calibration unknown among the statics."""
         return sk.NUM_BONES + CALIBRATION_DIM * imu
+
+    def clock_columns(self) -> np.ndarray:
+        """(I,) indices of the IMUs' clock offsets among the statics."""
+        return self.imu_offset(np.arange(self.num_imus)) + CALIBRATION_DIM - 1
 
     @property
     def length_columns(self) -> slice:
@@ -326,21 +330,27 @@ def to_gtsam(
         else:
             b = system.band[t]
             graph.push_back(gtsam.HessianFactor(k[0], k[1], k[2], b[0], b[1], b[2], g0, zero, zero, z, zero, z, 0.0))
-    statics = [(key, cols) for key, cols in static_keys(layout) if np.all(active_static[cols])]
+    # a static key with some columns held keeps them at 0: no coupling, unit diagonal, no gradient, no damping
+    held = ~np.asarray(active_static, dtype=bool)
+    border = np.where(held[None, None, :], 0.0, system.border)
+    corner = np.where(held[:, None] | held[None, :], 0.0, system.corner) + np.diag(held.astype(float))
+    g_static = np.where(held, 0.0, system.g_static)
+    statics = [(key, cols) for key, cols in static_keys(layout) if np.any(active_static[cols])]
     for key, cols in statics:
         d = cols.stop - cols.start
         for t in range(T):
-            C = system.border[t][:, cols]
+            C = border[t][:, cols]
             if np.any(C != 0):
                 graph.push_back(gtsam.HessianFactor(keys.config(t), key, zero, C, np.zeros(NV), np.zeros((d, d)), np.zeros(d), 0.0))
     for a, (key_a, cols_a) in enumerate(statics):
-        graph.push_back(gtsam.HessianFactor(key_a, system.corner[cols_a, cols_a], system.g_static[cols_a], 0.0))
+        graph.push_back(gtsam.HessianFactor(key_a, corner[cols_a, cols_a], g_static[cols_a], 0.0))
         for key_c, cols_c in statics[a + 1:]:
-            block = system.corner[cols_a, cols_c]
+            block = corner[cols_a, cols_c]
             if np.any(block != 0):
                 da, dc = block.shape
                 graph.push_back(gtsam.HessianFactor(key_a, key_c, np.zeros((da, da)), block, np.zeros(da), np.zeros((dc, dc)), np.zeros(dc), 0.0))
     d_frames, d_static = damping
+    d_static = np.where(held, 0.0, d_static)
     unary = [(keys.config(t), d_frames[t]) for t in range(T)] + [(key, d_static[cols]) for key, cols in statics]
     for key, d in unary:
         graph.add(gtsam.JacobianFactor(key, np.diag(np.sqrt(d)), np.zeros(len(d)), gtsam.noiseModel.Unit.Create(len(d))))

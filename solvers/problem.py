@@ -49,8 +49,8 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.factors.contacts import NUM_FEET
 from egograph.factors.imu_acceleration import ImuPoint, imu_point
-from egograph.factors.imu_orientation import placement_segment
-from egograph.recording import FisheyeCamera, Recording, Rig, Scene
+from egograph.factors.imu_orientation import ImuOrientationMeasurements, placement_segment
+from egograph.recording import FisheyeCamera, ImuStream, Recording, Rig, Scene
 from egograph.solvers.alignment import (
     acceleration_measurements,
     orientation_measurements,
@@ -126,12 +126,20 @@ class ImuData:
     Attributes:
         index: position of the IMU in the rig.
         name: sensor name; segment: body segment index.
-        frames: (F,) frame indices; R_world_sensor: (F, 3, 3) measured orientation.
+        frames: (F,) frame indices; R_world_sensor: (F, 3, 3) the reported
+            orientation of the sample next to each frame, omega_sensor (F, 3)
+            its gyroscope rate [rad/s] and lead_s (F,) the frame's stamp minus
+            the sample's [s] (None: zeros; :class:`~egograph.factors.imu_orientation.ImuOrientationMeasurements`).
         point: where the sensor sits on the body (for its accelerations;
             None: no acceleration term).
         accel_frames: (A,) interior frames t with a specific-force measurement
             over (t-1, t+1); v_world: (A, 3) its hat-weighted ``R_meas f``
-            [m/s^2] (:func:`~egograph.solvers.alignment.acceleration_measurements`).
+            [m/s^2] and v_rate (A, 3) its rate of change [m/s^3] (None:
+            zeros; :func:`~egograph.solvers.alignment.acceleration_measurements`).
+        aligned_offset_s: the clock offset [s] the measurements were
+            aligned at (:func:`align_imu`).
+        stream: the IMU's samples, to align them again at another clock
+            offset (:meth:`Problem.realigned`); None: they stay as they are.
     """
 
     index: int
@@ -142,6 +150,24 @@ class ImuData:
     point: ImuPoint | None = None
     accel_frames: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     v_world: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    omega_sensor: np.ndarray | None = None
+    lead_s: np.ndarray | None = None
+    v_rate: np.ndarray | None = None
+    aligned_offset_s: float = 0.0
+    stream: ImuStream | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.omega_sensor is None:
+            object.__setattr__(self, "omega_sensor", np.zeros((len(self.frames), 3)))
+        if self.lead_s is None:
+            object.__setattr__(self, "lead_s", np.zeros(len(self.frames)))
+        if self.v_rate is None:
+            object.__setattr__(self, "v_rate", np.zeros((len(self.accel_frames), 3)))
+
+    @property
+    def orientations(self) -> ImuOrientationMeasurements:
+        """The orientation samples of :attr:`frames`."""
+        return ImuOrientationMeasurements(self.R_world_sensor, self.omega_sensor, self.lead_s)
 
 
 @dataclass(frozen=True)
@@ -179,6 +205,20 @@ class Problem:
         """(T-1,) intervals between consecutive frames [s]."""
         return np.diff(self.stamps_ns).astype(float) * 1e-9
 
+    def realigned(self, clock_offset_s: np.ndarray, tolerance_s: float = 1e-4) -> "Problem":
+        """The problem with each IMU's measurements aligned again at its clock
+        offset ``clock_offset_s[imu.index]`` [s] (:func:`align_imu`), where it
+        moved by more than ``tolerance_s`` and the IMU keeps its samples; why:
+        the orientation factor carries a sample to its frame at a constant
+        rate, good over a few ms, so the sample should stay the nearest one."""
+        imus = tuple(
+            align_imu(i.index, i.name, i.segment, i.point, i.stream, self.stamps_ns, float(clock_offset_s[i.index]))
+            if i.stream is not None and abs(float(clock_offset_s[i.index]) - i.aligned_offset_s) > tolerance_s
+            else i
+            for i in self.imus
+        )
+        return dataclasses.replace(self, imus=imus)
+
     def window(self, start: int, stop: int) -> "Problem":
         """The measurements of frames ``[start, stop)``, re-indexed from 0."""
 
@@ -194,8 +234,8 @@ class Problem:
             m = keep(i.frames)
             a = (i.accel_frames >= start + 1) & (i.accel_frames < stop - 1)  # both neighbours inside
             imus.append(dataclasses.replace(
-                i, frames=i.frames[m] - start, R_world_sensor=i.R_world_sensor[m],
-                accel_frames=i.accel_frames[a] - start, v_world=i.v_world[a],
+                i, frames=i.frames[m] - start, R_world_sensor=i.R_world_sensor[m], omega_sensor=i.omega_sensor[m],
+                lead_s=i.lead_s[m], accel_frames=i.accel_frames[a] - start, v_world=i.v_world[a], v_rate=i.v_rate[a],
             ))
         h = keep(self.headset_frames)
         feet = self.foot_acceleration_mps2
@@ -230,6 +270,23 @@ def segment_seen(problem: Problem, segment: int) -> np.ndarray | None:
     for cam in problem.cameras:
         seen[cam.frames[np.all(cam.visible[:, ends], axis=1)]] = True
     return seen
+
+
+def align_imu(
+    index: int, name: str, segment: int, point: ImuPoint | None, stream: ImuStream, grid: np.ndarray, clock_offset_s: float = 0.0
+) -> ImuData:
+    """One IMU's measurements on the frames ``grid`` (stamps [ns]) with its
+    clock ``clock_offset_s`` [s] ahead of the cameras': each frame's sample
+    nearest the frame's instant on the IMU's clock, and the specific force
+    averaged over each frame's span at the samples' true times
+    (:mod:`egograph.solvers.alignment`)."""
+    # a lone sample matches only a frame at its own stamp
+    f_idx, samples = orientation_measurements(grid, stream, None if len(stream.stamps_ns) > 1 else 0, clock_offset_s)
+    a_idx, v, v_rate = acceleration_measurements(grid, stream, clock_offset_s)
+    return ImuData(
+        index, name, segment, f_idx, samples.R_world_sensor, point, a_idx, v,
+        samples.omega_sensor, samples.lead_s, v_rate, float(clock_offset_s), stream,
+    )  # fmt: skip
 
 
 def _index_of(grid: np.ndarray, stamps: np.ndarray) -> np.ndarray:
@@ -367,8 +424,8 @@ def build_problem(rec: Recording, gate: HeadsetGateConfig = HeadsetGateConfig())
             segment = placement_segment(placement)
         except ValueError as exc:
             raise ProblemError(str(exc)) from None
-        # a lone sample matches only a frame at its own stamp
-        f_idx, R = orientation_measurements(grid, stream, None if len(stream.stamps_ns) > 1 else 0)
+        imu = align_imu(i, placement.name, segment, imu_point(placement), stream, grid)
+        f_idx, a_idx = imu.frames, imu.accel_frames
         if len(stream.stamps_ns) and (stream.stamps_ns.max() < grid[0] or stream.stamps_ns.min() > grid[-1]):
             t0, t1, c0, c1 = (float(x) * 1e-9 for x in (stream.stamps_ns.min(), stream.stamps_ns.max(), grid[0], grid[-1]))
             log.warning(
@@ -378,7 +435,9 @@ def build_problem(rec: Recording, gate: HeadsetGateConfig = HeadsetGateConfig())
             )
         elif len(f_idx) < grid.size:
             log.info("IMU %s: %d of %d frames have no sample nearby", placement.name, grid.size - len(f_idx), grid.size)
-        a_idx, v = acceleration_measurements(grid, stream)
+        bad_rate = int(np.sum(~np.all(np.isfinite(stream.angular_velocity), axis=1)))
+        if bad_rate:
+            log.warning("IMU %s: %d samples without a finite gyroscope rate: not carried to their frames' instants", placement.name, bad_rate)
         foot = foot_of_imu_segment(placement.segment)
         if foot is not None:
             feet = np.full((grid.size, NUM_FEET), np.nan) if feet is None else feet
@@ -391,5 +450,5 @@ def build_problem(rec: Recording, gate: HeadsetGateConfig = HeadsetGateConfig())
                 "IMU %s: %d of %d interior frames have no specific-force measurement (gaps in its samples)",
                 placement.name, grid.size - 2 - len(a_idx), grid.size - 2,
             )
-        imus.append(ImuData(i, placement.name, segment, f_idx, R, imu_point(placement), a_idx, v))
+        imus.append(imu)
     return Problem(rec.rig, rec.scene, grid, h_frames, T_head, tuple(cameras), tuple(imus), feet)

@@ -56,6 +56,7 @@ def estimate_from_frames(frames: list[FrameEstimate], rig: Rig, method: str) -> 
     q = BodyModel.to_q(np.stack([f.T_world_pelvis for f in frames]), np.stack([f.R_local for f in frames]))
     R_mount = np.stack([f.R_seg_imu for f in frames])  # (N, I, 3, 3)
     heading = np.stack([f.heading for f in frames])  # (N, I)
+    clock = np.stack([f.clock_offset_s for f in frames])  # (N, I)
     return Estimate(
         method=method,
         stamps_ns=np.array([f.stamp_ns for f in frames], dtype=np.int64),
@@ -64,6 +65,7 @@ def estimate_from_frames(frames: list[FrameEstimate], rig: Rig, method: str) -> 
         bone_lengths=frames[-1].bone_lengths.copy(),
         imu_mountings={p.name: lie.matrix_to_quat(R_mount[:, i]) for i, p in enumerate(rig.imus)},
         imu_heading_offsets={p.name: heading[:, i].copy() for i, p in enumerate(rig.imus)},
+        imu_clock_offsets={p.name: clock[:, i].copy() for i, p in enumerate(rig.imus)},
     )
 
 

@@ -81,6 +81,7 @@ def crop(rec: Recording, seconds: float) -> Recording:
         visibility={c: v[t.stamps_ns <= t_end] for c, v in t.visibility.items()},
         outliers={c: v[t.stamps_ns <= t_end] for c, v in t.outliers.items()},
         imu_heading_offsets={n: a[rec.imus[n].stamps_ns <= t_end] for n, a in t.imu_heading_offsets.items()},
+        imu_clock_offsets={n: a[rec.imus[n].stamps_ns <= t_end] for n, a in t.imu_clock_offsets.items()},
     )
     return dataclasses.replace(
         rec,

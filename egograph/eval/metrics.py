@@ -82,6 +82,10 @@ non-finite truth or estimate is skipped; a mean over nothing is ``None``):
   pronation, a thigh's rotation while the knee is straight) is confounded
   with the segment's own twist, so no estimator can do better there than
   its priors.
+* **IMU clock offset [ms]** ``imu_clock_end_ms/<sensor>``: absolute
+  difference between the estimated clock offset at the estimate's last
+  frame and the truth's mean stamp error of that sensor's samples (stamp
+  minus true time), where both are given; ``imu_clock_end_ms``: their mean.
 * **Bone length [cm]** ``bone_length_cm``: mean absolute difference over
   the 23 bones, when truth and estimate both have them.
 """
@@ -607,6 +611,13 @@ def _calibration_metrics(
         values = [v[k] for v in split.values() if v[k] is not None]
         out[f"imu_offset_{part}_end_deg"] = _mean(values)
         out.update({f"imu_offset_{part}_end_deg/{name}": v[k] for name, v in split.items()})
+    clocks = {
+        name: abs(float(np.ravel(estimate.imu_clock_offsets[name])[-1]) - float(np.mean(err))) * 1e3
+        for name, err in truth.imu_clock_offsets.items()
+        if name in estimate.imu_clock_offsets and np.size(err) and np.size(estimate.imu_clock_offsets[name])
+    }
+    out["imu_clock_end_ms"] = _mean(list(clocks.values()))
+    out.update({f"imu_clock_end_ms/{name}": v for name, v in clocks.items()})
     return out
 
 

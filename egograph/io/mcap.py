@@ -28,12 +28,15 @@ the others carry one message per entry of their stream::
     /tf                             foxglove.FrameTransform         head -> cam_<cam> once, world -> head per
                                                                     headset frame; for viewers, not read
     /estimate/calibration        1  egograph.EstimateCalibration    method, bone_lengths [m], imu_mountings,
-                                                                    imu_heading_offsets [rad] (per frame)
+                                                                    imu_heading_offsets [rad] (per frame),
+                                                                    optional imu_clock_offsets [s] (per frame)
     /estimate/configuration         egograph.Configuration          q: Pinocchio configuration (99 floats)
     /estimate/keypoints             egograph.KeypointPositions      positions [m] (world), optional sigma [m]
     /truth/calibration           1  egograph.TruthCalibration       segment_names, bone_lengths [m] or null,
                                                                     imu_mountings, imu_heading_offsets [rad]
-                                                                    (per IMU sample), imu_world_alignment
+                                                                    (per IMU sample), imu_world_alignment,
+                                                                    optional imu_clock_offsets [s] (per IMU
+                                                                    sample: its stamp minus true time)
     /truth/keypoints                egograph.KeypointPositions      positions [m] (world); the truth stamps
     /truth/segment_orientations     egograph.SegmentOrientations    orientations, in segment_names order
     /truth/camera/<cam>/visibility  egograph.KeypointVisibility     class per keypoint: 0 visible, 1 occluded,
@@ -410,7 +413,9 @@ def _build_schemas() -> dict[str, dict[str, Any]]:
                 "bone_lengths": _arr(_num(), "[m], egograph's bones.", length=NUM_BONES),
                 "imu_mountings": _ESTIMATED_MOUNTINGS,
                 "imu_heading_offsets": _map(_NUMBERS, "IMU name -> heading offset [rad] per frame."),
+                "imu_clock_offsets": _map(_NUMBERS, "IMU name -> clock offset [s] (stamps minus camera time) per frame."),
             },
+            optional=("imu_clock_offsets",),
             versioned=True,
         ),
         _message_schema(
@@ -422,8 +427,9 @@ def _build_schemas() -> dict[str, dict[str, Any]]:
                 "imu_mountings": _IMU_QUATERNIONS,
                 "imu_heading_offsets": _map(_NUMBERS, "IMU name -> heading error [rad] per IMU sample."),
                 "imu_world_alignment": _IMU_QUATERNIONS,
+                "imu_clock_offsets": _map(_NUMBERS, "IMU name -> stamp minus true time [s] per IMU sample."),
             },
-            optional=("bone_lengths",),
+            optional=("bone_lengths", "imu_clock_offsets"),
             versioned=True,
         ),
         _message_schema(
@@ -708,13 +714,13 @@ def _validate_imu_rotations(where: _Where, rig: Rig, name: str, rotations: dict[
         _quaternions(where, f"{name}[{imu!r}]", q, (4,), one_off=True)
 
 
-def _validate_heading_offsets(
-    where: _Where, rig: Rig, offsets: dict[str, Any], length: Callable[[str, Any], int]
+def _validate_imu_series(
+    where: _Where, rig: Rig, offsets: dict[str, Any], length: Callable[[str, Any], int], name: str = "imu_heading_offsets"
 ) -> None:
-    """A per-IMU dict of (length(imu, value),) finite heading offsets [rad], keyed by rig IMUs."""
+    """A per-IMU dict of (length(imu, value),) finite values (heading [rad] or clock [s] offsets), keyed by rig IMUs."""
     for imu, a in offsets.items():
-        _member(f"{where.topic} message 0: imu_heading_offsets", "IMU", imu, [i.name for i in rig.imus])
-        _finite(where, f"imu_heading_offsets[{imu!r}]", a, (length(imu, a),), one_off=True)
+        _member(f"{where.topic} message 0: {name}", "IMU", imu, [i.name for i in rig.imus])
+        _finite(where, f"{name}[{imu!r}]", a, (length(imu, a),), one_off=True)
 
 
 def _validate_bone_lengths(where: _Where, bone_lengths: Any) -> None:
@@ -741,7 +747,8 @@ def _validate_truth(t: Truth, rec: Recording) -> None:
     def samples(imu: str, a: Any) -> int:  # one offset per IMU sample, where the IMU's stream is there
         return len(rec.imus[imu].stamps_ns) if imu in rec.imus else int(np.size(a))
 
-    _validate_heading_offsets(calibration, rig, t.imu_heading_offsets, samples)
+    _validate_imu_series(calibration, rig, t.imu_heading_offsets, samples)
+    _validate_imu_series(calibration, rig, t.imu_clock_offsets, samples, "imu_clock_offsets")
     cameras = [c.name for c in rig.cameras]
     for cam, vis in t.visibility.items():
         topic = _TRUTH_VISIBILITY.format(cam)
@@ -778,7 +785,8 @@ def _validate_estimate(e: Estimate, rec: Recording) -> None:
         _member(f"{calibration.topic} message 0: imu_mountings", "IMU", imu, [i.name for i in rec.rig.imus])
         shape = (4,) if np.ndim(q) == 1 else (n, 4)
         _quaternions(calibration, f"imu_mountings[{imu!r}]", q, shape, one_off=True)
-    _validate_heading_offsets(calibration, rec.rig, e.imu_heading_offsets, lambda imu, a: n)
+    _validate_imu_series(calibration, rec.rig, e.imu_heading_offsets, lambda imu, a: n)
+    _validate_imu_series(calibration, rec.rig, e.imu_clock_offsets, lambda imu, a: n, "imu_clock_offsets")
 
 
 # --------------------------------------------------------------------------
@@ -972,6 +980,7 @@ def _estimate_streams(e: Estimate, t0: int) -> list[_Stream]:
         bone_lengths=_floats(e.bone_lengths),
         imu_mountings=_quaternion_map(e.imu_mountings),
         imu_heading_offsets=_floats_map(e.imu_heading_offsets),
+        **({"imu_clock_offsets": _floats_map(e.imu_clock_offsets)} if e.imu_clock_offsets else {}),
     )
     keypoints = {"positions": _json_rows(e.keypoints, _vectors_json)}
     if e.keypoint_sigma is not None:
@@ -993,6 +1002,8 @@ def _truth_streams(t: Truth, t0: int) -> list[_Stream]:
     }
     if t.bone_lengths is not None:
         calibration["bone_lengths"] = _floats(t.bone_lengths)
+    if t.imu_clock_offsets:
+        calibration["imu_clock_offsets"] = _floats_map(t.imu_clock_offsets)
     streams = [
         _one_off(_TRUTH_CALIBRATION, _TRUTH_CALIBRATION_SCHEMA, t0, **calibration),
         _frame_stream(_TRUTH_KEYPOINTS, _KEYPOINT_POSITIONS, stamps, positions=_json_rows(t.keypoints, _vectors_json)),
@@ -1773,6 +1784,7 @@ def _decode_estimate(c: _Contents, rig: Rig, calibration: _Where, doc: dict[str,
         imu_mountings=_decode_map(calibration, doc, "imu_mountings", _quaternion_value_or_track),
         imu_heading_offsets=_decode_map(calibration, doc, "imu_heading_offsets", _number_list),
         keypoint_sigma=None if sigma is None else _array(at_keypoints, "sigma", sigma, (k,), _FLOAT),
+        imu_clock_offsets=_decode_map(calibration, doc, "imu_clock_offsets", _number_list) if "imu_clock_offsets" in doc else {},
     )
 
 
@@ -1822,6 +1834,7 @@ def _decode_truth(c: _Contents, rig: Rig, calibration: _Where, doc: dict[str, An
         p_world_head=None if head is None else head[0],
         q_world_head=None if head is None else head[1],
         imu_world_alignment=_decode_map(calibration, doc, "imu_world_alignment", _quaternion_value),
+        imu_clock_offsets=_decode_map(calibration, doc, "imu_clock_offsets", _number_list) if "imu_clock_offsets" in doc else {},
     )
 
 
@@ -1955,12 +1968,18 @@ def _read_truth(c: _Contents, rec: Recording) -> Truth | None:
     c.keep_raw = False
     if truth is None:
         return None
-    offsets = dict(truth.imu_heading_offsets)  # one per IMU sample: follow the samples the lenient reader kept
-    for imu, a in offsets.items():
-        idx, n = c.kept.get(_IMU.format(imu), (None, -1))
-        if idx is not None and len(a) == n:
-            offsets[imu] = a[idx]
-    truth = dataclasses.replace(truth, imu_heading_offsets=offsets)
+    def kept(per_sample: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """One value per IMU sample: follow the samples the lenient reader kept."""
+        out = dict(per_sample)
+        for imu, a in out.items():
+            idx, n = c.kept.get(_IMU.format(imu), (None, -1))
+            if idx is not None and len(a) == n:
+                out[imu] = a[idx]
+        return out
+
+    truth = dataclasses.replace(
+        truth, imu_heading_offsets=kept(truth.imu_heading_offsets), imu_clock_offsets=kept(truth.imu_clock_offsets)
+    )
     _validate_truth(truth, rec)
     for topic, raw in c._channels.items():
         if topic.startswith("/truth/"):

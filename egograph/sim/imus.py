@@ -134,7 +134,7 @@ def simulate_imu(
     stamps_ns: np.ndarray,
     model: ImuProfile,
     clock: ClockProfile = ClockProfile(),
-) -> tuple[ImuStream, np.ndarray, np.ndarray]:
+) -> tuple[ImuStream, np.ndarray, np.ndarray, np.ndarray]:
     """One IMU's samples (module docstring).
 
     Args:
@@ -156,7 +156,8 @@ def simulate_imu(
 
     Returns:
         stream; q_seg_imu (4,) true mounting (w, x, y, z) at the first sample;
-        heading (M,) [rad] heading error of each sample.
+        heading (M,) [rad] heading error of each sample; clock (M,) [s] each
+        stamp minus its true time (offset and drift; not the jitter).
     """
     t = _check_times(times_s)
     m = stamps_ns.shape[0]
@@ -201,4 +202,4 @@ def simulate_imu(
         specific_force=f,
         angular_velocity=omega,
     )
-    return stream, lie.matrix_to_quat(R_seg_imu), heading
+    return stream, lie.matrix_to_quat(R_seg_imu), heading, stamps_ns * 1e-9 - t_true

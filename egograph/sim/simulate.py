@@ -235,7 +235,7 @@ def simulate(motion: Motion, profile: SensorProfile, seed: int) -> Recording:
     headset = HeadsetStream(stamps[kept], p_head, q_head)
 
     imu_stamps = imus.imu_stamps_ns(stamps[-1], profile.imu_rate_hz)
-    imu_streams, mountings, headings = {}, {}, {}
+    imu_streams, mountings, headings, clocks = {}, {}, {}, {}
     for placement in profile.imus.placements:
         s = sk.SEGMENT_INDEX[placement.segment]
         p_imu = imus.imu_point(P, placement)
@@ -243,13 +243,14 @@ def simulate(motion: Motion, profile: SensorProfile, seed: int) -> Recording:
             p_imu = p_imu + imus.off_axis_offset(
                 stream_rng(seed, f"imu_strap/{placement.name}"), P, R_seg, placement, profile.imus.off_axis_m
             )  # fmt: skip
-        stream, mounting, heading = imus.simulate_imu(
+        stream, mounting, heading, clock = imus.simulate_imu(
             stream_rng(seed, f"imu/{placement.name}"), placement, times_s,
             p_imu, R_seg[:, s], imu_stamps, profile.imus, profile.clocks,
         )
         imu_streams[placement.name] = stream
         mountings[placement.name] = mounting
         headings[placement.name] = heading
+        clocks[placement.name] = clock
 
     truth = Truth(
         stamps_ns=stamps,
@@ -259,6 +260,7 @@ def simulate(motion: Motion, profile: SensorProfile, seed: int) -> Recording:
         bone_lengths=ret.body.bone_lengths,
         imu_mountings=mountings,
         imu_heading_offsets=headings,
+        imu_clock_offsets=clocks,
         visibility=visibility,
         outliers=outliers,
         contacts=foot_contacts(motion, profile.ground_normal, profile.ground_offset),

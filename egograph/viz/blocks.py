@@ -167,7 +167,7 @@ def estimate_rows(
     kin = batch.kin
     F = kin.num_frames
     cams, T_head = reprojections(batch, [c.camera for c in problem.cameras], config.keypoints)
-    R_mount, heading = estimate_calibration(estimate, problem.rig)
+    R_mount, heading, _ = estimate_calibration(estimate, problem.rig)
     mounting_rotvec = np.rad2deg(lie.so3_log(R_mount))  # (F, I, 3)
     T_imu, R_meas_rel, mounting = {}, {}, {}
     for i, placement in enumerate(problem.rig.imus):

@@ -60,22 +60,26 @@ def attributed_frames(lin: Linearization) -> np.ndarray:
 # --------------------------------------------------------------------------
 
 
-def estimate_calibration(estimate: Estimate, rig: Rig) -> tuple[np.ndarray, np.ndarray]:
+def estimate_calibration(estimate: Estimate, rig: Rig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-frame IMU calibration of ``estimate`` in rig order.
 
-    Returns ``R_seg_imu`` (N, I, 3, 3) and heading (N, I) [rad]; an IMU the
-    estimate has no calibration for keeps identity and 0.
+    Returns ``R_seg_imu`` (N, I, 3, 3), heading (N, I) [rad] and clock
+    offset (N, I) [s]; an IMU the estimate has no calibration for keeps
+    identity and 0.
     """
     n, names = len(estimate.stamps_ns), [p.name for p in rig.imus]
     R = np.tile(np.eye(3), (n, len(names), 1, 1))
     heading = np.zeros((n, len(names)))
+    clock = np.zeros((n, len(names)))
     for i, name in enumerate(names):
         if name in estimate.imu_mountings:
             q = np.asarray(estimate.imu_mountings[name], dtype=float)
             R[:, i] = lie.quat_to_matrix(np.broadcast_to(q, (n, 4)))
         if name in estimate.imu_heading_offsets:
             heading[:, i] = np.broadcast_to(np.asarray(estimate.imu_heading_offsets[name], dtype=float), (n,))
-    return R, heading
+        if name in estimate.imu_clock_offsets:
+            clock[:, i] = np.broadcast_to(np.asarray(estimate.imu_clock_offsets[name], dtype=float), (n,))
+    return R, heading, clock
 
 
 def state_from_estimate(estimate: Estimate, rig: Rig, rows: slice = slice(None), calibration_row: int | None = None) -> State:
@@ -85,9 +89,10 @@ def state_from_estimate(estimate: Estimate, rig: Rig, rows: slice = slice(None),
     (default the first of ``rows``): a State holds one calibration.
     """
     T, R_local = BodyModel.from_q(np.asarray(estimate.q)[rows])
-    R_mount, heading = estimate_calibration(estimate, rig)
+    R_mount, heading, clock = estimate_calibration(estimate, rig)
     c = (rows.start or 0) if calibration_row is None else calibration_row
-    return State(T, R_local, np.asarray(estimate.bone_lengths, dtype=float).copy(), CalibrationState(R_mount[c], heading[c]))
+    calib = CalibrationState(R_mount[c], heading[c], clock[c])
+    return State(T, R_local, np.asarray(estimate.bone_lengths, dtype=float).copy(), calib)
 
 
 def estimate_body(estimate: Estimate) -> BodyModel:
@@ -109,12 +114,13 @@ def check_on_frames(problem: Problem, estimate: Estimate, frames: np.ndarray) ->
 # --------------------------------------------------------------------------
 
 
-def _windows(R_mount: np.ndarray, heading: np.ndarray, max_frames: int) -> list[tuple[int, int]]:
+def _windows(R_mount: np.ndarray, heading: np.ndarray, clock: np.ndarray, max_frames: int) -> list[tuple[int, int]]:
     """[start, stop) runs of frames with one calibration, at most ``max_frames`` long."""
     n = len(heading)
     if n == 0:
         return []
     changed = np.any(R_mount[1:] != R_mount[:-1], axis=(1, 2, 3)) | np.any(heading[1:] != heading[:-1], axis=1)
+    changed |= np.any(clock[1:] != clock[:-1], axis=1)
     cuts = [0, *(np.nonzero(changed)[0] + 1).tolist(), n]
     out = []
     for a, b in zip(cuts[:-1], cuts[1:]):
@@ -141,10 +147,9 @@ def linearize_estimate(
     """
     T = problem.num_frames
     check_on_frames(problem, estimate, np.arange(T))
-    R_mount, heading = estimate_calibration(estimate, problem.rig)
     template = problem_template_lengths(problem, config)
     weights = contact_beliefs(problem, state_from_estimate(estimate, problem.rig), config)
-    for a, b in _windows(R_mount, heading, window_frames):
+    for a, b in _windows(*estimate_calibration(estimate, problem.rig), window_frames):
         a0, b0 = max(a - 1, 0), min(b + 1, T)
         sub = problem.window(a0, b0)
         state = state_from_estimate(estimate, problem.rig, slice(a0, b0), calibration_row=a)
@@ -496,6 +501,7 @@ def estimate_at(estimate: Estimate, rows) -> Estimate:
     frames = rows
     mount = {k: (v[frames] if np.ndim(v) == 2 else v) for k, v in estimate.imu_mountings.items()}
     heading = {k: np.asarray(v)[frames] for k, v in estimate.imu_heading_offsets.items()}
+    clock = {k: np.asarray(v)[frames] for k, v in estimate.imu_clock_offsets.items()}
     sigma = None if estimate.keypoint_sigma is None else estimate.keypoint_sigma[frames]
     return dataclasses.replace(
         estimate,
@@ -505,6 +511,7 @@ def estimate_at(estimate: Estimate, rows) -> Estimate:
         imu_mountings=mount,
         imu_heading_offsets=heading,
         keypoint_sigma=sigma,
+        imu_clock_offsets=clock,
     )
 
 
@@ -527,6 +534,9 @@ def stack_estimates(estimates: Sequence[Estimate]) -> Estimate:
         imu_mountings={k: mountings(k) for k in first.imu_mountings} if n > 1 else first.imu_mountings,
         imu_heading_offsets={
             k: np.concatenate([np.asarray(e.imu_heading_offsets[k]).reshape(1) for e in estimates]) for k in first.imu_heading_offsets
+        },
+        imu_clock_offsets={
+            k: np.concatenate([np.asarray(e.imu_clock_offsets[k]).reshape(1) for e in estimates]) for k in first.imu_clock_offsets
         },
         keypoint_sigma=sigma,
     )

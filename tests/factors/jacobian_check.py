@@ -24,6 +24,7 @@ def random_values(rng, frames, body: BodyModel | None = None, imus=(), spread=0.
     for i in imus:
         values.insert(keys.mounting(i), gtsam.Rot3(lie.so3_exp(rng.normal(size=3) * 0.3)))
         values.insert(keys.heading(i), np.array([rng.normal() * 0.3]))
+        values.insert(keys.clock_offset(i), np.array([rng.normal() * 0.02]))
     return values
 
 

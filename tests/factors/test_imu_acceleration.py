@@ -43,11 +43,13 @@ def jacobian_cases(rng):
     v_exact = (a - GRAVITY_WORLD) @ lie.rot_z(h).T  # Rz(h) (a - g)
     far = v_exact + rng.normal(size=3) * 5.0  # Huber, linear part
     near = v_exact + rng.normal(size=3) * 0.1
+    rate = rng.normal(size=3) * 30.0  # [m/s^3]: the clock offset's column
+    root = imu_point(ImuPlacement("pelvis", "pelvis", 0.2))
     return [
-        ("imu_acceleration_far", make_imu_acceleration_factor(3, DT, 1.3 * DT, far, SHANK, 1, body, ImuAccelerationConfig()), values),
-        ("imu_acceleration_near", make_imu_acceleration_factor(3, DT, 1.3 * DT, near, SHANK, 1, body, ImuAccelerationConfig()), values),
+        ("imu_acceleration_far", make_imu_acceleration_factor(3, DT, 1.3 * DT, far, rate, SHANK, 1, body, ImuAccelerationConfig()), values),
+        ("imu_acceleration_near", make_imu_acceleration_factor(3, DT, 1.3 * DT, near, rate, SHANK, 1, body, ImuAccelerationConfig()), values),
         ("imu_acceleration_ls_root", make_imu_acceleration_factor(
-            3, DT, DT, far, imu_point(ImuPlacement("pelvis", "pelvis", 0.2)), 1, body, ImuAccelerationConfig(kernel=None)), values),
+            3, DT, DT, far, rate, root, 1, body, ImuAccelerationConfig(kernel=None)), values),
     ]
 
 
@@ -80,7 +82,7 @@ def test_zero_residual_at_consistent_measurements():
     calib = CalibrationState(np.stack([np.eye(3)] * 2), np.array([0.0, -0.4]))
     v = (a - GRAVITY_WORLD) @ lie.rot_z(-0.4).T
     f = np.stack([t - 1, t, t + 1], axis=1)
-    lin = linearize_imu_acceleration(batch, f, f, dt[t - 1], dt[t], v, SHANK, 1, calib, ImuAccelerationConfig())
+    lin = linearize_imu_acceleration(batch, f, f, dt[t - 1], dt[t], v, np.zeros_like(v), SHANK, 1, calib, ImuAccelerationConfig())
     np.testing.assert_allclose(lin.residual, 0, atol=1e-9)
     assert set(lin.jacobians) == {"frame0", "frame1", "frame2", "lengths", "calibration"}
     np.testing.assert_array_equal(lin.imu, 1)

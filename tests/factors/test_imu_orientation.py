@@ -9,6 +9,7 @@ from egograph.factors.core import BodyBatch, CalibrationState
 from egograph.factors.imu_orientation import (
     CalibrationPriorConfig,
     ImuOrientationConfig,
+    ImuOrientationMeasurements,
     linearize_calibration_prior,
     linearize_imu_orientation,
     linearize_mounting_twist,
@@ -38,8 +39,15 @@ def jacobian_cases(rng):
     body = BodyModel.template()
     values = random_values(rng, [3], body, imus=[1])
     R_model = _model_orientation(values, 3, 1, SEG, body)
-    far = R_model @ lie.so3_exp(rng.normal(size=3) * 0.4)  # Huber, linear part
-    near = R_model @ lie.so3_exp(rng.normal(size=3) * 0.01)  # Huber, quadratic part
+    omega, lead = rng.normal(size=(1, 3)) * 3.0, np.array([0.006])  # a sample 6 ms before the frame, turning at 3 rad/s
+    # the samples that the model carries to the frame: R_k = M Exp(-omega (lead + delta))
+    back = lie.so3_exp(-omega[0] * (lead[0] + values.atVector(keys.clock_offset(1))[0]))
+
+    def sample(M):
+        return ImuOrientationMeasurements((M @ back)[None], omega, lead)
+
+    far = sample(R_model @ lie.so3_exp(rng.normal(size=3) * 0.4))  # Huber, linear part
+    near = sample(R_model @ lie.so3_exp(rng.normal(size=3) * 0.01))  # Huber, quadratic part
     cases = [
         ("imu_orientation_far", make_imu_orientation_factor(3, far, SEG, 1, body, ImuOrientationConfig()), values),
         ("imu_orientation_near", make_imu_orientation_factor(3, near, SEG, 1, body, ImuOrientationConfig()), values),
@@ -74,10 +82,10 @@ def _measure(batch, calib, segment, imu):
 def test_zero_residual_at_truth():
     batch, calib = _truth(np.random.default_rng(1))
     R_meas = _measure(batch, calib, SEG, 2)
-    lin = linearize_imu_orientation(batch, np.arange(6), R_meas, SEG, 2, calib, ImuOrientationConfig())
+    lin = linearize_imu_orientation(batch, np.arange(6), ImuOrientationMeasurements.at_stamps(R_meas), SEG, 2, calib, ImuOrientationConfig())
     np.testing.assert_allclose(lin.residual, 0, atol=1e-9)
     assert lin.residual.shape == (6, 3) and lin.frames.shape == (6, 1)
-    assert lin.jacobians["frame0"].shape == (6, 3, 75) and lin.jacobians["calibration"].shape == (6, 3, 4)
+    assert lin.jacobians["frame0"].shape == (6, 3, 75) and lin.jacobians["calibration"].shape == (6, 3, 5)
     np.testing.assert_array_equal(lin.imu, 2)
 
 
@@ -86,7 +94,7 @@ def test_wrong_mounting_gives_its_angle():
     R_meas = _measure(batch, calib, SEG, 0)
     axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
     wrong = CalibrationState(calib.R_seg_imu @ lie.so3_exp(np.deg2rad(15.0) * axis), calib.heading)
-    lin = linearize_imu_orientation(batch, np.arange(6), R_meas, SEG, 0, wrong, ImuOrientationConfig())
+    lin = linearize_imu_orientation(batch, np.arange(6), ImuOrientationMeasurements.at_stamps(R_meas), SEG, 0, wrong, ImuOrientationConfig())
     np.testing.assert_allclose(np.rad2deg(np.linalg.norm(lin.raw, axis=-1)), 15.0, atol=1e-9)
     # 7.5 sigma is beyond the Huber threshold: the whitened norm is sqrt(2 rho(7.5)) < 7.5
     s = np.linalg.norm(lin.residual, axis=-1)
@@ -100,10 +108,11 @@ def test_heading_derivative_sign():
     cfg = ImuOrientationConfig(kernel=None)
     d = 1e-3
     turned = CalibrationState(calib.R_seg_imu, calib.heading + np.array([0.0, d, 0.0]))
-    lin = linearize_imu_orientation(batch, np.arange(6), R_meas, SEG, 1, turned, cfg)
+    meas = ImuOrientationMeasurements.at_stamps(R_meas)
+    lin = linearize_imu_orientation(batch, np.arange(6), meas, SEG, 1, turned, cfg)
     world_error = np.einsum("nij,nj->ni", R_meas, lin.raw)  # R_meas Log(R_meas^T R_est), world frame
     np.testing.assert_allclose(world_error, np.tile([0.0, 0.0, d], (6, 1)), atol=1e-12)
-    lin0 = linearize_imu_orientation(batch, np.arange(6), R_meas, SEG, 1, calib, cfg)
+    lin0 = linearize_imu_orientation(batch, np.arange(6), meas, SEG, 1, calib, cfg)
     J_h = lin0.jacobians["calibration"][:, :, 3] * cfg.sigma_rad
     np.testing.assert_allclose(np.einsum("nij,nj->ni", R_meas, J_h), np.tile([0.0, 0.0, 1.0], (6, 1)), atol=1e-12)
 
@@ -111,7 +120,9 @@ def test_heading_derivative_sign():
 def test_rejects_mismatched_measurements():
     batch, calib = _truth(np.random.default_rng(4))
     with pytest.raises(ValueError):
-        linearize_imu_orientation(batch, np.arange(6), np.tile(np.eye(3), (5, 1, 1)), SEG, 0, calib, ImuOrientationConfig())
+        linearize_imu_orientation(
+            batch, np.arange(6), ImuOrientationMeasurements.at_stamps(np.tile(np.eye(3), (5, 1, 1))), SEG, 0, calib, ImuOrientationConfig()
+        )
     with pytest.raises(ValueError):
         ImuOrientationConfig(kernel="tukey")
 
@@ -123,15 +134,16 @@ def test_calibration_prior():
     np.testing.assert_allclose(lin.residual, 0, atol=1e-15)
     assert lin.frames.shape == (3, 0) and list(lin.imu) == [0, 1, 2]
     R = lie.so3_exp(np.array([[0.0, np.deg2rad(30.0), 0.0]]))
-    lin = linearize_calibration_prior(CalibrationState(R, np.array([np.deg2rad(-45.0)])), cfg)
-    np.testing.assert_allclose(lin.residual, [[0.0, 1.0, 0.0, -1.0]], atol=1e-12)
+    lin = linearize_calibration_prior(CalibrationState(R, np.array([np.deg2rad(-45.0)]), np.array([0.1])), cfg)
+    np.testing.assert_allclose(lin.residual, [[0.0, 1.0, 0.0, -1.0, 2.0]], atol=1e-12)
     # the factor reads only the calibration keys
     factor = make_calibration_prior_factor(4, cfg)
-    assert list(factor.keys()) == [keys.mounting(4), keys.heading(4)]
+    assert list(factor.keys()) == [keys.mounting(4), keys.heading(4), keys.clock_offset(4)]
     values = gtsam.Values()
     values.insert(keys.mounting(4), gtsam.Rot3(R[0]))
     values.insert(keys.heading(4), np.array([np.deg2rad(-45.0)]))
-    np.testing.assert_allclose(factor.whitenedError(values), [0.0, 1.0, 0.0, -1.0], atol=1e-12)
+    values.insert(keys.clock_offset(4), np.array([-0.05]))
+    np.testing.assert_allclose(factor.whitenedError(values), [0.0, 1.0, 0.0, -1.0, -1.0], atol=1e-12)
 
 
 def test_mounting_twist_prior_holds_only_the_turn_about_the_limb():

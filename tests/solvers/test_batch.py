@@ -18,7 +18,7 @@ from egograph.body.model import BodyModel
 from egograph.eval.metrics import evaluate
 from egograph.factors.core import CalibrationState
 from egograph.io.retarget import fit_configuration
-from egograph.sim.profile import load_profile
+from egograph.sim.profile import ClockProfile, load_profile
 from egograph.sim.simulate import load_motion, simulate
 from egograph.solvers.batch import BatchConfig, estimate_from_state, optimise, smooth
 from egograph.solvers.initialise import initialise
@@ -273,12 +273,12 @@ def test_stream_system_of_wide_narrow_and_tiled_items_is_the_dense_normal_equati
     tiled = Linearization.tiled("tiled", dense.frames, dense.residual,
                                 {r: tile_dense(J, groups) for r, J in dense.jacobians.items()}, groups)
     unary = Linearization.dense("unary", np.array([[4]]), rng.normal(size=(1, 3)),
-                                {"frame0": rng.normal(size=(1, 3, 75)), "calibration": np.zeros((1, 3, 4))}, imu=np.array([2]))
+                                {"frame0": rng.normal(size=(1, 3, 75)), "calibration": np.zeros((1, 3, ROLE_DIMS["calibration"]))}, imu=np.array([2]))
     frame_keys = [keys.config(10 + t) for t in range(6)]  # frame 5 is in no item
     system = stack([wide, narrow, tiled, unary], frame_keys, num_imus=4)
 
     ordered = frame_keys[:5] + [keys.lengths()] + [keys.imu_calibration(i) for i in range(3)]
-    dims = [75] * 5 + [ROLE_DIMS["lengths"], 4, 4, 4]
+    dims = [75] * 5 + [ROLE_DIMS["lengths"]] + [ROLE_DIMS["calibration"]] * 3
     assert system.keys == ordered
     offset = dict(zip(ordered, np.cumsum([0] + dims[:-1])))
     J_rows, b_rows = [], []
@@ -344,17 +344,40 @@ def test_calibration_learns_only_on_seen_segments_when_asked(noisy):
         assert np.all(b.jacobians["calibration"][~seen] == 0) and np.any(a.jacobians["calibration"][~seen] != 0)
 
 
+# ------------------------------------------------------------------ clocks
+
+
+def test_imu_clock_offsets_are_estimated_where_the_limb_moves():
+    """IMU stamps 20 ms ahead of the cameras (the egovip-realistic clocks'
+    range): the wrists' offsets come back within a few ms (measured: 21.3 and
+    20.1 ms) and the estimate is no worse than that of the same motion without
+    the offset (1.17 against 1.39 cm). The ankles' offsets are not asserted:
+    the contact model pulls them (measured: 12 and 45 ms here, 10 and 32 with
+    no offset; the README's status)."""
+    base = load_profile(None)
+    errors = {}
+    for offset in (0.0, 0.02):
+        rec = simulate(load_motion(MOTION), dataclasses.replace(base, clocks=ClockProfile(imu_offset_s=(offset, offset))), seed=0)
+        est, _ = smooth(blind(rec), BatchConfig(progress=False))
+        errors[offset] = evaluate(rec.truth, est, scene=rec.scene)["mpjpe_cm"]
+        for wrist in ("l_wrist", "r_wrist"):
+            assert abs(est.imu_clock_offsets[wrist][-1] - offset) < 0.003, (wrist, offset, est.imu_clock_offsets[wrist][-1])
+    assert errors[0.02] < 1.05 * errors[0.0], errors
+
+
 # ------------------------------------------------------------------ accelerometers
 
 
 def test_solve_stages_bring_in_the_accelerometers_after_the_other_families():
-    from egograph.solvers.batch import solve_stages
+    from egograph.solvers.batch import Stage, solve_stages
 
     config = BatchConfig(max_iterations=40, acceleration_start_iteration=20, acceleration_lengths_held_iterations=10)
     stages = solve_stages(config)
-    assert [(c.factors.imu_acceleration is not None, n, held) for c, n, held in stages] == [(False, 20, False), (True, 10, True), (True, 10, False)]
+    assert [(s.config.factors.imu_acceleration is not None, s.iterations, s.hold_lengths, s.hold_clocks) for s in stages] == [
+        (False, 20, False, True), (True, 10, True, False), (True, 10, False, False)
+    ]
     without = dataclasses.replace(config, factors=dataclasses.replace(config.factors, imu_acceleration=None))
-    assert solve_stages(without) == [(without, 40, False)]
+    assert solve_stages(without) == [Stage(without, 40)]
 
 
 def test_accelerometers_steady_the_unseen_joints(noisy):

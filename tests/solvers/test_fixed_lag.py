@@ -15,7 +15,7 @@ import pytest
 from egograph import keys
 from egograph.eval.metrics import evaluate
 from egograph.messages import messages_from_recording
-from egograph.sim.profile import load_profile
+from egograph.sim.profile import ClockProfile, load_profile
 from egograph.sim.simulate import load_motion, simulate
 from egograph.solvers.fixed_lag import FixedLagConfig, FixedLagEstimator
 from egograph.solvers.replay import stream_recording
@@ -384,6 +384,19 @@ def test_imus_off_the_camera_grid_stream_without_a_recovery(rec, streamed, caplo
     assert stats.recoveries == 0
     assert not [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING and r.name.startswith("egograph.solvers")]
     assert mpjpe(rec, causal) < mpjpe(rec, streamed[0]) + 0.5
+
+
+def test_the_stream_learns_a_clock_offset_from_the_frames_that_see_the_limb():
+    """IMU stamps 20 ms ahead of the cameras: by the end of the 8 s clip the
+    wrists' offsets are within a few ms (measured: 17.95 and 20.35 ms). The
+    ankles learn only in the few frames that see the shank whole (measured:
+    -3.0 and 1.1 ms), so they are not asserted."""
+    profile = dataclasses.replace(load_profile(None), clocks=ClockProfile(imu_offset_s=(0.02, 0.02)))
+    rec = simulate(load_motion("procedural:8"), profile, seed=0)
+    causal, _, stats = stream_recording(rec, FixedLagConfig(lag_s=1.0))
+    assert stats.recoveries == 0
+    for wrist in ("l_wrist", "r_wrist"):
+        assert abs(causal.imu_clock_offsets[wrist][-1] - 0.02) < 0.005, (wrist, causal.imu_clock_offsets[wrist][-1])
 
 
 def test_a_failure_is_named_in_one_line():

@@ -29,7 +29,7 @@ def dense_system(lins: list[Linearization], layout: Layout) -> tuple[np.ndarray,
             else:
                 for i in range(n):
                     o = T * NV + layout.imu_offset(int(lin.imu[i]))
-                    J[i, :, o:o + 4] += Jr[i]
+                    J[i, :, o:o + ROLE_DIMS["calibration"]] += Jr[i]
         G += np.einsum("nmi,nmj->ij", J, J)
         g -= np.einsum("nmi,nm->i", J, lin.residual)
     return G, g

@@ -10,7 +10,7 @@ import pytest
 from egograph import lie
 from egograph.body.model import BodyModel
 from egograph.factors.core import BodyBatch
-from egograph.factors.imu_orientation import imu_orientation_residual
+from egograph.factors.imu_orientation import imu_orientation_residual, measured_at_frame
 from egograph.factors.keypoints import KeypointConfig, linearize_keypoints
 from egograph.solvers.graph import FactorsConfig, contact_beliefs, linearize_all, problem_template_lengths
 from egograph.viz import entities as ent
@@ -110,14 +110,14 @@ def test_per_frame_calibration_is_honoured(problem, estimate):
         name = imu.name
         R_mount = lie.quat_to_matrix(mountings[name][imu.frames])
         heading = online.imu_heading_offsets[name][imu.frames]
+        M = measured_at_frame(imu.R_world_sensor, imu.omega_sensor, imu.lead_s, online.imu_clock_offsets.get(name, np.zeros(n))[imu.frames])
         expected = np.rad2deg(np.linalg.norm(
-            imu_orientation_residual(imu.R_world_sensor, kin.R_world_seg[imu.frames, imu.segment], R_mount, heading),
-            axis=-1,
+            imu_orientation_residual(M, kin.R_world_seg[imu.frames, imu.segment], R_mount, heading), axis=-1,
         ))
         np.testing.assert_allclose(angle[imu.frames, imu.index], expected, rtol=1e-9, atol=1e-9)
         # the turned half really differs from the static calibration
         static = np.rad2deg(np.linalg.norm(
-            imu_orientation_residual(imu.R_world_sensor, kin.R_world_seg[imu.frames, imu.segment], R_mount[0], heading[0]), axis=-1
+            imu_orientation_residual(M, kin.R_world_seg[imu.frames, imu.segment], R_mount[0], heading[0]), axis=-1
         ))
         assert np.abs(expected - static)[imu.frames >= half].mean() > 2.0
 

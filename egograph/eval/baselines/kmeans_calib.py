@@ -443,7 +443,8 @@ def calibrate_imu(
     """Steps 1-5 of the module docstring for one IMU, frame by frame."""
     problem = f.problem
     n = problem.num_frames
-    frames, R_meas = orientation_measurements(problem.stamps_ns, stream, None if len(stream.stamps_ns) > 1 else 0)
+    frames, samples = orientation_measurements(problem.stamps_ns, stream, None if len(stream.stamps_ns) > 1 else 0)
+    R_meas = samples.R_world_sensor  # the nearest sample, as EgoVIP takes it
     R_mount = np.tile(np.eye(3), (n, 1, 1))
     heading = np.zeros(n)
     mount_ok = np.zeros(n, dtype=bool)

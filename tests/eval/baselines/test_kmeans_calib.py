@@ -175,7 +175,8 @@ def test_lower_bones_follow_eq_5_16(noisy, result):
     from egograph.solvers.alignment import orientation_measurements
 
     for placement in noisy.rig.imus:
-        frames, R_meas = orientation_measurements(est.stamps_ns, noisy.imus[placement.name])
+        frames, samples = orientation_measurements(est.stamps_ns, noisy.imus[placement.name])
+        R_meas = samples.R_world_sensor
         R_mount = lie.quat_to_matrix(est.imu_mountings[placement.name])[frames]
         h = est.imu_heading_offsets[placement.name][frames]
         expected = lie.rot_z(-h) @ R_meas @ np.swapaxes(R_mount, -1, -2)
