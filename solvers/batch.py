@@ -172,8 +172,10 @@ def optimise(problem: Problem, state: State, config: BatchConfig, hold_lengths: 
     """Levenberg-Marquardt from ``state`` (module docstring), in stages when
     the accelerometers are used (:func:`solve_stages`), each stage on the
     IMU samples nearest the frames at the state's clock offsets
-    (:meth:`Problem.realigned`). ``hold_lengths`` keeps the bone lengths at
-    ``state.lengths`` throughout (they leave the linear system)."""
+    (:meth:`Problem.realigned`); without cameras the clock offsets are held
+    (its frames are the root IMU's stamps: nothing to time the IMUs against).
+    ``hold_lengths`` keeps the bone lengths at ``state.lengths`` throughout
+    (they leave the linear system)."""
     start = time.perf_counter()
     template = problem_template_lengths(problem, config.factors)
     cost0 = total_cost(linearize_all(problem, state, contact_beliefs(problem, state, config.factors), template, config.factors))
@@ -183,8 +185,9 @@ def optimise(problem: Problem, state: State, config: BatchConfig, hold_lengths: 
         stage_config = stage.config
         tolerance = config.relative_tolerance if k == len(stages) - 1 else config.stage_tolerance
         problem = problem.realigned(state.calib.clock_offset_s)  # each stage's samples nearest its clock offsets
+        hold_clocks = stage.hold_clocks or not problem.cameras  # an IMU-only recording has no camera clock to time them against
         state, lins, cost, it = _levenberg_marquardt(
-            problem, state, stage_config, template, stage.iterations, stage.hold_lengths or hold_lengths, tolerance, stage.hold_clocks
+            problem, state, stage_config, template, stage.iterations, stage.hold_lengths or hold_lengths, tolerance, hold_clocks
         )  # fmt: skip
         iterations += it
     if stage_config is not config:  # the report's cost is the whole objective's

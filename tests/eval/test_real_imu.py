@@ -148,6 +148,12 @@ def test_the_estimate_does_not_depend_on_the_truth(rec, method):
         np.testing.assert_array_equal(a.contacts, b.contacts)
 
 
+def test_an_imu_only_estimate_keeps_its_clock_offsets_at_zero(rec):
+    """Its frames are the root IMU's stamps: no camera clock to time the IMUs against."""
+    est = estimate_real(rec, "egograph-batch", CHEAP).estimate
+    assert est.imu_clock_offsets and all(np.all(v == 0.0) for v in est.imu_clock_offsets.values())
+
+
 # ------------------------------------------------------------------ the benchmark rows
 
 
