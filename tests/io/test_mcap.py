@@ -117,6 +117,7 @@ def make_recording(seed: int = 0, n: int = 12) -> Recording:
         p_world_head=rng.normal(size=(n, 3)),
         q_world_head=_quats(rng, (n,)),
         imu_world_alignment={IMUS[0]: _quats(rng, ())},
+        imu_clock_offsets={name: rng.normal(size=2 * n) * 0.01 for name in IMUS},
     )
     estimate = Estimate(
         method="batch",
@@ -127,6 +128,7 @@ def make_recording(seed: int = 0, n: int = 12) -> Recording:
         imu_mountings={name: _quats(rng, ()) for name in IMUS},
         imu_heading_offsets={name: rng.normal(size=n) for name in IMUS},
         keypoint_sigma=rng.uniform(0.0, 0.1, (n, k)),
+        imu_clock_offsets={name: rng.normal(size=n) * 0.01 for name in IMUS},
     )
     return Recording(
         rig=rig,
@@ -206,7 +208,9 @@ def test_round_trip_without_optional_parts(tmp_path: Path, recording: Recording)
         imus={},
         scene=Scene(),
         truth=truth,
-        estimate=dataclasses.replace(recording.estimate, keypoint_sigma=None, imu_mountings={}, imu_heading_offsets={}),
+        estimate=dataclasses.replace(
+            recording.estimate, keypoint_sigma=None, imu_mountings={}, imu_heading_offsets={}, imu_clock_offsets={}
+        ),
         meta={},
     )
     write_recording(tmp_path / "minimal.mcap", minimal)
@@ -636,6 +640,8 @@ def test_lenient_reader_keeps_the_truth_in_step_with_the_imu_samples(valid_file:
     assert report.dropped == {"/imu/l_wrist": {"non-unit quaternion": 1}} and report.truth_error is None
     offsets = recording.truth.imu_heading_offsets["l_wrist"]
     np.testing.assert_array_equal(rec.truth.imu_heading_offsets["l_wrist"], np.delete(offsets, 4))
+    clocks = recording.truth.imu_clock_offsets["l_wrist"]
+    np.testing.assert_array_equal(rec.truth.imu_clock_offsets["l_wrist"], np.delete(clocks, 4))
 
 
 def test_a_damaged_truth_can_be_left_out_in_strict_reading(valid_file: Path, tmp_path: Path, recording: Recording) -> None:
