@@ -20,8 +20,9 @@ orientation), ``lead_k`` [s] the frame's stamp minus the sample's and
 frame's instant is stamped ``t + delta`` on the IMU's clock). ``M`` is the
 reported orientation at that instant, at constant rate from the sample:
 exact for a constant rate, within ``|omega_dot| tau^2 / 2`` otherwise
-(``tau = lead_k + delta``: offline within about half a sample period, the
-samples being re-picked at the current offsets; in the stream, which
+(``tau = lead_k + delta``: offline within half a sample period plus how
+far ``delta`` moved since the stage began, each stage re-picking the
+samples at the offsets it starts from; in the stream, which
 carries the latest sample forward, up to a period plus the offset, 47 ms
 for 60 Hz and 30 ms: 0.6 deg at a wrist's 10 rad/s^2). Why: the nearest 60 Hz sample is up to 8 ms off the
 frame, and a real IMU's clock tens of ms off the cameras' (Kalibr and
