@@ -234,9 +234,9 @@ def _linearize(
     R_seg_imu, heading = np.asarray(calib.R_seg_imu[imu], dtype=float), float(calib.heading[imu])
     M = measured_at_frame(meas.R_world_sensor, meas.omega_sensor, meas.lead_s, float(calib.clock_offset_s[imu]))
     R_ws = batch.kin.R_world_seg[:, segment]
-    R_est = lie.rot_z(heading) @ R_ws @ R_seg_imu
+    raw = imu_orientation_residual(M, R_ws, R_seg_imu, heading)
+    R_est = lie.rot_z(heading) @ R_ws @ R_seg_imu  # for the heading and clock Jacobians
     E = np.swapaxes(M, -1, -2) @ R_est
-    raw = lie.so3_log(E)
     Jr_inv = lie.so3_right_jacobian_inverse(raw)  # (N, 3, 3)
     J_seg = batch.body.rotation_jacobians(batch.kin, np.array([segment]))[:, 0]  # (N, 3, 75)
     J_cfg = Jr_inv @ (R_seg_imu.T @ J_seg)

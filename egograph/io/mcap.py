@@ -715,7 +715,7 @@ def _validate_imu_rotations(where: _Where, rig: Rig, name: str, rotations: dict[
 
 
 def _validate_imu_series(
-    where: _Where, rig: Rig, offsets: dict[str, Any], length: Callable[[str, Any], int], name: str = "imu_heading_offsets"
+    where: _Where, rig: Rig, offsets: dict[str, Any], length: Callable[[str, Any], int], name: str
 ) -> None:
     """A per-IMU dict of (length(imu, value),) finite values (heading [rad] or clock [s] offsets), keyed by rig IMUs."""
     for imu, a in offsets.items():
@@ -747,7 +747,7 @@ def _validate_truth(t: Truth, rec: Recording) -> None:
     def samples(imu: str, a: Any) -> int:  # one offset per IMU sample, where the IMU's stream is there
         return len(rec.imus[imu].stamps_ns) if imu in rec.imus else int(np.size(a))
 
-    _validate_imu_series(calibration, rig, t.imu_heading_offsets, samples)
+    _validate_imu_series(calibration, rig, t.imu_heading_offsets, samples, "imu_heading_offsets")
     _validate_imu_series(calibration, rig, t.imu_clock_offsets, samples, "imu_clock_offsets")
     cameras = [c.name for c in rig.cameras]
     for cam, vis in t.visibility.items():
@@ -785,7 +785,7 @@ def _validate_estimate(e: Estimate, rec: Recording) -> None:
         _member(f"{calibration.topic} message 0: imu_mountings", "IMU", imu, [i.name for i in rec.rig.imus])
         shape = (4,) if np.ndim(q) == 1 else (n, 4)
         _quaternions(calibration, f"imu_mountings[{imu!r}]", q, shape, one_off=True)
-    _validate_imu_series(calibration, rec.rig, e.imu_heading_offsets, lambda imu, a: n)
+    _validate_imu_series(calibration, rec.rig, e.imu_heading_offsets, lambda imu, a: n, "imu_heading_offsets")
     _validate_imu_series(calibration, rec.rig, e.imu_clock_offsets, lambda imu, a: n, "imu_clock_offsets")
 
 
