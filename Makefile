@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	# torch first: this exact CPU build lies on the machine's disk; any other
 	# torch request would download a multi-GB CUDA build.
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -e '.[test,ray]'
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import glob
 import json
 import logging
 import math
@@ -127,13 +128,38 @@ def cmd_import_gaittoolbox(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_import(args: argparse.Namespace) -> int:
+    from egograph.io.importers.rig_file import import_recording
+    from egograph.io.mcap import write_recording
+
+    _check_paths([args.rig], {"--out": args.out})
+    columns = tuple(c.strip() for c in args.imu_columns.split(",")) if args.imu_columns else None
+    rec = import_recording(args.rig, imu_columns=columns)
+    _check_paths([args.rig, *map(Path, rec.meta["source_files"].split(";"))], {"--out": args.out})
+    write_recording(args.out, rec)
+    print(f"wrote {args.out}: {_describe(rec)}")
+    return 0
+
+
 def cmd_retarget(args: argparse.Namespace) -> int:
     from egograph.io.bvh import read_bvh, write_bvh
+    from egograph.io.joint_mapping import bvh_skeleton, format_joint_map, load_joint_map, mapped_family
     from egograph.io.retarget import motion_from_body, retarget
+    from egograph.io.skeletons import family_by_name
 
-    _check_paths([args.motion], {"--out": args.out})
-    motion = read_bvh(args.motion, units=args.units, up=args.up)
-    rt = retarget(motion)
+    if args.out is None and not args.show_map:
+        raise CliError("--out is required (or --show-map alone, to print the joint map)")
+    _check_paths([args.motion, args.joint_map], {"--out": args.out})
+    family = None
+    if args.joint_map is not None:  # checked against the file's skeleton before its motion is read
+        family = mapped_family(bvh_skeleton(args.motion), load_joint_map(args.joint_map), source=str(args.joint_map))
+    motion = read_bvh(args.motion, units=args.units, up=args.up, family=family.name if family else None)
+    family = family or family_by_name(motion.family)
+    if args.show_map:
+        print(format_joint_map(family, motion.joint_names))
+        if args.out is None:
+            return 0
+    rt = retarget(motion, family)
     write_bvh(args.out, motion_from_body(rt.body, rt.T_world_pelvis, rt.R_local, motion.frame_time_s, motion.name))
     kin = rt.body.forward_kinematics(rt.T_world_pelvis, rt.R_local)
     err_mm = 1e3 * np.max(np.linalg.norm(kin.keypoints() - rt.keypoints, axis=-1))
@@ -160,7 +186,22 @@ def cmd_smooth(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise CliError(f"--workers must be at least 1, got {args.workers}")
-    _check_paths([args.recording], {"--out": args.out, "--bvh": args.bvh, "--rrd": args.rrd}, force=args.force)
+    many = Path(args.recording).is_dir() or glob.has_magic(str(args.recording))
+    if many != (args.out_dir is not None) or (args.out is None) == (args.out_dir is None):
+        raise CliError("give one recording with --out, or a directory or glob of recordings with --out-dir")
+    if many:
+        return _smooth_many(args)
+    if args.executor != "local" or args.address is not None:
+        raise CliError("--executor and --address are for many recordings (a directory or glob with --out-dir)")
+    from egograph.io.exports import export_paths, parse_export_formats, write_exports
+
+    try:
+        formats = parse_export_formats(args.export) if args.export else ()
+    except ValueError as exc:
+        raise CliError(f"--export: {exc}") from None
+    exports = export_paths(args.out.with_suffix(""), formats)
+    _check_paths([args.recording], {"--out": args.out, "--bvh": args.bvh, "--rrd": args.rrd,
+                                    **{f"--export {name}": path for name, path in exports.items()}}, force=args.force)
     rec, _ = _read_input(args, lenient=args.lenient)
     est, report, seconds = _smooth(
         rec, args.iterations, progress=not args.no_progress, linear_solver=args.linear_solver, workers=args.workers or 0
@@ -170,6 +211,9 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     if args.bvh is not None:
         _write_estimate_bvh(args.bvh, est, Path(args.recording).stem)
         outputs.append(str(args.bvh))
+    if formats:
+        outputs += [str(p) for p in write_exports(est, args.out.with_suffix(""), formats,
+                                                  keypoint_names=rec.rig.keypoint_names)]
     if args.rrd is not None:
         from egograph.viz import write_rrd
 
@@ -181,6 +225,33 @@ def cmd_smooth(args: argparse.Namespace) -> int:
         print("accuracy against the recording's own truth (not used by the smoother):")
         print(_metrics_table(metrics))
     return 0
+
+
+def _smooth_many(args: argparse.Namespace) -> int:
+    from egograph import smooth_many as sm
+
+    for flag in ("bvh", "rrd", "export"):
+        if getattr(args, flag) is not None:
+            raise CliError(f"--{flag} is for one recording; many recordings write their MCAP estimates only")
+    if args.address is not None and args.executor != "ray":
+        raise CliError("--address joins a Ray cluster: give --executor ray")
+    if args.iterations is not None and args.iterations < 1:
+        raise CliError(f"--iterations must be at least 1, got {args.iterations}")
+    _check_paths([], {"--out-dir summary": args.out_dir / sm.SUMMARY_NAME})
+    try:
+        jobs = sm.plan(sm.find_recordings(str(args.recording)), args.out_dir, iterations=args.iterations,
+                       linear_solver=args.linear_solver, lenient=args.lenient)
+        summary = sm.smooth_many(jobs, args.out_dir, executor=args.executor, workers=args.workers,
+                                 address=args.address, progress=not args.no_progress)
+    except sm.SmoothManyError as exc:
+        raise CliError(str(exc)) from None
+    for row in summary["rows"]:
+        if row["status"] == "failed":
+            print(f"failed: {row['recording']}: {row['error']}")
+    print(f"{len(jobs)} recordings -> {args.out_dir}: {summary['done']} smoothed, {summary['skipped']} skipped "
+          f"(already there), {summary['failed']} failed, in {summary['wall_s']:.1f} s on {args.executor}; "
+          f"summary -> {args.out_dir / sm.SUMMARY_NAME}")
+    return 1 if summary["failed"] else 0
 
 
 def cmd_soak(args: argparse.Namespace) -> int:
@@ -321,7 +392,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if args.limit is not None:
             clips = clips[: args.limit]
         try:
-            tasks = bench.bench_tasks(clips, args.profile, seeds, methods, args.variant, sweep_clips=args.sweep_clips)
+            tasks = bench.bench_tasks(clips, args.profile, seeds, methods, args.variant, sweep_clips=args.sweep_clips,
+                                      depth=not args.no_depth)
         except bench.BenchError as exc:
             raise CliError(str(exc)) from None
         print(f"bench: {len(clips)} clips x {len(seeds)} seeds x {len(methods)} methods"
@@ -655,7 +727,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", default=None, help="sensor profile YAML (default: packaged egovip)")
     p.add_argument("--variant", default=None, help='profile variant, e.g. "egovip8"')
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--units", default="auto", help="a BVH motion's units: auto, m, cm, mm or inch")
+    p.add_argument("--units", default="auto", help="a BVH motion's units: auto, m, cm, mm, inch or cmu-asf (CMU's ASF unit, inch / 0.45)")
     p.add_argument("--up", default="y", help="a BVH motion's up axis, y or z")
     p.add_argument("--out", required=True, type=Path, help="output MCAP")
     p.set_defaults(func=cmd_simulate)
@@ -666,29 +738,53 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path)
     p.set_defaults(func=cmd_import_gaittoolbox)
 
+    p = sub.add_parser("import", help="assemble a recording from a real rig's files (README: Importing a real rig)")
+    p.add_argument("rig", type=Path, help="the rig file (YAML) naming the detections, calibration, trajectory, IMUs")
+    p.add_argument("--out", required=True, type=Path, help="output MCAP")
+    p.add_argument("--imu-columns", default=None, metavar="t,qw,qx,...",
+                   help="the IMU CSVs' column order where the rig file gives none and the headers do not name them "
+                        "(names t qw qx qy qz ax ay az gx gy gz, _ to skip a column)")
+    p.set_defaults(func=cmd_import)
+
     p = sub.add_parser("retarget", help="retarget a BVH skeleton onto egograph's body, write BVH")
     p.add_argument("motion", type=Path)
-    p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--units", default="auto", help="auto, m, cm, mm or inch")
+    p.add_argument("--out", type=Path, default=None, help="output BVH of egograph's skeleton (needed unless --show-map)")
+    p.add_argument("--units", default="auto", help="auto, m, cm, mm, inch or cmu-asf (CMU's ASF unit, inch / 0.45)")
     p.add_argument("--up", default="y", help="the file's up axis, y or z")
+    p.add_argument("--joint-map", type=Path, default=None, metavar="MAP.yaml",
+                   help="YAML 'egograph_joint: source_joint' lines laid over the table or automatic map "
+                        "(null leaves a joint to retargeting)")
+    p.add_argument("--show-map", action="store_true",
+                   help="print the egograph-joint -> source-joint map chosen and where it came from")
     p.set_defaults(func=cmd_retarget)
 
     p = sub.add_parser("info", help="summarise a recording")
     p.add_argument("recording", type=Path)
     p.set_defaults(func=cmd_info)
 
-    p = sub.add_parser("smooth", help="offline smoothing of a whole recording (batch factor graph)")
-    p.add_argument("recording", type=Path, help="input MCAP (its truth, if any, is not used)")
-    p.add_argument("--out", required=True, type=Path, help="output MCAP: the input's streams plus the estimate")
+    p = sub.add_parser("smooth", help="offline smoothing of a whole recording (batch factor graph), or of many")
+    p.add_argument("recording", type=Path,
+                   help="input MCAP (its truth, if any, is not used), or a directory or glob of them (with --out-dir)")
+    p.add_argument("--out", type=Path, default=None, help="output MCAP: the input's streams plus the estimate")
+    p.add_argument("--out-dir", type=Path, default=None,
+                   help="many recordings: the folder of their estimates (<stem>.mcap, existing ones skipped) and summary.json")
+    p.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="many recordings: forked processes (default) or Ray tasks (the egograph[ray] extra)")
+    p.add_argument("--address", default=None,
+                   help="many recordings on Ray: the cluster to join (default: a local Ray instance for the run)")
     p.add_argument("--bvh", type=Path, default=None, help="also write the estimated motion as BVH")
     p.add_argument("--rrd", type=Path, default=None, help="also write the rerun viewer's recording (residuals included)")
+    p.add_argument("--export", default=None, metavar="smpl,c3d,trc,mot",
+                   help="also write the estimate beside --out as <stem>.smpl.npz (SMPL/AMASS), <stem>.c3d, "
+                        "<stem>.trc and <stem>.mot (OpenSim): a comma-separated subset")
     p.add_argument("--iterations", type=int, default=None, help="LM iterations at most (default: BatchConfig's)")
     p.add_argument("--lenient", action="store_true",
                    help="drop the recording's bad messages (counted, logged) instead of refusing it")
     p.add_argument("--linear-solver", choices=LINEAR_SOLVERS, default="banded",
                    help="the damped system's solver: the compiled block-banded Cholesky (default) or GTSAM's elimination (the reference)")
     p.add_argument("--workers", type=int, default=None,
-                   help="processes for a recording longer than one window (default: one per core; the estimate does not depend on it)")
+                   help="processes for a recording longer than one window, or recordings at once with --out-dir "
+                        "(default: one per core; the estimate does not depend on it)")
     _add_input_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_smooth)
@@ -734,6 +830,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", choices=("all", "tuning", "test"), default="all",
                    help="the shared clips' tuning or test split (egograph/eval/split.py; default all)")
     p.add_argument("--limit", type=int, default=None, help="only the first N clips")
+    p.add_argument("--no-depth", action="store_true",
+                   help="withhold the detections' depth from every method (a 2D keypoint detector, as imported rigs have)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: every core)")
     p.add_argument("--out", required=True, type=Path, help="JSON rows; the Markdown summary goes beside it (.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -22,6 +22,8 @@ __all__ = [
     "QuaternionError",
     "quat_wxyz_to_xyzw",
     "quat_xyzw_to_wxyz",
+    "euler_zxy",
+    "from_euler_zxy",
     "twist_gtsam_to_pinocchio",
     "twist_pinocchio_to_gtsam",
     "skew",
@@ -251,6 +253,30 @@ def rot_z(angle: np.ndarray | float) -> np.ndarray:
     out[..., 1, 0], out[..., 1, 1] = s, c
     out[..., 2, 2] = 1.0
     return out
+
+
+def euler_zxy(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) -> (..., 3) angles (rz, rx, ry) [rad] with R = Rz(rz) Rx(rx) Ry(ry)
+    (the BVH writer's ZXY channels and the MOT export's joint angles).
+
+    R[2,1] = sin(rx); R[0,1] = -sin(rz) cos(rx); R[1,1] = cos(rz) cos(rx);
+    R[2,0] = -cos(rx) sin(ry); R[2,2] = cos(rx) cos(ry). At |rx| = 90 deg
+    (gimbal lock) ry is 0 and rz carries the rest.
+    """
+    R = np.asarray(R, dtype=float)
+    rx = np.arcsin(np.clip(R[..., 2, 1], -1.0, 1.0))
+    rz = np.arctan2(-R[..., 0, 1], R[..., 1, 1])
+    ry = np.arctan2(-R[..., 2, 0], R[..., 2, 2])
+    gimbal = np.abs(R[..., 2, 1]) > 1 - 1e-9
+    rz = np.where(gimbal, np.arctan2(R[..., 1, 0], R[..., 0, 0]), rz)
+    ry = np.where(gimbal, 0.0, ry)
+    return np.stack([rz, rx, ry], axis=-1)
+
+
+def from_euler_zxy(angles: np.ndarray) -> np.ndarray:
+    """(..., 3) (rz, rx, ry) [rad] -> (..., 3, 3) Rz(rz) Rx(rx) Ry(ry); inverts :func:`euler_zxy`."""
+    angles = np.asarray(angles, dtype=float)
+    return rot_z(angles[..., 0]) @ rot_x(angles[..., 1]) @ rot_y(angles[..., 2])
 
 
 def minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -133,3 +133,12 @@ def test_so3_right_jacobians_against_finite_differences_and_each_other():
             numeric[:, k] = (plus - minus) / (2 * eps)
         np.testing.assert_allclose(Jr, numeric, atol=1e-7)
         np.testing.assert_allclose(Jr @ lie.so3_right_jacobian_inverse(omega), np.eye(3), atol=1e-9)
+
+
+def test_euler_zxy_inverts_from_euler_zxy_and_survives_gimbal_lock():
+    rng = np.random.default_rng(0)
+    angles = rng.uniform(-np.pi, np.pi, (200, 3))
+    angles[:, 1] = rng.uniform(-np.pi / 2 + 1e-3, np.pi / 2 - 1e-3, 200)
+    np.testing.assert_allclose(lie.euler_zxy(lie.from_euler_zxy(angles)), angles, atol=1e-9)
+    locked = lie.from_euler_zxy(np.array([0.3, np.pi / 2, 0.2]))
+    np.testing.assert_allclose(lie.from_euler_zxy(lie.euler_zxy(locked)), locked, atol=1e-9)

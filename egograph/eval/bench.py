@@ -91,7 +91,9 @@ class BenchTask:
     Attributes:
         clip: BVH path; profile: profile YAML path (None: the packaged egovip);
         variant: profile variant (e.g. "egovip8") or None; seed: simulation seed;
-        method: method name; sweep: (parameter, value) of a robustness sweep or None.
+        method: method name; sweep: (parameter, value) of a robustness sweep or None;
+        depth: whether the methods get the detections' depth (False: a rig
+        whose detector gives 2D keypoints only, as the importer's formats).
     """
 
     clip: Path
@@ -100,6 +102,7 @@ class BenchTask:
     seed: int
     method: str
     sweep: tuple[str, float] | None = None
+    depth: bool = True
 
 
 def motion_type(clip: Path) -> str:
@@ -177,6 +180,8 @@ def run_tasks(tasks: Sequence[BenchTask]) -> list[dict]:
     profile = swept_profile(load_profile(task0.profile, variant=task0.variant), task0.sweep)
     rec = simulate(load_motion(str(task0.clip)), profile, seed=task0.seed)
     device = dataclasses.replace(rec, truth=None, estimate=None)
+    if not task0.depth:
+        device = without_depth(device)
     streamed = None
     rows = []
     for task in tasks:
@@ -188,6 +193,7 @@ def run_tasks(tasks: Sequence[BenchTask]) -> list[dict]:
             "seed": task.seed,
             "sweep": None if task.sweep is None else task.sweep[0],
             "sweep_value": None if task.sweep is None else task.sweep[1],
+            "depth": task.depth,
         }
         rows.append(row)
         start = time.perf_counter()
@@ -218,8 +224,16 @@ def run_tasks(tasks: Sequence[BenchTask]) -> list[dict]:
     return rows
 
 
+def without_depth(rec):
+    """``rec`` with every detection's depth withheld (NaN: not reported)."""
+    import numpy as np
+
+    return dataclasses.replace(rec, keypoints={
+        n: dataclasses.replace(k, depth=np.full_like(k.depth, np.nan)) for n, k in rec.keypoints.items()})
+
+
 def _recording_of(task: BenchTask) -> tuple:
-    return task.clip, task.profile, task.variant, task.seed, task.sweep
+    return task.clip, task.profile, task.variant, task.seed, task.sweep, task.depth
 
 
 def bench_tasks(
@@ -229,17 +243,19 @@ def bench_tasks(
     methods: Sequence[str],
     variant: str | None = None,
     sweep_clips: int = 0,
+    depth: bool = True,
 ) -> list[BenchTask]:
     """Every task of a benchmark run: all clips x seeds x methods, then the
-    sweeps on the first ``sweep_clips`` clips (seed 0, :data:`SWEEP_METHODS`)."""
+    sweeps on the first ``sweep_clips`` clips (seed 0, :data:`SWEEP_METHODS`);
+    ``depth`` False withholds the detections' depth from every method."""
     check_methods(methods)
     if not clips:
         raise BenchError("no motion clips (.bvh) to benchmark")
-    tasks = [BenchTask(c, profile, variant, s, m) for c in clips for s in seeds for m in methods]
+    tasks = [BenchTask(c, profile, variant, s, m, depth=depth) for c in clips for s in seeds for m in methods]
     for name, levels in SWEEPS.items():
         for c in clips[:sweep_clips]:
             for value in levels:
-                tasks += [BenchTask(c, profile, variant, seeds[0], m, (name, value)) for m in SWEEP_METHODS]
+                tasks += [BenchTask(c, profile, variant, seeds[0], m, (name, value), depth) for m in SWEEP_METHODS]
     return tasks
 
 
@@ -398,7 +414,10 @@ def summary_markdown(rows: Sequence[dict], columns: dict[str, str] | None = None
     real = [r for r in rows if r.get("dataset") is not None and "error" not in r]
     rows = [r for r in rows if r.get("dataset") is None]
     main = [r for r in rows if r.get("sweep") is None and "error" not in r]
-    out = []
+    depths = {r.get("depth", True) for r in rows}
+    if len(depths) > 1:
+        raise BenchError("the rows mix runs with and without the detections' depth (--no-depth): summarise them apart")
+    out = [] if depths != {False} else ["Every method ran with the detections' depth withheld (`--no-depth`).", ""]
     order = {m: i for i, m in enumerate(KNOWN_METHODS)}
     if main:
         present = [k for k in columns if k in ("method", "num_rows") or any(r.get(k) is not None for r in main)]

@@ -38,7 +38,15 @@ from egograph.motion import Motion
 
 log = logging.getLogger(__name__)
 
-UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
+UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "cmu-asf": 0.0254 / 0.45}
+"""Metres per file unit. ``cmu-asf``: the CMU mocap database's ASF/AMC length
+unit (its ``:units length 0.45``: 0.45 units per inch), kept by the BVH
+conversions that did not rescale (bvh11's ``131_01.bvh``: 24 units, 1.37 m,
+from the toes to the head's end)."""
+
+AUTO_UNITS = ("m", "cm", "mm", "inch")
+"""The units ``units="auto"`` chooses among (``cmu-asf`` lies within a factor
+0.45 of inch, so a height cannot tell them apart: it is given explicitly)."""
 
 # BVH axes -> world axes, by the BVH file's up axis.
 AXES_TO_WORLD = {
@@ -302,7 +310,7 @@ def _units(height_raw: float, units: str, source: str, up: str) -> str:
     that gives the height in the units that would fit."""
     height_m = {u: height_raw * s for u, s in UNIT_SCALE.items()}
     lo, hi = HEIGHT_RANGE_M
-    likely = [u for u, h in height_m.items() if AUTO_HEIGHT_RANGE_M[0] <= h <= AUTO_HEIGHT_RANGE_M[1]]  # one at most
+    likely = [u for u in AUTO_UNITS if AUTO_HEIGHT_RANGE_M[0] <= height_m[u] <= AUTO_HEIGHT_RANGE_M[1]]  # one at most
     if units == "auto":
         if likely:
             return likely[0]
@@ -341,7 +349,7 @@ def read_bvh(
     Args:
         path: the file.
         units: "auto" (the one unit in which the height is 0.9-2.2 m,
-            :data:`AUTO_HEIGHT_RANGE_M`), "m", "cm", "mm" or "inch".
+            :data:`AUTO_HEIGHT_RANGE_M`), "m", "cm", "mm", "inch" or "cmu-asf".
         up: the file's up axis, "y" (BVH convention) or "z".
         family: skeleton family key; detected from the joint names if None.
         floor: shift vertically so the lowest foot point over the first
@@ -384,7 +392,7 @@ def read_bvh(
     offsets = np.stack([j.offset for j in joints]) * scale
     end_offsets = end_offsets * scale
 
-    fam = family_by_name(family) if family else detect_family(names)
+    fam = family_by_name(family) if family else detect_family(names, parents, offsets, end_offsets)
     if floor:
         n_first = max(1, int(round(FLOOR_WINDOW_S / frame_time)))
         feet = [names.index(n) for n in fam.foot_joints if n in names] or list(range(len(names)))
@@ -409,20 +417,6 @@ def read_bvh(
 # --------------------------------------------------------------------------
 
 _WRITE_ORDER = "ZXY"
-
-
-def _euler_zxy_deg(R: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) -> (..., 3) angles [deg] with R = Rz(a) Rx(b) Ry(c)."""
-    # R = Rz Rx Ry: R[2,1] = sin(b); R[0,1] = -sin(a)cos(b); R[1,1] = cos(a)cos(b);
-    # R[2,0] = -cos(b)sin(c); R[2,2] = cos(b)cos(c)
-    b = np.arcsin(np.clip(R[..., 2, 1], -1.0, 1.0))
-    a = np.arctan2(-R[..., 0, 1], R[..., 1, 1])
-    c = np.arctan2(-R[..., 2, 0], R[..., 2, 2])
-    gimbal = np.abs(R[..., 2, 1]) > 1 - 1e-9
-    # at the singularity fold everything into a (c = 0)
-    a = np.where(gimbal, np.arctan2(R[..., 1, 0], R[..., 0, 0]), a)
-    c = np.where(gimbal, 0.0, c)
-    return np.rad2deg(np.stack([a, b, c], axis=-1))
 
 
 def write_bvh(path: str | os.PathLike, motion: Motion, *, units: str = "cm", up: str = "y") -> None:
@@ -473,7 +467,7 @@ def write_bvh(path: str | os.PathLike, motion: Motion, *, units: str = "cm", up:
     R_local = np.empty_like(R_bvh)
     for j, p in enumerate(parents):
         R_local[:, j] = R_bvh[:, j] if p < 0 else np.swapaxes(R_bvh[:, p], -1, -2) @ R_bvh[:, j]
-    euler = _euler_zxy_deg(R_local)  # (T, J, 3)
+    euler = np.rad2deg(lie.euler_zxy(R_local))  # (T, J, 3)
     cols = [p_bvh[:, roots[0]]] + [euler[:, j] for j in order]
     data = np.concatenate(cols, axis=1)
     lines.append("MOTION")

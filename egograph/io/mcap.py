@@ -140,6 +140,7 @@ __all__ = [
     "read_estimate",
     "read_recording",
     "read_recording_and_report",
+    "validate_recording",
     "write_recording",
 ]
 
@@ -606,6 +607,13 @@ def _configuration_quaternions(q: np.ndarray) -> np.ndarray:
 
 
 # -- per dataclass -----------------------------------------------------------
+
+
+def validate_recording(rec: Recording) -> None:
+    """Raise :class:`RecordingError` for everything :func:`write_recording`
+    refuses and :func:`read_recording` never returns (importers check what
+    they assemble with it)."""
+    _validate_recording(rec)
 
 
 def _validate_recording(rec: Recording) -> None:

@@ -5,6 +5,12 @@ egograph joint (see :data:`egograph.body.skeleton.JOINTS`) to the source
 joint at the same anatomical place. egograph joints a family lacks are
 placed by retargeting (:mod:`egograph.io.retarget`): between mapped
 neighbours along the body's long axes, or rigidly on their parent segment.
+
+A skeleton no table covers is mapped automatically from its joint names and
+tree (:mod:`egograph.io.joint_mapping`), or by a user's joint map; such
+families are made at run time and registered here (:func:`register_family`)
+under a name derived from their map, so that :func:`family_by_name` finds
+them from a :class:`~egograph.motion.Motion`'s ``family`` like the tables.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ class SkeletonFamily:
             local +z, ...): the rig's own axis convention, the same for every
             clip. Segments not listed get their frame from the clip's first
             frame (see :mod:`egograph.io.retarget`).
+        origin: how the map was made, for people (``egograph retarget --show-map``).
     """
 
     name: str
@@ -39,6 +46,7 @@ class SkeletonFamily:
     foot_joints: tuple[str, ...]
     canonical_frames: bool = False
     segment_axes: dict[str, str] = field(default_factory=dict)
+    origin: str = "the hand-written table in egograph/io/skeletons.py"
 
     def axes_matrix(self, segment: str) -> np.ndarray | None:
         """(3, 3) ``R_srcjoint_segment`` from :attr:`segment_axes`, or None."""
@@ -135,20 +143,65 @@ EGOGRAPH = SkeletonFamily(
 
 FAMILIES: dict[str, SkeletonFamily] = {f.name: f for f in (BANDAI, XSENS, CMU, EGOGRAPH)}
 
+_REGISTERED: dict[str, SkeletonFamily] = {}
+"""Families made at run time (automatic or user joint maps), by name."""
+
+
+def register_family(family: SkeletonFamily) -> SkeletonFamily:
+    """Make ``family`` known to :func:`family_by_name` (for this process).
+
+    Registering the same family again is a no-op; a different family under a
+    taken name (a table's, or another run-time map's) is refused, because
+    motions name their family and must keep meaning the same one.
+    """
+    taken = FAMILIES.get(family.name) or _REGISTERED.get(family.name)
+    if taken is not None and taken != family:
+        raise ValueError(f"skeleton family name {family.name!r} is taken by another joint map")
+    _REGISTERED[family.name] = family
+    return family
+
 
 def family_by_name(name: str) -> SkeletonFamily:
-    try:
-        return FAMILIES[name]
-    except KeyError:
-        raise KeyError(f"unknown skeleton family {name!r}; known: {sorted(FAMILIES)}") from None
+    """The table or registered run-time family called ``name``."""
+    family = FAMILIES.get(name) or _REGISTERED.get(name)
+    if family is None:
+        hint = "; automatic and user joint maps live only in the process that read the skeleton" if _REGISTERED else ""
+        raise KeyError(f"unknown skeleton family {name!r}; known: {sorted(FAMILIES) + sorted(_REGISTERED)}{hint}")
+    return family
 
 
-def detect_family(joint_names: tuple[str, ...] | list[str]) -> SkeletonFamily:
-    """The family whose mapped joints are all present in ``joint_names``."""
-    for family in FAMILIES.values():
-        if family.matches(joint_names):
-            return family
-    raise ValueError(
-        f"skeleton with joints {list(joint_names)[:8]}... matches no known family "
-        f"({sorted(FAMILIES)}); add its joint map to egograph/io/skeletons.py"
-    )
+def known_family(joint_names: tuple[str, ...] | list[str]) -> SkeletonFamily | None:
+    """The first table family whose mapped joints are all in ``joint_names``, or None."""
+    return next((family for family in FAMILIES.values() if family.matches(joint_names)), None)
+
+
+def detect_family(
+    joint_names: tuple[str, ...] | list[str],
+    parents: tuple[int, ...] | list[int] | None = None,
+    offsets: np.ndarray | None = None,
+    end_offsets: np.ndarray | None = None,
+) -> SkeletonFamily:
+    """The family of a skeleton: a table family whose mapped joints are all
+    present (tables keep priority: they also carry rig axis conventions),
+    else, given the tree (``parents``, rest ``offsets`` (J, 3) in any one
+    unit, optional End Site ``end_offsets``), the automatic map of
+    :func:`egograph.io.joint_mapping.auto_family`, registered.
+
+    Raises:
+        ValueError: no table fits and the automatic map lacks egograph joints
+            (the message names them and lists every source joint), or no
+            table fits and no tree was given.
+    """
+    family = known_family(joint_names)
+    if family is not None:
+        return family
+    if parents is None or offsets is None:
+        raise ValueError(
+            f"skeleton with joints {list(joint_names)[:8]}... matches no known family "
+            f"({sorted(FAMILIES)}), and mapping it automatically needs its tree (parents and offsets)"
+        )
+    from egograph.io.joint_mapping import SourceSkeleton, auto_family
+
+    skeleton = SourceSkeleton(tuple(joint_names), tuple(parents), np.asarray(offsets, dtype=float),
+                              None if end_offsets is None else np.asarray(end_offsets, dtype=float))
+    return auto_family(skeleton)

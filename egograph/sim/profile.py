@@ -34,25 +34,24 @@ Units: metres, seconds, pixels, degrees only where a field says ``_deg``.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import logging
 import math
 import os
 import re
-from collections.abc import Hashable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from egograph import camera as cam
 from egograph import lie
 from egograph.body import geometry
 from egograph.body import skeleton as sk
 from egograph.recording import FisheyeCamera, ImuPlacement, Rig
+from egograph.yaml_config import Reader, closest_hint, load_yaml
 
 log = logging.getLogger(__name__)
 
@@ -99,14 +98,14 @@ IMU_RATE_HZ = (1.0, 2000.0)
 10 min recording is already 1.2 M samples per sensor (``1e5`` would make
 the simulator write for minutes)."""
 
-SUGGEST_CUTOFF = 0.8
-"""difflib similarity above which an unknown key gets a "did you mean": one
-or two wrong letters in a key of five or more score above it; looser matches
-mostly name an unrelated key."""
-
-
 class ProfileError(ValueError):
     """A sensor profile is malformed; the message names the file and the key."""
+
+
+_REFUSAL = "keys the simulator does not implement (it refuses the profile rather than simulate without them)"
+"""A key the simulator does not implement is an error, never ignored: a typo,
+or an imperfection of a real device (``egovip-realistic.yaml``'s NEW keys)
+that a benchmark would otherwise silently leave out."""
 
 
 # --------------------------------------------------------------------------
@@ -408,124 +407,7 @@ class SensorProfile:
 # --------------------------------------------------------------------------
 
 
-class _DuplicateKey(yaml.YAMLError):
-    """A key repeated in one YAML mapping (``line`` and ``first`` are 1-based)."""
-
-    def __init__(self, key: Any, line: int, first: int):
-        super().__init__(f"duplicate key {key!r}")
-        self.key, self.line, self.first = key, line, first
-
-
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that refuses a key repeated in one mapping: PyYAML
-    keeps the last value silently, so a pasted-in second ``dropout_rate``
-    would override the first unseen. Keys brought in by a ``<<`` merge may
-    still be overridden, as YAML intends."""
-
-    def construct_mapping(self, node, deep=False):
-        if isinstance(node, yaml.MappingNode):
-            first_line: dict[Any, int] = {}
-            for key_node, _ in node.value:
-                if key_node.tag == "tag:yaml.org,2002:merge":
-                    continue
-                key = self.construct_object(key_node, deep=deep)
-                if not isinstance(key, Hashable):
-                    continue  # the base class reports unhashable keys
-                line = key_node.start_mark.line + 1
-                if key in first_line:
-                    raise _DuplicateKey(key, line, first_line[key])
-                first_line[key] = line
-        return super().construct_mapping(node, deep=deep)
-
-
-def _closest(key: Any, known: set[str]) -> str:
-    """The hint ``" (did you mean 'x'?)"`` naming the known key closest to ``key``, or ""."""
-    match = difflib.get_close_matches(str(key), sorted(known), n=1, cutoff=SUGGEST_CUTOFF)
-    return f" (did you mean {match[0]!r}?)" if match else ""
-
-
-class _Reader:
-    """Reads typed values from the YAML tree, naming the file and the key path."""
-
-    def __init__(self, source: str):
-        self.source = source
-        self.unknown: list[str] = []
-
-    def error(self, key: str, msg: str) -> ProfileError:
-        return ProfileError(f"{self.source}: {key}: {msg}")
-
-    def section(self, node: Any, key: str, parent: str = "") -> Mapping[str, Any]:
-        path = f"{parent}.{key}" if parent else key
-        if not isinstance(node, Mapping) or key not in node:
-            raise self.error(path, "missing key")
-        value = node[key]
-        if not isinstance(value, Mapping):
-            raise self.error(path, f"expected a mapping, got {type(value).__name__}")
-        return value
-
-    def value(self, node: Mapping[str, Any], key: str, parent: str, default: Any = ...) -> tuple[Any, str]:
-        path = f"{parent}.{key}"
-        if key not in node:
-            if default is ...:
-                raise self.error(path, "missing key")
-            return default, path
-        return node[key], path
-
-    def number(self, node, key, parent, *, lo=None, hi=None, positive=False, default=...) -> float:
-        v, path = self.value(node, key, parent, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise self.error(path, f"expected a finite number, got {v!r}")
-        v = float(v)
-        if positive and not v > 0:
-            raise self.error(path, f"must be positive, got {v}")
-        if lo is not None and v < lo:
-            raise self.error(path, f"must be >= {lo}, got {v}")
-        if hi is not None and v > hi:
-            raise self.error(path, f"must be <= {hi}, got {v}")
-        return v
-
-    def integer(self, node, key, parent, *, lo: int = 1) -> int:
-        """A whole number >= ``lo``; an integer-valued float (640.0) is accepted
-        as that integer, a fractional one (640.7) refused rather than truncated."""
-        v, path = self.value(node, key, parent)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v == int(v)):
-            raise self.error(path, f"expected a whole number, got {v!r}")
-        if v < lo:
-            raise self.error(path, f"must be >= {lo}, got {int(v)}")
-        return int(v)
-
-    def vector(self, node, key, parent, n: int, default=...) -> tuple[float, ...]:
-        v, path = self.value(node, key, parent, default)
-        if not isinstance(v, (list, tuple)) or len(v) != n:
-            raise self.error(path, f"expected a list of {n} numbers, got {v!r}")
-        sub = {str(i): x for i, x in enumerate(v)}
-        return tuple(self.number(sub, str(i), path) for i in range(n))
-
-    def interval(self, node, key, parent, *, lo=None, hi=None, default=...) -> tuple[float, float]:
-        a, b = self.vector(node, key, parent, 2, default)
-        path = f"{parent}.{key}"
-        if a > b:
-            raise self.error(path, f"range must be [low, high], got [{a}, {b}]")
-        if (lo is not None and a < lo) or (hi is not None and b > hi):
-            raise self.error(path, f"range [{a}, {b}] must lie within [{lo}, {hi}]")
-        return a, b
-
-    def note_unknown(self, node: Mapping[str, Any], known: set[str], parent: str) -> None:
-        """Note every key of ``node`` not in ``known``, with the closest known
-        key when one is close; :meth:`refuse_unknown` raises on them."""
-        for key in sorted(set(node) - known, key=str):
-            self.unknown.append(f"{parent + '.' if parent else ''}{key}{_closest(key, known)}")
-
-    def refuse_unknown(self) -> None:
-        """A key the simulator does not implement is an error, never ignored:
-        a typo, or an imperfection of a real device (``egovip-realistic.yaml``'s
-        NEW keys) that a benchmark would otherwise silently leave out."""
-        if self.unknown:
-            raise ProfileError(f"{self.source}: keys the simulator does not implement (it refuses the profile "
-                               f"rather than simulate without them): {'; '.join(self.unknown)}")
-
-
-def _parse_cameras(rd: _Reader, root: Mapping[str, Any]) -> tuple[CameraProfile, ...]:
+def _parse_cameras(rd: Reader, root: Mapping[str, Any]) -> tuple[CameraProfile, ...]:
     node = rd.section(root, "cameras")
     model = node.get("model")
     if model != "opencv_fisheye":
@@ -563,7 +445,7 @@ def _parse_cameras(rd: _Reader, root: Mapping[str, Any]) -> tuple[CameraProfile,
     return tuple(cameras)
 
 
-def _parse_placements(rd: _Reader, node: Mapping[str, Any], parent: str) -> tuple[ImuPlacement, ...]:
+def _parse_placements(rd: Reader, node: Mapping[str, Any], parent: str) -> tuple[ImuPlacement, ...]:
     out = []
     for name, spec in node.items():
         path = f"{parent}.{name}"
@@ -580,7 +462,7 @@ def _parse_placements(rd: _Reader, node: Mapping[str, Any], parent: str) -> tupl
     return tuple(out)
 
 
-def _parse_imus(rd: _Reader, root: Mapping[str, Any]) -> ImuProfile:
+def _parse_imus(rd: Reader, root: Mapping[str, Any]) -> ImuProfile:
     node = rd.section(root, "imus")
     p = "imus"
     known = {"placement", "mounting_offset_deg", "heading_offset_deg", "heading_drift_deg_per_min",
@@ -607,7 +489,7 @@ _IMU_IMPERFECTIONS = {"gyro_bias_sigma": 1.0, "gyro_bias_walk": 0.1, "acc_bias_s
 """The IMU's realistic keys and their upper bounds (rad/s, rad/s/sqrt(s), m/s^2, m, deg)."""
 
 
-def _parse_detections(rd: _Reader, root: Mapping[str, Any]) -> DetectionProfile:
+def _parse_detections(rd: Reader, root: Mapping[str, Any]) -> DetectionProfile:
     node = rd.section(root, "detections")
     p = "detections"
     defaults = {f.name: f.default for f in dataclasses.fields(DetectionProfile)}
@@ -615,7 +497,7 @@ def _parse_detections(rd: _Reader, root: Mapping[str, Any]) -> DetectionProfile:
     groups = set(geometry.DEFAULT_CAPSULE_RADII)
     for k in radii_node:
         if k not in groups:  # an error, not a warning: the simulator would refuse it later
-            hint = _closest(k, groups)
+            hint = closest_hint(k, groups)
             raise rd.error(f"{p}.capsule_radius.{k}", f"unknown capsule group{hint}; known: {sorted(groups)}")
     radii = {str(k): rd.number(radii_node, k, f"{p}.capsule_radius", positive=True) for k in radii_node}
     torso, path = rd.value(node, "torso_keypoints", p, list(defaults["torso_keypoints"]))
@@ -644,7 +526,7 @@ def _parse_detections(rd: _Reader, root: Mapping[str, Any]) -> DetectionProfile:
     )
 
 
-def _dof(rd: _Reader, node: Mapping[str, Any], parent: str) -> float:
+def _dof(rd: Reader, node: Mapping[str, Any], parent: str) -> float:
     """Student-t degrees of freedom: above 2, where its variance is finite."""
     dof = rd.number(node, "pixel_noise_dof", parent)
     if not dof > 2:
@@ -652,7 +534,7 @@ def _dof(rd: _Reader, node: Mapping[str, Any], parent: str) -> float:
     return dof
 
 
-def _parse_clocks(rd: _Reader, root: Mapping[str, Any]) -> ClockProfile:
+def _parse_clocks(rd: Reader, root: Mapping[str, Any]) -> ClockProfile:
     if "clocks" not in root:
         return ClockProfile()
     node, p = rd.section(root, "clocks"), "clocks"
@@ -664,7 +546,7 @@ def _parse_clocks(rd: _Reader, root: Mapping[str, Any]) -> ClockProfile:
     )
 
 
-def _parse_calibration_error(rd: _Reader, cameras: Mapping[str, Any]) -> CalibrationErrorProfile:
+def _parse_calibration_error(rd: Reader, cameras: Mapping[str, Any]) -> CalibrationErrorProfile:
     if "calibration_error" not in cameras:
         return CalibrationErrorProfile()
     p = "cameras.calibration_error"
@@ -674,7 +556,7 @@ def _parse_calibration_error(rd: _Reader, cameras: Mapping[str, Any]) -> Calibra
     return CalibrationErrorProfile(**{k: rd.number(node, k, p, lo=0.0, default=0.0) for k in sorted(fields)})
 
 
-def _parse_head_frame(rd: _Reader, root: Mapping[str, Any]) -> HeadFrameProfile:
+def _parse_head_frame(rd: Reader, root: Mapping[str, Any]) -> HeadFrameProfile:
     if "head_frame" not in root:
         raise rd.error("head_frame", "missing key")
     text = " ".join(str(root["head_frame"]).split())
@@ -685,7 +567,7 @@ def _parse_head_frame(rd: _Reader, root: Mapping[str, Any]) -> HeadFrameProfile:
 
 
 def _parse(root: Any, source: str) -> SensorProfile:
-    rd = _Reader(source)
+    rd = Reader(source, ProfileError, refusal=_REFUSAL)
     if not isinstance(root, Mapping):
         raise ProfileError(f"{source}: expected a YAML mapping at the top level")
     known = {"name", "rates_hz", "head_frame", "cameras", "keypoints", "detections", "headset", "imus",
@@ -803,15 +685,7 @@ def load_profile(path: str | os.PathLike | None = None, variant: str | None = No
         FileNotFoundError: no such file or packaged profile.
     """
     file, implied = _resolve(path)
-    try:
-        root = yaml.load(file.read_text(encoding="utf-8"), Loader=_UniqueKeyLoader)
-    except _DuplicateKey as exc:
-        raise ProfileError(
-            f"{file}: line {exc.line}: duplicate key {exc.key!r} (first on line {exc.first}); "
-            "YAML would keep only the last"
-        ) from None
-    except yaml.YAMLError as exc:
-        raise ProfileError(f"{file}: not valid YAML ({exc})") from None
+    root = load_yaml(file, ProfileError)
     profile = _parse(root, str(file))
     variant = variant or implied
     base = profile.name

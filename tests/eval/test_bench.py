@@ -57,6 +57,24 @@ def test_a_task_row_has_every_protocol_metric_and_its_speed(clip):
     json.dumps(row, allow_nan=True)
 
 
+def test_depth_withheld_reaches_every_method_and_is_summarised_apart(clip, monkeypatch):
+    seen = []
+    real_run_method = bench.run_method
+
+    def spy(method, rec):
+        seen.append(all(np.isnan(k.depth).all() for k in rec.keypoints.values()))
+        return real_run_method(method, rec)
+
+    monkeypatch.setattr(bench, "run_method", spy)
+    task = bench.bench_tasks([clip], None, [0], ["triangulate"], depth=False)[0]
+    row = bench.run_task(task)
+    assert seen == [True] and row["depth"] is False and "error" not in row
+    assert bench.run_task(bench.BenchTask(clip, None, None, 0, "triangulate"))["depth"] is True and seen == [True, False]
+    assert "depth withheld" in bench.summary_markdown([row])
+    with pytest.raises(bench.BenchError, match="mix runs with and without"):
+        bench.summary_markdown([row, {**row, "depth": True}])
+
+
 def test_the_streamed_rows_of_a_recording_come_from_one_stream(clip):
     """Both streamed methods of a recording: one job, one stream (the same
     latency figures and seconds; two streams would differ in wall time), rows

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from egograph import lie
-from egograph.io.bvh import AUTO_HEIGHT_RANGE_M, MAX_DEPTH, MAX_JOINTS, UNIT_SCALE, BvhError, read_bvh, write_bvh
+from egograph.io.bvh import AUTO_HEIGHT_RANGE_M, AUTO_UNITS, MAX_DEPTH, MAX_JOINTS, UNIT_SCALE, BvhError, read_bvh, write_bvh
 from egograph.io.retarget import motion_from_body, retarget
 
 from conftest import XSENS_BVH, require, shared_clips
@@ -181,7 +181,7 @@ def test_absurd_values_are_refused_by_frame_and_channel(tmp_path, old, new, matc
         read_bvh(path, family="egograph", units="cm")
 
 
-@pytest.mark.parametrize("units", sorted(UNIT_SCALE))
+@pytest.mark.parametrize("units", AUTO_UNITS)
 def test_auto_units_find_each_unit(tmp_path, units):
     # inches used to be read as cm (a 0.6 m body)
     reference = read_bvh(human_bvh(tmp_path, "m", name="ref.bvh"), units="m")
@@ -192,7 +192,7 @@ def test_auto_units_find_each_unit(tmp_path, units):
 def test_auto_units_are_never_ambiguous():
     lo, hi = AUTO_HEIGHT_RANGE_M
     raw = np.geomspace(1e-3, 1e7, 100_001)
-    fits = sum((lo <= raw * s) & (raw * s <= hi) for s in UNIT_SCALE.values())
+    fits = sum((lo <= raw * UNIT_SCALE[u]) & (raw * UNIT_SCALE[u] <= hi) for u in AUTO_UNITS)
     assert fits.max() == 1
 
 
@@ -215,7 +215,7 @@ def test_auto_units_take_inches_over_a_doll(tmp_path, caplog):
                     r"as mm it would be 1\.54 m: pass --units mm"),
         (88, "auto", r"cannot tell the units of a body height of 88 in file units; as cm it would be 0\.88 m, "
                      r"as inch it would be 2\.24 m: pass --units with the right one"),
-        (30, "auto", r"cannot tell .* height of 30 .*; as inch it would be 0\.76 m: pass --units inch"),
+        (30, "auto", r"cannot tell .* height of 30 .*; as inch it would be 0\.76 m, as cmu-asf it would be 1\.69 m: pass --units with the right one"),
         (300, "cm", r"body height 300 in file units = 3 m as cm, outside 0\.5-2\.5 m; no unit gives 0\.5-2\.5 m: is the file corrupt, or its up axis not y"),
         (1e6, "auto", r"cannot tell .* height of 1e\+06 .*; no unit gives"),
     ],
