@@ -233,6 +233,8 @@ def _smooth_many(args: argparse.Namespace) -> int:
     for flag in ("bvh", "rrd", "export"):
         if getattr(args, flag) is not None:
             raise CliError(f"--{flag} is for one recording; many recordings write their MCAP estimates only")
+    if args.force:
+        raise CliError("--force is for one recording; many recordings never write over an input")
     if args.address is not None and args.executor != "ray":
         raise CliError("--address joins a Ray cluster: give --executor ray")
     if args.iterations is not None and args.iterations < 1:
@@ -240,7 +242,8 @@ def _smooth_many(args: argparse.Namespace) -> int:
     _check_paths([], {"--out-dir summary": args.out_dir / sm.SUMMARY_NAME})
     try:
         jobs = sm.plan(sm.find_recordings(str(args.recording)), args.out_dir, iterations=args.iterations,
-                       linear_solver=args.linear_solver, lenient=args.lenient)
+                       linear_solver=args.linear_solver, lenient=args.lenient,
+                       max_head_distance_m=args.max_head_distance)
         summary = sm.smooth_many(jobs, args.out_dir, executor=args.executor, workers=args.workers,
                                  address=args.address, progress=not args.no_progress)
     except sm.SmoothManyError as exc:

@@ -43,13 +43,15 @@ class SmoothManyError(ValueError):
 
 @dataclass(frozen=True)
 class SmoothJob:
-    """One recording to smooth: input and output MCAP paths and the solver's settings."""
+    """One recording to smooth: input and output MCAP paths, the solver's
+    settings and the reader's (``egograph smooth``'s options of the same names)."""
 
     recording: str
     output: str
     iterations: int | None = None
     linear_solver: str = "banded"
     lenient: bool = False
+    max_head_distance_m: float | None = None
 
 
 def find_recordings(spec: str) -> list[Path]:
@@ -94,14 +96,15 @@ def smooth_file(job: SmoothJob) -> dict:
     frames, seconds, frames_per_s, cost, error."""
     import dataclasses
 
-    from egograph.io.mcap import read_recording_and_report, write_recording
+    from egograph.io.mcap import MAX_HEAD_DISTANCE_M, read_recording_and_report, write_recording
     from egograph.solvers.batch import BatchConfig, smooth
 
     row = _row(job, "failed")
     start = time.perf_counter()
     try:
+        head = MAX_HEAD_DISTANCE_M if job.max_head_distance_m is None else job.max_head_distance_m
         rec, _ = read_recording_and_report(job.recording, include_estimate=False, lenient=job.lenient,
-                                           truth_errors="warn")
+                                           truth_errors="warn", max_head_distance_m=head)
         config = BatchConfig(progress=False, linear_solver=job.linear_solver, workers=1)
         if job.iterations is not None:
             config = dataclasses.replace(config, max_iterations=job.iterations)

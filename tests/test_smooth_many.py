@@ -60,6 +60,16 @@ def test_one_recording_takes_out_and_many_take_out_dir(inputs, tmp_path, capsys)
     assert "with --out-dir" in capsys.readouterr().err
     assert main(["smooth", str(inputs / "walk1.mcap"), "--out", str(tmp_path / "x.mcap"), "--executor", "ray"]) != 0
     assert "for many recordings" in capsys.readouterr().err
+    assert main(["smooth", str(inputs), "--out-dir", str(tmp_path / "o"), "--force"]) != 0
+    assert "never write over an input" in capsys.readouterr().err
+
+
+def test_the_reader_options_reach_each_recording(inputs, tmp_path):
+    """--max-head-distance reaches every task: a bound no head pose meets refuses each recording."""
+    jobs = sm.plan(sm.find_recordings(str(inputs / "walk*.mcap")), tmp_path / "out", iterations=1,
+                   max_head_distance_m=1e-6)
+    summary = sm.smooth_many(jobs, tmp_path / "out", workers=1, progress=False)
+    assert summary["failed"] == 2 and all("head" in r["error"] for r in summary["rows"])
 
 
 def test_a_directory_smooths_on_a_local_ray_instance_as_on_processes(inputs, tmp_path):
