@@ -86,14 +86,16 @@ IDENTITY = "identity"
 
 @dataclass(frozen=True)
 class _Source:
-    """One stream on its own clock: its stamps [ns], ``clock_offset_s`` and
-    the recording's channel it becomes (for errors)."""
+    """One stream on its own clock: its stamps [ns], ``clock_offset_s``, and
+    for errors the start of the recording's messages about its channel
+    (``/imu/l_wrist `` with its space, so that ``/imu/l_wrist2`` is another)
+    and the file it was read from."""
 
     what: str
     stamps_ns: np.ndarray
     clock_offset_s: float
-    channel: str = ""
-    file: Path | None = None
+    channel: str
+    file: Path
 
 
 class _RigReader(Reader):
@@ -226,23 +228,26 @@ def _floor_z(rd: _RigReader, root: Mapping[str, Any], T_world_head: np.ndarray) 
 
 
 def _read_imu(rd: _RigReader, spec: Mapping[str, Any], path: str, name: str,
-              columns: tuple[str, ...] | None) -> ImuStream:
-    """One IMU's stream: an MVNX suit's sensor (``mvnx_sensor``) or a CSV file."""
+              columns: tuple[str, ...] | None) -> tuple[ImuStream, Path]:
+    """One IMU's stream and its file: an MVNX suit's sensor (``mvnx_sensor``) or a CSV file."""
     if "mvnx_sensor" in spec:
         rd.only(spec, {"file", "mvnx_sensor", "segment", "along", "clock_offset_s"}, path)
-        return mvnx.mvnx_imu(rd.file(spec, "file", path), rd.string(spec, "mvnx_sensor", path), name)
+        file = rd.file(spec, "file", path)
+        return mvnx.mvnx_imu(file, rd.string(spec, "mvnx_sensor", path), name), file
     rd.only(spec, {"file", "segment", "along", "clock_offset_s", "columns", "time_unit", "acc_unit", "gyro_unit"}, path)
     order, _ = rd.value(spec, "columns", path, default=None)
     if order is not None and not (isinstance(order, list) and all(isinstance(c, str) for c in order)):
         raise rd.error(f"{path}.columns", f"expected a list of column names, got {order!r}")
     time_unit = rd.string(spec, "time_unit", path, choices=tuple(imu_files.TIME_UNITS_NS)) if "time_unit" in spec else None
-    return imu_files.read_imu_csv(
-        rd.file(spec, "file", path), name,
+    file = rd.file(spec, "file", path)
+    stream = imu_files.read_imu_csv(
+        file, name,
         columns=tuple(order) if order is not None else columns,
         time_unit=time_unit,
         acc_unit=rd.string(spec, "acc_unit", path, choices=tuple(imu_files.ACC_UNITS), default="m/s^2"),
         gyro_unit=rd.string(spec, "gyro_unit", path, choices=tuple(imu_files.GYRO_UNITS), default="rad/s"),
     )
+    return stream, file
 
 
 def _read_imus(rd: _RigReader, root: Mapping[str, Any], columns: tuple[str, ...] | None
@@ -255,9 +260,9 @@ def _read_imus(rd: _RigReader, root: Mapping[str, Any], columns: tuple[str, ...]
             raise rd.error(path, "expected a mapping")
         segment = rd.string(spec, "segment", path, choices=sk.SEGMENTS)
         along = rd.number(spec, "along", path, lo=0.0, hi=1.0)
-        streams[name] = _read_imu(rd, spec, path, name, columns)
+        streams[name], file = _read_imu(rd, spec, path, name, columns)
         placements.append(ImuPlacement(name, segment, along))
-        sources.append(_Source(f"IMU {name}", streams[name].stamps_ns, rd.offset(spec, path), f"/imu/{name} ", rd.files[-1]))
+        sources.append(_Source(f"IMU {name}", streams[name].stamps_ns, rd.offset(spec, path), f"/imu/{name} ", file))
     return streams, tuple(placements), sources
 
 
@@ -265,8 +270,9 @@ def _read_truth(rd: _RigReader, root: Mapping[str, Any]) -> tuple[Truth, _Source
     node = rd.section(root, "truth")
     rd.only(node, {"format", "file", "clock_offset_s"}, "truth")
     rd.string(node, "format", "truth", choices=("mvnx",))
-    truth = mvnx.mvnx_truth(rd.file(node, "file", "truth"))
-    return truth, _Source("truth", truth.stamps_ns, rd.offset(node, "truth"), "/truth/")
+    file = rd.file(node, "file", "truth")
+    truth = mvnx.mvnx_truth(file)
+    return truth, _Source("truth", truth.stamps_ns, rd.offset(node, "truth"), "/truth/", file)
 
 
 def _on_reference_clock(sources: list[_Source], reference: _Source, rig_path: Path) -> dict[str, np.ndarray]:
@@ -378,7 +384,7 @@ def import_recording(rig_path: str | Path, *, imu_columns: tuple[str, ...] | Non
     try:
         validate_recording(rec)
     except RecordingError as exc:
-        culprit = next((f"{s.what} ({s.file})" for s in sources if s.channel and str(exc).startswith(s.channel.rstrip())),
+        culprit = next((f"{s.what} ({s.file})" for s in sources if str(exc).startswith(s.channel)),
                        "a stream")
         raise ImportFileError(f"{rig_path}: {culprit} holds a value no device reports ({exc})") from None
     log.info("imported %s: %d cameras, headset %s, %d IMUs", rig_path, len(keypoints),
