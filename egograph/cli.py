@@ -443,6 +443,42 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_physics(args: argparse.Namespace) -> int:
+    from egograph.eval.metrics import evaluate
+    from egograph.io.mcap import read_recording, write_recording
+    from egograph.solvers.physics import PhysicsConfig, apply_physics, physics_summary
+
+    _check_paths([args.recording], {"--out": args.out, "--report": args.report})
+    try:
+        given = {k: getattr(args, k) for k in ("window", "advance", "friction") if getattr(args, k) is not None}
+        config = PhysicsConfig(progress=not args.no_progress, **given)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    rec = read_recording(args.recording)
+    if rec.estimate is None:
+        raise CliError(f"{args.recording} holds no /estimate (write one with 'egograph smooth')")
+    start = time.perf_counter()
+    try:
+        res = apply_physics(rec.estimate, rec.scene, config)
+    except ValueError as exc:
+        raise CliError(f"{args.recording}: {exc}") from None
+    seconds = time.perf_counter() - start
+    write_recording(args.out, dataclasses.replace(rec, estimate=res.estimate))
+    summary = physics_summary(res)
+    outputs = [str(args.out)]
+    if args.report is not None:
+        _write_json(args.report, _json_safe({**summary, **res.per_frame()}))
+        outputs.append(str(args.report))
+    n = len(res.estimate.stamps_ns)
+    print(f"{args.recording} -> {', '.join(outputs)}: {n} frames in {len(res.windows)} windows, {seconds:.1f} s "
+          f"({n / seconds:.2f} frames/s); residual root wrench RMS {summary['root_residual_rms_pct_bw']:.3g} % of body "
+          f"weight, friction ratio at most {summary['friction_ratio_max']:.3f}")
+    if rec.truth is not None:
+        print("accuracy against the recording's own truth (not used by the physics stage):")
+        print(_metrics_table(evaluate(rec.truth, res.estimate, scene=rec.scene, rig=rec.rig)))
+    return 0
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from egograph.eval.metrics import evaluate
     from egograph.io.mcap import read_recording
@@ -649,11 +685,13 @@ def _write_json(path: Path, data, indent: int = 2) -> None:
 
 
 def _json_safe(metrics: dict) -> dict:
-    """Metrics (nested dicts too) with non-finite floats as None (JSON has no NaN)."""
+    """Metrics (nested dicts too, arrays as nested lists) with non-finite floats as None (JSON has no NaN)."""
     out = {}
     for k, v in metrics.items():
         if isinstance(v, dict):
             v = _json_safe(v)
+        elif isinstance(v, np.ndarray):
+            v = np.where(np.isfinite(v), v, None).tolist() if v.dtype.kind == "f" else v.tolist()
         elif isinstance(v, (float, np.floating)):
             v = float(v) if math.isfinite(v) else None
         elif isinstance(v, np.integer):
@@ -792,6 +830,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_smooth)
 
+    p = sub.add_parser("physics", help="optimal-control physics: an estimate made dynamically consistent (CasADi + IPOPT)")
+    p.add_argument("recording", type=Path, help="input MCAP holding an /estimate (from 'egograph smooth')")
+    p.add_argument("--out", required=True, type=Path, help="output MCAP: the input with the physically consistent estimate")
+    p.add_argument("--report", type=Path, default=None,
+                   help="also write the contact forces, centre of mass, residual root wrench and joint torques per frame as JSON")
+    p.add_argument("--window", type=int, default=None, help="frames per window (default: PhysicsConfig's, 30)")
+    p.add_argument("--advance", type=int, default=None, help="frames a window moves on by (default 15)")
+    p.add_argument("--friction", type=float, default=None, help="the floor's friction coefficient (default 0.8)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_physics)
+
     p = sub.add_parser("stream", help="real-time fixed-lag estimation, replaying a recording message by message")
     p.add_argument("recording", type=Path, help="input MCAP (its truth, if any, is not used)")
     p.add_argument("--out", required=True, type=Path, help="output MCAP: the input's streams plus the causal estimate")
@@ -828,7 +877,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", type=Path, default=None, help="sensor profile YAML (default: packaged egovip)")
     p.add_argument("--variant", default=None, help='profile variant, e.g. "egovip8"')
     p.add_argument("--seeds", default="0,1,2", help="comma-separated simulation seeds (default 0,1,2)")
-    p.add_argument("--methods", default=None, help="comma-separated methods (default: all that this version runs; also egograph-batch-gtsam, the batch smoother with GTSAM's elimination)")
+    p.add_argument("--methods", default=None, help="comma-separated methods (default: all but these two, run only when named: egograph-batch-gtsam, the batch "
+                        "smoother with GTSAM's elimination, and egograph-physics, the physics stage on its estimate)")
     p.add_argument("--sweep-clips", type=int, default=2, help="clips of the robustness sweeps (0: none; default 2)")
     p.add_argument("--split", choices=("all", "tuning", "test"), default="all",
                    help="the shared clips' tuning or test split (egograph/eval/split.py; default all)")

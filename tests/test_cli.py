@@ -146,6 +146,18 @@ def test_eval_needs_an_estimate_and_a_truth(smoothed, capsys):
     assert "holds no /estimate" in capsys.readouterr().err
 
 
+def test_physics_refuses_what_it_cannot_run(smoothed, tmp_path, capsys):
+    """The library's tests run the stage itself (tests/solvers/test_physics.py);
+    here its command's refusals: no estimate, bad windows, output over input."""
+    rec_path, est_path, _ = smoothed
+    assert main(["physics", str(rec_path), "--out", str(tmp_path / "p.mcap")]) == 2
+    assert "holds no /estimate" in capsys.readouterr().err
+    assert main(["physics", str(est_path), "--out", str(tmp_path / "p.mcap"), "--window", "10", "--advance", "9"]) == 2
+    assert "advance" in capsys.readouterr().err
+    assert main(["physics", str(est_path), "--out", str(est_path)]) == 2
+    assert not (tmp_path / "p.mcap").exists()
+
+
 def test_smooth_refuses_no_workers_before_reading(tmp_path, capsys):
     missing = tmp_path / "never_read.mcap"  # not read: the option is refused first
     assert main(["smooth", str(missing), "--out", str(tmp_path / "est.mcap"), "--workers", "0", "--no-progress"]) == 2
@@ -210,8 +222,6 @@ def test_bench_and_report_end_to_end(tmp_path, capsys):
     assert main(["report", str(out), "--readme", str(readme)]) == 0
     assert "| triangulate | 1 |" in readme.read_text()
     capsys.readouterr()
-    assert main(["bench", "--motions", str(motions), "--methods", "egograph-physics", "--out", str(out)]) == 2
-    assert "not built yet" in capsys.readouterr().err
     assert main(["bench", "--motions", str(motions), "--split", "test", "--out", str(out)]) == 2
     assert "holds no clip of the test split" in capsys.readouterr().err
 

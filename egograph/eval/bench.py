@@ -55,12 +55,12 @@ REFERENCE_METHODS = ("egograph-batch-gtsam",)
 """Methods run only when named in ``--methods``: ``egograph-batch`` with
 GTSAM's elimination as its linear solver (the reference of the compiled
 banded Cholesky: same estimate, its speed side by side)."""
-KNOWN_METHODS = METHODS + REFERENCE_METHODS
+PHYSICS_METHODS = ("egograph-physics",)
+"""Methods run only when named in ``--methods``: ``egograph-batch``'s
+estimate through the physics stage (solvers/physics.py; slow: about half a
+frame per second here)."""
+KNOWN_METHODS = METHODS + REFERENCE_METHODS + PHYSICS_METHODS
 
-UNAVAILABLE = {
-    "egograph-physics": "the optimal-control physics stage (solvers/physics.py) is not built yet",
-}
-"""Methods of the protocol that this version cannot run, and why."""
 
 SWEEPS: dict[str, tuple[float, ...]] = {
     "outlier_rate": (0.0, 0.05, 0.10, 0.20),
@@ -134,6 +134,13 @@ def run_method(method: str, rec) -> tuple[object, dict]:
         solver = "gtsam" if method == "egograph-batch-gtsam" else "banded"
         est, _ = smooth(rec, BatchConfig(progress=False, linear_solver=solver))
         return est, {}
+    if method == "egograph-physics":
+        from egograph.solvers.batch import BatchConfig, smooth
+        from egograph.solvers.physics import PhysicsConfig, apply_physics, physics_summary
+
+        kinematic, _ = smooth(rec, BatchConfig(progress=False))
+        res = apply_physics(kinematic, rec.scene, PhysicsConfig(progress=False))
+        return res.estimate, physics_summary(res)
     from egograph.eval.baselines import BASELINES
 
     if method not in BASELINES:
@@ -501,9 +508,7 @@ def parse_list(text: str | None, cast: Callable = str) -> list | None:
 
 
 def check_methods(methods: Iterable[str]) -> None:
-    """Raise :class:`BenchError` for a method this version cannot run."""
+    """Raise :class:`BenchError` for a method this version does not know."""
     for m in methods:
-        if m in UNAVAILABLE:
-            raise BenchError(f"method {m!r} cannot run in this version: {UNAVAILABLE[m]}")
         if m not in KNOWN_METHODS:
             raise BenchError(f"unknown method {m!r} (known: {', '.join(KNOWN_METHODS)})")

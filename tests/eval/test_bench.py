@@ -27,9 +27,8 @@ def test_tasks_cover_clips_seeds_methods_and_sweeps(clip):
     assert {t.seed for t in sweeps} == {0}
 
 
-def test_unknown_or_unavailable_methods_are_refused(clip):
-    with pytest.raises(bench.BenchError, match="not built yet"):
-        bench.bench_tasks([clip], None, [0], ["egograph-physics"])
+def test_unknown_methods_are_refused(clip):
+    assert [t.method for t in bench.bench_tasks([clip], None, [0], ["egograph-physics"])] == ["egograph-physics"]
     with pytest.raises(bench.BenchError, match="unknown method"):
         bench.bench_tasks([clip], None, [0], ["magic"])
     with pytest.raises(bench.BenchError, match="no motion clips"):
