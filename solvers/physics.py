@@ -59,10 +59,13 @@ and height below). Every sole point stays on or above the floor (hard).
 * accelerations: the joints' second differences of position [m/s^2];
 * corrections: ``delta``'s second difference [rad] and ``delta`` itself;
 * forces: ``lambda`` and its change between frames [body weights];
-* slip: ``f_n d_t / sigma_slip`` per point, ``f_n`` its normal force [body
-  weights], ``d_t`` its tangential displacement since the frame before [m];
-  height: ``f_n h / sigma_height``, ``h`` its height above the floor (both
-  vanish where the point carries nothing);
+* slip: ``(f_n + w) d_t / sigma_slip`` per point, ``f_n`` its normal force
+  [body weights], ``w`` its contact weight in the kinematic estimate (the
+  smoother's contact inference, from the sole's height and speed), ``d_t``
+  its tangential displacement since the frame before [m]: a point that
+  carries the body or stands on the floor does not slide (with the force
+  alone, foot skate doubled on the tuning walks: ``docs/decisions.md``);
+  height: ``f_n h / sigma_height``, ``h`` its height above the floor;
 * the slack: ``s / sigma_residual``.
 
 Frames next to an interval longer than ``max_interval_s`` (a gap) have no
@@ -85,8 +88,10 @@ from egograph.body import skeleton as sk
 from egograph.body.inertia import segment_inertias
 from egograph.body.model import NV, BodyModel
 from egograph.body.symbolic import frame_function
-from egograph.factors.contacts import ground_plane, sole_points_local
+from egograph.factors.contacts import ContactConfig, ground_plane, sole_points_local
+from egograph.factors.core import BodyBatch
 from egograph.recording import Estimate, Scene
+from egograph.solvers.contact_inference import infer_contacts_from_batch
 
 log = logging.getLogger(__name__)
 
@@ -310,11 +315,12 @@ class _WindowProblem:
         dp = pts1 - pts0
         dp_t = dp - nv @ (nv.T @ dp)
         _, fn1 = force(lam1)
+        w1 = ca.SX.sym("contact1", P)
         r_interval = ca.vertcat(
-            ca.vec(dp_t * ca.repmat(fn1, 3, 1)) / config.sigma_slip_m,
+            ca.vec(dp_t * ca.repmat(fn1 + w1.T, 3, 1)) / config.sigma_slip_m,
             (lam1 - lam0) / config.sigma_force_rate_bw,
         )
-        interval = ca.Function("interval", [y0, y1, lam0, lam1], [r_interval])
+        interval = ca.Function("interval", [y0, y1, lam0, lam1, w1], [r_interval])
         # one interior frame: accelerations, correction's second difference, dynamics
         ya, yb, yc = ca.SX.sym("ya", ny), ca.SX.sym("yb", ny), ca.SX.sym("yc", ny)
         da, db, dc = ca.SX.sym("da", NV), ca.SX.sym("db", NV), ca.SX.sym("dc", NV)
@@ -351,6 +357,7 @@ class _WindowProblem:
         R_local = ca.SX.sym("R_local", 9 * sk.NUM_BONES, W)
         KP = ca.SX.sym("kp_ref", 3 * K, W)
         KW = ca.SX.sym("kp_w", K, W)
+        CW = ca.SX.sym("contact_w", P, W)
         DT = ca.SX.sym("dt", 1, W - 1)
         O = ca.SX.sym("origin", 3)
         X_y = ca.horzcat(*[ca.vertcat(*kin(X_d[:, t], R_root[:, t], p_root[:, t], R_local[:, t])) for t in range(W)])
@@ -360,14 +367,14 @@ class _WindowProblem:
             r_all.append(rf)
             g_h.append(gh)
         for t in range(1, W):
-            r_all.append(interval(X_y[:, t - 1], X_y[:, t], X_l[:, t - 1], X_l[:, t]))
+            r_all.append(interval(X_y[:, t - 1], X_y[:, t], X_l[:, t - 1], X_l[:, t], CW[:, t]))
         for t in range(1, W - 1):
             rq, gd = interior(X_y[:, t - 1], X_y[:, t], X_y[:, t + 1], X_d[:, t - 1], X_d[:, t], X_d[:, t + 1],
                               X_l[:, t], X_s[:, t - 1], DT[t - 1], DT[t], O)  # fmt: skip
             r_all.append(rq)
             g_dyn.append(gd)
         x = ca.vertcat(ca.vec(X_d), ca.vec(X_l), ca.vec(X_s))
-        p = ca.vertcat(ca.vec(R_root), ca.vec(p_root), ca.vec(R_local), ca.vec(KP), ca.vec(KW), ca.vec(DT), O)
+        p = ca.vertcat(ca.vec(R_root), ca.vec(p_root), ca.vec(R_local), ca.vec(KP), ca.vec(KW), ca.vec(CW), ca.vec(DT), O)
         r = ca.vertcat(*r_all)
         g = ca.vertcat(*g_dyn, *g_h)
         opts = {
@@ -490,6 +497,7 @@ def apply_physics(estimate: Estimate, scene: Scene, config: PhysicsConfig = Phys
     P = len(segs)
     kin = body.forward_kinematics(T_ref, R_ref)
     allowed = kin.points(segs, p_sole) @ normal - offset <= config.contact_height_m  # (N, P)
+    slip_weight = infer_contacts_from_batch(BodyBatch(body, T_ref, R_ref), estimate.stamps_ns, scene, ContactConfig()).reshape(N, P)
     if estimate.keypoint_sigma is None:
         log.warning("physics: the estimate has no keypoint sigmas; every keypoint tracked at %.3f m", config.sigma_max_m)
         sigma = np.full((N, len(sk.KEYPOINTS)), config.sigma_max_m)
@@ -518,7 +526,8 @@ def apply_physics(estimate: Estimate, scene: Scene, config: PhysicsConfig = Phys
         E = prob.E
         p = np.concatenate([
             T_ref[sl, :3, :3].reshape(-1), T_ref[sl, :3, 3].reshape(-1), R_ref[sl].reshape(-1),
-            kp_ref[sl].reshape(-1), inv_sigma[sl].reshape(-1), dt[start:start + W - 1], T_ref[start, :3, 3],
+            kp_ref[sl].reshape(-1), inv_sigma[sl].reshape(-1), slip_weight[sl].reshape(-1), dt[start:start + W - 1],
+            T_ref[start, :3, 3],
         ])  # fmt: skip
         # bounds: frames committed already are held; forces only where allowed
         lbd, ubd = np.full((W, NV), -np.inf), np.full((W, NV), np.inf)

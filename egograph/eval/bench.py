@@ -57,8 +57,8 @@ GTSAM's elimination as its linear solver (the reference of the compiled
 banded Cholesky: same estimate, its speed side by side)."""
 PHYSICS_METHODS = ("egograph-physics",)
 """Methods run only when named in ``--methods``: ``egograph-batch``'s
-estimate through the physics stage (solvers/physics.py; slow: about half a
-frame per second here)."""
+estimate through the physics stage (solvers/physics.py; slow: about one
+frame per second per core here)."""
 KNOWN_METHODS = METHODS + REFERENCE_METHODS + PHYSICS_METHODS
 
 
