@@ -119,7 +119,9 @@ class PhysicsConfig:
             windows overlap by ``window - advance``).
         sigma_min_m, sigma_max_m: clip of the keypoint sigmas.
         sigma_accel_mps2: joints' acceleration.
-        sigma_correction_rad: ``delta``; sigma_correction_dd_rad: its second difference.
+        sigma_correction_rad: ``delta`` (its rotations [rad], and the root's
+            translation [m] at the same number); sigma_correction_dd_rad: its
+            second difference.
         sigma_force_bw, sigma_force_rate_bw: forces and their change per frame [body weights].
         sigma_slip_m, sigma_height_m: a loaded point's slip and height.
         sigma_residual_bw: the residual root wrench's slack.
@@ -272,23 +274,23 @@ class _WindowProblem:
 
     def __init__(self, body: BodyModel, W: int, normal: np.ndarray, offset: float, config: PhysicsConfig):
         start = time.perf_counter()
-        self.W = W
         segs, p_sole = sole_points_local(body)
         P, E = len(segs), config.pyramid_edges
         K = len(sk.KEYPOINTS)
-        self.P, self.E = P, E
+        self.E = E
         mass, _, inertia = segment_inertias(body.offsets, body.total_mass)
         M = float(np.sum(mass))
         G = ca.DM(pyramid_edges(normal, config.friction, E).T)  # (3, E)
         nv = ca.DM(normal)
         kin = frame_function(body, segs, p_sole)
-        ny = kin.size1_out(0) + kin.size1_out(1) + kin.size1_out(2) + kin.size1_out(3)
+        ends = np.cumsum([kin.size1_out(i) for i in range(kin.n_out())])  # joints, rotations, coms, points
+        ny = int(ends[-1])
 
         def unpack(y):
-            j = ca.reshape(y[0:72], 3, sk.NUM_JOINTS)
-            r = y[72:288]
-            c = ca.reshape(y[288:360], 3, sk.NUM_JOINTS)
-            pts = ca.reshape(y[360:360 + 3 * P], 3, P)
+            j = ca.reshape(y[0:ends[0]], 3, sk.NUM_JOINTS)
+            r = y[ends[0]:ends[1]]
+            c = ca.reshape(y[ends[1]:ends[2]], 3, sk.NUM_JOINTS)
+            pts = ca.reshape(y[ends[2]:ends[3]], 3, P)
             return j, r, c, pts
 
         def force(lam):
@@ -398,7 +400,7 @@ class _WindowProblem:
         self.blocks_x = ((NV, W), (P * E, W), (6, W - 2))
         self.blocks_g = ((6, W - 2), (P, W))
         forces = ca.horzcat(*[ca.vec(G @ ca.reshape(X_l[:, t], E, P)) for t in range(W)])
-        self.outputs = ca.Function("physics_outputs", [x, p], [X_y[360:360 + 3 * P, :], forces])
+        self.outputs = ca.Function("physics_outputs", [x, p], [X_y[int(ends[2]):ny, :], forces])
         log.info("physics: NLP of %d frames built in %.1f s (%d unknowns, %d constraints)",
                  W, time.perf_counter() - start, x.numel(), g.numel())  # fmt: skip
 
@@ -488,6 +490,8 @@ def apply_physics(estimate: Estimate, scene: Scene, config: PhysicsConfig = Phys
         raise ValueError(f"physics needs at least 3 frames, got {N}")
     if np.any(np.diff(estimate.stamps_ns) <= 0):
         raise ValueError("physics: the estimate's stamps must increase")
+    if not (np.all(np.isfinite(estimate.q)) and np.all(np.isfinite(estimate.bone_lengths))):
+        raise ValueError("physics: the estimate's configuration and bone lengths must be finite")
     if scene.boxes:
         log.warning("physics: the scene's %d boxes are not modelled; only the floor supports the body", len(scene.boxes))
     body = BodyModel.template().with_bone_lengths(estimate.bone_lengths)

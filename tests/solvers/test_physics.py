@@ -9,11 +9,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
 from egograph.body.symbolic import frame_function
 from egograph.factors.contacts import sole_points_local
-from egograph.recording import Scene
 from egograph.sim.profile import load_profile
 from egograph.sim.simulate import load_motion, simulate
 from egograph.solvers.batch import BatchConfig, smooth
@@ -35,8 +35,6 @@ def test_symbolic_kinematics_match_numpy():
     body = BodyModel.template(1.7)
     segs, p_sole = sole_points_local(body)
     F = frame_function(body, segs, p_sole)
-    from egograph import lie
-
     T = lie.make_pose(lie.so3_exp(rng.normal(size=(1, 3))), rng.normal(size=(1, 3)))
     R_local = lie.so3_exp(0.3 * rng.normal(size=(1, sk.NUM_BONES, 3)))
     delta = 0.2 * rng.normal(size=(1, NV))
@@ -134,9 +132,12 @@ def test_bad_input_is_refused(smoothed):
                       rec.scene, CONFIG)  # fmt: skip
     with pytest.raises(ValueError, match="increase"):
         apply_physics(dataclasses.replace(est, stamps_ns=est.stamps_ns[::-1].copy()), rec.scene, CONFIG)
+    q = est.q.copy()
+    q[3, 10] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        apply_physics(dataclasses.replace(est, q=q), rec.scene, CONFIG)
     with pytest.raises(ValueError, match="advance"):
         PhysicsConfig(window=10, advance=9)
-    assert Scene().boxes == ()
 
 
 def test_inverse_dynamics_of_a_body_balanced_on_its_soles_has_no_root_wrench():
@@ -144,8 +145,6 @@ def test_inverse_dynamics_of_a_body_balanced_on_its_soles_has_no_root_wrench():
     about its centre of mass: the root rows of RNEA with the contact forces
     vanish (the forces reach Pinocchio in the right frames), and without them
     the root carries the whole weight."""
-    from egograph import lie
-
     body = BodyModel.template(1.75)
     n = 5
     T = np.repeat(lie.make_pose(lie.so3_exp(np.array([[0.0, 0.0, 0.7]])), np.zeros((1, 3))), n, axis=0)
