@@ -398,33 +398,23 @@ class _WindowProblem:
         self.solver = ca.nlpsol("physics_window", "ipopt", {"x": x, "p": p, "f": 0.5 * ca.sumsqr(r), "g": g}, opts)
         self.n_delta, self.n_lam, self.n_slack = NV * W, P * E * W, 6 * (W - 2)
         self.blocks_x = ((NV, W), (P * E, W), (6, W - 2))
-        self.blocks_g = ((6, W - 2), (P, W))
         forces = ca.horzcat(*[ca.vec(G @ ca.reshape(X_l[:, t], E, P)) for t in range(W)])
         self.outputs = ca.Function("physics_outputs", [x, p], [X_y[int(ends[2]):ny, :], forces])
         log.info("physics: NLP of %d frames built in %.1f s (%d unknowns, %d constraints)",
                  W, time.perf_counter() - start, x.numel(), g.numel())  # fmt: skip
 
-
-    def moved(self, solution: dict, k: int) -> dict[str, np.ndarray]:
-        """IPOPT's start from the solution of the window ``k`` frames
-        earlier: every frame-major block of the unknowns and multipliers
-        moved ``k`` frames on, the new frames at the last solved frame's
-        values (the multipliers at 0)."""
-
-        def move(v, blocks, keep_last):
-            out, i = [], 0
-            for width, rows in blocks:
-                a = np.asarray(v).ravel()[i:i + width * rows].reshape(rows, width)
-                i += width * rows
-                tail = np.repeat(a[-1:], k, axis=0) if keep_last else np.zeros((k, width))
-                out.append(np.vstack([a[k:], tail]).reshape(-1))
-            return np.concatenate(out)
-
-        return {
-            "x0": move(solution["x"], self.blocks_x, True),
-            "lam_x0": move(solution["lam_x"], self.blocks_x, False),
-            "lam_g0": move(solution["lam_g"], self.blocks_g, False),
-        }
+    def moved(self, x: np.ndarray, k: int) -> np.ndarray:
+        """IPOPT's start from the solution ``x`` of the window ``k`` frames
+        earlier: every frame-major block of the unknowns moved ``k`` frames
+        on, the new frames at the last solved frame's values. (IPOPT's
+        multipliers are not carried over: without its warm-start option it
+        does not read them, and with it there was no gain, docs/decisions.md.)"""
+        out, i = [], 0
+        for width, rows in self.blocks_x:
+            a = np.asarray(x).ravel()[i:i + width * rows].reshape(rows, width)
+            i += width * rows
+            out.append(np.vstack([a[k:], np.repeat(a[-1:], k, axis=0)]).reshape(-1))
+        return np.concatenate(out)
 
 
 def _momentum(c0, c1, r0, r1, dt, mass, inertia):
@@ -544,18 +534,18 @@ def apply_physics(estimate: Estimate, scene: Scene, config: PhysicsConfig = Phys
         dyn_bound = np.where(np.repeat(gap, 6), np.inf, 0.0)
         lbg = np.concatenate([-dyn_bound, np.zeros(W * P)])
         ubg = np.concatenate([dyn_bound, np.full(W * P, np.inf)])
-        # warm start: the previous window's solution and multipliers moved on
-        # by the frames between the windows, else no correction and a body
-        # weight shared by the allowed points
+        # warm start: the previous window's solution moved on by the frames
+        # between the windows, else no correction and a body weight shared
+        # by the allowed points
         if previous is None:
             n_allowed = np.maximum(allowed[sl].sum(axis=1, keepdims=True), 1)
             lam0 = np.repeat(allowed[sl], E, axis=1) / (n_allowed * E)
-            start_point = {"x0": np.concatenate([np.zeros(prob.n_delta), lam0.reshape(-1), np.zeros(prob.n_slack)])}
+            x0 = np.concatenate([np.zeros(prob.n_delta), lam0.reshape(-1), np.zeros(prob.n_slack)])
         else:
-            start_point = prob.moved(previous, start - previous_start)
+            x0 = prob.moved(previous, start - previous_start)
         t0 = time.perf_counter()
-        sol = prob.solver(p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **start_point)
-        previous, previous_start = sol, start
+        sol = prob.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        previous, previous_start = np.asarray(sol["x"]).ravel(), start
         seconds = time.perf_counter() - t0
         st = prob.solver.stats()
         stats.append(WindowStats(start, W, int(st.get("iter_count", -1)), str(st.get("return_status", "")), seconds))
