@@ -204,7 +204,8 @@ def cmd_smooth(args: argparse.Namespace) -> int:
                                     **{f"--export {name}": path for name, path in exports.items()}}, force=args.force)
     rec, _ = _read_input(args, lenient=args.lenient)
     est, report, seconds = _smooth(
-        rec, args.iterations, progress=not args.no_progress, linear_solver=args.linear_solver, workers=args.workers or 0
+        rec, args.iterations, progress=not args.no_progress, linear_solver=args.linear_solver, workers=args.workers or 0,
+        learned_prior=args.learned_prior,
     )
     write_recording(args.out, dataclasses.replace(rec, estimate=est))
     outputs = [str(args.out)]
@@ -243,7 +244,7 @@ def _smooth_many(args: argparse.Namespace) -> int:
     try:
         jobs = sm.plan(sm.find_recordings(str(args.recording)), args.out_dir, iterations=args.iterations,
                        linear_solver=args.linear_solver, lenient=args.lenient,
-                       max_head_distance_m=args.max_head_distance)
+                       max_head_distance_m=args.max_head_distance, learned_prior=args.learned_prior)
         summary = sm.smooth_many(jobs, args.out_dir, executor=args.executor, workers=args.workers,
                                  address=args.address, progress=not args.no_progress)
     except sm.SmoothManyError as exc:
@@ -303,6 +304,8 @@ def cmd_stream(args: argparse.Namespace) -> int:
     _check_paths([args.recording], {"--out": args.out, "--rrd": args.rrd, "--stats": args.stats}, force=args.force)
     rec, read = _read_input(args, lenient=not args.strict)
     config = FixedLagConfig(lag_s=args.lag, backend=args.backend)
+    if args.learned_prior:
+        config = dataclasses.replace(config, factors=config.factors.with_learned_prior())
     live = args.rrd is not None or args.spawn or args.connect is not None
     with contextlib.ExitStack() as stack:
         on_output = stack.enter_context(_live_viewer(rec, args)) if live else None
@@ -443,6 +446,33 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train_prior(args: argparse.Namespace) -> int:
+    from egograph.io.atomic import atomic_output
+    from egograph.prior.training import TrainingConfig, clips_in, train
+    from egograph.sim.profile import load_profile
+
+    if not Path(args.motions).is_dir():
+        raise CliError(f"--motions {args.motions} is not a directory of .bvh / .bvh.gz clips")
+    _check_paths([args.motions, args.profile, *clips_in(args.motions)], {"--out": args.out, "--report": args.report})
+    given = {k: getattr(args, k) for k in ("epochs", "reps", "seed", "workers") if getattr(args, k) is not None}
+    try:
+        config = TrainingConfig(progress=not args.no_progress, **given)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    import torch
+
+    checkpoint, report = train(Path(args.motions), load_profile(args.profile), config)
+    with atomic_output(args.out, "wb") as f:
+        torch.save(checkpoint, f)
+    if args.report is not None:
+        _write_json(args.report, report)
+    cal = report["calibration"]
+    print(f"{args.motions} -> {args.out}: {report['training_frames']} training frames, {report['seconds'] / 60:.1f} min; "
+          f"validation: mean angle {cal['angle_deg']:.1f} deg, within 1/2 sigma {cal['within_1sigma_pct']:.0f}/"
+          f"{cal['within_2sigma_pct']:.0f} %")  # fmt: skip
+    return 0
+
+
 def cmd_physics(args: argparse.Namespace) -> int:
     from egograph.eval.metrics import evaluate
     from egograph.io.mcap import read_recording, write_recording
@@ -507,6 +537,8 @@ def cmd_view(args: argparse.Namespace) -> int:
     rec = read_recording(args.recording)
     estimate = read_estimate(args.estimate) if args.estimate is not None else rec.estimate
     config = ViewerConfig(capsules=args.capsules)
+    if args.learned_prior:
+        config = dataclasses.replace(config, factors=config.factors.with_learned_prior())
     start = time.perf_counter()
     connect = args.connect is not None
     with open_viewer(
@@ -580,9 +612,10 @@ def _read_input(args: argparse.Namespace, lenient: bool):
     )
 
 
-def _smooth(rec, iterations: int | None, progress: bool, linear_solver: str = "banded", workers: int = 0):
+def _smooth(rec, iterations: int | None, progress: bool, linear_solver: str = "banded", workers: int = 0, learned_prior: bool = False):
     """Run the batch smoother on ``rec`` with its truth and estimate removed
-    (``workers`` processes for a recording in windows, 0: one per core).
+    (``workers`` processes for a recording in windows, 0: one per core;
+    ``learned_prior``: with the learned prior's factors).
 
     Returns (Estimate, SolveReport, wall seconds of the whole smoothing:
     problem building, initialisation and optimisation).
@@ -590,6 +623,8 @@ def _smooth(rec, iterations: int | None, progress: bool, linear_solver: str = "b
     from egograph.solvers.batch import BatchConfig, smooth
 
     config = BatchConfig(progress=progress, linear_solver=linear_solver, workers=workers)
+    if learned_prior:
+        config = dataclasses.replace(config, factors=config.factors.with_learned_prior())
     if iterations is not None:
         if iterations < 1:
             raise CliError(f"--iterations must be at least 1, got {iterations}")
@@ -823,12 +858,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drop the recording's bad messages (counted, logged) instead of refusing it")
     p.add_argument("--linear-solver", choices=LINEAR_SOLVERS, default="banded",
                    help="the damped system's solver: the compiled block-banded Cholesky (default) or GTSAM's elimination (the reference)")
+    p.add_argument("--learned-prior", action="store_true",
+                   help="add the learned body prior's factors (egograph/prior; README: Learned prior)")
     p.add_argument("--workers", type=int, default=None,
                    help="processes for a recording longer than one window, or recordings at once with --out-dir "
                         "(default: one per core; the estimate does not depend on it)")
     _add_input_options(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_smooth)
+
+    p = sub.add_parser("train-prior", help="train the learned body prior on mocap clips simulated as the device sees them")
+    p.add_argument("--motions", required=True, type=Path,
+                   help="directory of .bvh / .bvh.gz training clips (never the benchmark's clips)")
+    p.add_argument("--out", required=True, type=Path, help="output weights (a torch checkpoint, as egograph/prior/prior.pt)")
+    p.add_argument("--report", type=Path, default=None, help="also write the losses per epoch and the calibration as JSON")
+    p.add_argument("--profile", type=Path, default=None, help="sensor profile YAML (default: the packaged egovip)")
+    p.add_argument("--epochs", type=int, default=None, help="training epochs (default: TrainingConfig's)")
+    p.add_argument("--reps", type=int, default=None, help="simulations per clip and mirroring (default 2)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the simulations and of torch (default 0)")
+    p.add_argument("--workers", type=int, default=None, help="simulation processes (default: one per core)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train_prior)
 
     p = sub.add_parser("physics", help="optimal-control physics: an estimate made dynamically consistent (CasADi + IPOPT)")
     p.add_argument("recording", type=Path, help="input MCAP holding an /estimate (from 'egograph smooth')")
@@ -848,6 +898,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stats", type=Path, default=None, help="write latency, memory and drop counts as JSON")
     p.add_argument("--lag", type=float, default=1.0, help="smoother lag [s] (default 1)")
     p.add_argument("--backend", choices=["isam2", "batch"], default="isam2", help="GTSAM fixed-lag smoother")
+    p.add_argument("--learned-prior", action="store_true",
+                   help="add the learned body prior's factors (egograph/prior; README: Learned prior)")
     p.add_argument("--strict", action="store_true",
                    help="refuse a recording with any bad message (default: drop them, counted in the stats)")
     _add_input_options(p)
@@ -906,6 +958,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimate", type=Path, default=None, help="MCAP holding the estimate to show")
     _add_viewer_sinks(p, required=True)
     p.add_argument("--capsules", action="store_true", help="also show the body's capsules")
+    p.add_argument("--learned-prior", action="store_true",
+                   help="the learned prior's residuals (an estimate made with --learned-prior) and its prediction alone")
     p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("demo", help="procedural motion -> simulated device -> smoothed estimate, with accuracy")

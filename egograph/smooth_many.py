@@ -52,6 +52,7 @@ class SmoothJob:
     linear_solver: str = "banded"
     lenient: bool = False
     max_head_distance_m: float | None = None
+    learned_prior: bool = False
 
 
 def find_recordings(spec: str) -> list[Path]:
@@ -106,6 +107,8 @@ def smooth_file(job: SmoothJob) -> dict:
         rec, _ = read_recording_and_report(job.recording, include_estimate=False, lenient=job.lenient,
                                            truth_errors="warn", max_head_distance_m=head)
         config = BatchConfig(progress=False, linear_solver=job.linear_solver, workers=1)
+        if job.learned_prior:
+            config = dataclasses.replace(config, factors=config.factors.with_learned_prior())
         if job.iterations is not None:
             config = dataclasses.replace(config, max_iterations=job.iterations)
         est, report = smooth(dataclasses.replace(rec, truth=None, estimate=None), config)

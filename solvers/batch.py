@@ -30,6 +30,7 @@ from egograph import keys, lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.factors.core import BodyBatch, Linearization, retract_configuration
+from egograph.prior.predict import with_learned_prior
 from egograph.recording import Estimate, Recording
 from egograph.solvers import banded
 from egograph.solvers.graph import (
@@ -451,7 +452,7 @@ def smooth(rec: Recording, config: BatchConfig = BatchConfig()) -> tuple[Estimat
     every frame. Longer: overlapping windows (:func:`window_bounds`) in
     chains solved in parallel, all with one set of bone lengths
     (:func:`_smooth_in_windows`)."""
-    problem = build_problem(rec)
+    problem = with_learned_prior(build_problem(rec), config.factors.learned_prior)
     if problem.num_frames <= config.window_frames:
         state = initialise(problem, config.factors.headset, config.factors.init, config.factors.calibration_prior)
         state, report = optimise(problem, state, config)

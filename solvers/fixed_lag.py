@@ -4,6 +4,7 @@ over GTSAM's fixed-lag smoothers, one frame at a time.
 ::
 
     message --> FrameAssembler --> frame t --> predict x_t (last pose, IMU segments turned as their IMUs)
+        [--> the learned prior's prediction of frame t from the last second (StreamingPrior), if enabled]
         --> linearise the factors whose newest frame is t (graph.linearize_all)
         --> one LinearContainerFactor over  config(t-2) config(t-1) config(t)  lengths  imu_calibration(i)
         --> IncrementalFixedLagSmoother (ISAM2) | BatchFixedLagSmoother  (lag, e.g. 1 s)
@@ -86,8 +87,12 @@ from egograph.factors.core import CALIBRATION_DIM, CalibrationState, Linearizati
 from egograph.factors.contacts import NUM_FEET, ContactConfig
 from egograph.factors.imu_acceleration import imu_point
 from egograph.factors.imu_orientation import placement_segment
+from egograph.factors.learned_prior import LearnedPriorConfig
 from egograph.factors.smoothness import SmoothnessConfig
 from egograph.messages import Message
+from egograph.prior.features import PriorInputError, check_rig
+from egograph.prior.network import load_prior
+from egograph.prior.predict import StreamingPrior
 from egograph.recording import Rig, Scene
 from egograph.solvers.alignment import acceleration_magnitudes, hat_averages
 from egograph.solvers.assembly import StackedSystem, stack
@@ -96,7 +101,7 @@ from egograph.solvers.contact_inference import foot_of_imu_segment
 from egograph.solvers.graph import IMU_ORIENTATION, FactorsConfig, contact_beliefs, linearize_all
 from egograph.solvers.framing import FrameAssembler, FrameMeasurements
 from egograph.solvers.initialise import height_from_headset, initialise
-from egograph.solvers.problem import CameraData, ImuData, Problem, ProblemError
+from egograph.solvers.problem import CameraData, ImuData, JointRotationPrior, Problem, ProblemError
 from egograph.solvers.state import State
 
 log = logging.getLogger(__name__)
@@ -382,6 +387,19 @@ class FixedLagEstimator:
         self.recoveries = 0
         self.skipped = 0
         self._last: tuple[list[Linearization], np.ndarray] = ([], np.zeros(0, dtype=np.int64))
+        self._learned_prior = self._streaming_prior(rig, config.factors.learned_prior, scene)
+
+    @staticmethod
+    def _streaming_prior(rig: Rig, config: LearnedPriorConfig, scene: Scene) -> StreamingPrior | None:
+        """The learned prior frame by frame, where enabled and the rig is the one it reads (else logged, none)."""
+        if not config.enabled:
+            return None
+        try:
+            check_rig(rig)
+        except PriorInputError as exc:
+            log.warning("learned prior left out: %s", exc)
+            return None
+        return StreamingPrior(load_prior(config.weights), scene.ground_normal, scene.ground_offset)
 
     # ------------------------------------------------------------ public
 
@@ -600,7 +618,7 @@ class FixedLagEstimator:
         recent = [f for f in self._frames if (frame.stamp_ns - f.stamp_ns) * 1e-9 < self.config.lag_s - 1e-6]
         window = (recent + [frame])[-3:]
         priors = self._prediction_priors(frame, starts_window, {f.index for f in recent})
-        problem = self._window_problem([f.measurements for f in window])
+        problem = self._with_learned_prior(self._window_problem([f.measurements for f in window]))
         remove = list(self._transient)
         now = (frame.stamp_ns - self._t0_ns) * 1e-9
         for it in range(self.config.iterations):
@@ -628,6 +646,20 @@ class FixedLagEstimator:
                 self._frames.append(frame)
             self._read_estimate()
         frame.solved = True
+
+    def _with_learned_prior(self, problem: Problem) -> Problem:
+        """``problem`` with the learned prior's prediction on its newest frame
+        (the only one whose factors it adds; the others' rows are unused)."""
+        if self._learned_prior is None:
+            return problem
+        n = problem.num_frames
+        prediction = self._learned_prior.push(problem.window(n - 1, n))
+        if prediction is None:
+            return problem
+        R = np.tile(np.eye(3), (n, sk.NUM_BONES, 1, 1))
+        sigma = np.ones((n, sk.NUM_BONES, 3))
+        R[-1], sigma[-1] = prediction
+        return replace(problem, pose_prior=JointRotationPrior(R, sigma))
 
     def _with_every_imu(self, problem: Problem) -> Problem:
         """``problem`` with every rig IMU in it, those without a sample in

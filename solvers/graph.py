@@ -23,6 +23,7 @@ are re-estimated from the current estimate's sole heights and speeds
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -50,6 +51,7 @@ from egograph.factors.imu_orientation import (
 )
 from egograph.factors.joint_limits import JointLimitConfig, linearize_joint_limits
 from egograph.factors.keypoints import KeypointConfig, linearize_keypoints
+from egograph.factors.learned_prior import LearnedPriorConfig, linearize_learned_prior
 from egograph.factors.posture import PostureConfig, linearize_posture
 from egograph.factors.smoothness import SmoothnessConfig, linearize_smoothness
 from egograph.solvers.contact_inference import infer_contacts_from_batch
@@ -87,11 +89,16 @@ class FactorsConfig:
     bone_lengths: BoneLengthConfig = field(default_factory=BoneLengthConfig)
     joint_limits: JointLimitConfig = field(default_factory=JointLimitConfig)
     posture: PostureConfig = field(default_factory=PostureConfig)
+    learned_prior: LearnedPriorConfig = field(default_factory=LearnedPriorConfig)
     contacts: ContactConfig = field(default_factory=ContactConfig)
     smoothness: SmoothnessConfig = field(default_factory=SmoothnessConfig)
     init: InitConfig = field(default_factory=InitConfig)
     calibrate_on_seen_segments_only: bool = False
     families: tuple["Family", ...] = field(default_factory=lambda: FAMILIES)
+
+    def with_learned_prior(self) -> "FactorsConfig":
+        """These settings with the learned prior's family enabled (its own settings kept)."""
+        return dataclasses.replace(self, learned_prior=dataclasses.replace(self.learned_prior, enabled=True))
 
 
 # --------------------------------------------------------------------------
@@ -265,6 +272,14 @@ def _posture(ctx: Context) -> list[Linearization]:
     return [linearize_posture(ctx.take(ctx.frames), ctx.frames, ctx.config.posture)]
 
 
+def _learned_prior(ctx: Context) -> list[Linearization]:
+    prior = ctx.problem.pose_prior
+    if prior is None:
+        return []
+    f = ctx.frames
+    return [linearize_learned_prior(ctx.take(f), f, prior.R_local[f], prior.sigma_rad[f], ctx.config.learned_prior)]
+
+
 def _floor_clearance(ctx: Context) -> list[Linearization]:
     return [linearize_floor_clearance(ctx.take(ctx.frames), ctx.frames, ctx.problem.scene, ctx.config.contacts, ctx.sole)]
 
@@ -309,6 +324,7 @@ BONE_LENGTH_PRIOR = Family("bone_length_prior", _bone_length_prior, static=True,
 BONE_SYMMETRY = Family("bone_symmetry", _bone_symmetry, static=True, series=("whitened", "difference_m"))
 JOINT_LIMITS = Family("joint_limits", _joint_limits, series=("whitened", "excess_deg"))
 POSTURE = Family("posture", _posture, series=("whitened", "twist_deg", "hinge_plane_deg"))
+LEARNED_PRIOR = Family("learned_prior", _learned_prior, series=("whitened", "angle_deg"))
 FLOOR_CLEARANCE = Family("floor_clearance", _floor_clearance, series=("whitened", "penetration_m"))
 CONTACT = Family("contact", _contact, attributed_role=1, series=("whitened", "velocity_m_s", "height_m"))
 SMOOTHNESS = Family(
@@ -327,6 +343,7 @@ FAMILIES: tuple[Family, ...] = (
     BONE_SYMMETRY,
     JOINT_LIMITS,
     POSTURE,
+    LEARNED_PRIOR,
     FLOOR_CLEARANCE,
     CONTACT,
     SMOOTHNESS,

@@ -78,10 +78,14 @@ class InitConfig:
     """Attributes:
     max_range_m: detections further from the camera are ignored [m].
     median_window: frames of the running median on each keypoint track (odd).
+    start_from_learned_prior: where the problem carries the learned prior's
+        prediction, the inverse kinematics starts from its joint rotations
+        instead of the rest pose (the joints no target reaches stay there).
     """
 
     max_range_m: float = 2.5
     median_window: int = 5
+    start_from_learned_prior: bool = True
 
 
 def detected_points(problem, config: InitConfig = InitConfig()) -> tuple[np.ndarray, np.ndarray]:
@@ -168,9 +172,11 @@ def initialise(
     rot_w = np.zeros((problem.num_frames, sk.NUM_JOINTS))
     R_target[problem.headset_frames, sk.JOINT_INDEX["head"]] = problem.T_world_head[:, :3, :3]
     rot_w[problem.headset_frames, sk.JOINT_INDEX["head"]] = HEAD_ROTATION_WEIGHT_M
-    rest = (T0, np.tile(np.eye(3), (problem.num_frames, sk.NUM_BONES, 1, 1)))
+    R0 = np.tile(np.eye(3), (problem.num_frames, sk.NUM_BONES, 1, 1))
+    if config.start_from_learned_prior and problem.pose_prior is not None:
+        R0 = problem.pose_prior.R_local.copy()
     fit = fit_configuration(
-        body, targets, joints=joints, weights=w, R_target=R_target, rotation_weight_m=rot_w, init=rest, max_iterations=25
+        body, targets, joints=joints, weights=w, R_target=R_target, rotation_weight_m=rot_w, init=(T0, R0), max_iterations=25
     )
     log.info("initialised %d frames: height %.2f m, IK RMS %.1f cm", problem.num_frames, height, 100 * np.nanmedian(fit.rms_m))
     R_local = turn_to_hinge_planes(body, fit.R_local)

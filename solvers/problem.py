@@ -171,6 +171,22 @@ class ImuData:
 
 
 @dataclass(frozen=True)
+class JointRotationPrior:
+    """A prediction of every frame's joint rotations with its uncertainty.
+
+    Attributes:
+        R_local: (T, 23, 3, 3) mean joint rotations (parent to child).
+        sigma_rad: (T, 23, 3) sigma [rad] per axis of the tangent at the mean.
+    """
+
+    R_local: np.ndarray
+    sigma_rad: np.ndarray
+
+    def frames(self, start: int, stop: int) -> "JointRotationPrior":
+        return JointRotationPrior(self.R_local[start:stop], self.sigma_rad[start:stop])
+
+
+@dataclass(frozen=True)
 class Problem:
     """Measurements of one recording on the estimator's frames.
 
@@ -180,6 +196,8 @@ class Problem:
             :func:`headset_spikes`); T_world_head: (H, 4, 4).
         cameras: per camera, its detections.
         imus: per IMU, its orientations.
+        pose_prior: the learned prior's prediction on every frame (None:
+            no prior; :func:`egograph.prior.predict.with_learned_prior`).
         foot_acceleration_mps2: (T, 2) peak acceleration [m/s^2] of the
             IMUs on each foot's shank or foot over (t-1, t] (left, right;
             the largest where several), NaN where none measured it; None:
@@ -195,6 +213,7 @@ class Problem:
     cameras: tuple[CameraData, ...]
     imus: tuple[ImuData, ...]
     foot_acceleration_mps2: np.ndarray | None = None
+    pose_prior: "JointRotationPrior | None" = None
 
     @property
     def num_frames(self) -> int:
@@ -242,6 +261,7 @@ class Problem:
         return dataclasses.replace(
             self,
             foot_acceleration_mps2=None if feet is None else feet[start:stop],
+            pose_prior=None if self.pose_prior is None else self.pose_prior.frames(start, stop),
             stamps_ns=self.stamps_ns[start:stop],
             headset_frames=self.headset_frames[h] - start,
             T_world_head=self.T_world_head[h],

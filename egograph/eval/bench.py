@@ -59,7 +59,13 @@ PHYSICS_METHODS = ("egograph-physics",)
 """Methods run only when named in ``--methods``: ``egograph-batch``'s
 estimate through the physics stage (solvers/physics.py; slow: about one
 frame per second per core here)."""
-KNOWN_METHODS = METHODS + REFERENCE_METHODS + PHYSICS_METHODS
+STREAMED_PRIOR = ("egograph-fixedlag-prior", "egograph-fixedlag-smoothed-prior")
+PRIOR_METHODS = ("learned-prior", "egograph-batch-prior") + STREAMED_PRIOR
+"""Methods run only when named in ``--methods``: the learned prior's
+prediction alone (egograph/prior: joint rotations from the measurements'
+last second, placed at the headset), and ``egograph-batch`` and the stream
+with its factor family (``learned_prior``) added."""
+KNOWN_METHODS = METHODS + REFERENCE_METHODS + PHYSICS_METHODS + PRIOR_METHODS
 
 
 SWEEPS: dict[str, tuple[float, ...]] = {
@@ -134,6 +140,16 @@ def run_method(method: str, rec) -> tuple[object, dict]:
         solver = "gtsam" if method == "egograph-batch-gtsam" else "banded"
         est, _ = smooth(rec, BatchConfig(progress=False, linear_solver=solver))
         return est, {}
+    if method == "egograph-batch-prior":
+        from egograph.solvers.batch import BatchConfig, smooth
+        from egograph.solvers.graph import FactorsConfig
+
+        est, _ = smooth(rec, BatchConfig(factors=FactorsConfig().with_learned_prior(), progress=False))
+        return est, {}
+    if method == "learned-prior":
+        from egograph.prior.predict import prior_estimate
+
+        return prior_estimate(rec), {}
     if method == "egograph-physics":
         from egograph.solvers.batch import BatchConfig, smooth
         from egograph.solvers.physics import PhysicsConfig, apply_physics, physics_summary
@@ -148,22 +164,26 @@ def run_method(method: str, rec) -> tuple[object, dict]:
     return BASELINES[method](rec), {}
 
 
-def run_stream(rec) -> tuple[dict[str, object], dict]:
+def run_stream(rec, learned_prior: bool = False) -> tuple[dict[str, object], dict]:
     """One 1 s-lag stream of ``rec`` (truth removed): method -> estimate for
-    each of :data:`STREAMED`, and the stream's latency fields."""
+    each of :data:`STREAMED` (with ``learned_prior``: of :data:`STREAMED_PRIOR`,
+    the family added), and the stream's latency fields."""
     if rec.truth is not None:
         raise BenchError("a method must never see the truth")
     from egograph.solvers.fixed_lag import FixedLagConfig
     from egograph.solvers.replay import stream_recording
 
-    causal, smoothed, stats = stream_recording(rec, FixedLagConfig(lag_s=1.0))
+    config = FixedLagConfig(lag_s=1.0)
+    if learned_prior:
+        config = dataclasses.replace(config, factors=config.factors.with_learned_prior())
+    causal, smoothed, stats = stream_recording(rec, config)
     speed = {
         "latency_median_ms": stats.latency_ms["median"],
         "latency_p99_ms": stats.latency_ms["p99"],
         "latency_max_ms": stats.latency_ms["max"],
         "recoveries": stats.recoveries,
     }
-    return dict(zip(STREAMED, (causal, smoothed))), speed
+    return dict(zip(STREAMED_PRIOR if learned_prior else STREAMED, (causal, smoothed))), speed
 
 
 def run_task(task: BenchTask) -> dict:
@@ -189,7 +209,7 @@ def run_tasks(tasks: Sequence[BenchTask]) -> list[dict]:
     device = dataclasses.replace(rec, truth=None, estimate=None)
     if not task0.depth:
         device = without_depth(device)
-    streamed = None
+    streamed: dict[bool, tuple] = {}
     rows = []
     for task in tasks:
         row = {
@@ -205,10 +225,11 @@ def run_tasks(tasks: Sequence[BenchTask]) -> list[dict]:
         rows.append(row)
         start = time.perf_counter()
         try:
-            if task.method in STREAMED:
-                if streamed is None:
-                    streamed = (*run_stream(device), time.perf_counter() - start)
-                estimates, speed, seconds = streamed
+            if task.method in STREAMED + STREAMED_PRIOR:
+                prior = task.method in STREAMED_PRIOR
+                if prior not in streamed:
+                    streamed[prior] = (*run_stream(device, prior), time.perf_counter() - start)
+                estimates, speed, seconds = streamed[prior]
                 est = estimates[task.method]
             else:
                 est, speed = run_method(task.method, device)
@@ -292,11 +313,11 @@ def run_bench(tasks: Sequence[BenchTask], jobs: int | None = None, progress: boo
     (default: every core), the offline smoother's first; then the streamed
     tasks of each recording, one job each, one at a time (module docstring)."""
     jobs = jobs or available_cores()
-    alone = [[i] for i in range(len(tasks)) if tasks[i].method not in STREAMED]
+    alone = [[i] for i in range(len(tasks)) if tasks[i].method not in STREAMED + STREAMED_PRIOR]
     alone.sort(key=lambda job: tasks[job[0]].method not in OURS + REFERENCE_METHODS)  # the heaviest first: the pool must not end on one
     by_recording: dict[tuple, list[int]] = {}
     for i, task in enumerate(tasks):
-        if task.method in STREAMED:
+        if task.method in STREAMED + STREAMED_PRIOR:
             by_recording.setdefault(_recording_of(task), []).append(i)
     rows: list[dict | None] = [None] * len(tasks)
     # fork after importing the heavy modules: each fresh worker starts in

@@ -23,6 +23,7 @@ there is none.
 
 from __future__ import annotations
 
+import gzip
 import itertools
 import logging
 import os
@@ -368,10 +369,13 @@ def read_bvh(
         raise ValueError(f"units must be 'auto' or one of {sorted(UNIT_SCALE)}, got {units!r}")
     path = Path(path)
     try:
-        with open(path, encoding="utf-8", errors="strict") as f:
+        opener = gzip.open if path.suffix.lower() == ".gz" else open  # the training clips ship gzipped
+        with opener(path, "rt", encoding="utf-8", errors="strict") as f:
             joints, frame_time, values = _Parser(f, str(path)).parse()
     except UnicodeDecodeError as exc:
         raise BvhError(f"{path}: not a text BVH file ({exc})") from None
+    except (gzip.BadGzipFile, EOFError) as exc:
+        raise BvhError(f"{path}: not a complete gzip file ({exc})") from None
     names = tuple(j.name for j in joints)
     if len(set(names)) != len(names):
         raise BvhError(f"{path}: duplicate joint names")

@@ -130,8 +130,8 @@ def load_motion(spec: str, *, units: str = "auto", up: str = "y") -> Motion:
         except ValueError as exc:
             raise ValueError(f"motion spec {spec!r}: {exc}") from None
     path = Path(spec)
-    if path.suffix.lower() != ".bvh":
-        raise ValueError(f"motion spec {spec!r} is neither a .bvh file nor '{PROCEDURAL}[:<seconds>]'")
+    if not path.name.lower().endswith((".bvh", ".bvh.gz")):
+        raise ValueError(f"motion spec {spec!r} is neither a .bvh (.bvh.gz) file nor '{PROCEDURAL}[:<seconds>]'")
     if not path.is_file():
         raise FileNotFoundError(f"motion file {spec!r} not found")
     from egograph.io.bvh import read_bvh

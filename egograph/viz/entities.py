@@ -25,6 +25,9 @@ the factor families (:data:`FAMILY_SERIES`)::
       /world/estimate/imus/<imu>/measured  Transform3D: the measured orientation, heading removed,
                                            relative to the estimate's (identity = no residual)
       /world/truth/keypoints               Points3D, the 15 true keypoints, class "truth"
+      /world/prior/keypoints               Points3D, the 15 keypoints of the learned prior's
+                                           prediction alone, placed at the headset, class
+                                           "prior" (when the factors' learned prior is enabled)
       /world/truth/feet                    Points3D, the true ankles, green in contact
     /cameras/<cam>/image                   Boxes2D, the image rectangle [px] (static)
     /cameras/<cam>/detections              Points2D, reported keypoints [px], coloured by confidence
@@ -72,6 +75,7 @@ BODY = "/world/estimate/body"
 CAPSULES = "/world/estimate/capsules"
 FEET = "/world/estimate/feet"
 TRUTH_KEYPOINTS = "/world/truth/keypoints"
+PRIOR_KEYPOINTS = "/world/prior/keypoints"
 TRUTH_FEET = "/world/truth/feet"
 CAMERAS = "/cameras"
 RESIDUALS = "/residuals"
@@ -153,11 +157,12 @@ def family_series_paths(family: str, cameras: tuple[str, ...]) -> tuple[str, ...
 
 # ------------------------------------------------------------------ annotation classes
 
-CLASS_IDS = {"body": 0, "detection": 1, "reprojection": 2, "truth": 3}
+CLASS_IDS = {"body": 0, "detection": 1, "reprojection": 2, "truth": 3, "prior": 4}
 """Annotation classes: the estimate's 24-joint body, and the 15 keypoints as
 detected, as reprojected from the estimate and as true."""
 
-CLASS_COLORS = {"body": (70, 130, 230), "detection": (255, 170, 40), "reprojection": (70, 130, 230), "truth": (160, 160, 160)}
+CLASS_COLORS = {"body": (70, 130, 230), "detection": (255, 170, 40), "reprojection": (70, 130, 230), "truth": (160, 160, 160),
+                "prior": (60, 200, 120)}  # fmt: skip
 
 BODY_CONNECTIONS: tuple[tuple[int, int], ...] = tuple((sk.PARENTS[j], j) for j in range(1, sk.NUM_JOINTS))
 """Joint index pairs (parent, child) of the body skeleton."""

@@ -37,8 +37,9 @@ from egograph.body.model import BodyModel
 from egograph.factors.contacts import ground_plane
 from egograph.factors.core import Linearization
 from egograph.io.atomic import atomic_output
+from egograph.prior.predict import state_from_prediction, with_learned_prior
 from egograph.recording import Estimate, Recording, Rig, Truth
-from egograph.solvers.graph import FactorsConfig
+from egograph.solvers.graph import FactorsConfig, body_batch
 from egograph.solvers.problem import Problem, build_problem
 from egograph.viz import entities as ent
 from egograph.viz.blocks import FrameBlock, capsule_geometry, concat_rows, estimate_rows, sensor_rows, truth_rows
@@ -202,6 +203,8 @@ class ViewerLogger:
         body = rr.Points3D.from_fields(keypoint_ids=np.arange(sk.NUM_JOINTS), class_ids=[ent.CLASS_IDS["body"]], radii=[0.02])
         s.log(ent.BODY, body, static=True)
         self._static_points(ent.TRUTH_KEYPOINTS, "truth", 3, 0.015)
+        if self.config.factors.learned_prior.enabled:
+            self._static_points(ent.PRIOR_KEYPOINTS, "prior", 3, 0.012)
         s.log(ent.FEET, rr.Points3D.from_fields(radii=[0.04]), static=True)
         s.log(ent.TRUTH_FEET, rr.Points3D.from_fields(radii=[0.03]), static=True)
         self._name(ent.CONTACTS_ESTIMATE, ent.FEET_NAMES)
@@ -252,7 +255,7 @@ class ViewerLogger:
         window by window; returns the number of frames. The residuals come
         from the recording without its truth, as the estimator saw it."""
         start = time.perf_counter()
-        problem = build_problem(dataclasses.replace(rec, truth=None, estimate=None))
+        problem = with_learned_prior(build_problem(dataclasses.replace(rec, truth=None, estimate=None)), self.config.factors.learned_prior)
         T = problem.num_frames
         if estimate is None:
             for a in range(0, T, self.config.window_frames):
@@ -263,6 +266,8 @@ class ViewerLogger:
                 self.send_block(self._block(problem, frames, estimate_at(estimate, frames), lins, weights, rec.truth))
         if rec.truth is not None:
             self.log_truth(problem, rec.truth)
+        if problem.pose_prior is not None:
+            self.log_prior(problem)
         log.info("logged %d frames in %.1f s", T, time.perf_counter() - start)
         return T
 
@@ -273,6 +278,16 @@ class ViewerLogger:
             frames = np.arange(a, min(a + self.config.window_frames, T))
             sensors = sensor_rows(problem, frames)
             self._send_truth(frames, problem.stamps_ns[frames], sensors, truth_rows(problem, frames, truth))
+
+    def log_prior(self, problem: Problem) -> None:
+        """The learned prior's prediction alone on every frame of ``problem``
+        (:func:`~egograph.prior.predict.state_from_prediction`): its keypoints."""
+        state = state_from_prediction(problem, problem.pose_prior, self.config.factors.headset)
+        keypoints = body_batch(state).kin.keypoints()
+        for a in range(0, problem.num_frames, self.config.window_frames):
+            frames = np.arange(a, min(a + self.config.window_frames, problem.num_frames))
+            shown = np.ones((len(frames), keypoints.shape[1]), dtype=bool)
+            self._points(ent.PRIOR_KEYPOINTS, self._index(frames, problem.stamps_ns[frames]), keypoints[frames], shown, 3, keypoints=True)
 
     def _block(
         self,

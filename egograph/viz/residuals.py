@@ -397,6 +397,11 @@ def _posture(family, group, rows, F, rig, config, cameras):
     ])
 
 
+def _learned_prior(family, group, rows, F, rig, config, cameras):
+    (lin,), (r,) = group, rows
+    return _single(family, lin, r, F, [("angle_deg", config.learned_prior.joints, lin.raw)])
+
+
 def _floor_clearance(family, group, rows, F, rig, config, cameras):
     (lin,), (r,) = group, rows
     per_foot = lin.raw.reshape(len(lin.raw), 2, -1).max(axis=2)
@@ -431,6 +436,7 @@ _BUILDERS = {
     graph.BONE_SYMMETRY.name: _bone_symmetry,
     graph.JOINT_LIMITS.name: _joint_limits,
     graph.POSTURE.name: _posture,
+    graph.LEARNED_PRIOR.name: _learned_prior,
     graph.FLOOR_CLEARANCE.name: _floor_clearance,
     graph.CONTACT.name: _contact,
     graph.SMOOTHNESS.name: _smoothness,

@@ -13,7 +13,10 @@ import egograph.factors
 from egograph.solvers.graph import FAMILIES
 from jacobian_check import assert_factor_jacobians
 
-FAMILY_TESTS = ("bone_lengths", "contacts", "headset", "imu_acceleration", "imu_orientation", "joint_limits", "keypoints", "posture", "smoothness")
+FAMILY_TESTS = (
+    "bone_lengths", "contacts", "headset", "imu_acceleration", "imu_orientation", "joint_limits", "keypoints", "learned_prior",
+    "posture", "smoothness",
+)
 
 
 def _named_cases() -> list[tuple[str, str, object, object]]:

@@ -1,6 +1,7 @@
 """Fixtures of the viewer tests: one short simulated recording (procedural,
 8 s, 240 frames), the truth as an estimate on the template body, and the
-.rrd the viewer writes of it."""
+.rrd the viewer writes of it; every family on, the learned prior's too
+(:data:`FACTORS`)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,11 @@ from egograph.io.retarget import fit_configuration
 from egograph.recording import Estimate
 from egograph.sim.profile import load_profile
 from egograph.sim.simulate import load_motion, simulate
+from egograph.prior.predict import with_learned_prior
+from egograph.solvers.graph import FactorsConfig
 from egograph.solvers.problem import build_problem
+
+FACTORS = FactorsConfig().with_learned_prior()
 
 
 def truth_estimate(rec) -> Estimate:
@@ -46,7 +51,7 @@ def recording():
 
 @pytest.fixture(scope="session")
 def problem(recording):
-    return build_problem(dataclasses.replace(recording, truth=None, estimate=None))
+    return with_learned_prior(build_problem(dataclasses.replace(recording, truth=None, estimate=None)), FACTORS.learned_prior)
 
 
 @pytest.fixture(scope="session")
@@ -56,10 +61,10 @@ def estimate(recording):
 
 @pytest.fixture(scope="session")
 def rrd(recording, estimate, tmp_path_factory):
-    from egograph.viz import write_rrd
+    from egograph.viz import ViewerConfig, write_rrd
 
     path = tmp_path_factory.mktemp("viz") / "truth.rrd"
-    write_rrd(path, recording, estimate)
+    write_rrd(path, recording, estimate, ViewerConfig(factors=FACTORS))
     return path
 
 

@@ -22,7 +22,7 @@ def expected_entities(rig) -> set[str]:
     cams = [c.name for c in rig.cameras]
     imus = [p.name for p in rig.imus]
     paths = {
-        "/", ent.WORLD, ent.FLOOR, ent.HEADSET, ent.BODY, ent.FEET, ent.TRUTH_KEYPOINTS, ent.TRUTH_FEET,
+        "/", ent.WORLD, ent.FLOOR, ent.HEADSET, ent.BODY, ent.FEET, ent.TRUTH_KEYPOINTS, ent.TRUTH_FEET, ent.PRIOR_KEYPOINTS,
         ent.HEADING, ent.MOUNTING_ERROR, ent.BONE_LENGTHS, ent.BONE_LENGTH_ERRORS, ent.CONTACTS_ESTIMATE, ent.CONTACTS_TRUTH,
     }
     paths |= {ent.frustum(c) for c in cams} | {ent.camera(c, layer) for c in cams for layer in ent.CAMERA_LAYERS}

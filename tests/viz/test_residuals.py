@@ -22,7 +22,7 @@ from egograph.viz.residuals import (
     state_from_estimate,
 )
 
-CONFIG = FactorsConfig()
+CONFIG = FactorsConfig().with_learned_prior()
 
 
 def all_residuals(problem, estimate, window_frames):

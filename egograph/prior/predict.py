@@ -1,0 +1,115 @@
+"""The prior's prediction on a problem's frames, attached for the
+``learned_prior`` factor family (:mod:`egograph.factors.learned_prior`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+
+from egograph import lie
+from egograph.body.model import BodyModel
+from egograph.factors.core import BodyBatch, CalibrationState
+from egograph.factors.headset import HeadsetConfig, head_frame
+from egograph.factors.learned_prior import LearnedPriorConfig
+from egograph.prior import features
+from egograph.prior.network import PosePrior, load_prior
+from egograph.recording import Estimate, Recording
+from egograph.solvers.initialise import height_from_headset
+from egograph.solvers.problem import JointRotationPrior, Problem, build_problem
+from egograph.solvers.state import State
+
+log = logging.getLogger(__name__)
+
+
+def predict_joint_rotations(problem: Problem, prior: PosePrior | None = None) -> JointRotationPrior:
+    """The prior's joint rotations and sigmas on every frame of ``problem``
+    (each from that frame's causal window; ``prior`` None: the shipped
+    weights). PriorInputError for a rig the network does not read."""
+    prior = load_prior() if prior is None else prior
+    R_mean, sigma = prior.predict(features.prior_inputs(problem))
+    return JointRotationPrior(R_mean, sigma)
+
+
+def with_learned_prior(problem: Problem, config: LearnedPriorConfig) -> Problem:
+    """``problem`` with the prior's prediction when ``config.enabled``; a
+    rig the network does not read is estimated without it (logged)."""
+    if not config.enabled:
+        return problem
+    try:
+        features.check_problem(problem)
+    except features.PriorInputError as exc:
+        log.warning("learned prior left out: %s", exc)
+        return problem
+    return dataclasses.replace(problem, pose_prior=predict_joint_rotations(problem, load_prior(config.weights)))
+
+
+def state_from_prediction(problem: Problem, prediction: JointRotationPrior, headset: HeadsetConfig) -> State:
+    """The body the prediction alone gives (the ``learned-prior`` benchmark
+    row): the template at the headset's height with the predicted joint
+    rotations, its root placed so that the head frame
+    (:func:`~egograph.factors.headset.head_frame`) has the headset's pose
+    (the last reported one held through a dropout):
+    ``T_world_pelvis = T_world_head T_pelvis_head^-1``. No calibration is
+    estimated (identity mountings)."""
+    body = BodyModel.template(height_from_headset(problem, headset))
+    T_world_head, _ = features.held_head_poses(problem)
+    T = problem.num_frames
+    hf = head_frame(BodyBatch(body, np.tile(np.eye(4), (T, 1, 1)), prediction.R_local), headset.p_headseg_head_m, headset.head_frame)
+    T_world_pelvis = T_world_head @ lie.invert_pose(lie.make_pose(hf.R_world_head, hf.p_world_head))
+    n = len(problem.rig.imus)
+    calib = CalibrationState(np.tile(np.eye(3), (n, 1, 1)), np.zeros(n), np.zeros(n))
+    return State(T_world_pelvis, prediction.R_local, body.bone_lengths, calib)
+
+
+def prior_estimate(rec: Recording, prior: PosePrior | None = None, headset: HeadsetConfig = HeadsetConfig()) -> Estimate:
+    """The ``learned-prior`` estimate of a recording (:func:`state_from_prediction`)."""
+    from egograph.solvers.batch import estimate_from_state
+
+    problem = build_problem(rec)
+    return estimate_from_state(problem, state_from_prediction(problem, predict_joint_rotations(problem, prior), headset), "learned-prior")
+
+
+class StreamingPrior:
+    """The prior frame by frame, for the stream: the world-frame
+    measurements of the frames of the last ``LAGS_S[-1]`` seconds are kept
+    (:func:`features.per_frame_measurements` once per frame), and each new
+    frame's inputs are its window's rows (:func:`features.inputs_from_measurements`).
+    Causal throughout: a frame before the first headset pose gets no
+    prediction (offline it would take the first pose)."""
+
+    def __init__(self, prior: PosePrior, ground_normal: np.ndarray, ground_offset: float):
+        self.prior = prior
+        self._ground = (np.asarray(ground_normal, dtype=float), float(ground_offset))
+        self._stamps: list[int] = []
+        self._rows: list[dict[str, np.ndarray]] = []
+        self._last_head: np.ndarray | None = None
+
+    def push(self, newest: Problem) -> tuple[np.ndarray, np.ndarray] | None:
+        """The prediction (R_local (23, 3, 3), sigma_rad (23, 3)) of the one
+        frame of ``newest`` (a :meth:`Problem.window` of the newest frame), or
+        None before the first headset pose."""
+        reported = len(newest.headset_frames) > 0
+        if reported:
+            self._last_head = newest.T_world_head[-1]
+        elif self._last_head is None:
+            return None
+        else:
+            newest = dataclasses.replace(newest, headset_frames=np.zeros(1, dtype=np.int64), T_world_head=self._last_head[None])
+        row = features.per_frame_measurements(newest)
+        row["head_reported"] = np.array([reported])
+        stamp = int(newest.stamps_ns[0])
+        if self._stamps and self._stamps[-1] == stamp:  # the same frame again (the stream's recovery): replace it
+            self._stamps.pop()
+            self._rows.pop()
+        self._stamps.append(stamp)
+        self._rows.append(row)
+        horizon = stamp - int(round(features.LAGS_S[-1] * 1e9))
+        while len(self._stamps) > 1 and self._stamps[1] <= horizon:  # keep one frame at or before the window's start
+            self._stamps.pop(0)
+            self._rows.pop(0)
+        m = {k: np.concatenate([r[k] for r in self._rows]) for k in row}
+        x = features.inputs_from_measurements(m, np.array(self._stamps, dtype=np.int64), *self._ground, frames=[len(self._stamps) - 1])
+        R_mean, sigma = self.prior.predict(x)
+        return R_mean[0], sigma[0]
