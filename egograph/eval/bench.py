@@ -80,7 +80,8 @@ SWEEP_METHODS = ("filtered", "kmeans-calib", "egograph-batch")
 STREAMED = ("egograph-fixedlag", "egograph-fixedlag-smoothed")
 """Methods read from one run of the streaming estimator: each frame's
 estimate when it is newest (causal), and as it leaves the 1 s window."""
-
+EVERY_STREAMED = STREAMED + STREAMED_PRIOR
+"""Every method read from a stream (one stream per recording and prior setting)."""
 
 REAL_DATASETS: dict[str, str] = {"gaittoolbox": "imu/gaittoolbox-s02-walk"}
 """Real recordings of ``egograph bench --real NAME``: name -> folder under the shared data folder."""
@@ -225,7 +226,7 @@ def run_tasks(tasks: Sequence[BenchTask]) -> list[dict]:
         rows.append(row)
         start = time.perf_counter()
         try:
-            if task.method in STREAMED + STREAMED_PRIOR:
+            if task.method in EVERY_STREAMED:
                 prior = task.method in STREAMED_PRIOR
                 if prior not in streamed:
                     streamed[prior] = (*run_stream(device, prior), time.perf_counter() - start)
@@ -313,11 +314,11 @@ def run_bench(tasks: Sequence[BenchTask], jobs: int | None = None, progress: boo
     (default: every core), the offline smoother's first; then the streamed
     tasks of each recording, one job each, one at a time (module docstring)."""
     jobs = jobs or available_cores()
-    alone = [[i] for i in range(len(tasks)) if tasks[i].method not in STREAMED + STREAMED_PRIOR]
+    alone = [[i] for i in range(len(tasks)) if tasks[i].method not in EVERY_STREAMED]
     alone.sort(key=lambda job: tasks[job[0]].method not in OURS + REFERENCE_METHODS)  # the heaviest first: the pool must not end on one
     by_recording: dict[tuple, list[int]] = {}
     for i, task in enumerate(tasks):
-        if task.method in STREAMED + STREAMED_PRIOR:
+        if task.method in EVERY_STREAMED:
             by_recording.setdefault(_recording_of(task), []).append(i)
     rows: list[dict | None] = [None] * len(tasks)
     # fork after importing the heavy modules: each fresh worker starts in
