@@ -929,8 +929,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", type=Path, default=None, help="sensor profile YAML (default: packaged egovip)")
     p.add_argument("--variant", default=None, help='profile variant, e.g. "egovip8"')
     p.add_argument("--seeds", default="0,1,2", help="comma-separated simulation seeds (default 0,1,2)")
-    p.add_argument("--methods", default=None, help="comma-separated methods (default: all but these two, run only when named: egograph-batch-gtsam, the batch "
-                        "smoother with GTSAM's elimination, and egograph-physics, the physics stage on its estimate)")
+    p.add_argument("--methods", default=None, help="comma-separated methods (default: all but those run only when named: egograph-batch-gtsam, the batch "
+                        "smoother with GTSAM's elimination; egograph-physics, the physics stage on its estimate; learned-prior, "
+                        "egograph-batch-prior, egograph-fixedlag-prior, egograph-fixedlag-smoothed-prior, the learned prior's rows)")
     p.add_argument("--sweep-clips", type=int, default=2, help="clips of the robustness sweeps (0: none; default 2)")
     p.add_argument("--split", choices=("all", "tuning", "test"), default="all",
                    help="the shared clips' tuning or test split (egograph/eval/split.py; default all)")
