@@ -16,6 +16,7 @@ frames give the uncertainty's calibration (:func:`calibration`).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -54,6 +55,9 @@ class TrainingConfig:
         (the learning rate decays by a cosine to 5 % over the epochs).
     architecture: the MLP's shape.
     workers: simulation processes (0: one per core).
+    perturb: each simulation draws its own detector noise, outlier rate
+        and IMU mounting range (:func:`perturbed_profile`), so that the
+        network meets more than the one profile's device.
     """
 
     reps: int = 2
@@ -64,6 +68,7 @@ class TrainingConfig:
     weight_decay: float = 1e-4
     architecture: network.Architecture = field(default_factory=network.Architecture)
     workers: int = 0
+    perturb: bool = False
     progress: bool = True
 
     def __post_init__(self):
@@ -130,6 +135,17 @@ def clip_examples(path: Path, profile: SensorProfile, seed: int, mirror: bool) -
     return features.prior_inputs(problem), truth_joint_rotations(rec, problem.stamps_ns).astype(np.float32)
 
 
+def perturbed_profile(profile: SensorProfile, seed: int) -> SensorProfile:
+    """``profile`` with the pixel noise scaled by U(0.5, 2.5), the outlier
+    rate U(0, 0.15) and the IMU mountings up to U(10, 35) deg off, drawn
+    from ``seed`` (the benchmark's robustness sweeps span these)."""
+    rng = np.random.default_rng(seed)
+    detections = dataclasses.replace(profile.detections, pixel_sigma=profile.detections.pixel_sigma * rng.uniform(0.5, 2.5),
+                                     outlier_rate=rng.uniform(0.0, 0.15))  # fmt: skip
+    imus = dataclasses.replace(profile.imus, mounting_offset_deg=(0.0, rng.uniform(10.0, 35.0)))
+    return dataclasses.replace(profile, detections=detections, imus=imus)
+
+
 def _examples_job(item) -> tuple[np.ndarray, np.ndarray] | str:
     """:func:`clip_examples`, or why the clip cannot be read or simulated."""
     path, profile, seed, mirror = item
@@ -150,6 +166,8 @@ def dataset(
 
     jobs = [(c, profile, config.seed * 100_000 + offset + 4 * i * config.reps + 2 * r + int(m), m)
             for i, c in enumerate(clips) for m in (False, True) for r in range(config.reps)]  # fmt: skip
+    if config.perturb:
+        jobs = [(c, perturbed_profile(p, seed + 7_000_000), seed, m) for c, p, seed, m in jobs]
     workers = config.workers or available_cores()
     bar = dict(total=len(jobs), desc="simulating", disable=not config.progress)
     if workers == 1:

@@ -275,3 +275,13 @@ def test_the_first_guess_starts_from_the_prediction(recording):
         state = initialise(problem, HeadsetConfig(), InitConfig(start_from_learned_prior=start))
         errors.append(_angles_deg(state.R_local, truth)[:, LIMBS].mean())
     assert errors[1] < 0.92 * errors[0], errors  # measured 37.4 -> 32.8 deg
+
+
+def test_perturbed_profiles_stay_in_their_ranges_and_repeat():
+    base = load_profile(None)
+    a, b = training.perturbed_profile(base, 5), training.perturbed_profile(base, 5)
+    assert a == b and a != training.perturbed_profile(base, 6)
+    for seed in range(20):
+        p = training.perturbed_profile(base, seed)
+        assert 0.5 * base.detections.pixel_sigma <= p.detections.pixel_sigma <= 2.5 * base.detections.pixel_sigma
+        assert 0.0 <= p.detections.outlier_rate <= 0.15 and 10.0 <= p.imus.mounting_offset_deg[1] <= 35.0
