@@ -87,12 +87,9 @@ from egograph.factors.core import CALIBRATION_DIM, CalibrationState, Linearizati
 from egograph.factors.contacts import NUM_FEET, ContactConfig
 from egograph.factors.imu_acceleration import imu_point
 from egograph.factors.imu_orientation import placement_segment
-from egograph.factors.learned_prior import LearnedPriorConfig
 from egograph.factors.smoothness import SmoothnessConfig
 from egograph.messages import Message
-from egograph.prior.features import PriorInputError, check_rig
-from egograph.prior.network import load_prior
-from egograph.prior.predict import StreamingPrior
+from egograph.prior.predict import StreamingPrior, usable_prior
 from egograph.recording import Rig, Scene
 from egograph.solvers.alignment import acceleration_magnitudes, hat_averages
 from egograph.solvers.assembly import StackedSystem, stack
@@ -387,19 +384,8 @@ class FixedLagEstimator:
         self.recoveries = 0
         self.skipped = 0
         self._last: tuple[list[Linearization], np.ndarray] = ([], np.zeros(0, dtype=np.int64))
-        self._learned_prior = self._streaming_prior(rig, config.factors.learned_prior, scene)
-
-    @staticmethod
-    def _streaming_prior(rig: Rig, config: LearnedPriorConfig, scene: Scene) -> StreamingPrior | None:
-        """The learned prior frame by frame, where enabled and the rig is the one it reads (else logged, none)."""
-        if not config.enabled:
-            return None
-        try:
-            check_rig(rig)
-        except PriorInputError as exc:
-            log.warning("learned prior left out: %s", exc)
-            return None
-        return StreamingPrior(load_prior(config.weights), scene.ground_normal, scene.ground_offset)
+        prior = usable_prior(rig, config.factors.learned_prior)
+        self._learned_prior = None if prior is None else StreamingPrior(prior, scene.ground_normal, scene.ground_offset)
 
     # ------------------------------------------------------------ public
 

@@ -135,17 +135,13 @@ def run_method(method: str, rec) -> tuple[object, dict]:
     its method-specific speed fields; the streamed methods are :func:`run_stream`'s."""
     if rec.truth is not None:
         raise BenchError("a method must never see the truth")
-    if method in ("egograph-batch", "egograph-batch-gtsam"):
+    if method in ("egograph-batch", "egograph-batch-gtsam", "egograph-batch-prior"):
         from egograph.solvers.batch import BatchConfig, smooth
 
-        solver = "gtsam" if method == "egograph-batch-gtsam" else "banded"
-        est, _ = smooth(rec, BatchConfig(progress=False, linear_solver=solver))
-        return est, {}
-    if method == "egograph-batch-prior":
-        from egograph.solvers.batch import BatchConfig, smooth
-        from egograph.solvers.graph import FactorsConfig
-
-        est, _ = smooth(rec, BatchConfig(factors=FactorsConfig().with_learned_prior(), progress=False))
+        config = BatchConfig(progress=False, linear_solver="gtsam" if method == "egograph-batch-gtsam" else "banded")
+        if method == "egograph-batch-prior":
+            config = dataclasses.replace(config, factors=config.factors.with_learned_prior())
+        est, _ = smooth(rec, config)
         return est, {}
     if method == "learned-prior":
         from egograph.prior.predict import prior_estimate

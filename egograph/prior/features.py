@@ -143,9 +143,9 @@ def per_frame_measurements(problem: Problem) -> dict[str, np.ndarray]:
         R_world_cam = T_head[data.frames, :3, :3] @ data.camera.T_head_cam[:3, :3]
         ray = np.einsum("fij,fkj->fki", R_world_cam, ray_cam)
         ok = data.visible & np.all(np.isfinite(ray), axis=-1) & np.isfinite(data.confidence)
-        rays[data.frames, c] = np.where(ok[..., None], ray, 0.0)
-        depth = np.where(ok & np.isfinite(data.depth), data.depth, 0.0)
-        points[data.frames, c] = np.where(ok[..., None], ray, 0.0) * depth[..., None]
+        ray = np.where(ok[..., None], ray, 0.0)
+        rays[data.frames, c] = ray
+        points[data.frames, c] = ray * np.where(ok & np.isfinite(data.depth), data.depth, 0.0)[..., None]
         confidence[data.frames, c] = np.where(ok, data.confidence, 0.0)
     return {"T_head": T_head, "head_reported": head_reported, "R_imu": R_imu, "imu_present": imu_present,
             "rays": rays, "points": points, "confidence": confidence}  # fmt: skip

@@ -15,7 +15,7 @@ from egograph.factors.headset import HeadsetConfig, head_frame
 from egograph.factors.learned_prior import LearnedPriorConfig
 from egograph.prior import features
 from egograph.prior.network import PosePrior, load_prior
-from egograph.recording import Estimate, Recording
+from egograph.recording import Estimate, Recording, Rig
 from egograph.solvers.initialise import height_from_headset
 from egograph.solvers.problem import JointRotationPrior, Problem, build_problem
 from egograph.solvers.state import State
@@ -32,17 +32,33 @@ def predict_joint_rotations(problem: Problem, prior: PosePrior | None = None) ->
     return JointRotationPrior(R_mean, sigma)
 
 
-def with_learned_prior(problem: Problem, config: LearnedPriorConfig) -> Problem:
-    """``problem`` with the prior's prediction when ``config.enabled``; a
-    rig the network does not read is estimated without it (logged)."""
+def usable_prior(rig: Rig, config: LearnedPriorConfig) -> PosePrior | None:
+    """The prior's network where ``config.enabled`` and ``rig`` is one it
+    reads (:func:`features.check_rig`); otherwise None (another rig is
+    estimated without it, logged)."""
     if not config.enabled:
-        return problem
+        return None
     try:
-        features.check_problem(problem)
+        features.check_rig(rig)
     except features.PriorInputError as exc:
         log.warning("learned prior left out: %s", exc)
+        return None
+    return load_prior(config.weights)
+
+
+def with_learned_prior(problem: Problem, config: LearnedPriorConfig) -> Problem:
+    """``problem`` with the prior's prediction when ``config.enabled``; a
+    rig the network does not read, or a recording without headset poses,
+    is estimated without it (logged)."""
+    prior = usable_prior(problem.rig, config)
+    if prior is None:
         return problem
-    return dataclasses.replace(problem, pose_prior=predict_joint_rotations(problem, load_prior(config.weights)))
+    try:
+        prediction = predict_joint_rotations(problem, prior)
+    except features.PriorInputError as exc:  # no headset poses
+        log.warning("learned prior left out: %s", exc)
+        return problem
+    return dataclasses.replace(problem, pose_prior=prediction)
 
 
 def state_from_prediction(problem: Problem, prediction: JointRotationPrior, headset: HeadsetConfig) -> State:
