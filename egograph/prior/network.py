@@ -1,21 +1,32 @@
-"""The prior's network, its loss, the shipped weights and their inference.
+"""The prior's networks, their loss, the shipped weights and their inference.
 
 ::
 
-    inputs (T, INPUT_DIM) --standardise--> MLP (ReLU) --> per joint j: mu_j (3), s_j (3)
+    inputs (T, LAGS * PER_LAG) --standardise--> network i --> per joint j: mu_ij (3), s_ij (3)
+    mixture of the networks' Gaussians --> mu_j, s_j
     R_mean_j = Exp(mu_j)   (the joint rotation R_local[j], parent to child)
     sigma_j = exp(s_j / 2) [rad] per axis of the tangent at R_mean_j
 
-The joint rotation's error ``e_j = Log(R_mean_j^T R_j)`` is modelled as
-zero-mean Gaussian with diagonal variance ``exp(s_j)``; training minimises
+The prior is an ensemble (:class:`PosePrior`) of two networks over the same
+inputs, whose errors differ: ``kind="mlp"`` flattens the window through
+fully connected layers (ReLU); ``kind="gru"`` reads it as a sequence, each
+lag's :data:`~egograph.prior.features.PER_LAG` numbers through a linear
+layer plus a learned embedding of the lag (ReLU), a one-layer GRU over the
+lags from the oldest to the newest, its last state through a linear layer
+to the outputs. Dropout while training (after each hidden layer, after the
+GRU's state). Together they predict better than either alone
+(``docs/decisions.md`` "Learned prior").
+
+Each network models the joint rotation's error ``e_j = Log(R_mean_j^T R_j)``
+as zero-mean Gaussian with diagonal variance ``exp(s_j)``; training minimises
 its negative log-likelihood ``0.5 sum(e^2 exp(-s) + s)``, so the network
 learns where it is unsure. ``s`` is squashed into
 [log SIGMA_MIN^2, log SIGMA_MAX^2] (a sigmoid, so the bounds keep their
 gradient): the factor never gets an unbounded weight.
 
-The shipped weights (:data:`SHIPPED_WEIGHTS`, a torch state dict with its
-architecture and input layout) are read once with torch and evaluated in
-numpy (:class:`PosePrior`): a frame costs one small matrix product chain,
+The shipped weights (:data:`SHIPPED_WEIGHTS`, the networks' torch state
+dicts with their architectures and the input layout) are read once with
+torch and evaluated in numpy: a frame costs a few small matrix products,
 and the stream needs no torch call per frame.
 """
 
@@ -26,6 +37,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -40,23 +52,34 @@ SHIPPED_WEIGHTS = "prior.pt"
 """The trained weights in the package (``egograph/prior/``)."""
 
 
+KINDS = ("gru", "mlp")
+
+
 @dataclass(frozen=True)
 class Architecture:
-    """The MLP's shape: ``hidden`` units per hidden layer, ``dropout`` after
-    each while training (inference uses none)."""
+    """The network's shape (module docstring): ``kind`` "gru" with one
+    width in ``hidden`` (its embedding and state), or "mlp" with one width
+    per hidden layer; ``dropout`` while training (inference uses none)."""
 
-    hidden: tuple[int, ...] = (256, 256)
+    hidden: tuple[int, ...] = (256,)
     dropout: float = 0.1
     input_dim: int = features.INPUT_DIM
     output_joints: int = NUM_OUTPUT_JOINTS
+    kind: str = "gru"
 
     def __post_init__(self):
         if not self.hidden or any(h < 1 for h in self.hidden) or not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"Architecture: hidden {self.hidden} must be positive widths, dropout {self.dropout} in [0, 1)")
+        if self.kind not in KINDS or (self.kind == "gru" and len(self.hidden) != 1):
+            raise ValueError(f"Architecture: kind {self.kind!r} must be one of {KINDS}, a gru with one width (got {self.hidden})")
 
     def as_dict(self) -> dict:
-        return {"hidden": list(self.hidden), "dropout": self.dropout, "input_dim": self.input_dim,
+        return {"kind": self.kind, "hidden": list(self.hidden), "dropout": self.dropout, "input_dim": self.input_dim,
                 "output_joints": self.output_joints}  # fmt: skip
+
+
+ENSEMBLE = (Architecture(hidden=(256, 256), kind="mlp"), Architecture(hidden=(256,), kind="gru"))
+"""The shipped ensemble's networks (``docs/decisions.md``: each alone and together, measured)."""
 
 
 def layout() -> dict:
@@ -80,11 +103,21 @@ def torch_model(arch: Architecture):
     import torch
     from torch import nn
 
-    class PriorMLP(nn.Module):
+    lags, per_lag = len(features.LAGS_S), arch.input_dim // len(features.LAGS_S)
+
+    class PriorNetwork(nn.Module):
         def __init__(self):
             super().__init__()
             self.register_buffer("input_mean", torch.zeros(arch.input_dim))
             self.register_buffer("input_std", torch.ones(arch.input_dim))
+            if arch.kind == "gru":
+                width = arch.hidden[0]
+                self.embed = nn.Linear(per_lag, width)
+                self.lag_embedding = nn.Parameter(torch.zeros(lags, width))
+                self.gru = nn.GRU(width, width, batch_first=True)
+                self.drop = nn.Dropout(arch.dropout)
+                self.head = nn.Linear(width, arch.output_joints * 6)
+                return
             layers, width = [], arch.input_dim
             for h in arch.hidden:
                 layers += [nn.Linear(width, h), nn.ReLU()] + ([nn.Dropout(arch.dropout)] if arch.dropout else [])
@@ -93,10 +126,17 @@ def torch_model(arch: Architecture):
             self.net = nn.Sequential(*layers)
 
         def forward(self, x):
-            out = self.net((x - self.input_mean) / self.input_std).reshape(x.shape[0], arch.output_joints, 6)
+            z = (x - self.input_mean) / self.input_std
+            if arch.kind == "gru":
+                sequence = torch.relu(self.embed(z.reshape(x.shape[0], lags, per_lag).flip(1)) + self.lag_embedding)
+                states, _ = self.gru(sequence)
+                out = self.head(self.drop(states[:, -1]))
+            else:
+                out = self.net(z)
+            out = out.reshape(x.shape[0], arch.output_joints, 6)
             return out[..., :3], squash_log_variance(out[..., 3:])
 
-    return PriorMLP()
+    return PriorNetwork()
 
 
 # --------------------------------------------------------------------------
@@ -169,30 +209,113 @@ class PriorWeightsError(ValueError):
     """A weights file that is not the prior of this code (architecture, layout)."""
 
 
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
+
+
 @dataclass(frozen=True)
-class PosePrior:
-    """The network as numpy arrays: ``predict`` is the torch model's forward.
+class Network:
+    """One network as numpy arrays: ``raw`` is the torch model's forward.
 
     Attributes:
         arch: its architecture.
         input_mean, input_std: (D,) the inputs' standardisation.
-        layers: [(W (out, in), b (out,))] of the MLP, in order.
+        weights: the torch state dict's other arrays, by name.
     """
 
     arch: Architecture
     input_mean: np.ndarray
     input_std: np.ndarray
-    layers: tuple[tuple[np.ndarray, np.ndarray], ...]
+    weights: dict
 
     def raw(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, D) inputs -> mean tangents mu (N, J, 3) and log variances (N, J, 3)."""
-        h = (np.asarray(inputs, dtype=np.float32) - self.input_mean) / self.input_std
-        for i, (W, b) in enumerate(self.layers):
-            h = h @ W.T + b
-            if i < len(self.layers) - 1:
-                h = np.maximum(h, 0.0)
+        z = (np.asarray(inputs, dtype=np.float32) - self.input_mean) / self.input_std
+        h = self._gru(z) if self.arch.kind == "gru" else self._mlp(z)
         out = h.reshape(h.shape[0], self.arch.output_joints, 6).astype(float)
         return out[..., :3], squash_log_variance(out[..., 3:])
+
+    def _mlp(self, h: np.ndarray) -> np.ndarray:
+        w = self.weights
+        linear = sorted(int(k.split(".")[1]) for k in w if k.startswith("net.") and k.endswith(".weight"))
+        for n, i in enumerate(linear):
+            h = h @ w[f"net.{i}.weight"].T + w[f"net.{i}.bias"]
+            if n < len(linear) - 1:
+                h = np.maximum(h, 0.0)
+        return h
+
+    def _gru(self, z: np.ndarray) -> np.ndarray:
+        """torch's GRU (gates r, u, n in that order in its weights):
+        ``r = s(W_ir x + b_ir + W_hr h + b_hr)``, ``u`` alike,
+        ``n = tanh(W_in x + b_in + r (W_hn h + b_hn))``, ``h' = (1 - u) n + u h``."""
+        w, lags = self.weights, len(features.LAGS_S)
+        x = z.reshape(z.shape[0], lags, -1)[:, ::-1]
+        e = np.maximum(x @ w["embed.weight"].T + w["embed.bias"] + w["lag_embedding"], 0.0)
+        gates_in = e @ w["gru.weight_ih_l0"].T + w["gru.bias_ih_l0"]
+        W_h, b_h, H = w["gru.weight_hh_l0"], w["gru.bias_hh_l0"], self.arch.hidden[0]
+        h = np.zeros((z.shape[0], H), dtype=np.float32)
+        for t in range(lags):
+            gi, gh = gates_in[:, t], h @ W_h.T + b_h
+            r = _sigmoid(gi[:, :H] + gh[:, :H])
+            u = _sigmoid(gi[:, H : 2 * H] + gh[:, H : 2 * H])
+            n = np.tanh(gi[:, 2 * H :] + r * gh[:, 2 * H :])
+            h = (1.0 - u) * n + u * h
+        return h @ w["head.weight"].T + w["head.bias"]
+
+    @classmethod
+    def from_state(cls, member: dict, source: str = "weights") -> "Network":
+        """From one member ``{"architecture", "state_dict"}`` of a checkpoint
+        (:func:`checkpoint_of`), checked array by array against the
+        architecture's own torch module."""
+        try:
+            a = member["architecture"]
+            arch = Architecture(tuple(a["hidden"]), float(a["dropout"]), int(a["input_dim"]), int(a["output_joints"]), str(a["kind"]))
+            state = member["state_dict"]
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise PriorWeightsError(f"{source}: not a learned-prior checkpoint ({type(exc).__name__}: {exc})") from None
+        if arch.input_dim != features.INPUT_DIM or arch.output_joints != NUM_OUTPUT_JOINTS:
+            raise PriorWeightsError(f"{source}: a network of {arch.input_dim} inputs and {arch.output_joints} joints, "
+                                    f"this code reads {features.INPUT_DIM} and predicts {NUM_OUTPUT_JOINTS}")  # fmt: skip
+        arrays = {k: np.asarray(v.detach().cpu().numpy() if hasattr(v, "detach") else v, dtype=np.float32) for k, v in state.items()}
+        expected = {k: tuple(v.shape) for k, v in torch_model(arch).state_dict().items()}
+        if set(arrays) != set(expected):
+            raise PriorWeightsError(f"{source}: arrays {sorted(set(arrays) ^ set(expected))} do not fit architecture {arch}")
+        for name, shape in expected.items():
+            if arrays[name].shape != shape:
+                raise PriorWeightsError(f"{source}: {name} has shape {arrays[name].shape}, architecture {arch} needs {shape}")
+        mean, std = arrays.pop("input_mean"), arrays.pop("input_std")
+        if not np.all(std > 0):
+            raise PriorWeightsError(f"{source}: bad input standardisation")
+        if not all(np.all(np.isfinite(a)) for a in (mean, std, *arrays.values())):
+            raise PriorWeightsError(f"{source}: non-finite weights")
+        return cls(arch, mean, std, arrays)
+
+
+@dataclass(frozen=True)
+class PosePrior:
+    """The prior: an ensemble of networks, their predictions combined as the
+    moment-matched mixture of their Gaussians (equal weights), per joint
+    and axis ``mu = mean_i mu_i``, ``var = mean_i (var_i + (mu_i - mu)^2)``:
+    the members' disagreement widens the sigma where one of them is wrong
+    (capped at :data:`SIGMA_MAX_RAD`, a member's own bound).
+
+    Attributes:
+        networks: the members.
+    """
+
+    networks: tuple[Network, ...]
+
+    @property
+    def architectures(self) -> tuple[Architecture, ...]:
+        return tuple(n.arch for n in self.networks)
+
+    def raw(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, D) inputs -> mean tangents mu (N, J, 3) and log variances (N, J, 3)."""
+        outs = [n.raw(inputs) for n in self.networks]
+        mus = np.stack([mu for mu, _ in outs])
+        mu = mus.mean(axis=0)
+        var = np.mean([np.exp(lv) for _, lv in outs], axis=0) + ((mus - mu) ** 2).mean(axis=0)
+        return mu, np.log(np.minimum(var, SIGMA_MAX_RAD**2))
 
     def predict(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, D) inputs -> joint rotations R_local (N, 23, 3, 3) and their
@@ -202,39 +325,22 @@ class PosePrior:
 
     @classmethod
     def from_state(cls, checkpoint: dict, source: str = "weights") -> "PosePrior":
-        """From a checkpoint ``{"architecture", "layout", "state_dict"}`` (:func:`checkpoint_of`)."""
+        """From a checkpoint ``{"layout", "members": [{"architecture", "state_dict"}, ...]}`` (:func:`checkpoint_of`)."""
         try:
-            a = checkpoint["architecture"]
-            arch = Architecture(tuple(a["hidden"]), float(a["dropout"]), int(a["input_dim"]), int(a["output_joints"]))
-            state = checkpoint["state_dict"]
-            saved_layout = checkpoint["layout"]
-        except (KeyError, TypeError, ValueError) as exc:
+            saved_layout, members = checkpoint["layout"], list(checkpoint["members"])
+        except (KeyError, TypeError) as exc:
             raise PriorWeightsError(f"{source}: not a learned-prior checkpoint ({type(exc).__name__}: {exc})") from None
-        if saved_layout != layout() or arch.input_dim != features.INPUT_DIM or arch.output_joints != NUM_OUTPUT_JOINTS:
+        if saved_layout != layout():
             raise PriorWeightsError(f"{source}: trained for inputs {saved_layout}, this code reads {layout()}")
-        arrays = {k: np.asarray(v.detach().cpu().numpy() if hasattr(v, "detach") else v, dtype=np.float32) for k, v in state.items()}
-        linear = sorted(int(k.split(".")[1]) for k in arrays if k.startswith("net.") and k.endswith(".weight"))
-        if len(linear) != len(arch.hidden) + 1:
-            raise PriorWeightsError(f"{source}: {len(linear)} linear layers, architecture {arch} has {len(arch.hidden) + 1}")
-        try:
-            layers = tuple((arrays[f"net.{i}.weight"], arrays[f"net.{i}.bias"]) for i in linear)
-            mean, std = arrays["input_mean"], arrays["input_std"]
-        except KeyError as exc:
-            raise PriorWeightsError(f"{source}: the weights lack {exc} for architecture {arch}") from None
-        widths = [arch.input_dim, *arch.hidden, arch.output_joints * 6]
-        for i, (W, b) in enumerate(layers):
-            if W.shape != (widths[i + 1], widths[i]) or b.shape != (widths[i + 1],):
-                raise PriorWeightsError(f"{source}: layer {i} has shape {W.shape}, architecture {arch} needs {(widths[i + 1], widths[i])}")
-        if mean.shape != (arch.input_dim,) or std.shape != (arch.input_dim,) or not np.all(std > 0):
-            raise PriorWeightsError(f"{source}: bad input standardisation")
-        if not all(np.all(np.isfinite(a)) for a in arrays.values()):
-            raise PriorWeightsError(f"{source}: non-finite weights")
-        return cls(arch, mean, std, layers)
+        if not members:
+            raise PriorWeightsError(f"{source}: no networks")
+        return cls(tuple(Network.from_state(m, f"{source} network {i}") for i, m in enumerate(members)))
 
 
-def checkpoint_of(model, arch: Architecture, meta: dict) -> dict:
-    """What ``train-prior`` saves: the state dict, its architecture and input layout, and ``meta``."""
-    return {"architecture": arch.as_dict(), "layout": layout(), "state_dict": model.state_dict(), "meta": meta}
+def checkpoint_of(models: Sequence, architectures: Sequence[Architecture], meta: dict) -> dict:
+    """What ``train-prior`` saves: each network's state dict and architecture, the input layout, and ``meta``."""
+    members = [{"architecture": a.as_dict(), "state_dict": m.state_dict()} for m, a in zip(models, architectures, strict=True)]
+    return {"layout": layout(), "members": members, "meta": meta}
 
 
 def load_prior(path: str | Path | None = None) -> PosePrior:

@@ -10,8 +10,11 @@ Every clip is simulated ``reps`` times as it is and ``reps`` times mirrored
 left/right (:func:`mirrored_motion`), each with its own seed, so the
 network meets the simulator's visibility, noise, outliers, mountings and
 heading errors, never the truth. Every ``VALIDATION_EVERY``-th clip (sorted
-by name) is held out: its loss picks the epoch that is kept, and its
-frames give the uncertainty's calibration (:func:`calibration`).
+by name) is held out: its frames give the validation curve and the
+uncertainty's calibration (:func:`calibration`). The last epoch is kept: the
+validation NLL of the GRU is lowest after the first epoch and rises while
+its mean keeps nearing the truth (heavier tails than its sigmas say,
+``docs/decisions.md``), so the NLL would keep a worse mean.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +56,7 @@ class TrainingConfig:
     seed: seeds the simulations, the order of the batches and torch's initial weights.
     epochs, batch_size, learning_rate, weight_decay: Adam's schedule
         (the learning rate decays by a cosine to 5 % over the epochs).
-    architecture: the MLP's shape.
+    architectures: the ensemble's networks, each trained alone on the same data.
     workers: simulation processes (0: one per core).
     perturb: each simulation draws its own detector noise, outlier rate
         and IMU mounting range (:func:`perturbed_profile`), so that the
@@ -66,7 +69,7 @@ class TrainingConfig:
     batch_size: int = 512
     learning_rate: float = 1e-3
     weight_decay: float = 1e-4
-    architecture: network.Architecture = field(default_factory=network.Architecture)
+    architectures: tuple[network.Architecture, ...] = network.ENSEMBLE
     workers: int = 0
     perturb: bool = False
     progress: bool = True
@@ -75,6 +78,8 @@ class TrainingConfig:
         if self.reps < 1 or self.epochs < 1 or self.batch_size < 1 or self.workers < 0:
             raise ValueError(f"TrainingConfig: reps, epochs and batch_size must be >= 1 and workers >= 0 "
                              f"(got {self.reps}, {self.epochs}, {self.batch_size}, {self.workers})")  # fmt: skip
+        if not self.architectures:
+            raise ValueError("TrainingConfig: architectures must name at least one network")
         if not self.learning_rate > 0 or self.weight_decay < 0:
             raise ValueError("TrainingConfig: learning_rate must be > 0 and weight_decay >= 0")
 
@@ -188,16 +193,43 @@ def train(motions: Path, profile: SensorProfile, config: TrainingConfig = Traini
     """Train the prior on the clips of ``motions``; returns the checkpoint
     (:func:`~egograph.prior.network.checkpoint_of`) and a report (losses
     per epoch, calibration on the validation clips, data, time)."""
-    import torch
-
     started = time.monotonic()
-    torch.manual_seed(config.seed)
     train_clips, val_clips = split_clips(clips_in(motions))
     X, Y, skipped = dataset(train_clips, profile, config)
     Xv, Yv, skipped_val = dataset(val_clips, profile, config, offset=50_000)
     skipped.update(skipped_val)
     log.info("prior data: %d training frames (%d clips), %d validation frames (%d clips)", len(X), len(train_clips), len(Xv), len(val_clips))
-    model = network.torch_model(config.architecture)
+    models, histories, calibrations = [], [], []
+    for arch in config.architectures:
+        model, history = fit(X, Y, Xv, Yv, arch, config)
+        models.append(model)
+        histories.append(history)
+        calibrations.append(calibration(network.PosePrior.from_state(network.checkpoint_of([model], [arch], {})), Xv, Yv))
+    meta = {"clips": [c.name for c in train_clips if c.name not in skipped],
+            "validation_clips": [c.name for c in val_clips if c.name not in skipped], "skipped_clips": skipped,
+            "profile": profile.name, "config": {k: v for k, v in vars(config).items() if k != "architectures"}}  # fmt: skip
+    checkpoint = network.checkpoint_of(models, config.architectures, meta)
+    prior = network.PosePrior.from_state(checkpoint)
+    report = {
+        "training_frames": int(len(X)), "validation_frames": int(len(Xv)), "skipped_clips": skipped,
+        "networks": [{"architecture": a.as_dict(), "history": h, "calibration": c}
+                     for a, h, c in zip(config.architectures, histories, calibrations)],
+        "calibration": calibration(prior, Xv, Yv), "seconds": time.monotonic() - started,
+    }  # fmt: skip
+    return checkpoint, report
+
+
+def fit(
+    X: np.ndarray, Y: np.ndarray, Xv: np.ndarray, Yv: np.ndarray, arch: network.Architecture, config: TrainingConfig
+) -> tuple[object, list[dict]]:
+    """The torch model of ``arch`` trained on inputs ``X`` (N, D)
+    and target rotations ``Y`` (N, 23, 3, 3) (AdamW, cosine decay, seeded),
+    and its history: per epoch the training NLL and the validation NLL and
+    mean angle [deg] on ``Xv``, ``Yv``. The last epoch's weights are kept."""
+    import torch
+
+    torch.manual_seed(config.seed)
+    model = network.torch_model(arch)
     mean, std = X.mean(axis=0), X.std(axis=0)
     model.input_mean.copy_(torch.from_numpy(mean))
     model.input_std.copy_(torch.from_numpy(np.where(std > 1e-6, std, 1.0).astype(np.float32)))
@@ -206,8 +238,8 @@ def train(motions: Path, profile: SensorProfile, config: TrainingConfig = Traini
     Xt, Yt = torch.from_numpy(X), torch.from_numpy(Y)
     Xvt, Yvt = torch.from_numpy(Xv), torch.from_numpy(Yv)
     gen = torch.Generator().manual_seed(config.seed)
-    history, best = [], (np.inf, None)
-    for epoch in tqdm(range(config.epochs), desc="training", disable=not config.progress):
+    history = []
+    for epoch in tqdm(range(config.epochs), desc=f"training the {arch.kind}", disable=not config.progress):
         model.train()
         order, total = torch.randperm(len(Xt), generator=gen), 0.0
         for start in range(0, len(order), config.batch_size):
@@ -223,22 +255,10 @@ def train(motions: Path, profile: SensorProfile, config: TrainingConfig = Traini
         with torch.no_grad():
             mu, log_var = model(Xvt)
             val = float(network.nll(mu, log_var, Yvt))
-        history.append({"epoch": epoch + 1, "train_nll": total / len(Xt), "validation_nll": val})
-        log.info("epoch %d: train NLL %.4f, validation NLL %.4f", epoch + 1, total / len(Xt), val)
-        if val < best[0]:
-            best = (val, {k: v.clone() for k, v in model.state_dict().items()})
-    model.load_state_dict(best[1])
-    meta = {"clips": [c.name for c in train_clips if c.name not in skipped],
-            "validation_clips": [c.name for c in val_clips if c.name not in skipped], "skipped_clips": skipped,
-            "profile": profile.name, "config": {k: v for k, v in vars(config).items() if k != "architecture"}}  # fmt: skip
-    checkpoint = network.checkpoint_of(model, config.architecture, meta)
-    prior = network.PosePrior.from_state(checkpoint)
-    report = {
-        "training_frames": int(len(X)), "validation_frames": int(len(Xv)), "skipped_clips": skipped,
-        "history": history, "calibration": calibration(prior, Xv, Yv),
-        "seconds": time.monotonic() - started,
-    }  # fmt: skip
-    return checkpoint, report
+            angle = float(torch.rad2deg(network.tangent_error(mu, Yvt).norm(dim=-1)).mean())
+        history.append({"epoch": epoch + 1, "train_nll": total / len(Xt), "validation_nll": val, "validation_angle_deg": angle})
+        log.info("%s epoch %d: train NLL %.4f, validation NLL %.4f, angle %.2f deg", arch.kind, epoch + 1, total / len(Xt), val, angle)
+    return model, history
 
 
 def calibration(prior: network.PosePrior, X: np.ndarray, Y: np.ndarray) -> dict:

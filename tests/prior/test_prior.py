@@ -129,11 +129,21 @@ def test_gzipped_bvh_reads_like_the_plain_file(tmp_path):
 
 def test_weights_of_another_layout_or_no_checkpoint_are_refused(tmp_path):
     torch = pytest.importorskip("torch")
-    arch = network.Architecture(hidden=(8,), dropout=0.0)
-    ck = network.checkpoint_of(network.torch_model(arch), arch, {})
+    archs = [network.Architecture(hidden=(8,), dropout=0.0), network.Architecture(hidden=(8, 4), kind="mlp")]
+    ck = network.checkpoint_of([network.torch_model(a) for a in archs], archs, {})
     path = tmp_path / "p.pt"
     torch.save(ck, path)
-    assert network.load_prior(path).arch == arch
+    assert network.load_prior(path).architectures == tuple(archs)
+    wrong = {**ck["members"][1], "architecture": network.Architecture(hidden=(8,), kind="mlp").as_dict()}
+    torch.save({**ck, "members": [ck["members"][0], wrong]}, path)
+    with pytest.raises(network.PriorWeightsError, match="network 1: "):
+        network.load_prior(path)
+    torch.save({**ck, "members": [{**ck["members"][0], "architecture": archs[1].as_dict()}]}, path)
+    with pytest.raises(network.PriorWeightsError, match="do not fit"):
+        network.load_prior(path)
+    torch.save({**ck, "members": []}, path)
+    with pytest.raises(network.PriorWeightsError, match="no networks"):
+        network.load_prior(path)
     torch.save({**ck, "layout": {**ck["layout"], "lags_s": [0.0]}}, path)
     with pytest.raises(network.PriorWeightsError, match="trained for inputs"):
         network.load_prior(path)
@@ -142,19 +152,47 @@ def test_weights_of_another_layout_or_no_checkpoint_are_refused(tmp_path):
         network.load_prior(path)
 
 
-def test_numpy_inference_is_the_torch_forward():
-    torch = pytest.importorskip("torch")
-    arch = network.Architecture(hidden=(16, 16), dropout=0.3)
-    torch.manual_seed(0)
+def _random_model(arch, seed):
+    import torch
+
+    torch.manual_seed(seed)
     model = network.torch_model(arch).eval()
     model.input_mean.normal_()
-    prior = network.PosePrior.from_state(network.checkpoint_of(model, arch, {}))
+    with torch.no_grad():
+        for p in model.parameters():  # larger than the initial weights, so every gate and lag matters
+            p.normal_(0.0, 0.3)
+    return model
+
+
+@pytest.mark.parametrize("arch", [network.Architecture(hidden=(16,), dropout=0.3), network.Architecture(hidden=(16, 16), dropout=0.3, kind="mlp")])
+def test_numpy_inference_is_the_torch_forward(arch):
+    torch = pytest.importorskip("torch")
+    model = _random_model(arch, 0)
+    prior = network.PosePrior.from_state(network.checkpoint_of([model], [arch], {}))
     x = np.random.default_rng(0).normal(size=(5, arch.input_dim)).astype(np.float32)
     with torch.no_grad():
         mu, lv = model(torch.from_numpy(x))
     mu_np, lv_np = prior.raw(x)
-    np.testing.assert_allclose(mu_np, mu.numpy(), atol=1e-5)
-    np.testing.assert_allclose(lv_np, lv.numpy(), atol=1e-5)
+    np.testing.assert_allclose(mu_np, mu.numpy(), rtol=1e-4, atol=1e-5)  # float32 throughout
+    np.testing.assert_allclose(lv_np, lv.numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_the_ensemble_is_the_mixture_of_its_networks():
+    """Two networks: the mean of their means, the variance theirs plus their
+    spread (a member alone is itself)."""
+    torch = pytest.importorskip("torch")
+    archs = network.ENSEMBLE
+    models = [_random_model(a, i) for i, a in enumerate(archs)]
+    x = np.random.default_rng(1).normal(size=(4, archs[0].input_dim)).astype(np.float32)
+    with torch.no_grad():
+        outs = [m(torch.from_numpy(x)) for m in models]
+    mus = np.stack([o[0].numpy() for o in outs])
+    var = np.stack([np.exp(o[1].numpy()) for o in outs])
+    mu, lv = network.PosePrior.from_state(network.checkpoint_of(models, archs, {})).raw(x)
+    np.testing.assert_allclose(mu, mus.mean(0), rtol=1e-4, atol=1e-5)
+    expected = np.minimum(var.mean(0) + mus.var(0), network.SIGMA_MAX_RAD**2)
+    np.testing.assert_allclose(np.exp(lv), expected, rtol=1e-4)
+    assert np.all(np.exp(lv) >= var.min(0) * (1 - 1e-5))
 
 
 def test_train_prior_cli_trains_a_loadable_prior(tmp_path):
@@ -178,11 +216,11 @@ def test_train_prior_cli_trains_a_loadable_prior(tmp_path):
     out, report = tmp_path / "prior.pt", tmp_path / "report.json"
     assert main(["train-prior", "--motions", str(motions), "--out", str(out), "--report", str(report), *common]) == 0
     prior = network.load_prior(out)
-    assert prior.arch == network.Architecture()
+    assert prior.architectures == network.ENSEMBLE
     import json
 
     rep = json.loads(report.read_text())
-    assert len(rep["history"]) == 2 and 0 <= rep["calibration"]["within_1sigma_pct"] <= 100
+    assert [len(n["history"]) for n in rep["networks"]] == [2, 2] and 0 <= rep["calibration"]["within_1sigma_pct"] <= 100
     assert list(rep["skipped_clips"]) == ["broken.bvh.gz"] and "gzip" in rep["skipped_clips"]["broken.bvh.gz"]
 
 
@@ -202,6 +240,46 @@ def test_the_smoother_with_the_prior_uses_it_and_stays_accurate(recording):
     assert report.family_costs.get("learned_prior", 0.0) > 0.0
     a, b = evaluate(recording.truth, est_a)["mpjpe_cm"], evaluate(recording.truth, est_b)["mpjpe_cm"]
     assert b < 1.1 * a, (a, b)
+
+
+def test_measurements_that_contradict_the_prior_win(recording):
+    """The walk with its left arm held straight out in front (a pose the
+    prior's prediction of that walk does not expect: the walk's own
+    prediction is attached, its arm swinging down): the cameras and the
+    wrist IMU see the raised arm, and the smoother follows them, not the prior."""
+    from egograph.eval.metrics import evaluate
+    from egograph.factors.learned_prior import LearnedPriorConfig
+    from egograph.io.retarget import motion_from_body, retarget
+    from egograph.solvers.batch import BatchConfig, estimate_from_state, optimise
+    from egograph.solvers.graph import FactorsConfig
+    from egograph.solvers.initialise import initialise
+
+    motion = load_motion(str(require(MOCAP_DIR / "dataset-1_walk_normal_001.bvh")))
+    ret = retarget(motion)
+    R_local = ret.R_local.copy()
+    R_local[:, sk.JOINT_INDEX["l_shoulder"] - 1] = lie.so3_exp(np.radians([0.0, -80.0, 0.0]))  # upper arm forward
+    R_local[:, sk.JOINT_INDEX["l_elbow"] - 1] = np.eye(3)  # straight
+    raised = simulate(motion_from_body(ret.body, ret.T_world_pelvis, R_local, motion.frame_time_s, "raised"), load_profile(None), seed=3)
+    walk_prediction = predict_joint_rotations(build_problem(recording))
+    problem = dataclasses.replace(build_problem(dataclasses.replace(raised, truth=None)), pose_prior=walk_prediction)
+    assert problem.num_frames == len(walk_prediction.R_local)
+    truth = training.truth_joint_rotations(raised, problem.stamps_ns)
+    shoulder = sk.JOINT_INDEX["l_shoulder"] - 1
+    down = np.array([0.0, 0.0, -1.0])  # the upper arm's rest direction in its parent's frame
+
+    def swing_deg(R_a, R_b):  # the angle between the upper arm's directions (its twist is unobservable)
+        return np.degrees(np.arccos(np.clip(np.einsum("fi,fi->f", R_a @ down, R_b @ down), -1.0, 1.0)))
+
+    assert swing_deg(walk_prediction.R_local[:, shoulder], truth[:, shoulder]).mean() > 45.0  # the prior contradicts
+
+    config = BatchConfig(max_iterations=12, acceleration_start_iteration=6, keypoint_uncertainty=False, progress=False,
+                         factors=FactorsConfig(learned_prior=LearnedPriorConfig(enabled=True)))  # fmt: skip
+    arm_cm = {}
+    for name, prob in (("with", problem), ("without", dataclasses.replace(problem, pose_prior=None))):
+        state, _ = optimise(prob, initialise(prob, config.factors.headset, config.factors.init, config.factors.calibration_prior), config)
+        row = evaluate(raised.truth, estimate_from_state(prob, state, name))
+        arm_cm[name] = row["mpjpe_cm/l_elbow"] + row["mpjpe_cm/l_wrist"]
+    assert arm_cm["with"] < 1.25 * arm_cm["without"] + 0.5, arm_cm  # measured 2.9 cm with it, 6.2 without
 
 
 def test_the_stream_predicts_what_the_offline_prior_predicts(recording):
