@@ -299,13 +299,12 @@ def cmd_stream(args: argparse.Namespace) -> int:
     from egograph.eval.metrics import evaluate
     from egograph.io.mcap import write_recording
     from egograph.solvers.fixed_lag import FixedLagConfig
+    from egograph.solvers.graph import enable_learned_prior
     from egograph.solvers.replay import stream_recording
 
     _check_paths([args.recording], {"--out": args.out, "--rrd": args.rrd, "--stats": args.stats}, force=args.force)
     rec, read = _read_input(args, lenient=not args.strict)
-    config = FixedLagConfig(lag_s=args.lag, backend=args.backend)
-    if args.learned_prior:
-        config = dataclasses.replace(config, factors=config.factors.with_learned_prior())
+    config = enable_learned_prior(FixedLagConfig(lag_s=args.lag, backend=args.backend), args.learned_prior)
     live = args.rrd is not None or args.spawn or args.connect is not None
     with contextlib.ExitStack() as stack:
         on_output = stack.enter_context(_live_viewer(rec, args)) if live else None
@@ -531,14 +530,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def cmd_view(args: argparse.Namespace) -> int:
     from egograph.io.mcap import read_estimate, read_recording
+    from egograph.solvers.graph import enable_learned_prior
     from egograph.viz import ViewerConfig, open_viewer
 
     _check_paths([args.recording, args.estimate], {"--rrd": args.rrd})
     rec = read_recording(args.recording)
     estimate = read_estimate(args.estimate) if args.estimate is not None else rec.estimate
-    config = ViewerConfig(capsules=args.capsules)
-    if args.learned_prior:
-        config = dataclasses.replace(config, factors=config.factors.with_learned_prior())
+    config = enable_learned_prior(ViewerConfig(capsules=args.capsules), args.learned_prior)
     start = time.perf_counter()
     connect = args.connect is not None
     with open_viewer(
@@ -621,10 +619,9 @@ def _smooth(rec, iterations: int | None, progress: bool, linear_solver: str = "b
     problem building, initialisation and optimisation).
     """
     from egograph.solvers.batch import BatchConfig, smooth
+    from egograph.solvers.graph import enable_learned_prior
 
-    config = BatchConfig(progress=progress, linear_solver=linear_solver, workers=workers)
-    if learned_prior:
-        config = dataclasses.replace(config, factors=config.factors.with_learned_prior())
+    config = enable_learned_prior(BatchConfig(progress=progress, linear_solver=linear_solver, workers=workers), learned_prior)
     if iterations is not None:
         if iterations < 1:
             raise CliError(f"--iterations must be at least 1, got {iterations}")

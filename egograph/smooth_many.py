@@ -99,6 +99,7 @@ def smooth_file(job: SmoothJob) -> dict:
 
     from egograph.io.mcap import MAX_HEAD_DISTANCE_M, read_recording_and_report, write_recording
     from egograph.solvers.batch import BatchConfig, smooth
+    from egograph.solvers.graph import enable_learned_prior
 
     row = _row(job, "failed")
     start = time.perf_counter()
@@ -106,9 +107,7 @@ def smooth_file(job: SmoothJob) -> dict:
         head = MAX_HEAD_DISTANCE_M if job.max_head_distance_m is None else job.max_head_distance_m
         rec, _ = read_recording_and_report(job.recording, include_estimate=False, lenient=job.lenient,
                                            truth_errors="warn", max_head_distance_m=head)
-        config = BatchConfig(progress=False, linear_solver=job.linear_solver, workers=1)
-        if job.learned_prior:
-            config = dataclasses.replace(config, factors=config.factors.with_learned_prior())
+        config = enable_learned_prior(BatchConfig(progress=False, linear_solver=job.linear_solver, workers=1), job.learned_prior)
         if job.iterations is not None:
             config = dataclasses.replace(config, max_iterations=job.iterations)
         est, report = smooth(dataclasses.replace(rec, truth=None, estimate=None), config)

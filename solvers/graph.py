@@ -101,6 +101,13 @@ class FactorsConfig:
         return dataclasses.replace(self, learned_prior=dataclasses.replace(self.learned_prior, enabled=True))
 
 
+def enable_learned_prior(config, enabled: bool = True):
+    """``config`` (any estimator's settings holding ``factors``: BatchConfig,
+    FixedLagConfig, ViewerConfig) with the learned prior's family enabled
+    where ``enabled``; unchanged otherwise (a command's ``--learned-prior``)."""
+    return dataclasses.replace(config, factors=config.factors.with_learned_prior()) if enabled else config
+
+
 # --------------------------------------------------------------------------
 # the registry
 # --------------------------------------------------------------------------

@@ -137,10 +137,10 @@ def run_method(method: str, rec) -> tuple[object, dict]:
         raise BenchError("a method must never see the truth")
     if method in ("egograph-batch", "egograph-batch-gtsam", "egograph-batch-prior"):
         from egograph.solvers.batch import BatchConfig, smooth
+        from egograph.solvers.graph import enable_learned_prior
 
         config = BatchConfig(progress=False, linear_solver="gtsam" if method == "egograph-batch-gtsam" else "banded")
-        if method == "egograph-batch-prior":
-            config = dataclasses.replace(config, factors=config.factors.with_learned_prior())
+        config = enable_learned_prior(config, method == "egograph-batch-prior")
         est, _ = smooth(rec, config)
         return est, {}
     if method == "learned-prior":
@@ -168,11 +168,10 @@ def run_stream(rec, learned_prior: bool = False) -> tuple[dict[str, object], dic
     if rec.truth is not None:
         raise BenchError("a method must never see the truth")
     from egograph.solvers.fixed_lag import FixedLagConfig
+    from egograph.solvers.graph import enable_learned_prior
     from egograph.solvers.replay import stream_recording
 
-    config = FixedLagConfig(lag_s=1.0)
-    if learned_prior:
-        config = dataclasses.replace(config, factors=config.factors.with_learned_prior())
+    config = enable_learned_prior(FixedLagConfig(lag_s=1.0), learned_prior)
     causal, smoothed, stats = stream_recording(rec, config)
     speed = {
         "latency_median_ms": stats.latency_ms["median"],
