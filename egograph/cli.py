@@ -447,6 +447,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_train_prior(args: argparse.Namespace) -> int:
     from egograph.io.atomic import atomic_output
+    from egograph.prior.network import write_weights
     from egograph.prior.training import TrainingConfig, clips_in, train
     from egograph.sim.profile import load_profile
 
@@ -458,11 +459,9 @@ def cmd_train_prior(args: argparse.Namespace) -> int:
         config = TrainingConfig(progress=not args.no_progress, **given)
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    import torch
-
     checkpoint, report = train(Path(args.motions), load_profile(args.profile), config)
     with atomic_output(args.out, "wb") as f:
-        torch.save(checkpoint, f)
+        write_weights(f, checkpoint)
     if args.report is not None:
         _write_json(args.report, report)
     cal = report["calibration"]
@@ -610,10 +609,10 @@ def _read_input(args: argparse.Namespace, lenient: bool):
     )
 
 
-def _smooth(rec, iterations: int | None, progress: bool, linear_solver: str = "banded", workers: int = 0, learned_prior: bool = False):
+def _smooth(rec, iterations: int | None, progress: bool, linear_solver: str = "banded", workers: int = 0, learned_prior: bool = True):
     """Run the batch smoother on ``rec`` with its truth and estimate removed
     (``workers`` processes for a recording in windows, 0: one per core;
-    ``learned_prior``: with the learned prior's factors).
+    ``learned_prior``: with the learned prior's factors, the default).
 
     Returns (Estimate, SolveReport, wall seconds of the whole smoothing:
     problem building, initialisation and optimisation).
@@ -855,8 +854,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drop the recording's bad messages (counted, logged) instead of refusing it")
     p.add_argument("--linear-solver", choices=LINEAR_SOLVERS, default="banded",
                    help="the damped system's solver: the compiled block-banded Cholesky (default) or GTSAM's elimination (the reference)")
-    p.add_argument("--learned-prior", action="store_true",
-                   help="add the learned body prior's factors (egograph/prior; README: Learned prior)")
+    p.add_argument("--no-learned-prior", dest="learned_prior", action="store_false",
+                   help="leave out the learned body prior's factors (on by default; egograph/prior; README: Learned prior)")
     p.add_argument("--workers", type=int, default=None,
                    help="processes for a recording longer than one window, or recordings at once with --out-dir "
                         "(default: one per core; the estimate does not depend on it)")
@@ -867,7 +866,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train-prior", help="train the learned body prior on mocap clips simulated as the device sees them")
     p.add_argument("--motions", required=True, type=Path,
                    help="directory of .bvh / .bvh.gz training clips (never the benchmark's clips)")
-    p.add_argument("--out", required=True, type=Path, help="output weights (a torch checkpoint, as egograph/prior/prior.pt)")
+    p.add_argument("--out", required=True, type=Path, help="output weights (an .npz file, as egograph/prior/prior.npz)")
     p.add_argument("--report", type=Path, default=None, help="also write the losses per epoch and the calibration as JSON")
     p.add_argument("--profile", type=Path, default=None, help="sensor profile YAML (default: the packaged egovip)")
     p.add_argument("--epochs", type=int, default=None, help="training epochs (default: TrainingConfig's)")
@@ -895,8 +894,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stats", type=Path, default=None, help="write latency, memory and drop counts as JSON")
     p.add_argument("--lag", type=float, default=1.0, help="smoother lag [s] (default 1)")
     p.add_argument("--backend", choices=["isam2", "batch"], default="isam2", help="GTSAM fixed-lag smoother")
-    p.add_argument("--learned-prior", action="store_true",
-                   help="add the learned body prior's factors (egograph/prior; README: Learned prior)")
+    p.add_argument("--no-learned-prior", dest="learned_prior", action="store_false",
+                   help="leave out the learned body prior's factors (on by default; egograph/prior; README: Learned prior)")
     p.add_argument("--strict", action="store_true",
                    help="refuse a recording with any bad message (default: drop them, counted in the stats)")
     _add_input_options(p)
@@ -927,8 +926,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variant", default=None, help='profile variant, e.g. "egovip8"')
     p.add_argument("--seeds", default="0,1,2", help="comma-separated simulation seeds (default 0,1,2)")
     p.add_argument("--methods", default=None, help="comma-separated methods (default: all but those run only when named: egograph-batch-gtsam, the batch "
-                        "smoother with GTSAM's elimination; egograph-physics, the physics stage on its estimate; learned-prior, "
-                        "egograph-batch-prior, egograph-fixedlag-prior, egograph-fixedlag-smoothed-prior, the learned prior's rows)")
+                        "smoother with GTSAM's elimination; egograph-physics, the physics stage on its estimate; learned-prior, the learned "
+                        "prior's prediction alone; egograph-batch-noprior, egograph-fixedlag-noprior, egograph-fixedlag-smoothed-noprior, "
+                        "the estimators without it)")
     p.add_argument("--sweep-clips", type=int, default=2, help="clips of the robustness sweeps (0: none; default 2)")
     p.add_argument("--split", choices=("all", "tuning", "test"), default="all",
                    help="the shared clips' tuning or test split (egograph/eval/split.py; default all)")
@@ -956,8 +956,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimate", type=Path, default=None, help="MCAP holding the estimate to show")
     _add_viewer_sinks(p, required=True)
     p.add_argument("--capsules", action="store_true", help="also show the body's capsules")
-    p.add_argument("--learned-prior", action="store_true",
-                   help="the learned prior's residuals (an estimate made with --learned-prior) and its prediction alone")
+    p.add_argument("--no-learned-prior", dest="learned_prior", action="store_false",
+                   help="without the learned prior's residuals and its prediction alone (for an estimate made with --no-learned-prior)")
     p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("demo", help="procedural motion -> simulated device -> smoothed estimate, with accuracy")

@@ -52,7 +52,7 @@ class SmoothJob:
     linear_solver: str = "banded"
     lenient: bool = False
     max_head_distance_m: float | None = None
-    learned_prior: bool = False
+    learned_prior: bool = True
 
 
 def find_recordings(spec: str) -> list[Path]:

@@ -36,9 +36,11 @@ the spine (the pelvis from the head); not the feet, wrists, collars or head
 @dataclass(frozen=True)
 class LearnedPriorConfig:
     """Attributes:
-    enabled: predict and add the prior (the recording's rig must be the
-        one the network reads, :func:`egograph.prior.features.check_rig`;
-        another rig is estimated without it, with a warning).
+    enabled: predict and add the prior (on by default: chosen on the
+        tuning split, docs/decisions.md "Learned prior"; the recording's rig
+        must be the one the network reads,
+        :func:`egograph.prior.features.check_rig`; another rig is estimated
+        without it, with a warning).
     joints: the joints (names, not the root) the factor holds.
     sigma_scale: factor on the predicted sigmas (> 1: trust the network less).
     kernel, kernel_threshold: robust kernel on each joint's whitened error
@@ -46,7 +48,7 @@ class LearnedPriorConfig:
     weights: the network's weights file (None: the shipped ones).
     """
 
-    enabled: bool = False
+    enabled: bool = True
     joints: tuple[str, ...] = PRIOR_JOINTS
     sigma_scale: float = 2.0
     kernel: str | None = "cauchy"

@@ -96,16 +96,16 @@ class FactorsConfig:
     calibrate_on_seen_segments_only: bool = False
     families: tuple["Family", ...] = field(default_factory=lambda: FAMILIES)
 
-    def with_learned_prior(self) -> "FactorsConfig":
-        """These settings with the learned prior's family enabled (its own settings kept)."""
-        return dataclasses.replace(self, learned_prior=dataclasses.replace(self.learned_prior, enabled=True))
+    def with_learned_prior(self, enabled: bool = True) -> "FactorsConfig":
+        """These settings with the learned prior's family on or off (its own settings kept)."""
+        return dataclasses.replace(self, learned_prior=dataclasses.replace(self.learned_prior, enabled=enabled))
 
 
 def enable_learned_prior(config, enabled: bool = True):
     """``config`` (any estimator's settings holding ``factors``: BatchConfig,
-    FixedLagConfig, ViewerConfig) with the learned prior's family enabled
-    where ``enabled``; unchanged otherwise (a command's ``--learned-prior``)."""
-    return dataclasses.replace(config, factors=config.factors.with_learned_prior()) if enabled else config
+    FixedLagConfig, ViewerConfig) with the learned prior's family on or off
+    (a command's ``--no-learned-prior``)."""
+    return dataclasses.replace(config, factors=config.factors.with_learned_prior(enabled))
 
 
 # --------------------------------------------------------------------------

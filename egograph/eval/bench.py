@@ -59,12 +59,12 @@ PHYSICS_METHODS = ("egograph-physics",)
 """Methods run only when named in ``--methods``: ``egograph-batch``'s
 estimate through the physics stage (solvers/physics.py; slow: about one
 frame per second per core here)."""
-STREAMED_PRIOR = ("egograph-fixedlag-prior", "egograph-fixedlag-smoothed-prior")
-PRIOR_METHODS = ("learned-prior", "egograph-batch-prior") + STREAMED_PRIOR
+STREAMED_NOPRIOR = ("egograph-fixedlag-noprior", "egograph-fixedlag-smoothed-noprior")
+PRIOR_METHODS = ("learned-prior", "egograph-batch-noprior") + STREAMED_NOPRIOR
 """Methods run only when named in ``--methods``: the learned prior's
 prediction alone (egograph/prior: joint rotations from the measurements'
 last second, placed at the headset), and ``egograph-batch`` and the stream
-with its factor family (``learned_prior``) added."""
+without its factor family (``learned_prior``, on by default): its ablation."""
 KNOWN_METHODS = METHODS + REFERENCE_METHODS + PHYSICS_METHODS + PRIOR_METHODS
 
 
@@ -80,7 +80,7 @@ SWEEP_METHODS = ("filtered", "kmeans-calib", "egograph-batch")
 STREAMED = ("egograph-fixedlag", "egograph-fixedlag-smoothed")
 """Methods read from one run of the streaming estimator: each frame's
 estimate when it is newest (causal), and as it leaves the 1 s window."""
-EVERY_STREAMED = STREAMED + STREAMED_PRIOR
+EVERY_STREAMED = STREAMED + STREAMED_NOPRIOR
 """Every method read from a stream (one stream per recording and prior setting)."""
 
 REAL_DATASETS: dict[str, str] = {"gaittoolbox": "imu/gaittoolbox-s02-walk"}
@@ -135,12 +135,12 @@ def run_method(method: str, rec) -> tuple[object, dict]:
     its method-specific speed fields; the streamed methods are :func:`run_stream`'s."""
     if rec.truth is not None:
         raise BenchError("a method must never see the truth")
-    if method in ("egograph-batch", "egograph-batch-gtsam", "egograph-batch-prior"):
+    if method in ("egograph-batch", "egograph-batch-gtsam", "egograph-batch-noprior"):
         from egograph.solvers.batch import BatchConfig, smooth
         from egograph.solvers.graph import enable_learned_prior
 
         config = BatchConfig(progress=False, linear_solver="gtsam" if method == "egograph-batch-gtsam" else "banded")
-        config = enable_learned_prior(config, method == "egograph-batch-prior")
+        config = enable_learned_prior(config, method != "egograph-batch-noprior")
         est, _ = smooth(rec, config)
         return est, {}
     if method == "learned-prior":
@@ -161,10 +161,10 @@ def run_method(method: str, rec) -> tuple[object, dict]:
     return BASELINES[method](rec), {}
 
 
-def run_stream(rec, learned_prior: bool = False) -> tuple[dict[str, object], dict]:
+def run_stream(rec, learned_prior: bool = True) -> tuple[dict[str, object], dict]:
     """One 1 s-lag stream of ``rec`` (truth removed): method -> estimate for
-    each of :data:`STREAMED` (with ``learned_prior``: of :data:`STREAMED_PRIOR`,
-    the family added), and the stream's latency fields."""
+    each of :data:`STREAMED` (without ``learned_prior``: of
+    :data:`STREAMED_NOPRIOR`, the family left out), and the stream's latency fields."""
     if rec.truth is not None:
         raise BenchError("a method must never see the truth")
     from egograph.solvers.fixed_lag import FixedLagConfig
@@ -179,7 +179,7 @@ def run_stream(rec, learned_prior: bool = False) -> tuple[dict[str, object], dic
         "latency_max_ms": stats.latency_ms["max"],
         "recoveries": stats.recoveries,
     }
-    return dict(zip(STREAMED_PRIOR if learned_prior else STREAMED, (causal, smoothed))), speed
+    return dict(zip(STREAMED if learned_prior else STREAMED_NOPRIOR, (causal, smoothed))), speed
 
 
 def run_task(task: BenchTask) -> dict:
@@ -222,7 +222,7 @@ def run_tasks(tasks: Sequence[BenchTask]) -> list[dict]:
         start = time.perf_counter()
         try:
             if task.method in EVERY_STREAMED:
-                prior = task.method in STREAMED_PRIOR
+                prior = task.method not in STREAMED_NOPRIOR
                 if prior not in streamed:
                     streamed[prior] = (*run_stream(device, prior), time.perf_counter() - start)
                 estimates, speed, seconds = streamed[prior]

@@ -73,6 +73,15 @@ def check_rig(rig: Rig) -> None:
         )
 
 
+def detections_without_depth(problem: Problem) -> bool:
+    """Whether ``problem`` has keypoint detections and none of them a depth
+    (a 2D keypoint detector's): inputs the network never saw in training
+    (every training simulation had depth)."""
+    detected = [d.visible & np.isfinite(d.confidence) for d in problem.cameras]
+    with_depth = [v & np.isfinite(d.depth) for v, d in zip(detected, problem.cameras)]
+    return any(np.any(v) for v in detected) and not any(np.any(v) for v in with_depth)
+
+
 def check_problem(problem: Problem) -> None:
     """PriorInputError unless the rig is one the prior reads (:func:`check_rig`)
     and the recording has headset poses."""

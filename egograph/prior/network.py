@@ -24,15 +24,22 @@ learns where it is unsure. ``s`` is squashed into
 [log SIGMA_MIN^2, log SIGMA_MAX^2] (a sigmoid, so the bounds keep their
 gradient): the factor never gets an unbounded weight.
 
-The shipped weights (:data:`SHIPPED_WEIGHTS`, the networks' torch state
-dicts with their architectures and the input layout) are read once with
-torch and evaluated in numpy: a frame costs a few small matrix products,
-and the stream needs no torch call per frame.
+The shipped weights (:data:`SHIPPED_WEIGHTS`) are a numpy ``.npz`` file:
+each network's arrays (its torch state dict, float32) and one JSON header
+(the input layout, the architectures, the training's meta), written by
+:func:`write_weights` and read without pickles or torch
+(:func:`load_prior`). Inference is numpy: a frame costs a few small matrix
+products, and neither a smoothing command nor the stream imports torch
+(importing it took 1.3 s of each process).
 """
 
 from __future__ import annotations
 
+import io
+import json
 import math
+import zipfile
+import zlib
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
@@ -48,7 +55,7 @@ from egograph.prior import features
 SIGMA_MIN_RAD = math.radians(2.0)
 SIGMA_MAX_RAD = math.radians(90.0)
 NUM_OUTPUT_JOINTS = sk.NUM_BONES
-SHIPPED_WEIGHTS = "prior.pt"
+SHIPPED_WEIGHTS = "prior.npz"
 """The trained weights in the package (``egograph/prior/``)."""
 
 
@@ -96,6 +103,26 @@ def squash_log_variance(raw):
     import torch
 
     return lo + (hi - lo) * torch.sigmoid(raw)
+
+
+def expected_shapes(arch: Architecture) -> dict[str, tuple[int, ...]]:
+    """The arrays of :func:`torch_model`'s state dict and their shapes,
+    without torch (the check of a weights file on load)."""
+    D, out = arch.input_dim, arch.output_joints * 6
+    shapes = {"input_mean": (D,), "input_std": (D,)}
+    if arch.kind == "gru":
+        H, lags = arch.hidden[0], len(features.LAGS_S)
+        return {**shapes, "embed.weight": (H, D // lags), "embed.bias": (H,), "lag_embedding": (lags, H),
+                "gru.weight_ih_l0": (3 * H, H), "gru.weight_hh_l0": (3 * H, H), "gru.bias_ih_l0": (3 * H,),
+                "gru.bias_hh_l0": (3 * H,), "head.weight": (out, H), "head.bias": (out,)}  # fmt: skip
+    per_layer = 3 if arch.dropout else 2  # Linear, ReLU[, Dropout]
+    width = D
+    for n, h in enumerate(arch.hidden):
+        shapes[f"net.{n * per_layer}.weight"], shapes[f"net.{n * per_layer}.bias"] = (h, width), (h,)
+        width = h
+    last = len(arch.hidden) * per_layer
+    shapes[f"net.{last}.weight"], shapes[f"net.{last}.bias"] = (out, width), (out,)
+    return shapes
 
 
 def torch_model(arch: Architecture):
@@ -209,6 +236,11 @@ class PriorWeightsError(ValueError):
     """A weights file that is not the prior of this code (architecture, layout)."""
 
 
+def _numpy(array) -> np.ndarray:
+    """A torch tensor or an array as float32 numpy."""
+    return np.asarray(array.detach().cpu().numpy() if hasattr(array, "detach") else array, dtype=np.float32)
+
+
 def _sigmoid(x: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * x))
 
@@ -276,8 +308,8 @@ class Network:
         if arch.input_dim != features.INPUT_DIM or arch.output_joints != NUM_OUTPUT_JOINTS:
             raise PriorWeightsError(f"{source}: a network of {arch.input_dim} inputs and {arch.output_joints} joints, "
                                     f"this code reads {features.INPUT_DIM} and predicts {NUM_OUTPUT_JOINTS}")  # fmt: skip
-        arrays = {k: np.asarray(v.detach().cpu().numpy() if hasattr(v, "detach") else v, dtype=np.float32) for k, v in state.items()}
-        expected = {k: tuple(v.shape) for k, v in torch_model(arch).state_dict().items()}
+        arrays = {k: _numpy(v) for k, v in state.items()}
+        expected = expected_shapes(arch)
         if set(arrays) != set(expected):
             raise PriorWeightsError(f"{source}: arrays {sorted(set(arrays) ^ set(expected))} do not fit architecture {arch}")
         for name, shape in expected.items():
@@ -343,6 +375,38 @@ def checkpoint_of(models: Sequence, architectures: Sequence[Architecture], meta:
     return {"layout": layout(), "members": members, "meta": meta}
 
 
+def write_weights(f, checkpoint: dict) -> None:
+    """Write ``checkpoint`` (:func:`checkpoint_of`) to the binary file ``f``
+    as an ``.npz``: ``header`` (JSON: layout, architectures, meta) and each
+    network's arrays as ``m<i>.<name>``. The zip entries carry a fixed
+    date, so the same weights give the same bytes."""
+    header = {"layout": checkpoint["layout"], "meta": checkpoint.get("meta", {}),
+              "architectures": [m["architecture"] for m in checkpoint["members"]]}  # fmt: skip
+    arrays = {"header": np.array(json.dumps(header, sort_keys=True))}
+    for i, member in enumerate(checkpoint["members"]):
+        arrays.update({f"m{i}.{name}": _numpy(v) for name, v in member["state_dict"].items()})
+    with zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as z:
+        for name in sorted(arrays):
+            buffer = io.BytesIO()
+            np.lib.format.write_array(buffer, arrays[name], allow_pickle=False)
+            z.writestr(zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0)), buffer.getvalue(), zipfile.ZIP_DEFLATED)
+
+
+def read_weights(path: str | Path) -> dict:
+    """The checkpoint dict of a file :func:`write_weights` wrote (arrays as numpy)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            header = json.loads(str(z["header"]))
+            members = [{"architecture": a, "state_dict": {}} for a in header["architectures"]]
+            for key in z.files:
+                if key != "header":
+                    index, name = key.split(".", 1)
+                    members[int(index[1:])]["state_dict"][name] = z[key]
+            return {"layout": header["layout"], "members": members, "meta": header.get("meta", {})}
+    except (OSError, EOFError, ValueError, KeyError, IndexError, TypeError, AttributeError, zipfile.BadZipFile, zlib.error) as exc:
+        raise PriorWeightsError(f"{path}: not a learned-prior weights file ({type(exc).__name__}: {exc})") from None
+
+
 def load_prior(path: str | Path | None = None) -> PosePrior:
     """The prior of a weights file (None: the shipped one, read once per process)."""
     if path is None:
@@ -351,15 +415,9 @@ def load_prior(path: str | Path | None = None) -> PosePrior:
 
 
 def _load(path: Path) -> PosePrior:
-    import torch
-
     if not path.is_file():
         raise FileNotFoundError(f"prior weights {path} not found")
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many kinds for a corrupt or foreign file
-        raise PriorWeightsError(f"{path}: not a torch checkpoint ({type(exc).__name__}: {exc})") from None
-    return PosePrior.from_state(checkpoint, str(path))
+    return PosePrior.from_state(read_weights(path), str(path))
 
 
 @lru_cache(maxsize=1)

@@ -48,10 +48,16 @@ def usable_prior(rig: Rig, config: LearnedPriorConfig) -> PosePrior | None:
 
 def with_learned_prior(problem: Problem, config: LearnedPriorConfig) -> Problem:
     """``problem`` with the prior's prediction when ``config.enabled``; a
-    rig the network does not read, or a recording without headset poses,
-    is estimated without it (logged)."""
+    rig the network does not read, a recording without headset poses or one
+    whose detections have no depth (:func:`features.detections_without_depth`:
+    trained with depth, the network made the offline estimate worse on
+    such recordings, README "Without depth") is estimated without it
+    (logged)."""
     prior = usable_prior(problem.rig, config)
     if prior is None:
+        return problem
+    if features.detections_without_depth(problem):
+        log.warning("learned prior left out: it was trained on detections with depth; this recording's have none")
         return problem
     try:
         prediction = predict_joint_rotations(problem, prior)
@@ -93,7 +99,9 @@ class StreamingPrior:
     (:func:`features.per_frame_measurements` once per frame), and each new
     frame's inputs are its window's rows (:func:`features.inputs_from_measurements`).
     Causal throughout: a frame before the first headset pose gets no
-    prediction (offline it would take the first pose)."""
+    prediction (offline it would take the first pose). Detections without
+    depth keep it (unlike offline, :func:`with_learned_prior`: measured
+    better in the stream, worse offline)."""
 
     def __init__(self, prior: PosePrior, ground_normal: np.ndarray, ground_offset: float):
         self.prior = prior

@@ -55,6 +55,20 @@ def test_shipped_weights_match_the_code_and_predict_the_limbs(recording):
     assert within_2 > 0.7, within_2
 
 
+def test_the_shipped_weights_load_without_torch():
+    """Inference needs numpy only: loading the shipped weights and
+    predicting imports no torch (1.3 s of every process that did)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from egograph.prior import features, network\n"
+            "prior = network.load_prior()\n"
+            "prior.predict(np.zeros((2, features.INPUT_DIM), dtype=np.float32))\n"
+            "assert 'torch' not in sys.modules, 'torch imported'\n")  # fmt: skip
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
 def test_inputs_do_not_change_when_the_wearer_turns_and_walks_elsewhere(recording):
     """The heading frame: the whole recording turned about the vertical and
     moved along the floor gives the same inputs."""
@@ -88,6 +102,27 @@ def test_a_rig_without_the_wrist_imus_is_estimated_without_the_prior(recording, 
     with caplog.at_level(logging.WARNING):
         out = with_learned_prior(ankles_only, LearnedPriorConfig(enabled=True))
     assert out.pose_prior is None and "learned prior left out" in caplog.text
+
+
+def test_detections_without_depth_are_estimated_without_the_prior(recording, caplog):
+    """A 2D detector's recording (no depth anywhere) is outside what the
+    network was trained on: offline it is left out, logged (the stream
+    keeps it: measured better there); with depth it stays."""
+    from egograph.eval.bench import without_depth
+    from egograph.factors.learned_prior import LearnedPriorConfig
+    from egograph.prior.network import load_prior
+    from egograph.prior.predict import StreamingPrior
+
+    problem = build_problem(without_depth(recording))
+    assert features.detections_without_depth(problem)
+    with caplog.at_level(logging.WARNING):
+        out = with_learned_prior(problem, LearnedPriorConfig(enabled=True))
+    assert out.pose_prior is None and "trained on detections with depth" in caplog.text
+    streaming = StreamingPrior(load_prior(), problem.scene.ground_normal, problem.scene.ground_offset)
+    assert all(streaming.push(problem.window(t, t + 1)) is not None for t in range(5))
+    with_depth = build_problem(recording)
+    assert not features.detections_without_depth(with_depth)
+    assert with_learned_prior(with_depth, LearnedPriorConfig(enabled=True)).pose_prior is not None
 
 
 def test_the_prior_alone_puts_the_head_on_the_headset(recording):
@@ -128,28 +163,53 @@ def test_gzipped_bvh_reads_like_the_plain_file(tmp_path):
 
 
 def test_weights_of_another_layout_or_no_checkpoint_are_refused(tmp_path):
-    torch = pytest.importorskip("torch")
+    pytest.importorskip("torch")
     archs = [network.Architecture(hidden=(8,), dropout=0.0), network.Architecture(hidden=(8, 4), kind="mlp")]
     ck = network.checkpoint_of([network.torch_model(a) for a in archs], archs, {})
-    path = tmp_path / "p.pt"
-    torch.save(ck, path)
+    path = tmp_path / "p.npz"
+
+    def save(checkpoint):
+        with open(path, "wb") as f:
+            network.write_weights(f, checkpoint)
+
+    save(ck)
+    first = path.read_bytes()
+    save(ck)
+    assert path.read_bytes() == first  # the same weights, the same bytes
     assert network.load_prior(path).architectures == tuple(archs)
     wrong = {**ck["members"][1], "architecture": network.Architecture(hidden=(8,), kind="mlp").as_dict()}
-    torch.save({**ck, "members": [ck["members"][0], wrong]}, path)
+    save({**ck, "members": [ck["members"][0], wrong]})
     with pytest.raises(network.PriorWeightsError, match="network 1: "):
         network.load_prior(path)
-    torch.save({**ck, "members": [{**ck["members"][0], "architecture": archs[1].as_dict()}]}, path)
+    save({**ck, "members": [{**ck["members"][0], "architecture": archs[1].as_dict()}]})
     with pytest.raises(network.PriorWeightsError, match="do not fit"):
         network.load_prior(path)
-    torch.save({**ck, "members": []}, path)
+    save({**ck, "members": []})
     with pytest.raises(network.PriorWeightsError, match="no networks"):
         network.load_prior(path)
-    torch.save({**ck, "layout": {**ck["layout"], "lags_s": [0.0]}}, path)
+    save({**ck, "layout": {**ck["layout"], "lags_s": [0.0]}})
     with pytest.raises(network.PriorWeightsError, match="trained for inputs"):
         network.load_prior(path)
     path.write_bytes(b"not a checkpoint")
-    with pytest.raises(network.PriorWeightsError, match="not a torch checkpoint"):
+    with pytest.raises(network.PriorWeightsError, match="not a learned-prior weights file"):
         network.load_prior(path)
+    save(ck)
+    path.write_bytes(path.read_bytes()[:1000])  # truncated
+    with pytest.raises(network.PriorWeightsError, match="not a learned-prior weights file"):
+        network.load_prior(path)
+    save(ck)
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2 : len(data) // 2 + 64] = bytes(64)  # a damaged entry
+    path.write_bytes(bytes(data))
+    with pytest.raises(network.PriorWeightsError, match="not a learned-prior weights file"):
+        network.load_prior(path)
+
+
+@pytest.mark.parametrize("arch", [network.Architecture(hidden=(8, 4), kind="mlp"), network.Architecture(hidden=(8, 4), kind="mlp", dropout=0.0),
+                                  network.Architecture(hidden=(8,), kind="gru")])  # fmt: skip
+def test_the_expected_shapes_are_those_of_the_torch_module(arch):
+    pytest.importorskip("torch")
+    assert network.expected_shapes(arch) == {k: tuple(v.shape) for k, v in network.torch_model(arch).state_dict().items()}
 
 
 def _random_model(arch, seed):
@@ -213,7 +273,7 @@ def test_train_prior_cli_trains_a_loadable_prior(tmp_path):
     common = ["--epochs", "2", "--reps", "1", "--workers", "1", "--no-progress"]
     assert main(["train-prior", "--motions", str(motions), "--out", str(own), *common]) == 2
     assert own.read_bytes() == clips[0].read_bytes()
-    out, report = tmp_path / "prior.pt", tmp_path / "report.json"
+    out, report = tmp_path / "prior.npz", tmp_path / "report.json"
     assert main(["train-prior", "--motions", str(motions), "--out", str(out), "--report", str(report), *common]) == 0
     prior = network.load_prior(out)
     assert prior.architectures == network.ENSEMBLE
@@ -323,7 +383,7 @@ def test_the_stream_with_the_prior_adds_its_factors(recording):
     assert np.mean(seen) > 0.95 and np.all(np.isfinite(causal.keypoints))
 
 
-def test_the_command_line_adds_the_prior_to_smooth_stream_and_view(tmp_path, capsys):
+def test_the_command_line_holds_the_prior_by_default_and_leaves_it_out_when_told(tmp_path, capsys):
     from egograph.cli import main
     from egograph.viz import entities as ent
     from viz.rrd_reader import read_rrd
@@ -331,12 +391,18 @@ def test_the_command_line_adds_the_prior_to_smooth_stream_and_view(tmp_path, cap
     rec = tmp_path / "rec.mcap"
     assert main(["simulate", "procedural:8", "--seed", "1", "--out", str(rec)]) == 0
     est, causal, rrd = tmp_path / "est.mcap", tmp_path / "causal.mcap", tmp_path / "view.rrd"
-    assert main(["smooth", str(rec), "--out", str(est), "--learned-prior", "--iterations", "4", "--no-progress"]) == 0
-    assert main(["stream", str(rec), "--out", str(causal), "--learned-prior", "--no-progress"]) == 0
-    assert main(["view", str(rec), "--estimate", str(est), "--learned-prior", "--rrd", str(rrd)]) == 0
+    assert main(["smooth", str(rec), "--out", str(est), "--iterations", "4", "--no-progress"]) == 0
+    assert main(["stream", str(rec), "--out", str(causal), "--no-progress"]) == 0
+    assert main(["view", str(rec), "--estimate", str(est), "--rrd", str(rrd)]) == 0
     entities = read_rrd(rrd)
     assert len(entities[ent.PRIOR_KEYPOINTS].rows["positions"]) == 240
     assert ent.residual_series("learned_prior", "angle_deg") in entities
+    plain, plain_rrd = tmp_path / "plain.mcap", tmp_path / "plain.rrd"
+    assert main(["smooth", str(rec), "--out", str(plain), "--no-learned-prior", "--iterations", "4", "--no-progress"]) == 0
+    assert main(["view", str(rec), "--estimate", str(plain), "--no-learned-prior", "--rrd", str(plain_rrd)]) == 0
+    entities = read_rrd(plain_rrd)
+    assert ent.PRIOR_KEYPOINTS not in entities
+    assert ent.residual_series("learned_prior", "angle_deg") not in entities
 
 
 def test_the_first_guess_starts_from_the_prediction(recording):

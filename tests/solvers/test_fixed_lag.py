@@ -18,6 +18,7 @@ from egograph.messages import messages_from_recording
 from egograph.sim.profile import ClockProfile, load_profile
 from egograph.sim.simulate import load_motion, simulate
 from egograph.solvers.fixed_lag import FixedLagConfig, FixedLagEstimator
+from egograph.solvers.graph import enable_learned_prior
 from egograph.solvers.replay import stream_recording
 
 SECONDS = 4.0
@@ -275,7 +276,8 @@ def test_an_unseen_walking_foot_is_not_pinned_behind_the_body():
     and the body walked away from it (measured: left ankle 38.5 cm off
     causally; 14.3 with the prediction turned by the IMUs and the ankle
     IMU's stillness deciding contact, 14.1 with the stillness alone, 17.1
-    with the turned prediction alone)."""
+    with the turned prediction alone). Without the learned prior, which
+    fills in the unseen leg itself (the held variant 28.9 cm with it)."""
     from conftest import MOCAP_DIR, PROFILE, require
     from egograph.body import skeleton as sk
     from egograph.factors.contacts import ContactConfig
@@ -290,7 +292,7 @@ def test_an_unseen_walking_foot_is_not_pinned_behind_the_body():
         n = min(len(causal.keypoints), len(clip.truth.keypoints))
         return float(np.mean(np.linalg.norm(causal.keypoints[:n, ankle] - clip.truth.keypoints[:n, ankle], axis=-1)))
 
-    default = FixedLagConfig(lag_s=1.0)
+    default = enable_learned_prior(FixedLagConfig(lag_s=1.0), False)
     held = dataclasses.replace(
         default, prediction_follows_imus=False, factors=dataclasses.replace(default.factors, contacts=ContactConfig())
     )
