@@ -171,11 +171,20 @@ def project_opencv(K: np.ndarray, D: np.ndarray, p_cam: np.ndarray) -> tuple[np.
     return uv.reshape(shape + (2,)), front.reshape(shape)
 
 
+def _state_repeats(state: tuple[np.ndarray, ...], previous: tuple[np.ndarray, ...]) -> bool:
+    """Whether an iteration's arrays equal the previous iteration's, bit for bit (NaN equal to NaN)."""
+    return all(np.array_equal(a, b, equal_nan=True) for a, b in zip(state, previous, strict=True))
+
+
 def unproject(K: np.ndarray, D: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """(..., 2) pixels -> (..., 3) unit rays in the camera's optical frame.
 
     Inverts the distortion by Newton's method on theta. Pixels beyond the
-    image of :func:`max_valid_angle` have no ray and give NaN.
+    image of :func:`max_valid_angle` have no ray and give NaN. The iteration
+    stops early once its whole state (theta and the bracket) repeats: from
+    there every further iteration would repeat it, so the rays are those of
+    all ``_NEWTON_ITERATIONS`` to the bit (a few iterations instead of 40:
+    the stream unprojects each frame's detections for the learned prior).
     """
     K, D = _check(K, D)
     uv = np.asarray(uv, dtype=float)
@@ -192,10 +201,14 @@ def unproject(K: np.ndarray, D: np.ndarray, uv: np.ndarray) -> np.ndarray:
     for _ in range(_NEWTON_ITERATIONS):
         f, df = _theta_d(theta, D)
         f = f - rd
-        lo = np.where(f < 0, theta, lo)
-        hi = np.where(f > 0, theta, hi)
+        lo_next = np.where(f < 0, theta, lo)
+        hi_next = np.where(f > 0, theta, hi)
         step = theta - f / np.where(df > 1e-12, df, 1e-12)
-        theta = np.where((step > lo) & (step < hi), step, 0.5 * (lo + hi))
+        theta_next = np.where((step > lo_next) & (step < hi_next), step, 0.5 * (lo_next + hi_next))
+        repeated = _state_repeats((theta_next, lo_next, hi_next), (theta, lo, hi))
+        theta, lo, hi = theta_next, lo_next, hi_next
+        if repeated:
+            break
     on_axis = rd < 1e-15
     scale = np.where(on_axis, 0.0, np.sin(theta) / np.where(on_axis, 1.0, rd))
     rays = np.stack([xd * scale, yd * scale, np.cos(theta)], axis=-1)

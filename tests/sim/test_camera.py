@@ -68,6 +68,20 @@ def test_unproject_inverts_project(name):
     np.testing.assert_allclose(rays, p[front] / np.linalg.norm(p[front], axis=-1, keepdims=True), atol=1e-9)
 
 
+@pytest.mark.parametrize("name", DISTORTIONS)
+def test_unproject_stops_early_with_the_rays_of_every_iteration(name, monkeypatch):
+    """Stopping once the Newton state repeats gives the rays of all
+    iterations to the bit: pixels across and off the image, the centre, NaN."""
+    D = DISTORTIONS[name]
+    rng = np.random.default_rng(0)
+    uv = np.stack([rng.uniform(-300.0, 940.0, 4000), rng.uniform(-300.0, 780.0, 4000)], axis=-1)
+    uv[::97] = np.nan
+    uv[0] = K[:2, 2]
+    early = cam.unproject(K, D, uv)
+    monkeypatch.setattr(cam, "_state_repeats", lambda *_: False)
+    np.testing.assert_array_equal(early, cam.unproject(K, D, uv))
+
+
 def test_behind_the_camera_and_valid_angle():
     D = DISTORTIONS["folding"]
     theta_max = cam.max_valid_angle(D)
