@@ -44,7 +44,9 @@ Choices:
   balance a foot in contact sits a little below the plane they aim at;
   aimed at the scene's floor itself, most standing frames ended a fraction
   of a millimetre under it. Aimed 2 mm above, the soles stand on the floor
-  (the margin is the sole height error it costs).
+  (the margin is the sole height error it costs). The offline smoother's
+  last iterations stiffen the clearance to 2 mm and lower the margin to 1
+  mm once the estimate has converged (:func:`egograph.solvers.batch.with_floor_stage`).
 * The velocity term asks each sole point in contact (3D) to stand still
   over the interval, each with its own weight: a flat foot has all four
   points planted, a rolling foot (heel-off, toe pivot) only those on the

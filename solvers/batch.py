@@ -89,7 +89,10 @@ class BatchConfig:
     ``contact_settle_tolerance`` or after ``contact_update_iterations``
     accepted steps; ``line_search`` retries a rejected step at half its
     length before solving again with more damping; ``clock_offsets_held_first``
-    holds the IMUs' clock offsets through the first stage of a staged solve. The options as measured
+    holds the IMUs' clock offsets through the first stage of a staged solve; the last
+    ``floor_stage_iterations`` of a solve of at least twice as many hold the floor clearance's sigma
+    at ``floor_stage_clearance_sigma_m`` and the contact terms' floor margin at ``floor_stage_margin_m``
+    (None: the factors' own sigma throughout; the margin None: the factors' own). The options as measured
     on the tuning clips, and why the defaults stay off: ``docs/decisions.md``.
     """
 
@@ -104,6 +107,9 @@ class BatchConfig:
     relative_tolerance: float = 1e-5
     line_search: bool = False
     clock_offsets_held_first: bool = True
+    floor_stage_iterations: int = 10
+    floor_stage_clearance_sigma_m: float | None = 0.002
+    floor_stage_margin_m: float | None = 0.001
     window_frames: int = 300
     window_overlap_frames: int = 60
     window_chains: int = 4
@@ -118,6 +124,11 @@ class BatchConfig:
         if not 0 <= 2 * self.window_overlap_frames < self.window_frames:
             raise ValueError(
                 f"window_overlap_frames ({self.window_overlap_frames}) must be >= 0 and under half of window_frames ({self.window_frames})"
+            )
+        if self.floor_stage_iterations < 0 or not (self.floor_stage_clearance_sigma_m is None or self.floor_stage_clearance_sigma_m > 0):
+            raise ValueError(
+                f"floor_stage_iterations must be >= 0 and floor_stage_clearance_sigma_m > 0 or None, got "
+                f"{self.floor_stage_iterations} and {self.floor_stage_clearance_sigma_m}"
             )
         if self.window_chains < 1 or self.workers < 0:
             raise ValueError(f"window_chains must be >= 1 and workers >= 0 (0: one per core), got {self.window_chains} and {self.workers}")
@@ -236,10 +247,12 @@ def solve_stages(config: BatchConfig) -> list[Stage]:
       absorbed it (thigh 0.36 -> 0.18 m, at its bound; MPJPE 2.94 -> 4.55
       cm); held for 10 iterations and freed after: 2.61 cm, while a walk
       keeps the accelerometers' gain (5.04 -> 2.99 cm).
+
+    Then the floor stage (:func:`with_floor_stage`) takes the solve's last iterations.
     """
     first = min(config.acceleration_start_iteration, config.max_iterations)
     if config.factors.imu_acceleration is None or first == 0:
-        return [Stage(config, config.max_iterations)]
+        return with_floor_stage([Stage(config, config.max_iterations)], config)
     held = min(config.acceleration_lengths_held_iterations, config.max_iterations - first)
     stages = [
         Stage(dataclasses.replace(config, factors=dataclasses.replace(config.factors, imu_acceleration=None)), first,
@@ -247,7 +260,36 @@ def solve_stages(config: BatchConfig) -> list[Stage]:
         Stage(config, held, hold_lengths=True),
         Stage(config, config.max_iterations - first - held),
     ]  # fmt: skip
-    return [s for s in stages if s.iterations > 0]
+    return with_floor_stage([s for s in stages if s.iterations > 0], config)
+
+
+def with_floor_stage(stages: list[Stage], config: BatchConfig) -> list[Stage]:
+    """``stages`` with their last ``config.floor_stage_iterations`` iterations
+    a stage of their own (split from the last stage, with its settings) whose
+    floor clearance sigma is ``config.floor_stage_clearance_sigma_m`` and
+    floor margin ``config.floor_stage_margin_m`` (if not None); unchanged
+    when the sigma is None or the solve has fewer than twice as many iterations.
+
+    Why: at the factors' soft 1 cm clearance the soles of a planted foot
+    dip a millimetre or two below the floor in about one frame in ten
+    (tuning clips: 91 % of frames without penetration); a stiff clearance
+    from the start is a one-sided hinge that upset the solve (procedural
+    clip: MPJPE 1.65 -> 2.32 cm, jitter 2.8 -> 6.7 mm). Stiffened only once
+    the estimate has converged (sigma 2 mm, aimed 1 mm above the floor), it
+    keeps 99 % of the frames above the floor for a few hundredths of a
+    centimetre of MPJPE (``docs/decisions.md`` "The floor stage").
+    """
+    k, sigma = config.floor_stage_iterations, config.floor_stage_clearance_sigma_m
+    if sigma is None or k == 0 or config.max_iterations < 2 * k:
+        return stages
+    last = stages[-1]
+    contacts = dataclasses.replace(last.config.factors.contacts, sigma_clearance_m=sigma)
+    if config.floor_stage_margin_m is not None:
+        contacts = dataclasses.replace(contacts, floor_margin_m=config.floor_stage_margin_m)
+    factors = dataclasses.replace(last.config.factors, contacts=contacts)
+    floor = dataclasses.replace(last, config=dataclasses.replace(last.config, factors=factors), iterations=min(k, last.iterations))
+    rest = [dataclasses.replace(last, iterations=last.iterations - floor.iterations)] if last.iterations > floor.iterations else []
+    return stages[:-1] + rest + [floor]
 
 
 @dataclass

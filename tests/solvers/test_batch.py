@@ -25,6 +25,8 @@ from egograph.solvers.initialise import initialise
 from egograph.solvers.state import State
 from egograph.solvers.problem import build_problem
 
+from conftest import MOCAP_DIR, require
+
 MOTION = "procedural:8"
 CONFIG = BatchConfig(max_iterations=8, progress=False)
 
@@ -371,7 +373,9 @@ def test_imu_clock_offsets_are_estimated_where_the_limb_moves():
 def test_solve_stages_bring_in_the_accelerometers_after_the_other_families():
     from egograph.solvers.batch import Stage, solve_stages
 
-    config = BatchConfig(max_iterations=40, acceleration_start_iteration=20, acceleration_lengths_held_iterations=10)
+    config = BatchConfig(
+        max_iterations=40, acceleration_start_iteration=20, acceleration_lengths_held_iterations=10, floor_stage_clearance_sigma_m=None
+    )
     stages = solve_stages(config)
     assert [(s.config.factors.imu_acceleration is not None, s.iterations, s.hold_lengths, s.hold_clocks) for s in stages] == [
         (False, 20, False, True), (True, 10, True, False), (True, 10, False, False)
@@ -380,17 +384,56 @@ def test_solve_stages_bring_in_the_accelerometers_after_the_other_families():
     assert solve_stages(without) == [Stage(without, 40)]
 
 
+def test_the_floor_stage_stiffens_the_clearance_over_the_last_iterations():
+    from egograph.solvers.batch import solve_stages
+
+    def summary(config):
+        contacts = [s.config.factors.contacts for s in solve_stages(config)]
+        return [(s.iterations, s.hold_lengths, c.sigma_clearance_m, c.floor_margin_m) for s, c in zip(solve_stages(config), contacts)]
+
+    soft, margin = BatchConfig().factors.contacts.sigma_clearance_m, BatchConfig().factors.contacts.floor_margin_m
+    staged = BatchConfig(max_iterations=40, acceleration_start_iteration=20, acceleration_lengths_held_iterations=5)
+    assert summary(staged) == [(20, False, soft, margin), (5, True, soft, margin), (5, False, soft, margin), (10, False, 0.002, 0.001)]
+    one_stage = dataclasses.replace(staged, factors=dataclasses.replace(staged.factors, imu_acceleration=None))
+    assert summary(one_stage) == [(30, False, soft, margin), (10, False, 0.002, 0.001)]
+    assert summary(dataclasses.replace(one_stage, max_iterations=19)) == [(19, False, soft, margin)]  # too short to spare 10
+    assert summary(dataclasses.replace(one_stage, floor_stage_iterations=0)) == [(40, False, soft, margin)]
+    assert summary(dataclasses.replace(one_stage, floor_stage_margin_m=None))[-1] == (10, False, 0.002, margin)
+    with pytest.raises(ValueError, match="floor_stage"):
+        BatchConfig(floor_stage_clearance_sigma_m=0.0)
+
+
+def test_the_floor_stage_keeps_the_soles_above_the_floor():
+    """A walk (real mocap, an unreported seed), the default 40 iterations:
+    the stiff clearance over the last 10 takes the frames without floor
+    penetration from 74.9 to 99.0 % at the same MPJPE (1.962 / 1.963 cm),
+    the planted soles still a few millimetres above the floor (3.50 / 4.27
+    mm; measured)."""
+    rec = simulate(load_motion(str(require(MOCAP_DIR / "dataset-1_walk_normal_001.bvh"))), load_profile(None), seed=3)
+    rows = {}
+    for sigma in (None, 0.002):
+        est, _ = smooth(blind(rec), BatchConfig(floor_stage_clearance_sigma_m=sigma, progress=False))
+        rows[sigma] = evaluate(rec.truth, est, scene=rec.scene)
+    base, stiff = rows[None], rows[0.002]
+    assert stiff["ngp_0mm_pct"] >= 98.0 and stiff["ngp_0mm_pct"] > base["ngp_0mm_pct"] + 5.0, (base["ngp_0mm_pct"], stiff["ngp_0mm_pct"])
+    assert stiff["mpjpe_cm"] < base["mpjpe_cm"] + 0.05, (base["mpjpe_cm"], stiff["mpjpe_cm"])
+    assert 0.0 < stiff["sole_height_contact_mm"] < 5.0, stiff["sole_height_contact_mm"]
+
+
 def test_accelerometers_steady_the_unseen_joints(noisy):
     """With the accelerometer factor the keypoints no camera sees are closer
     to the truth and jitter less than with the same iterations without it."""
     rec, problem, start, _, _ = noisy
-    config = BatchConfig(max_iterations=24, acceleration_start_iteration=12, acceleration_lengths_held_iterations=4, progress=False)
+    config = BatchConfig(
+        max_iterations=24, acceleration_start_iteration=12, acceleration_lengths_held_iterations=4, floor_stage_clearance_sigma_m=None,
+        progress=False,
+    )  # the accelerometers alone: no floor stage in either solve
     with_acc, report = optimise(problem, start, config)
     without, _ = optimise(problem, start, dataclasses.replace(config, factors=dataclasses.replace(config.factors, imu_acceleration=None)))
     m_with = evaluate(rec.truth, estimate_from_state(problem, with_acc, "with"), scene=rec.scene)
     m_without = evaluate(rec.truth, estimate_from_state(problem, without, "without"), scene=rec.scene)
     assert "imu_acceleration" in report.family_costs
-    # measured: occluded 5.7 against 9.1 cm, all 2.7 against 3.2, jitter 5.2 against 5.8 mm
+    # measured: occluded 3.19 against 4.26 cm, all 1.64 against 1.84, jitter 2.75 against 4.95 mm
     assert m_with["mpjpe_occluded_cm"] < 0.8 * m_without["mpjpe_occluded_cm"]
     assert m_with["mpjpe_cm"] < m_without["mpjpe_cm"]
     assert m_with["jitter_mm"] < m_without["jitter_mm"]
