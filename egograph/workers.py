@@ -13,6 +13,7 @@ from __future__ import annotations
 import multiprocessing
 import multiprocessing.pool
 import os
+import signal
 
 
 def available_cores() -> int:
@@ -30,13 +31,23 @@ def can_fork_workers() -> bool:
 
 def fork_pool(workers: int) -> multiprocessing.pool.Pool:
     """A pool of ``workers`` forked processes, each started with fresh
-    progress-bar locks and running one job (``maxtasksperchild=1``: each
-    job's peak memory is its own)."""
-    return multiprocessing.get_context("fork").Pool(workers, initializer=_release_inherited_locks, maxtasksperchild=1)
+    progress-bar locks and SIGTERM's default action, and running one job
+    (``maxtasksperchild=1``: each job's peak memory is its own)."""
+    return multiprocessing.get_context("fork").Pool(workers, initializer=_start_worker, maxtasksperchild=1)
+
+
+def _start_worker() -> None:
+    """Pool initializer: :func:`_release_inherited_locks`, and SIGTERM back to
+    its default action. The pool ends its idle workers with SIGTERM; the
+    command line's handler, inherited at the fork, would make each of them
+    print a ``Terminated`` traceback at the end of a successful run (seen
+    2026-12-24 after smoothing a 10-minute recording)."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _release_inherited_locks()
 
 
 def _release_inherited_locks() -> None:
-    """Worker initializer: fresh tqdm write locks. The pool forks each new
+    """Fresh tqdm write locks (part of the pool's initializer). The pool forks each new
     worker from its own thread while the parent's main thread may be
     drawing a progress bar, holding tqdm's class-wide thread lock; the
     child's copy of that lock then stays held for ever and the worker hangs

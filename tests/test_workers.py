@@ -7,7 +7,7 @@ from egograph import workers
 
 
 def _open_a_progress_bar() -> None:
-    workers._release_inherited_locks()  # the pool's initializer
+    workers._start_worker()  # the pool's initializer
     from tqdm import tqdm
 
     tqdm(disable=True)  # takes tqdm's class lock, as every solver's bar does
@@ -51,3 +51,22 @@ def test_a_pools_worker_knows_it_cannot_fork_workers_of_its_own():
     assert workers.can_fork_workers()
     with workers.fork_pool(1) as pool:
         assert pool.map(_inside_a_worker, [0]) == [False]
+
+
+def _sigterm_action(_) -> object:
+    import signal
+
+    return signal.getsignal(signal.SIGTERM)
+
+
+def test_a_pools_worker_dies_quietly_on_sigterm_whatever_its_parent_handles():
+    """The command line raises on SIGTERM; its workers, which the pool ends
+    with SIGTERM, take the default action instead of printing tracebacks."""
+    import signal
+
+    previous = signal.signal(signal.SIGTERM, lambda *_: None)
+    try:
+        with workers.fork_pool(1) as pool:
+            assert pool.map(_sigterm_action, [0]) == [signal.SIG_DFL]
+    finally:
+        signal.signal(signal.SIGTERM, previous)

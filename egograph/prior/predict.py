@@ -28,8 +28,12 @@ def predict_joint_rotations(problem: Problem, prior: PosePrior | None = None) ->
     (each from that frame's causal window; ``prior`` None: the shipped
     weights). PriorInputError for a rig the network does not read."""
     prior = load_prior() if prior is None else prior
-    R_mean, sigma = prior.predict(features.prior_inputs(problem))
-    return JointRotationPrior(R_mean, sigma)
+    inputs = features.prior_inputs(problem)
+    step = features.CHUNK_FRAMES
+    parts = [prior.predict(inputs[start : start + step]) for start in range(0, max(len(inputs), 1), step)]
+    if len(parts) == 1:
+        return JointRotationPrior(*parts[0])
+    return JointRotationPrior(np.concatenate([R for R, _ in parts]), np.concatenate([s for _, s in parts]))
 
 
 def usable_prior(rig: Rig, config: LearnedPriorConfig) -> PosePrior | None:

@@ -388,8 +388,8 @@ def test_the_floor_stage_stiffens_the_clearance_over_the_last_iterations():
     from egograph.solvers.batch import solve_stages
 
     def summary(config):
-        contacts = [s.config.factors.contacts for s in solve_stages(config)]
-        return [(s.iterations, s.hold_lengths, c.sigma_clearance_m, c.floor_margin_m) for s, c in zip(solve_stages(config), contacts)]
+        stages = solve_stages(config)
+        return [(s.iterations, s.hold_lengths, s.config.factors.contacts.sigma_clearance_m, s.config.factors.contacts.floor_margin_m) for s in stages]
 
     soft, margin = BatchConfig().factors.contacts.sigma_clearance_m, BatchConfig().factors.contacts.floor_margin_m
     staged = BatchConfig(max_iterations=40, acceleration_start_iteration=20, acceleration_lengths_held_iterations=5)
