@@ -160,22 +160,10 @@ def per_frame_measurements(problem: Problem) -> dict[str, np.ndarray]:
             "rays": rays, "points": points, "confidence": confidence}  # fmt: skip
 
 
-CHUNK_FRAMES = 2048
-"""Frames whose inputs (and network passes, :func:`egograph.prior.predict.predict_joint_rotations`)
-are computed at once: their float64 intermediates grow with the frames times
-the window (measured on a 10-minute recording, 18,000 frames at once: 610
-MB for the inputs and 520 MB more for the networks above the problem's own
-650 MB)."""
-
-
 def prior_inputs(problem: Problem) -> np.ndarray:
-    """(T, INPUT_DIM) float32 inputs of every frame (module docstring), in
-    chunks of :data:`CHUNK_FRAMES` frames."""
+    """(T, INPUT_DIM) float32 inputs of every frame (module docstring)."""
     m = per_frame_measurements(problem)
-    T = problem.num_frames
-    chunks = [np.arange(start, min(start + CHUNK_FRAMES, T)) for start in range(0, T, CHUNK_FRAMES)] or [np.arange(0)]
-    parts = [inputs_from_measurements(m, problem.stamps_ns, problem.scene.ground_normal, problem.scene.ground_offset, frames=f) for f in chunks]
-    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+    return inputs_from_measurements(m, problem.stamps_ns, problem.scene.ground_normal, problem.scene.ground_offset)
 
 
 def inputs_from_measurements(

@@ -23,16 +23,29 @@ from egograph.solvers.state import State
 log = logging.getLogger(__name__)
 
 
+CHUNK_FRAMES = 2048
+"""Frames whose inputs and network passes :func:`predict_joint_rotations`
+computes at once: their float64 intermediates grow with the frames times
+the window (measured on a 10-minute recording, 18,000 frames at once: 610
+MB for the inputs and 520 MB more for the networks above the problem's own
+650 MB; in these chunks the prediction stays within the 650 MB that reading
+the recording peaked at)."""
+
+
 def predict_joint_rotations(problem: Problem, prior: PosePrior | None = None) -> JointRotationPrior:
     """The prior's joint rotations and sigmas on every frame of ``problem``
     (each from that frame's causal window; ``prior`` None: the shipped
-    weights). PriorInputError for a rig the network does not read."""
+    weights), :data:`CHUNK_FRAMES` frames at a time. PriorInputError for a
+    rig the network does not read."""
     prior = load_prior() if prior is None else prior
-    inputs = features.prior_inputs(problem)
-    step = features.CHUNK_FRAMES
-    parts = [prior.predict(inputs[start : start + step]) for start in range(0, max(len(inputs), 1), step)]
-    if len(parts) == 1:
-        return JointRotationPrior(*parts[0])
+    m = features.per_frame_measurements(problem)
+    T = problem.num_frames
+    parts = []
+    for start in range(0, max(T, 1), CHUNK_FRAMES):
+        frames = np.arange(start, min(start + CHUNK_FRAMES, T))
+        parts.append(prior.predict(features.inputs_from_measurements(
+            m, problem.stamps_ns, problem.scene.ground_normal, problem.scene.ground_offset, frames=frames
+        )))  # fmt: skip
     return JointRotationPrior(np.concatenate([R for R, _ in parts]), np.concatenate([s for _, s in parts]))
 
 

@@ -57,12 +57,13 @@ def test_shipped_weights_match_the_code_and_predict_the_limbs(recording):
 
 def test_a_long_recording_is_predicted_in_chunks_as_at_once(recording, monkeypatch):
     """Chunks of frames (bounded memory on long recordings) give the same
-    inputs and predictions as the whole recording at once."""
+    predictions as the whole recording at once."""
+    from egograph.prior import predict
+
     problem = build_problem(recording)
-    whole_inputs, whole = features.prior_inputs(problem), predict_joint_rotations(problem)
-    assert problem.num_frames <= features.CHUNK_FRAMES  # the default did it at once
-    monkeypatch.setattr(features, "CHUNK_FRAMES", 37)  # chunks of 37 frames, the last one shorter
-    np.testing.assert_array_equal(features.prior_inputs(problem), whole_inputs)
+    whole = predict_joint_rotations(problem)
+    assert problem.num_frames <= predict.CHUNK_FRAMES  # the default did it at once
+    monkeypatch.setattr(predict, "CHUNK_FRAMES", 37)  # chunks of 37 frames, the last one shorter
     chunked = predict_joint_rotations(problem)
     np.testing.assert_allclose(chunked.R_local, whole.R_local, atol=1e-6)
     np.testing.assert_allclose(chunked.sigma_rad, whole.sigma_rad, rtol=1e-5)
