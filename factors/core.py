@@ -38,6 +38,7 @@ from functools import cached_property
 
 import gtsam
 import numpy as np
+from numba import njit
 
 from egograph import keys, lie
 from egograph.body import skeleton as sk
@@ -333,20 +334,60 @@ def tile_dense(J: np.ndarray, groups: np.ndarray) -> Tiles:
     columns non-zero in any of its rows and items (in order), -1 padded."""
     J = np.asarray(J, dtype=float)
     n, m, dim = J.shape
+    groups = np.asarray(groups, dtype=np.int64)
     G, r = groups.shape
-    if G * r == m and np.array_equal(groups.reshape(-1), np.arange(m)):
-        rows = J.reshape(n, G, r, dim)  # consecutive groups: a view
-    else:
-        valid = groups >= 0
-        rows = J[:, np.where(valid, groups, 0)] * valid[None, :, :, None]  # (N, G, r, dim)
-    used = np.any(rows, axis=(0, 2))  # (G, dim)
+    used = _used_columns(J, groups)  # (G, dim)
     width = max(int(used.sum(axis=1).max(initial=0)), 1)
     if width > TILE_DENSE_FRACTION * dim:
-        return Tiles(np.broadcast_to(np.arange(dim, dtype=np.int64), (G, dim)), rows)
-    order = np.argsort(~used, axis=1, kind="stable")[:, :width]  # the used columns first, in order
-    cols = np.where(np.take_along_axis(used, order, axis=1), order, -1).astype(np.int64)
-    values = np.take_along_axis(rows, order[None, :, None, :], axis=3)  # a padding column is an unused one: zero
+        cols = np.broadcast_to(np.arange(dim, dtype=np.int64), (G, dim))
+        if G * r == m and np.array_equal(groups.reshape(-1), np.arange(m)):
+            return Tiles(cols, J.reshape(n, G, r, dim))  # consecutive groups: a view
+    else:
+        cols = tile_columns(used)
+    values = np.empty((n, G, r, cols.shape[1]))
+    _gather_tiles(J, groups, np.ascontiguousarray(cols), values)
     return Tiles(cols, values)
+
+
+def tile_columns(used: np.ndarray) -> np.ndarray:
+    """(G, c) int64 columns of tiles from (G, dim) bool ``used``: each
+    group's used columns in order, -1 padded to the widest group's count."""
+    width = max(int(used.sum(axis=1).max(initial=0)), 1)
+    order = np.argsort(~used, axis=1, kind="stable")[:, :width]  # the used columns first, in order
+    return np.where(np.take_along_axis(used, order, axis=1), order, -1).astype(np.int64)
+
+
+@njit(cache=True)
+def _used_columns(J, groups):
+    """(G, dim) bool: the columns non-zero (or NaN) in any item's rows of each group."""
+    N, dim = J.shape[0], J.shape[2]
+    G, r = groups.shape
+    used = np.zeros((G, dim), dtype=np.bool_)
+    for g in range(G):
+        for k in range(r):
+            row = groups[g, k]
+            if row < 0:
+                continue
+            for n in range(N):
+                for d in range(dim):
+                    if J[n, row, d] != 0.0:
+                        used[g, d] = True
+    return used
+
+
+@njit(cache=True)
+def _gather_tiles(J, groups, cols, out):
+    """``out[n, g, k, i] = J[n, groups[g, k], cols[g, i]]`` (0 where either is -1)."""
+    N = J.shape[0]
+    G, r = groups.shape
+    c = cols.shape[1]
+    for n in range(N):
+        for g in range(G):
+            for k in range(r):
+                row = groups[g, k]
+                for i in range(c):
+                    col = cols[g, i]
+                    out[n, g, k, i] = J[n, row, col] if row >= 0 and col >= 0 else 0.0
 
 
 TILE_DENSE_FRACTION = 0.6

@@ -83,12 +83,23 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from egograph import camera as cam
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
-from egograph.factors.core import BodyBatch, Linearization, check_kernel, custom_factor, robust_whiten, row_groups
+from egograph.factors.core import (
+    BodyBatch,
+    Linearization,
+    check_kernel,
+    custom_factor,
+    robust_whiten,
+    Tiles,
+    row_groups,
+    tile_columns,
+    tile_dense,
+)
 from egograph.factors.headset import HEAD_FRAMES, HeadsetConfig, head_frame
 from egograph.recording import FisheyeCamera
 
@@ -254,22 +265,49 @@ def linearize_keypoints(
     A = MG @ R_cw[:, None]  # (N, 15, 3, 3), acts on d p_kp
     B = MG @ lie.skew(p_cam) @ R_hc.T  # acts on psi
     m = NUM_KEYPOINTS * RESIDUAL_DIM
-    J_head = np.concatenate([J_t, hf.J_rot], axis=1)  # (N, 6, 75): camera centre, head-frame rotation
-    head_terms = np.concatenate([-A, B], axis=-1).reshape(n, m, 6) @ J_head
-    J_cfg = (A @ J_kp).reshape(n, m, NV) + head_terms
+    # each keypoint's tile: the columns of its joint's chain and of the head's
+    # (less the root translation, which moves keypoint and camera alike)
+    moves = np.any(J_kp - J_t[:, None] != 0.0, axis=(0, 2)) | np.any(hf.J_rot != 0.0, axis=(0, 1))  # (15, 75)
+    cols = tile_columns(moves)
+    values = np.empty((n, NUM_KEYPOINTS, RESIDUAL_DIM, cols.shape[1]))
+    _chain_tiles(np.ascontiguousarray(A), np.ascontiguousarray(B), np.ascontiguousarray(J_kp),
+                 np.ascontiguousarray(J_t), np.ascontiguousarray(hf.J_rot), cols, values)  # fmt: skip
     J_len = (A @ J_kp_len).reshape(n, m, -1) - A.reshape(n, m, 3) @ J_t_len
-    J = {"frame0": J_cfg, "lengths": J_len}
+    groups = row_groups(m, RESIDUAL_DIM)  # one keypoint each: its chain's columns and the head's
+    tiles = {"frame0": Tiles(cols, values), "lengths": tile_dense(J_len, groups)}
     s = np.linalg.norm(e, axis=-1)
     weights = np.where(used, _robust_weights(s, config.kernel, config.kernel_threshold), np.nan)
-    return Linearization.dense(
+    return Linearization.tiled(
         "keypoints",
         frames[:, None],
         r,
-        J,
-        groups=row_groups(m, RESIDUAL_DIM),  # one keypoint each: its chain's columns and the head's
+        tiles,
+        groups,
         raw=np.where(row_ok, raw, np.nan),
         meta={"weights": weights, "used": used, "camera": camera.name},
     )
+
+
+@njit(cache=True)
+def _chain_tiles(A, B, J_kp, J_t, J_rot, cols, out):
+    """``out[n, g, k, i] = (A (J_kp[g] - J_t) + B J_rot)[n, k, cols[g, i]]``
+    (0 in padding columns): the whitened rows of keypoint g over its tile's
+    columns, without the dense (N, 45, 75) product."""
+    N, K = A.shape[0], A.shape[1]
+    w = cols.shape[1]
+    for n in range(N):
+        for g in range(K):
+            for i in range(w):
+                c = cols[g, i]
+                if c < 0:
+                    for k in range(3):
+                        out[n, g, k, i] = 0.0
+                    continue
+                d0, d1, d2 = J_kp[n, g, 0, c] - J_t[n, 0, c], J_kp[n, g, 1, c] - J_t[n, 1, c], J_kp[n, g, 2, c] - J_t[n, 2, c]
+                r0, r1, r2 = J_rot[n, 0, c], J_rot[n, 1, c], J_rot[n, 2, c]
+                for k in range(3):
+                    out[n, g, k, i] = (A[n, g, k, 0] * d0 + A[n, g, k, 1] * d1 + A[n, g, k, 2] * d2
+                                       + B[n, g, k, 0] * r0 + B[n, g, k, 1] * r1 + B[n, g, k, 2] * r2)  # fmt: skip
 
 
 def make_keypoint_factor(

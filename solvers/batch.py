@@ -64,6 +64,9 @@ LINEAR_SOLVERS = ("banded", "gtsam")
 """The damped system's solvers: the compiled block-banded Cholesky
 (:mod:`egograph.solvers.banded`) or GTSAM's elimination, the reference."""
 
+FACTOR_PRECISIONS = {"float64": np.float64, "float32": np.float32}
+"""The banded Cholesky's factor precision (``BatchConfig.factor_precision``)."""
+
 BONE_LENGTH_BOUNDS = (0.5, 1.6)
 """Bone lengths stay within these factors of the template's at the headset
 height (projected after each step): adults' segment proportions vary far
@@ -116,11 +119,14 @@ class BatchConfig:
     workers: int = 0
     keypoint_uncertainty: bool = True
     linear_solver: str = "banded"
+    factor_precision: str = "float32"
     progress: bool = True
 
     def __post_init__(self):
         if self.linear_solver not in LINEAR_SOLVERS:
             raise ValueError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {self.linear_solver!r}")
+        if self.factor_precision not in FACTOR_PRECISIONS:
+            raise ValueError(f"factor_precision must be one of {tuple(FACTOR_PRECISIONS)}, got {self.factor_precision!r}")
         if not 0 <= 2 * self.window_overlap_frames < self.window_frames:
             raise ValueError(
                 f"window_overlap_frames ({self.window_overlap_frames}) must be >= 0 and under half of window_frames ({self.window_frames})"
@@ -155,16 +161,38 @@ class SolveReport:
 # --------------------------------------------------------------------------
 
 
+@dataclass
+class SolveBuffers:
+    """The last system and factor of an LM, whose arrays the next ones
+    overwrite (``reuse`` of :func:`assemble` and :func:`banded.factorize`)."""
+
+    system: BandedSystem | None = None
+    factor: banded.BandedCholesky | None = None
+
+
 def solve_damped(
-    system: BandedSystem, layout: Layout, damping: tuple[np.ndarray, np.ndarray], active_static: np.ndarray, method: str
+    system: BandedSystem,
+    layout: Layout,
+    damping: tuple[np.ndarray, np.ndarray],
+    active_static: np.ndarray,
+    method: str,
+    buffers: SolveBuffers | None = None,
+    precision: str = "float64",
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(G + D) dx = g``: (T, 75) frames, (S,) statics (0 where held), by
-    the compiled block-banded Cholesky ("banded") or GTSAM's multifrontal
-    elimination ("gtsam", the reference). Raises
+    the compiled block-banded Cholesky ("banded", its factor in
+    ``precision``, into ``buffers.factor`` when given) or GTSAM's
+    multifrontal elimination ("gtsam", the reference). Raises
     :class:`~egograph.solvers.banded.NotPositiveDefinite`."""
     if method == "gtsam":
         return solve_gtsam(system, layout, damping, active_static)
-    factor = banded.factorize(system.band, system.border, system.corner, damping[0], damping[1], active_static)
+    reuse = buffers.factor if buffers is not None else None
+    factor = banded.factorize(
+        system.band, system.border, system.corner, damping[0], damping[1], active_static,
+        dtype=FACTOR_PRECISIONS[precision], reuse=reuse,
+    )  # fmt: skip
+    if buffers is not None:
+        buffers.factor = factor
     return factor.solve(system.g_frames, system.g_static)
 
 
@@ -350,8 +378,9 @@ def _levenberg_marquardt(
         log.debug("  lambda %.1e: predicted decrease %.4g, actual %.4g", damping_state.lam, predicted, cost - cand_cost)
         return candidate, cand_lins, cand_cost, rho
 
+    buffers = SolveBuffers()
     for it in range(1, iterations + 1):
-        system = assemble(without_lengths(lins) if hold_lengths else lins, layout)
+        system = buffers.system = assemble(without_lengths(lins) if hold_lengths else lins, layout, reuse=buffers.system)
         active = system.active_static()
         if hold_clocks:
             active[layout.clock_columns()] = False
@@ -359,7 +388,7 @@ def _levenberg_marquardt(
         while damping_state.lam <= 1e8:
             damping = marquardt_damping(system, damping_state.lam)
             try:
-                dx_frames, dx_static = solve_damped(system, layout, damping, active, config.linear_solver)
+                dx_frames, dx_static = solve_damped(system, layout, damping, active, config.linear_solver, buffers, config.factor_precision)
             except banded.NotPositiveDefinite as exc:
                 log.warning("LM: the damped system is not positive definite at lambda %.1e (%s): more damping", damping_state.lam, exc)
                 damping_state.reject()

@@ -91,14 +91,21 @@ class BandedSystem:
         return np.diag(self.corner) > 0
 
 
-def assemble(lins: list[Linearization], layout: Layout) -> BandedSystem:
-    """The Gauss-Newton system of all linearisations (module docstring)."""
+def assemble(lins: list[Linearization], layout: Layout, reuse: BandedSystem | None = None) -> BandedSystem:
+    """The Gauss-Newton system of all linearisations (module docstring).
+
+    ``reuse``: an earlier system of the same layout whose arrays this one
+    overwrites (it is invalid afterwards): an LM's successive systems then
+    skip the first touch of fresh memory (the band is 40 MB at 300 frames;
+    its page faults were a fifth of an assembly)."""
     T, S = layout.num_frames, layout.num_static
-    band = np.zeros((T, BANDWIDTH + 1, NV, NV))
-    border = np.zeros((T, NV, S))
-    corner = np.zeros((S, S))
-    g_frames = np.zeros((T, NV))
-    g_static = np.zeros(S)
+    shapes = ((T, BANDWIDTH + 1, NV, NV), (T, NV, S), (S, S), (T, NV), (S,))
+    if reuse is not None and tuple(a.shape for a in _arrays(reuse)) == shapes:
+        band, border, corner, g_frames, g_static = _arrays(reuse)
+        for a in (band, border, corner, g_frames, g_static):
+            a.fill(0.0)
+    else:
+        band, border, corner, g_frames, g_static = (np.zeros(shape) for shape in shapes)
     cost = 0.0
     for lin in lins:
         cost += 0.5 * float(np.sum(lin.residual**2))
@@ -133,6 +140,10 @@ def assemble(lins: list[Linearization], layout: Layout) -> BandedSystem:
                 else:
                     _frame_static(border, idx_b, idx_a, cols_b, cols_a, Vb, Va)
     return BandedSystem(band, border, corner, g_frames, g_static, cost)
+
+
+def _arrays(system: BandedSystem) -> tuple[np.ndarray, ...]:
+    return system.band, system.border, system.corner, system.g_frames, system.g_static
 
 
 def _check_band(lin: Linearization, roles: list) -> None:

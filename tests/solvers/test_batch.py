@@ -65,6 +65,21 @@ def test_smoother_improves_on_its_initialisation(noisy):
     assert after < before, f"MPJPE {before:.2f} cm at the initialisation, {after:.2f} cm after smoothing"
 
 
+def test_a_float32_factor_solves_as_well_as_float64(noisy):
+    """The LM's steps come from a single-precision factor by default (the
+    gain ratio judges each step on the float64 cost): the same iterations
+    end at the same cost and accuracy as with a float64 factor, to within
+    what two slightly different paths through 8 iterations give."""
+    rec, problem, start, state, report = noisy
+    assert CONFIG.factor_precision == "float32"
+    double, report64 = optimise(problem, start, dataclasses.replace(CONFIG, factor_precision="float64"))
+    assert report.iterations == report64.iterations
+    assert report.cost_final == pytest.approx(report64.cost_final, rel=0.02)
+    assert mpjpe_cm(rec, problem, state) == pytest.approx(mpjpe_cm(rec, problem, double), rel=0.02)
+    with pytest.raises(ValueError, match="factor_precision"):
+        BatchConfig(factor_precision="float16")
+
+
 def test_report_names_every_family(noisy):
     *_, report = noisy
     assert {"keypoints", "headset", "imu_orientation", "smoothness"} <= set(report.family_costs)

@@ -116,6 +116,18 @@ def test_every_family_of_a_real_recording_gives_the_dense_normal_equations(real_
     np.testing.assert_allclose(gb, g, rtol=0, atol=1e-11 * np.abs(g).max())
 
 
+def test_a_reused_system_is_overwritten_not_added_to(real_lins):
+    lins, layout = real_lins
+    first = assemble(lins, layout)
+    again = assemble(lins[:1], layout, reuse=first)
+    assert again.band is first.band  # the arrays are reused ...
+    fresh = assemble(lins[:1], layout)
+    for a, b in zip(banded_to_dense(again, layout), banded_to_dense(fresh, layout)):
+        np.testing.assert_array_equal(a, b)  # ... and hold only the new system
+    other = assemble(lins, Layout(layout.num_frames + 1, layout.num_imus), reuse=fresh)
+    assert other.band.shape[0] == layout.num_frames + 1  # another layout gets its own arrays
+
+
 def test_smoothness_tiles_are_its_three_by_three_blocks(real_lins):
     lins, _ = real_lins
     smooth = next(lin for lin in lins if lin.family == "smoothness")
