@@ -88,7 +88,7 @@ from numba import njit
 from egograph import camera as cam
 from egograph import lie
 from egograph.body import skeleton as sk
-from egograph.body.model import NV, BodyModel
+from egograph.body.model import BodyModel
 from egograph.factors.core import (
     BodyBatch,
     Linearization,

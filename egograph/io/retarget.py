@@ -40,7 +40,7 @@ import numpy as np
 
 from egograph import lie
 from egograph.body import skeleton as sk
-from egograph.body.model import NV, BodyModel, Kinematics, joint_columns
+from egograph.body.model import NV, BodyModel, Kinematics
 from egograph.io.skeletons import SkeletonFamily, family_by_name
 from egograph.motion import Motion
 
@@ -293,50 +293,53 @@ def fit_configuration(
         T_root, R_local = (np.array(a, dtype=float) for a in init)
 
     rot_w = np.broadcast_to(np.asarray(rotation_weight_m, dtype=float), (n, sk.NUM_JOINTS))
+    # only segments with a rotation target in some frame have rows; the
+    # prior on the joint rotations is diagonal, added to J^T J directly
+    rotated = np.flatnonzero(np.any(rot_w != 0.0, axis=0)) if R_target is not None else np.zeros(0, dtype=int)
+    prior_scale = 1e-3 / prior_sigma_rad
 
     def residuals(T_root, R_local):
+        """Kinematics, the (n, rows) target residuals and the (n, 69) prior residuals."""
         kin = body.forward_kinematics(T_root, R_local)
         r = (kin.p_world_joint[:, joints] - target) * np.sqrt(w)[..., None]
         parts = [r.reshape(n, -1)]
-        if R_target is not None:
-            dr = lie.so3_log(np.swapaxes(R_target, -1, -2) @ kin.R_world_seg) * rot_w[..., None]
+        if rotated.size:
+            dr = lie.so3_log(np.swapaxes(R_target[:, rotated], -1, -2) @ kin.R_world_seg[:, rotated]) * rot_w[:, rotated, None]
             parts.append(dr.reshape(n, -1))
-        prior = lie.so3_log(R_local).reshape(n, -1) / prior_sigma_rad * 1e-3
-        parts.append(prior)
-        return kin, np.concatenate(parts, axis=1)
+        return kin, np.concatenate(parts, axis=1), lie.so3_log(R_local).reshape(n, -1) * prior_scale
 
-    def jacobian(kin: Kinematics, R_local):
+    def jacobian(kin: Kinematics):
         Jp = body.point_jacobians(kin, joints) * np.sqrt(w)[..., None, None]
         parts = [Jp.reshape(n, -1, NV)]
-        if R_target is not None:
-            Jr = body.rotation_jacobians(kin, np.arange(sk.NUM_JOINTS)) * rot_w[..., None, None]
+        if rotated.size:
+            Jr = body.rotation_jacobians(kin, rotated) * rot_w[:, rotated, None, None]
             parts.append(Jr.reshape(n, -1, NV))
-        Jprior = np.zeros((n, 3 * sk.NUM_BONES, NV))
-        for j in range(1, sk.NUM_JOINTS):
-            Jprior[:, 3 * (j - 1):3 * j, joint_columns(j)] = np.eye(3) / prior_sigma_rad * 1e-3
-        parts.append(Jprior)
         return np.concatenate(parts, axis=1)
 
     lam = np.full(n, 1e-3)
-    kin, r = residuals(T_root, R_local)
-    cost = np.sum(r**2, axis=1)
+    kin, r, r_prior = residuals(T_root, R_local)
+    cost = np.sum(r**2, axis=1) + np.sum(r_prior**2, axis=1)
     converged = np.zeros(n, dtype=bool)
+    joint_cols = np.arange(6, NV)  # the prior's Jacobian: prior_scale * I on the joint rotations' columns
     it = 0
     for it in range(1, max_iterations + 1):
-        J = jacobian(kin, R_local)
+        J = jacobian(kin)
         H = np.swapaxes(J, 1, 2) @ J
+        H[:, joint_cols, joint_cols] += prior_scale**2
         g = np.einsum("nki,nk->ni", J, r)
+        g[:, joint_cols] += prior_scale * r_prior
         diag = np.einsum("nii->ni", H)
         A = H + (lam[:, None] * np.maximum(diag, 1e-9))[:, :, None] * np.eye(NV)
         dx = -np.linalg.solve(A, g[..., None])[..., 0]
         cost_prev = cost
         T_new, R_new = _retract(T_root, R_local, dx)
-        kin_new, r_new = residuals(T_new, R_new)
-        cost_new = np.sum(r_new**2, axis=1)
+        kin_new, r_new, r_prior_new = residuals(T_new, R_new)
+        cost_new = np.sum(r_new**2, axis=1) + np.sum(r_prior_new**2, axis=1)
         accept = (cost_new < cost) & ~converged
         T_root = np.where(accept[:, None, None], T_new, T_root)
         R_local = np.where(accept[:, None, None, None], R_new, R_local)
         r = np.where(accept[:, None], r_new, r)
+        r_prior = np.where(accept[:, None], r_prior_new, r_prior)
         cost = np.where(accept, cost_new, cost)
         lam = np.where(accept, lam / 10.0, lam * 10.0).clip(1e-9, 1e9)
         kin = body.forward_kinematics(T_root, R_local)
