@@ -95,8 +95,10 @@ class BatchConfig:
     holds the IMUs' clock offsets through the first stage of a staged solve; the last
     ``floor_stage_iterations`` of a solve of at least twice as many hold the floor clearance's sigma
     at ``floor_stage_clearance_sigma_m`` and the contact terms' floor margin at ``floor_stage_margin_m``
-    (None: the factors' own sigma throughout; the margin None: the factors' own). The options as measured
-    on the tuning clips, and why the defaults stay off: ``docs/decisions.md``.
+    (None: the factors' own sigma throughout; the margin None: the factors' own). ``factor_precision``:
+    the banded factor of the LM's steps (float32 takes about 60 % of float64's time; each step is still
+    judged on the float64 cost). The options as measured on the tuning clips, and why the defaults stay
+    off: ``docs/decisions.md``.
     """
 
     factors: FactorsConfig = field(default_factory=FactorsConfig)

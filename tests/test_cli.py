@@ -65,16 +65,20 @@ def test_smooth_writes_the_estimate(smoothed):
 
 
 def test_smooth_with_gtsams_elimination_gives_the_same_estimate(smoothed, tmp_path):
+    """The same estimate to the default float32 factor's precision (the
+    steps' float64 equality is tests/solvers/test_banded.py's): measured
+    0.08 mm apart after 2 iterations; a wrong step would be centimetres."""
     from egograph.cli import LINEAR_SOLVERS
     from egograph.solvers import batch
 
     assert LINEAR_SOLVERS == batch.LINEAR_SOLVERS
+    assert batch.BatchConfig().factor_precision == "float32"
     rec_path, est_path, _ = smoothed
     out = tmp_path / "gtsam.mcap"
     argv = ["smooth", str(rec_path), "--out", str(out), "--iterations", "2", "--no-progress", "--linear-solver", "gtsam"]
     assert main(argv) == 0
     ours, reference = read_recording(est_path).estimate, read_recording(out).estimate
-    np.testing.assert_allclose(ours.keypoints, reference.keypoints, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(ours.keypoints, reference.keypoints, rtol=0, atol=2e-4)
 
 
 def test_smooth_without_truth_prints_no_accuracy(tmp_path, capsys):
