@@ -336,14 +336,11 @@ def tile_dense(J: np.ndarray, groups: np.ndarray) -> Tiles:
     n, m, dim = J.shape
     groups = np.asarray(groups, dtype=np.int64)
     G, r = groups.shape
-    used = _used_columns(J, groups)  # (G, dim)
-    width = max(int(used.sum(axis=1).max(initial=0)), 1)
-    if width > TILE_DENSE_FRACTION * dim:
+    cols = tile_columns(_used_columns(J, groups))
+    if cols.shape[1] > TILE_DENSE_FRACTION * dim:
         cols = np.broadcast_to(np.arange(dim, dtype=np.int64), (G, dim))
         if G * r == m and np.array_equal(groups.reshape(-1), np.arange(m)):
             return Tiles(cols, J.reshape(n, G, r, dim))  # consecutive groups: a view
-    else:
-        cols = tile_columns(used)
     values = np.empty((n, G, r, cols.shape[1]))
     _gather_tiles(J, groups, np.ascontiguousarray(cols), values)
     return Tiles(cols, values)

@@ -40,7 +40,7 @@ import numpy as np
 
 from egograph import lie
 from egograph.body import skeleton as sk
-from egograph.body.model import NV, BodyModel, Kinematics
+from egograph.body.model import NV, BodyModel, Kinematics, joint_columns
 from egograph.io.skeletons import SkeletonFamily, family_by_name
 from egograph.motion import Motion
 
@@ -320,7 +320,7 @@ def fit_configuration(
     kin, r, r_prior = residuals(T_root, R_local)
     cost = np.sum(r**2, axis=1) + np.sum(r_prior**2, axis=1)
     converged = np.zeros(n, dtype=bool)
-    joint_cols = np.arange(6, NV)  # the prior's Jacobian: prior_scale * I on the joint rotations' columns
+    joint_cols = np.arange(joint_columns(1).start, NV)  # the prior's Jacobian: prior_scale * I on joints 1..23's columns
     it = 0
     for it in range(1, max_iterations + 1):
         J = jacobian(kin)
