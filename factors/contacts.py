@@ -87,10 +87,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from egograph.body.geometry import SOLE_POINT_NAMES, foot_geometry
 from egograph.body.model import NV, BodyModel
-from egograph.factors.core import BodyBatch, Linearization, custom_factor, robust_whiten, row_groups
+from egograph.factors.core import BodyBatch, Linearization, custom_factor, robust_whitening, row_groups
 from egograph.recording import Scene
 
 NUM_FEET = 2
@@ -335,40 +336,71 @@ def linearize_contact(
         raise ValueError(f"weights must be ({n_items}, 2, {POINTS_PER_FOOT}) in [0, 1], got {weights}")
     segments, p_seg = _sole(batch, sole)
     p, J, L = batch.points(segments, p_seg)
-    (p0, p1), (J0, J1), (L0, L1) = ((a[rows[:, 0]], a[rows[:, 1]]) for a in (p, J, L))
     n, offset = target_plane(scene, config)
     shape = (n_items, NUM_FEET, POINTS_PER_FOOT)
-    v, h = contact_residual(p0.reshape(shape + (3,)), p1.reshape(shape + (3,)), dt_s, n, offset, config.height_softmin_m)
-
-    # velocity: (N, 8, 3) measurements of dimension 3
-    inv = (1.0 / (dt_s * config.sigma_velocity_mps))[:, None, None, None]
-    e_v = v.reshape(n_items, NUM_SOLE_POINTS, 3) / config.sigma_velocity_mps
-    r_v, J_v = robust_whiten(
-        e_v, {"frame0": -J0 * inv, "frame1": J1 * inv, "lengths": (L1 - L0) * inv}, config.kernel, config.kernel_threshold
-    )
-
-    # height: (N, 2, 1) measurements of dimension 1, at t only
+    p1 = p[rows[:, 1]]
+    v, h = contact_residual(p[rows[:, 0]].reshape(shape + (3,)), p1.reshape(shape + (3,)), dt_s, n, offset, config.height_softmin_m)
+    # velocity: (N, 8, 3) measurements of dimension 3; height: (N, 2, 1), at t only
+    r_v, M_v = robust_whitening(v.reshape(n_items, NUM_SOLE_POINTS, 3) / config.sigma_velocity_mps, config.kernel, config.kernel_threshold)
+    r_h, M_h = robust_whitening((h / config.sigma_height_m)[..., None], config.kernel, config.kernel_threshold)
     _, grad = soft_lowest(sole_heights(p1, n, offset).reshape(shape), config.height_softmin_m)
-    grad = grad.reshape(n_items, NUM_SOLE_POINTS)
-
-    def d_height(J: np.ndarray) -> np.ndarray:
-        dh = np.einsum("np,i,npid->npd", grad, n, J).reshape(n_items, NUM_FEET, POINTS_PER_FOOT, -1)
-        return dh.sum(axis=2)[:, :, None, :] / config.sigma_height_m
-
-    r_h, J_h = robust_whiten(
-        (h / config.sigma_height_m)[..., None], {"frame1": d_height(J1), "lengths": d_height(L1)}, config.kernel, config.kernel_threshold
-    )
-    J_h["frame0"] = np.zeros((n_items, NUM_FEET, NV))
 
     sw_point = np.sqrt(weights).reshape(n_items, NUM_SOLE_POINTS)
     sw_foot = np.sqrt(foot_contact_weights(weights))
     scale = np.concatenate([np.repeat(sw_point, 3, axis=1), sw_foot], axis=1)
     residual = np.concatenate([r_v, r_h], axis=1) * scale
-    jac = {role: np.concatenate([J_v[role], J_h[role]], axis=1) * scale[..., None] for role in ("frame0", "frame1", "lengths")}
+    jac = {role: np.empty((n_items, CONTACT_DIM, dim)) for role, dim in (("frame0", NV), ("frame1", NV), ("lengths", L.shape[-1]))}
+    _contact_jacobians(
+        np.ascontiguousarray(J), np.ascontiguousarray(L), rows, 1.0 / (dt_s * config.sigma_velocity_mps),
+        np.ascontiguousarray(M_v), grad.reshape(n_items, NUM_SOLE_POINTS), np.asarray(n, dtype=float),
+        M_h[:, :, 0, 0] / config.sigma_height_m, scale, jac["frame0"], jac["frame1"], jac["lengths"],
+    )  # fmt: skip
     raw = np.concatenate([v.reshape(n_items, -1), h], axis=1)
     return Linearization.dense(
         "contact", np.asarray(frames), residual, jac, groups=CONTACT_GROUPS, raw=raw, meta={"weights": weights}
     )
+
+
+@njit(cache=True)
+def _contact_jacobians(J, L, rows, inv_v, M_v, grad, n, inv_h, scale, out0, out1, out_len):
+    """The contact rows' Jacobians into ``out0, out1`` (N, 26, 75) and
+    ``out_len`` (N, 26, 23): sole point i's velocity rows ``scale M_v (J_i(t)
+    - J_i(t-1)) inv_v`` (lengths: ``L``), each foot's height row ``scale
+    inv_h sum_i grad_i n' J_i(t)`` over its points; ``J, L`` (F, 8, 3, .)
+    the sole points' Jacobians of the batch's frames, ``rows`` (N, 2) the
+    rows of t-1 and t."""
+    N, P = rows.shape[0], J.shape[1]
+    nv, nl = J.shape[3], L.shape[3]
+    for i in range(N):
+        a, b = rows[i, 0], rows[i, 1]
+        for pt in range(P):
+            for k in range(3):
+                row = 3 * pt + k
+                s = scale[i, row] * inv_v[i]
+                m0, m1, m2 = M_v[i, pt, k, 0], M_v[i, pt, k, 1], M_v[i, pt, k, 2]
+                for c in range(nv):
+                    out0[i, row, c] = -s * (m0 * J[a, pt, 0, c] + m1 * J[a, pt, 1, c] + m2 * J[a, pt, 2, c])
+                    out1[i, row, c] = s * (m0 * J[b, pt, 0, c] + m1 * J[b, pt, 1, c] + m2 * J[b, pt, 2, c])
+                for c in range(nl):
+                    out_len[i, row, c] = s * (m0 * (L[b, pt, 0, c] - L[a, pt, 0, c]) + m1 * (L[b, pt, 1, c] - L[a, pt, 1, c])
+                                              + m2 * (L[b, pt, 2, c] - L[a, pt, 2, c]))  # fmt: skip
+        per_foot = P // 2
+        for foot in range(2):
+            row = 3 * P + foot
+            s = scale[i, row] * inv_h[i, foot]
+            for c in range(nv):
+                acc = 0.0
+                for q in range(per_foot):
+                    pt = foot * per_foot + q
+                    acc += grad[i, pt] * (n[0] * J[b, pt, 0, c] + n[1] * J[b, pt, 1, c] + n[2] * J[b, pt, 2, c])
+                out0[i, row, c] = 0.0
+                out1[i, row, c] = s * acc
+            for c in range(nl):
+                acc = 0.0
+                for q in range(per_foot):
+                    pt = foot * per_foot + q
+                    acc += grad[i, pt] * (n[0] * L[b, pt, 0, c] + n[1] * L[b, pt, 1, c] + n[2] * L[b, pt, 2, c])
+                out_len[i, row, c] = s * acc
 
 
 CONTACT_GROUPS = np.array(

@@ -449,6 +449,18 @@ def robust_whiten_measurements(
     n, P, d = e.shape
     if kernel is None:
         return e.reshape(n, P * d), dict(jacobians)
+    r, M = robust_whitening(e, kernel, threshold)
+    return r, {role: measurement_products(M, J) for role, J in jacobians.items()}
+
+
+def robust_whitening(e: np.ndarray, kernel: str | None, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """The robust residual (N, P*d) of :func:`robust_whiten` and the (N, P,
+    d, d) matrices ``M`` of each measurement's ``dr = M de`` (the identity
+    for least squares), for families that chain ``M`` into their own
+    Jacobians."""
+    n, P, d = e.shape
+    if kernel is None:
+        return e.reshape(n, P * d), np.broadcast_to(np.eye(d), (n, P, d, d))
     s = np.linalg.norm(e, axis=-1)
     rho, drho = _rho(s, kernel, threshold)
     phi = np.sqrt(2.0 * rho)
@@ -461,8 +473,28 @@ def robust_whiten_measurements(
     # M = scale I + (dphi - scale) u u^T, applied to each Jacobian
     coef = (dphi - scale)[..., None, None]
     M = scale[..., None, None] * np.eye(d) + coef * (u[..., :, None] * u[..., None, :])
-    M = np.where(tiny[..., None, None], np.eye(d), M)
-    return r.reshape(n, P * d), {role: M @ J for role, J in jacobians.items()}
+    return r.reshape(n, P * d), np.where(tiny[..., None, None], np.eye(d), M)
+
+
+def measurement_products(M: np.ndarray, J: np.ndarray) -> np.ndarray:
+    """``M @ J`` of (N, P, d, d) and (N, P, d, c) stacks: numpy's batched
+    matmul of 3 x 3 matrices is loop overhead, a compiled loop is not."""
+    out = np.empty(M.shape[:3] + J.shape[3:])
+    _measurement_products(M, J, out)
+    return out
+
+
+@njit(cache=True)
+def _measurement_products(M, J, out):
+    N, P, d, c = J.shape
+    for n in range(N):
+        for p in range(P):
+            for i in range(d):
+                for k in range(c):
+                    acc = 0.0
+                    for j in range(d):
+                        acc += M[n, p, i, j] * J[n, p, j, k]
+                    out[n, p, i, k] = acc
 
 
 # --------------------------------------------------------------------------

@@ -62,10 +62,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from egograph import lie
 from egograph.body import skeleton as sk
-from egograph.body.model import BodyModel
+from egograph.body.model import NV, BodyModel
 from egograph.factors.core import (
     CALIBRATION_DIM,
     BodyBatch,
@@ -73,7 +74,7 @@ from egograph.factors.core import (
     Linearization,
     check_kernel,
     custom_factor,
-    robust_whiten,
+    robust_whitening,
 )
 from egograph.recording import ImuPlacement
 
@@ -209,16 +210,40 @@ def linearize_imu_acceleration(
     c = difference_weights(dt0_s, dt1_s)
     raw = imu_acceleration_residual(p[rows], dt0_s, dt1_s, v, h)
     sig = config.sigma_mps2
-    jac = {f"frame{k}": (c[:, k, None, None] * J[rows[:, k]] / sig)[:, None] for k in range(3)}
-    jac["lengths"] = (np.einsum("nk,nkid->nid", c, JL[rows]) / sig)[:, None]
+    r, M = robust_whitening((raw / sig)[:, None, :], config.kernel, config.kernel_threshold)
+    M = np.ascontiguousarray(M[:, 0]) / sig
+    jac = {role: np.empty((n, 3, dim)) for role, dim in (("frame0", NV), ("frame1", NV), ("frame2", NV), ("lengths", JL.shape[-1]))}
+    _difference_rows(np.ascontiguousarray(J), np.ascontiguousarray(JL), rows, c, M, jac["frame0"], jac["frame1"], jac["frame2"], jac["lengths"])
     J_cal = np.zeros((n, 3, CALIBRATION_DIM))
-    J_cal[:, :, 3] = np.cross(Z_WORLD, v @ lie.rot_z(-h).T) / sig
-    J_cal[:, :, 4] = -(v_rate @ lie.rot_z(-h).T) / sig
-    jac["calibration"] = J_cal[:, None]
-    r, J = robust_whiten((raw / sig)[:, None, :], jac, config.kernel, config.kernel_threshold)
+    J_cal[:, :, 3] = np.cross(Z_WORLD, v @ lie.rot_z(-h).T)
+    J_cal[:, :, 4] = -(v_rate @ lie.rot_z(-h).T)
+    jac["calibration"] = M @ J_cal
     return Linearization.dense(
-        "imu_acceleration", frames, r, J, imu=np.full(n, imu, dtype=np.int64), raw=raw, meta={"segment": point.segment}
+        "imu_acceleration", frames, r, jac, imu=np.full(n, imu, dtype=np.int64), raw=raw, meta={"segment": point.segment}
     )
+
+
+@njit(cache=True)
+def _difference_rows(J, JL, rows, c, M, out0, out1, out2, out_len):
+    """Item n's rows ``M[n] c[n, k] J[rows[n, k]]`` into ``out{k}`` (N, 3, 75)
+    and ``M[n] sum_k c[n, k] JL[rows[n, k]]`` into ``out_len`` (N, 3, 23):
+    the whitened divided difference of the sensor point's Jacobians."""
+    N, nv, nl = rows.shape[0], J.shape[2], JL.shape[2]
+    outs = (out0, out1, out2)
+    for n in range(N):
+        for k in range(3):
+            row, ck, out = rows[n, k], c[n, k], outs[k]
+            for i in range(3):
+                m0, m1, m2 = M[n, i, 0] * ck, M[n, i, 1] * ck, M[n, i, 2] * ck
+                for col in range(nv):
+                    out[n, i, col] = m0 * J[row, 0, col] + m1 * J[row, 1, col] + m2 * J[row, 2, col]
+        for i in range(3):
+            for col in range(nl):
+                acc = 0.0
+                for k in range(3):
+                    row = rows[n, k]
+                    acc += c[n, k] * (M[n, i, 0] * JL[row, 0, col] + M[n, i, 1] * JL[row, 1, col] + M[n, i, 2] * JL[row, 2, col])
+                out_len[n, i, col] = acc
 
 
 def make_imu_acceleration_factor(

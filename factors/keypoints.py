@@ -81,6 +81,7 @@ rotation does not depend on them (lengths keep the bone directions).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numba import njit
@@ -88,12 +89,13 @@ from numba import njit
 from egograph import camera as cam
 from egograph import lie
 from egograph.body import skeleton as sk
-from egograph.body.model import BodyModel
+from egograph.body.model import ANCESTRY, NV, ROOT_TRANSLATION_COLUMNS, BodyModel, joint_columns
 from egograph.factors.core import (
     BodyBatch,
     Linearization,
     check_kernel,
     custom_factor,
+    measurement_products,
     robust_whiten,
     Tiles,
     row_groups,
@@ -267,12 +269,14 @@ def linearize_keypoints(
     m = NUM_KEYPOINTS * RESIDUAL_DIM
     # each keypoint's tile: the columns of its joint's chain and of the head's
     # (less the root translation, which moves keypoint and camera alike)
-    moves = np.any(J_kp - J_t[:, None] != 0.0, axis=(0, 2)) | np.any(hf.J_rot != 0.0, axis=(0, 1))  # (15, 75)
+    J_kp, J_t, J_rot = np.ascontiguousarray(J_kp), np.ascontiguousarray(J_t), np.ascontiguousarray(hf.J_rot)
+    head = np.any(J_t != 0.0, axis=(0, 1)) | np.any(J_rot != 0.0, axis=(0, 1))
+    moves = _chain_columns() | head
+    moves[:, ROOT_TRANSLATION_COLUMNS] = False
     cols = tile_columns(moves)
     values = np.empty((n, NUM_KEYPOINTS, RESIDUAL_DIM, cols.shape[1]))
-    _chain_tiles(np.ascontiguousarray(A), np.ascontiguousarray(B), np.ascontiguousarray(J_kp),
-                 np.ascontiguousarray(J_t), np.ascontiguousarray(hf.J_rot), cols, values)  # fmt: skip
-    J_len = (A @ J_kp_len).reshape(n, m, -1) - A.reshape(n, m, 3) @ J_t_len
+    _chain_tiles(np.ascontiguousarray(A), np.ascontiguousarray(B), J_kp, J_t, J_rot, cols, values)
+    J_len = measurement_products(A, J_kp_len - J_t_len[:, None]).reshape(n, m, -1)
     groups = row_groups(m, RESIDUAL_DIM)  # one keypoint each: its chain's columns and the head's
     tiles = {"frame0": Tiles(cols, values), "lengths": tile_dense(J_len, groups)}
     s = np.linalg.norm(e, axis=-1)
@@ -286,6 +290,19 @@ def linearize_keypoints(
         raw=np.where(row_ok, raw, np.nan),
         meta={"weights": weights, "used": used, "camera": camera.name},
     )
+
+
+@lru_cache(maxsize=1)
+def _chain_columns() -> np.ndarray:
+    """(15, 75) bool: the rotation columns that move each keypoint's joint
+    (its strict ancestors'; a joint's own rotation leaves its origin)."""
+    used = np.zeros((NUM_KEYPOINTS, NV), dtype=bool)
+    for g, s in enumerate(sk.KEYPOINT_JOINTS):
+        for j in np.flatnonzero(ANCESTRY[s]):
+            if j != s:
+                used[g, joint_columns(int(j))] = True
+    used.flags.writeable = False
+    return used
 
 
 @njit(cache=True)

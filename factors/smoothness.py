@@ -84,8 +84,14 @@ def linearize_smoothness(
     n = b0.num_frames
     # stack root rotation (as joint 0) with the 23 joints: (N, 24, 3, 3)
     R = [np.concatenate([b.T_world_pelvis[:, None, :3, :3], b.R_local], axis=1) for b in (b0, b1, b2)]
-    wa, Da0, Da1 = _log_between(R[0], R[1])
-    wb, Db1, Db2 = _log_between(R[1], R[2])
+    frames = np.asarray(frames)
+    if n > 1 and np.array_equal(frames[1:, :2], frames[:-1, 1:]):
+        # consecutive triples share their intervals: each interval's log once
+        w, D0, D1 = _log_between(np.concatenate([R[0], R[1][-1:]]), np.concatenate([R[1], R[2][-1:]]))
+        (wa, Da0, Da1), (wb, Db1, Db2) = (w[:-1], D0[:-1], D1[:-1]), (w[1:], D0[1:], D1[1:])
+    else:
+        wa, Da0, Da1 = _log_between(R[0], R[1])
+        wb, Db1, Db2 = _log_between(R[1], R[2])
     p = [b.T_world_pelvis[:, :3, 3] for b in (b0, b1, b2)]
     Rroot = [b.T_world_pelvis[:, :3, :3] for b in (b0, b1, b2)]
     i0, i1 = (1.0 / dt0)[:, None], (1.0 / dt1)[:, None]

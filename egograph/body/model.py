@@ -37,6 +37,7 @@ from functools import cached_property, lru_cache
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from egograph import lie
 from egograph.body import skeleton as sk
@@ -87,6 +88,28 @@ def _ancestor_pairs(segments: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, 
     cols = np.array([joint_columns(j).start for j in joint_idx])[:, None, None] + np.arange(3)[None, None, :]
     flat = item_idx[:, None, None] * 3 * NV + rows * NV + cols
     return item_idx, joint_idx, flat.reshape(-1)
+
+
+@njit(cache=True)
+def _point_jacobian_blocks(p, p_joint, R_seg, point_idx, joint_idx, out):
+    """Into ``out`` (N, P, 3, 75), zeros: each (point i, ancestor joint j)
+    pair's block ``-skew(p_i - o_j) R_world_j`` at joint j's columns, and
+    ``R_world_root`` at the root translation's (columns 3..5)."""
+    N, P = out.shape[0], out.shape[1]
+    for n in range(N):
+        for m in range(point_idx.shape[0]):
+            i, j = point_idx[m], joint_idx[m]
+            d0, d1, d2 = p[n, i, 0] - p_joint[n, j, 0], p[n, i, 1] - p_joint[n, j, 1], p[n, i, 2] - p_joint[n, j, 2]
+            c0 = 0 if j == 0 else 6 + 3 * (j - 1)
+            for k in range(3):
+                r0, r1, r2 = R_seg[n, j, 0, k], R_seg[n, j, 1, k], R_seg[n, j, 2, k]
+                out[n, i, 0, c0 + k] = d2 * r1 - d1 * r2
+                out[n, i, 1, c0 + k] = d0 * r2 - d2 * r0
+                out[n, i, 2, c0 + k] = d1 * r0 - d0 * r1
+        for i in range(P):
+            for r in range(3):
+                for k in range(3):
+                    out[n, i, r, 3 + k] = R_seg[n, 0, r, k]
 
 
 @dataclass(frozen=True)
@@ -302,14 +325,12 @@ class BodyModel:
         segments = np.asarray(segments)
         p = kin.p_world_joint[:, segments] if p_seg_point is None else kin.points(segments, p_seg_point)
         n, P = p.shape[:2]
-        point_idx, joint_idx, flat = _ancestor_pairs(tuple(int(s) for s in segments))
-        diff = p[:, point_idx] - kin.p_world_joint[:, joint_idx]  # (N, M, 3)
-        R = kin.R_world_seg[:, joint_idx]  # (N, M, 3, 3)
-        blocks = -lie.skew(diff) @ R
-        J = np.zeros((n, P * 3 * NV))
-        J[:, flat] = blocks.reshape(n, -1)
-        J = J.reshape(n, P, 3, NV)
-        J[..., ROOT_TRANSLATION_COLUMNS] = kin.R_world_seg[:, None, 0]
+        point_idx, joint_idx, _ = _ancestor_pairs(tuple(int(s) for s in segments))
+        J = np.zeros((n, P, 3, NV))
+        _point_jacobian_blocks(
+            np.ascontiguousarray(p), np.ascontiguousarray(kin.p_world_joint), np.ascontiguousarray(kin.R_world_seg),
+            point_idx, joint_idx, J,
+        )  # fmt: skip
         return J
 
     def keypoint_jacobians(self, kin: Kinematics) -> np.ndarray:
