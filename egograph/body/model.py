@@ -76,18 +76,11 @@ ANCESTRY = _ancestry()
 
 
 @lru_cache(maxsize=64)
-def _ancestor_pairs(segments: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(item, ancestor joint) pairs of ``segments`` and where their 3x3 blocks go.
-
-    Returns the item index and joint index of each pair (M,), and the flat
-    indices (M * 9,) of each block's entries (row-major) in an item-major
-    (P, 3, NV) Jacobian.
-    """
+def _ancestor_pairs(segments: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(item, ancestor joint) pairs of ``segments``: the item index and the
+    joint index (int64, (M,)) of each pair, items in order."""
     item_idx, joint_idx = np.nonzero(ANCESTRY[list(segments)])
-    rows = np.arange(3)[None, :, None]
-    cols = np.array([joint_columns(j).start for j in joint_idx])[:, None, None] + np.arange(3)[None, None, :]
-    flat = item_idx[:, None, None] * 3 * NV + rows * NV + cols
-    return item_idx, joint_idx, flat.reshape(-1)
+    return item_idx.astype(np.int64), joint_idx.astype(np.int64)
 
 
 @njit(cache=True)
@@ -110,6 +103,21 @@ def _point_jacobian_blocks(p, p_joint, R_seg, point_idx, joint_idx, out):
             for r in range(3):
                 for k in range(3):
                     out[n, i, r, 3 + k] = R_seg[n, 0, r, k]
+
+
+@njit(cache=True)
+def _rotation_jacobian_blocks(R_seg, segments, seg_idx, joint_idx, out):
+    """Into ``out`` (N, S, 3, 75), zeros: each (segment i, ancestor joint j)
+    pair's block ``R_world_s^T R_world_j`` (s = segments[i]) at joint j's columns."""
+    N = out.shape[0]
+    for n in range(N):
+        for m in range(seg_idx.shape[0]):
+            i, j = seg_idx[m], joint_idx[m]
+            s = segments[i]
+            c0 = 0 if j == 0 else 6 + 3 * (j - 1)
+            for r in range(3):
+                for k in range(3):
+                    out[n, i, r, c0 + k] = R_seg[n, s, 0, r] * R_seg[n, j, 0, k] + R_seg[n, s, 1, r] * R_seg[n, j, 1, k] + R_seg[n, s, 2, r] * R_seg[n, j, 2, k]
 
 
 @dataclass(frozen=True)
@@ -325,7 +333,7 @@ class BodyModel:
         segments = np.asarray(segments)
         p = kin.p_world_joint[:, segments] if p_seg_point is None else kin.points(segments, p_seg_point)
         n, P = p.shape[:2]
-        point_idx, joint_idx, _ = _ancestor_pairs(tuple(int(s) for s in segments))
+        point_idx, joint_idx = _ancestor_pairs(tuple(int(s) for s in segments))
         J = np.zeros((n, P, 3, NV))
         _point_jacobian_blocks(
             np.ascontiguousarray(p), np.ascontiguousarray(kin.p_world_joint), np.ascontiguousarray(kin.R_world_seg),
@@ -345,11 +353,10 @@ class BodyModel:
         """
         segments = np.asarray(segments)
         n, S = kin.num_frames, len(segments)
-        seg_idx, joint_idx, flat = _ancestor_pairs(tuple(int(s) for s in segments))
-        blocks = np.swapaxes(kin.R_world_seg[:, segments[seg_idx]], -1, -2) @ kin.R_world_seg[:, joint_idx]
-        J = np.zeros((n, S * 3 * NV))
-        J[:, flat] = blocks.reshape(n, -1)
-        return J.reshape(n, S, 3, NV)
+        seg_idx, joint_idx = _ancestor_pairs(tuple(int(s) for s in segments))
+        J = np.zeros((n, S, 3, NV))
+        _rotation_jacobian_blocks(np.ascontiguousarray(kin.R_world_seg), segments.astype(np.int64), seg_idx, joint_idx, J)
+        return J
 
     def length_jacobians(
         self, kin: Kinematics, segments: np.ndarray, p_seg_point: np.ndarray | None = None
