@@ -29,6 +29,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -266,7 +267,16 @@ def foot_geometry(body: BodyModel) -> tuple[FootGeometry, FootGeometry]:
     * the toe tip lies under the end of the toes segment
       (:func:`segment_axes`), rigid with the foot.
     """
-    offsets = body.offsets
+    offsets = np.ascontiguousarray(body.offsets, dtype=float)
+    return _foot_geometry(offsets.tobytes(), offsets.shape)
+
+
+@lru_cache(maxsize=64)
+def _foot_geometry(offsets_bytes: bytes, shape: tuple[int, ...]) -> tuple[FootGeometry, FootGeometry]:
+    """:func:`foot_geometry` of the body offsets given as bytes: the solvers
+    ask for the same body's feet on every linearisation (the stream's
+    update: twice per relinearisation), and its arrays are read-only."""
+    offsets = np.frombuffer(offsets_bytes).reshape(shape)
     scale = body_scale(offsets)
     axes = segment_axes(offsets)
     up = np.array([0.0, 0.0, 1.0])
