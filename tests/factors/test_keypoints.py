@@ -103,6 +103,27 @@ def test_keypoint_jacobians():
         assert_factor_jacobians(factor, values, atol=1e-6)
 
 
+@pytest.mark.parametrize("mode", ["profile", "segment"])
+def test_tiles_hold_exactly_the_columns_a_keypoint_moves(mode):
+    """Each keypoint's tile columns (its joint's strict ancestors and the
+    head frame's, from the skeleton) are all used by its rows in some
+    frame: none is always zero (that none is missing, the numerical
+    Jacobian cases of ``jacobian_cases`` check)."""
+    rng = np.random.default_rng(5)
+    batch = _random_batch(rng, 12)
+    config = KeypointConfig(head_frame=mode)
+    camera = RIG.camera("left")
+    uv, rng_m, front = _true_view(batch, camera, config)
+    lin = linearize_keypoints(batch, np.arange(12), uv + 1.0, rng_m, np.full(front.shape, 0.8), front, camera, config)
+    J = lin.jacobians["frame0"].reshape(12, NUM_KEYPOINTS, 3, -1)
+    cols = lin.tiles["frame0"].cols
+    for g in range(NUM_KEYPOINTS):
+        rows_used = front[:, g]
+        assert rows_used.any()
+        nonzero = set(np.flatnonzero(np.any(J[rows_used, g] != 0.0, axis=(0, 1))).tolist())
+        assert nonzero == set(c for c in cols[g].tolist() if c >= 0), sk.KEYPOINTS[g]
+
+
 def test_head_frame_is_the_simulators():
     batch = _random_batch(np.random.default_rng(2), 20)
     hf = head_frame(batch, CONFIG.p_headseg_head_m, "profile")
