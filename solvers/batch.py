@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from egograph import keys, lie
 from egograph.body import skeleton as sk
-from egograph.body.model import BodyModel
+from egograph.body.model import NV, BodyModel
 from egograph.factors.core import BodyBatch, Linearization, retract_configuration
 from egograph.prior.predict import with_learned_prior
 from egograph.recording import Estimate, Recording
@@ -480,8 +480,8 @@ def keypoint_sigma(problem: Problem, state: State, config: BatchConfig) -> np.nd
         log.warning("keypoint uncertainty left out of the estimate: the system is too poorly conditioned")
         return None
     batch = body_batch(state)
-    J = batch.body.keypoint_jacobians(batch.kin)  # (T, 15, 3, 75)
-    C = np.einsum("tkia,tab,tkib->tk", J, cov, J)  # traces of J C J^T
+    J = batch.body.keypoint_jacobians(batch.kin).reshape(layout.num_frames, -1, NV)  # (T, 15 x 3, 75)
+    C = np.sum((J @ cov) * J, axis=-1).reshape(layout.num_frames, -1, 3).sum(axis=-1)  # (T, 15) traces of J C J^T
     return np.sqrt(np.maximum(C, 0.0) / 3.0)
 
 
