@@ -76,24 +76,26 @@ ANCESTRY = _ancestry()
 
 
 @lru_cache(maxsize=64)
-def _ancestor_pairs(segments: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """(item, ancestor joint) pairs of ``segments``: the item index and the
-    joint index (int64, (M,)) of each pair, items in order."""
+def _ancestor_pairs(segments: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(item, ancestor joint) pairs of ``segments``: the item index, the
+    joint index and the joint's first tangent column (:func:`joint_columns`)
+    of each pair (int64, (M,)), items in order."""
     item_idx, joint_idx = np.nonzero(ANCESTRY[list(segments)])
-    return item_idx.astype(np.int64), joint_idx.astype(np.int64)
+    col_start = np.array([joint_columns(int(j)).start for j in joint_idx], dtype=np.int64)
+    return item_idx.astype(np.int64), joint_idx.astype(np.int64), col_start
 
 
 @njit(cache=True)
-def _point_jacobian_blocks(p, p_joint, R_seg, point_idx, joint_idx, out):
+def _point_jacobian_blocks(p, p_joint, R_seg, point_idx, joint_idx, col_start, translation_start, out):
     """Into ``out`` (N, P, 3, 75), zeros: each (point i, ancestor joint j)
-    pair's block ``-skew(p_i - o_j) R_world_j`` at joint j's columns, and
-    ``R_world_root`` at the root translation's (columns 3..5)."""
+    pair's block ``-skew(p_i - o_j) R_world_j`` at joint j's columns
+    (from ``col_start``), and ``R_world_root`` at the root translation's
+    (from ``translation_start``)."""
     N, P = out.shape[0], out.shape[1]
     for n in range(N):
         for m in range(point_idx.shape[0]):
-            i, j = point_idx[m], joint_idx[m]
+            i, j, c0 = point_idx[m], joint_idx[m], col_start[m]
             d0, d1, d2 = p[n, i, 0] - p_joint[n, j, 0], p[n, i, 1] - p_joint[n, j, 1], p[n, i, 2] - p_joint[n, j, 2]
-            c0 = 0 if j == 0 else 6 + 3 * (j - 1)
             for k in range(3):
                 r0, r1, r2 = R_seg[n, j, 0, k], R_seg[n, j, 1, k], R_seg[n, j, 2, k]
                 out[n, i, 0, c0 + k] = d2 * r1 - d1 * r2
@@ -102,19 +104,19 @@ def _point_jacobian_blocks(p, p_joint, R_seg, point_idx, joint_idx, out):
         for i in range(P):
             for r in range(3):
                 for k in range(3):
-                    out[n, i, r, 3 + k] = R_seg[n, 0, r, k]
+                    out[n, i, r, translation_start + k] = R_seg[n, 0, r, k]
 
 
 @njit(cache=True)
-def _rotation_jacobian_blocks(R_seg, segments, seg_idx, joint_idx, out):
+def _rotation_jacobian_blocks(R_seg, segments, seg_idx, joint_idx, col_start, out):
     """Into ``out`` (N, S, 3, 75), zeros: each (segment i, ancestor joint j)
-    pair's block ``R_world_s^T R_world_j`` (s = segments[i]) at joint j's columns."""
+    pair's block ``R_world_s^T R_world_j`` (s = segments[i]) at joint j's
+    columns (from ``col_start``)."""
     N = out.shape[0]
     for n in range(N):
         for m in range(seg_idx.shape[0]):
-            i, j = seg_idx[m], joint_idx[m]
+            i, j, c0 = seg_idx[m], joint_idx[m], col_start[m]
             s = segments[i]
-            c0 = 0 if j == 0 else 6 + 3 * (j - 1)
             for r in range(3):
                 for k in range(3):
                     out[n, i, r, c0 + k] = R_seg[n, s, 0, r] * R_seg[n, j, 0, k] + R_seg[n, s, 1, r] * R_seg[n, j, 1, k] + R_seg[n, s, 2, r] * R_seg[n, j, 2, k]
@@ -333,11 +335,11 @@ class BodyModel:
         segments = np.asarray(segments)
         p = kin.p_world_joint[:, segments] if p_seg_point is None else kin.points(segments, p_seg_point)
         n, P = p.shape[:2]
-        point_idx, joint_idx = _ancestor_pairs(tuple(int(s) for s in segments))
+        point_idx, joint_idx, col_start = _ancestor_pairs(tuple(int(s) for s in segments))
         J = np.zeros((n, P, 3, NV))
         _point_jacobian_blocks(
             np.ascontiguousarray(p), np.ascontiguousarray(kin.p_world_joint), np.ascontiguousarray(kin.R_world_seg),
-            point_idx, joint_idx, J,
+            point_idx, joint_idx, col_start, ROOT_TRANSLATION_COLUMNS.start, J,
         )  # fmt: skip
         return J
 
@@ -353,9 +355,9 @@ class BodyModel:
         """
         segments = np.asarray(segments)
         n, S = kin.num_frames, len(segments)
-        seg_idx, joint_idx = _ancestor_pairs(tuple(int(s) for s in segments))
+        seg_idx, joint_idx, col_start = _ancestor_pairs(tuple(int(s) for s in segments))
         J = np.zeros((n, S, 3, NV))
-        _rotation_jacobian_blocks(np.ascontiguousarray(kin.R_world_seg), segments.astype(np.int64), seg_idx, joint_idx, J)
+        _rotation_jacobian_blocks(np.ascontiguousarray(kin.R_world_seg), segments.astype(np.int64), seg_idx, joint_idx, col_start, J)
         return J
 
     def length_jacobians(
