@@ -300,21 +300,32 @@ def cmd_stream(args: argparse.Namespace) -> int:
     from egograph.io.mcap import write_recording
     from egograph.solvers.fixed_lag import FixedLagConfig
     from egograph.solvers.graph import enable_learned_prior
+    from egograph.solvers.physics import physics_summary
+    from egograph.solvers.physics_causal import StreamPhysics
     from egograph.solvers.replay import stream_recording
 
     _check_paths([args.recording], {"--out": args.out, "--rrd": args.rrd, "--stats": args.stats}, force=args.force)
     rec, read = _read_input(args, lenient=not args.strict)
     config = enable_learned_prior(FixedLagConfig(lag_s=args.lag, backend=args.backend), args.learned_prior)
     live = args.rrd is not None or args.spawn or args.connect is not None
+    physics = StreamPhysics(rec.scene, rec.keypoints) if args.physics else None
     with contextlib.ExitStack() as stack:
-        on_output = stack.enter_context(_live_viewer(rec, args)) if live else None
+        viewer = stack.enter_context(_live_viewer(rec, args)) if live else None
+        followers = [f for f in (viewer, physics) if f is not None]
+
+        def on_output(out, estimator) -> None:
+            for follow in followers:
+                follow(out, estimator)
+
         causal, smoothed, stats = stream_recording(
-            rec, config, realtime=args.realtime, progress=not args.no_progress, on_output=on_output
+            rec, config, realtime=args.realtime, progress=not args.no_progress, on_output=on_output if followers else None
         )
-    write_recording(args.out, dataclasses.replace(rec, estimate=causal))
+    physical = physics.result(causal) if physics is not None else None
+    write_recording(args.out, dataclasses.replace(rec, estimate=causal if physical is None else physical.estimate))
     outputs = [str(args.out)] + ([str(args.rrd)] if args.rrd is not None else [])
     if args.stats is not None:
-        _write_json(args.stats, _json_safe({**dataclasses.asdict(stats), "unreadable_messages": read.dropped}))
+        extra = {} if physical is None else {"physics": physics_summary(physical)}
+        _write_json(args.stats, _json_safe({**dataclasses.asdict(stats), "unreadable_messages": read.dropped, **extra}))
         outputs.append(str(args.stats))
     lat = stats.latency_ms
     print(
@@ -324,9 +335,17 @@ def cmd_stream(args: argparse.Namespace) -> int:
         f"peak memory {stats.peak_rss_mb:.0f} MB; {stats.skipped} frames skipped, {stats.recoveries} recoveries; "
         f"{read.messages_dropped} unreadable and {sum(stats.dropped_messages.values())} invalid messages dropped"
     )
+    if physical is not None:
+        summary = physics_summary(physical)
+        print(f"causal physics behind the stream: step median {summary['physics_step_median_ms']:.1f} ms, "
+              f"p99 {summary['physics_step_p99_ms']:.1f} ms (apart from the estimator's latency); residual root wrench RMS "
+              f"{summary['root_residual_rms_pct_bw']:.3g} % of body weight; {summary['restarts']} restarts")  # fmt: skip
     if rec.truth is not None:
         print("accuracy of the causal estimate against the recording's own truth (not used by the estimator):")
         print(_metrics_table(evaluate(rec.truth, causal, scene=rec.scene, rig=rec.rig)))
+        if physical is not None:
+            print("accuracy of the causal physics stage's estimate:")
+            print(_metrics_table(evaluate(rec.truth, physical.estimate, scene=rec.scene, rig=rec.rig)))
         smoothed_mpjpe = evaluate(rec.truth, smoothed, scene=rec.scene)["mpjpe_cm"]
         print(f"  (the fixed-lag smoothed estimate, each frame as it left the window: MPJPE {_fmt(smoothed_mpjpe, ' cm')})")
     return 0
@@ -475,11 +494,15 @@ def cmd_physics(args: argparse.Namespace) -> int:
     from egograph.eval.metrics import evaluate
     from egograph.io.mcap import read_recording, write_recording
     from egograph.solvers.physics import PhysicsConfig, apply_physics, physics_summary
+    from egograph.solvers.physics_causal import CausalPhysicsConfig, apply_causal_physics
 
     _check_paths([args.recording], {"--out": args.out, "--report": args.report})
+    windowed = [k for k in ("window", "advance") if getattr(args, k) is not None]
+    if args.causal and windowed:
+        raise CliError(f"--{windowed[0]} is the window stage's; --causal runs one QP per frame")
     try:
         given = {k: getattr(args, k) for k in ("window", "advance", "friction") if getattr(args, k) is not None}
-        config = PhysicsConfig(progress=not args.no_progress, **given)
+        config = (CausalPhysicsConfig if args.causal else PhysicsConfig)(progress=not args.no_progress, **given)
     except ValueError as exc:
         raise CliError(str(exc)) from None
     rec = read_recording(args.recording)
@@ -487,7 +510,10 @@ def cmd_physics(args: argparse.Namespace) -> int:
         raise CliError(f"{args.recording} holds no /estimate (write one with 'egograph smooth')")
     start = time.perf_counter()
     try:
-        res = apply_physics(rec.estimate, rec.scene, config)
+        if args.causal:
+            res = apply_causal_physics(rec.estimate, rec.scene, config, keypoints=rec.keypoints)
+        else:
+            res = apply_physics(rec.estimate, rec.scene, config)
     except ValueError as exc:
         raise CliError(f"{args.recording}: {exc}") from None
     seconds = time.perf_counter() - start
@@ -498,7 +524,9 @@ def cmd_physics(args: argparse.Namespace) -> int:
         _write_json(args.report, _json_safe({**summary, **res.per_frame()}))
         outputs.append(str(args.report))
     n = len(res.estimate.stamps_ns)
-    print(f"{args.recording} -> {', '.join(outputs)}: {n} frames in {len(res.windows)} windows, {seconds:.1f} s "
+    how = (f"one QP per frame (median {summary['physics_step_median_ms']:.1f} ms, p99 {summary['physics_step_p99_ms']:.1f} ms, "
+           f"{summary['restarts']} restarts)" if args.causal else f"{len(res.windows)} windows")  # fmt: skip
+    print(f"{args.recording} -> {', '.join(outputs)}: {n} frames, {how}, {seconds:.1f} s "
           f"({n / seconds:.2f} frames/s); residual root wrench RMS {summary['root_residual_rms_pct_bw']:.3g} % of body "
           f"weight, friction ratio at most {summary['friction_ratio_max']:.3f}")
     if rec.truth is not None:
@@ -884,6 +912,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--window", type=int, default=None, help="frames per window (default: PhysicsConfig's, 30)")
     p.add_argument("--advance", type=int, default=None, help="frames a window moves on by (default 15)")
     p.add_argument("--friction", type=float, default=None, help="the floor's friction coefficient (default 0.8)")
+    p.add_argument("--causal", action="store_true",
+                   help="the causal per-frame stage (one QP per frame, as behind 'egograph stream --physics') instead of the windows")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_physics)
 
@@ -898,6 +928,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="leave out the learned body prior's factors (on by default; egograph/prior; README: Learned prior)")
     p.add_argument("--strict", action="store_true",
                    help="refuse a recording with any bad message (default: drop them, counted in the stats)")
+    p.add_argument("--physics", action="store_true",
+                   help="the causal physics stage behind the stream (one QP per frame; README: Physics): --out gets its "
+                        "estimate (method egograph-fixedlag-physics), its latency is reported apart")
     _add_input_options(p)
     _add_viewer_sinks(p, required=False)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -926,7 +959,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variant", default=None, help='profile variant, e.g. "egovip8"')
     p.add_argument("--seeds", default="0,1,2", help="comma-separated simulation seeds (default 0,1,2)")
     p.add_argument("--methods", default=None, help="comma-separated methods (default: all but those run only when named: egograph-batch-gtsam, the batch "
-                        "smoother with GTSAM's elimination; egograph-physics, the physics stage on its estimate; learned-prior, the learned "
+                        "smoother with GTSAM's elimination; egograph-physics, the physics stage on its estimate; egograph-fixedlag-physics, "
+                        "the causal physics stage behind the stream; learned-prior, the learned "
                         "prior's prediction alone; egograph-batch-noprior, egograph-fixedlag-noprior, egograph-fixedlag-smoothed-noprior, "
                         "the estimators without it)")
     p.add_argument("--sweep-clips", type=int, default=2, help="clips of the robustness sweeps (0: none; default 2)")

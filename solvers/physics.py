@@ -200,7 +200,10 @@ class PhysicsResult:
             each in its segment's frame).
         body_weight_n: M |g| [N].
         friction: the friction coefficient the forces obey.
-        windows: each window's solve.
+        windows: each window's solve (the window stage).
+        frame_seconds: (N,) each frame's wall time [s] (the per-frame
+            stage, :mod:`egograph.solvers.physics_causal`), else None;
+            restarts: that stage's restarts of a body that strayed.
     """
 
     estimate: Estimate
@@ -213,6 +216,8 @@ class PhysicsResult:
     body_weight_n: float
     friction: float
     windows: list[WindowStats] = field(default_factory=list)
+    frame_seconds: np.ndarray | None = None
+    restarts: int = 0
 
     def per_frame(self) -> dict[str, np.ndarray]:
         """The per-frame outputs by name, for a JSON report (units as above)."""
@@ -231,18 +236,29 @@ def physics_summary(res: PhysicsResult) -> dict[str, float]:
     """The physics stage's own figures: residual root wrench RMS [% of body
     weight] (force rows) and its largest moment row, the largest
     ``|f_t| / (mu f_n)`` over loaded points, the mean vertical force over
-    the body weight, and the windows' IPOPT iterations and seconds."""
+    the body weight, and the windows' IPOPT iterations and seconds (the
+    per-frame stage: its step's median and 99th percentile [ms] and restarts)."""
     r = res.root_residual
     f = res.forces
     fn = f[..., 2]
     loaded = fn > 1e-3 * res.body_weight_n
     ratio = np.linalg.norm(f[..., :2], axis=-1)[loaded] / (res.friction * fn[loaded]) if np.any(loaded) else np.zeros(1)
-    its = np.array([w.iterations for w in res.windows], dtype=float)
-    return {
+    common = {
         "root_residual_rms_pct_bw": 100.0 * float(np.sqrt(np.nanmean(np.sum(r[:, :3] ** 2, axis=1)))),
         "root_residual_moment_max_bw_m": float(np.nanmax(np.abs(r[:, 3:]))) if np.any(np.isfinite(r)) else float("nan"),
         "friction_ratio_max": float(np.max(ratio)),
         "vertical_force_mean_bw": float(np.mean(fn.sum(axis=1)) / res.body_weight_n),
+    }
+    if res.frame_seconds is not None:
+        return {
+            **common,
+            "physics_step_median_ms": 1e3 * float(np.median(res.frame_seconds)),
+            "physics_step_p99_ms": 1e3 * float(np.percentile(res.frame_seconds, 99)),
+            "restarts": res.restarts,
+        }
+    its = np.array([w.iterations for w in res.windows], dtype=float)
+    return {
+        **common,
         "windows": len(res.windows),
         "windows_failed": sum(w.status != "Solve_Succeeded" for w in res.windows),
         "ipopt_iterations_mean": float(its.mean()) if len(its) else 0.0,

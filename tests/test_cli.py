@@ -159,7 +159,20 @@ def test_physics_refuses_what_it_cannot_run(smoothed, tmp_path, capsys):
     assert main(["physics", str(est_path), "--out", str(tmp_path / "p.mcap"), "--window", "10", "--advance", "9"]) == 2
     assert "advance" in capsys.readouterr().err
     assert main(["physics", str(est_path), "--out", str(est_path)]) == 2
+    assert main(["physics", str(est_path), "--out", str(tmp_path / "p.mcap"), "--causal", "--window", "10"]) == 2
+    assert "--window is the window stage's" in capsys.readouterr().err
     assert not (tmp_path / "p.mcap").exists()
+
+
+def test_physics_causal_writes_the_per_frame_stage(smoothed, tmp_path, capsys):
+    _, est_path, _ = smoothed
+    out, report = tmp_path / "p.mcap", tmp_path / "p.json"
+    assert main(["physics", str(est_path), "--out", str(out), "--causal", "--report", str(report), "--no-progress"]) == 0
+    assert "one QP per frame" in capsys.readouterr().out
+    est = read_recording(out).estimate
+    assert est.method == "egograph-fixedlag-physics" and np.isfinite(est.q).all()
+    r = json.loads(report.read_text())
+    assert r["physics_step_median_ms"] > 0 and len(r["contact_forces_n"]) == len(est.stamps_ns)
 
 
 def test_smooth_refuses_no_workers_before_reading(tmp_path, capsys):
@@ -204,6 +217,18 @@ def test_stream_writes_causal_estimate_stats_and_live_rrd(smoothed, tmp_path, ca
     assert s["frames"] == len(est.stamps_ns) and s["latency_ms"]["p99"] >= s["latency_ms"]["median"] > 0
     assert s["peak_rss_mb"] > 0 and s["recoveries"] == 0
     assert rrd.stat().st_size > 10_000
+
+
+def test_stream_with_physics_writes_the_physical_estimate(smoothed, tmp_path, capsys):
+    rec_path = smoothed[0]
+    out, stats = tmp_path / "stream.mcap", tmp_path / "stats.json"
+    assert main(["stream", str(rec_path), "--out", str(out), "--stats", str(stats), "--physics", "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "causal physics behind the stream: step median" in printed and "causal physics stage's estimate" in printed
+    est = read_recording(out).estimate
+    s = json.loads(stats.read_text())
+    assert est.method == "egograph-fixedlag-physics" and len(est.stamps_ns) == s["frames"]
+    assert s["physics"]["physics_step_p99_ms"] >= s["physics"]["physics_step_median_ms"] > 0
 
 
 def test_bench_and_report_end_to_end(tmp_path, capsys):

@@ -55,10 +55,12 @@ REFERENCE_METHODS = ("egograph-batch-gtsam",)
 """Methods run only when named in ``--methods``: ``egograph-batch`` with
 GTSAM's elimination as its linear solver (the reference of the compiled
 banded Cholesky: same estimate, its speed side by side)."""
-PHYSICS_METHODS = ("egograph-physics",)
+PHYSICS_METHODS = ("egograph-physics", "egograph-fixedlag-physics")
 """Methods run only when named in ``--methods``: ``egograph-batch``'s
 estimate through the physics stage (solvers/physics.py; slow: about one
-frame per second per core here)."""
+frame per second per core here), and the causal per-frame stage behind the
+stream (solvers/physics_causal.py, on the stream's causal frames as they
+come; it shares the stream of ``egograph-fixedlag``)."""
 STREAMED_NOPRIOR = ("egograph-fixedlag-noprior", "egograph-fixedlag-smoothed-noprior")
 PRIOR_METHODS = ("learned-prior", "egograph-batch-noprior") + STREAMED_NOPRIOR
 """Methods run only when named in ``--methods``: the learned prior's
@@ -80,7 +82,8 @@ SWEEP_METHODS = ("filtered", "kmeans-calib", "egograph-batch")
 STREAMED = ("egograph-fixedlag", "egograph-fixedlag-smoothed")
 """Methods read from one run of the streaming estimator: each frame's
 estimate when it is newest (causal), and as it leaves the 1 s window."""
-EVERY_STREAMED = STREAMED + STREAMED_NOPRIOR
+STREAMED_PHYSICS = ("egograph-fixedlag-physics",)
+EVERY_STREAMED = STREAMED + STREAMED_NOPRIOR + STREAMED_PHYSICS
 """Every method read from a stream (one stream per recording and prior setting)."""
 
 REAL_DATASETS: dict[str, str] = {"gaittoolbox": "imu/gaittoolbox-s02-walk"}
@@ -161,25 +164,41 @@ def run_method(method: str, rec) -> tuple[object, dict]:
     return BASELINES[method](rec), {}
 
 
-def run_stream(rec, learned_prior: bool = True) -> tuple[dict[str, object], dict]:
+def run_stream(rec, learned_prior: bool = True, physics: bool = False) -> tuple[dict[str, object], dict[str, dict], float]:
     """One 1 s-lag stream of ``rec`` (truth removed): method -> estimate for
     each of :data:`STREAMED` (without ``learned_prior``: of
-    :data:`STREAMED_NOPRIOR`, the family left out), and the stream's latency fields."""
+    :data:`STREAMED_NOPRIOR`, the family left out; with ``physics``: also
+    :data:`STREAMED_PHYSICS`, the causal physics stage stepped on each
+    causal frame as it comes), method -> its speed fields (the stream's
+    latency; the physics stage's step times beside it), and the wall
+    seconds the physics stage took (to leave out of the stream's own)."""
     if rec.truth is not None:
         raise BenchError("a method must never see the truth")
     from egograph.solvers.fixed_lag import FixedLagConfig
     from egograph.solvers.graph import enable_learned_prior
+    from egograph.solvers.physics import physics_summary
+    from egograph.solvers.physics_causal import CausalPhysicsConfig, StreamPhysics
     from egograph.solvers.replay import stream_recording
 
     config = enable_learned_prior(FixedLagConfig(lag_s=1.0), learned_prior)
-    causal, smoothed, stats = stream_recording(rec, config)
+    follower = StreamPhysics(rec.scene, rec.keypoints, CausalPhysicsConfig(progress=False)) if physics else None
+    causal, smoothed, stats = stream_recording(rec, config, on_output=follower)
     speed = {
         "latency_median_ms": stats.latency_ms["median"],
         "latency_p99_ms": stats.latency_ms["p99"],
         "latency_max_ms": stats.latency_ms["max"],
         "recoveries": stats.recoveries,
     }
-    return dict(zip(STREAMED if learned_prior else STREAMED_NOPRIOR, (causal, smoothed))), speed
+    names = STREAMED if learned_prior else STREAMED_NOPRIOR
+    estimates = dict(zip(names, (causal, smoothed)))
+    speeds = {name: speed for name in names}
+    physics_s = 0.0
+    if follower is not None:
+        res = follower.result(causal)
+        estimates[STREAMED_PHYSICS[0]] = res.estimate
+        speeds[STREAMED_PHYSICS[0]] = {**speed, **physics_summary(res)}
+        physics_s = float(res.frame_seconds.sum())
+    return estimates, speeds, physics_s
 
 
 def run_task(task: BenchTask) -> dict:
@@ -224,9 +243,11 @@ def run_tasks(tasks: Sequence[BenchTask]) -> list[dict]:
             if task.method in EVERY_STREAMED:
                 prior = task.method not in STREAMED_NOPRIOR
                 if prior not in streamed:
-                    streamed[prior] = (*run_stream(device, prior), time.perf_counter() - start)
-                estimates, speed, seconds = streamed[prior]
-                est = estimates[task.method]
+                    physics = prior and any(t.method in STREAMED_PHYSICS for t in tasks)
+                    streamed[prior] = (*run_stream(device, prior, physics), time.perf_counter() - start)
+                estimates, speeds, physics_s, seconds = streamed[prior]
+                est, speed = estimates[task.method], speeds[task.method]
+                seconds = seconds if task.method in STREAMED_PHYSICS else seconds - physics_s
             else:
                 est, speed = run_method(task.method, device)
                 seconds = time.perf_counter() - start

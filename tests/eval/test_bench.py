@@ -75,16 +75,22 @@ def test_depth_withheld_reaches_every_method_and_is_summarised_apart(clip, monke
 
 
 def test_the_streamed_rows_of_a_recording_come_from_one_stream(clip):
-    """Both streamed methods of a recording: one job, one stream (the same
+    """The streamed methods of a recording: one job, one stream (the same
     latency figures and seconds; two streams would differ in wall time), rows
-    back in task order beside an ordinary task."""
-    tasks = [bench.BenchTask(clip, None, None, 0, m) for m in ("egograph-fixedlag", "triangulate", "egograph-fixedlag-smoothed")]
+    back in task order beside an ordinary task; the causal physics stage
+    follows that stream, its step times beside the stream's latency and its
+    wall time left out of the stream's own seconds."""
+    methods = ("egograph-fixedlag", "triangulate", "egograph-fixedlag-smoothed", "egograph-fixedlag-physics")
+    tasks = [bench.BenchTask(clip, None, None, 0, m) for m in methods]
     rows = bench.run_bench(tasks, jobs=2, progress=False)
     assert [r["method"] for r in rows] == [t.method for t in tasks]
-    causal, smoothed = rows[0], rows[2]
-    assert "error" not in causal and "error" not in smoothed
+    causal, smoothed, physics = rows[0], rows[2], rows[3]
+    assert "error" not in causal and "error" not in smoothed and "error" not in physics
     for key in ("latency_median_ms", "latency_p99_ms", "latency_max_ms", "seconds"):
         assert causal[key] is not None and causal[key] == smoothed[key], key
+    assert physics["latency_median_ms"] == causal["latency_median_ms"] and physics["seconds"] > causal["seconds"]
+    assert physics["physics_step_median_ms"] > 0 and physics["root_residual_rms_pct_bw"] >= 0
+    assert "physics_step_median_ms" not in causal
     assert causal["mpjpe_cm"] != smoothed["mpjpe_cm"]  # the two outputs of the stream
     assert rows[1]["latency_median_ms"] is None
     with pytest.raises(bench.BenchError, match="one recording"):
