@@ -199,6 +199,28 @@ class Truth:
 
 
 @dataclass(frozen=True)
+class Dynamics:
+    """What a physics stage adds to an estimate, at its N frames.
+
+    Attributes:
+        contact_points: (N, P, 3) the points that may push on the floor [m], world.
+        contact_forces: (N, P, 3) the force at each [N], world.
+        com: (N, 3) the body's centre of mass [m], world.
+        root_wrench: (N, 6) the residual root wrench no contact explains
+            (force [N], then moment [N m], in the root's frame); NaN rows
+            where a frame has no dynamics (the ends, gaps).
+        joint_torques: (N, 69) joint torques [N m], 23 joints x 3, each in
+            its segment's frame; NaN where unknown.
+    """
+
+    contact_points: np.ndarray
+    contact_forces: np.ndarray
+    com: np.ndarray
+    root_wrench: np.ndarray
+    joint_torques: np.ndarray
+
+
+@dataclass(frozen=True)
 class Estimate:
     """What an estimator reports, at camera-rate frames.
 
@@ -216,6 +238,8 @@ class Estimate:
             (its stamps minus camera time) per frame, where estimated.
         keypoint_sigma: (N, K) marginal standard deviation [m] of each keypoint
             position (sqrt of the mean eigenvalue), or None.
+        dynamics: the physics stages' forces, centre of mass, residual and
+            torques (:class:`Dynamics`), or None.
     """
 
     method: str
@@ -227,6 +251,7 @@ class Estimate:
     imu_heading_offsets: dict[str, np.ndarray] = field(default_factory=dict)
     keypoint_sigma: np.ndarray | None = None
     imu_clock_offsets: dict[str, np.ndarray] = field(default_factory=dict)
+    dynamics: Dynamics | None = None
 
 
 @dataclass(frozen=True)

@@ -90,7 +90,7 @@ from egograph.body.model import NV, BodyModel
 from egograph.body.symbolic import frame_function
 from egograph.factors.contacts import ContactConfig, ground_plane, sole_points_local
 from egograph.factors.core import BodyBatch
-from egograph.recording import Estimate, Scene
+from egograph.recording import Dynamics, Estimate, Scene
 from egograph.solvers.contact_inference import infer_contacts_from_batch
 
 log = logging.getLogger(__name__)
@@ -198,7 +198,7 @@ class PhysicsResult:
             frame has no dynamics rows (the first and last frames, gaps).
         torques: (N, 69) joint torques [N m] by inverse dynamics (23 joints x 3,
             each in its segment's frame).
-        body_weight_n: M |g| [N].
+        body_weight_n: M |g| [N]; body_height_m: the body's standing height [m].
         friction: the friction coefficient the forces obey.
         windows: each window's solve (the window stage).
         frame_seconds: (N,) each frame's wall time [s] (the per-frame
@@ -214,6 +214,7 @@ class PhysicsResult:
     root_residual: np.ndarray
     torques: np.ndarray
     body_weight_n: float
+    body_height_m: float
     friction: float
     windows: list[WindowStats] = field(default_factory=list)
     frame_seconds: np.ndarray | None = None
@@ -232,21 +233,35 @@ class PhysicsResult:
         }
 
 
+FRICTION_TOLERANCE = 1e-6
+"""A force counts as outside its cone when ``|f_t| / (mu f_n)`` exceeds 1 by more than this."""
+
+
 def physics_summary(res: PhysicsResult) -> dict[str, float]:
-    """The physics stage's own figures: residual root wrench RMS [% of body
-    weight] (force rows) and its largest moment row, the largest
-    ``|f_t| / (mu f_n)`` over loaded points, the mean vertical force over
-    the body weight, and the windows' IPOPT iterations and seconds (the
-    per-frame stage: its step's median and 99th percentile [ms] and restarts)."""
+    """The physics stage's own figures (``../shared/bench/README.md``):
+    the residual root wrench's RMS, force rows in % of the body weight and
+    moment rows in % of body weight x height (and the largest moment row
+    [body weights x 1 m]); the largest ``|f_t| / (mu f_n)`` over loaded
+    points and the share of frames with a loaded point whose ratio exceeds
+    1 [%]; the mean vertical force over the body weight; the windows' IPOPT
+    iterations and seconds (the per-frame stage: its step's median and 99th
+    percentile [ms] and restarts). The vertical force in quiet standing
+    needs the truth: :func:`egograph.eval.metrics.quiet_standing_force_bw`."""
     r = res.root_residual
     f = res.forces
     fn = f[..., 2]
     loaded = fn > 1e-3 * res.body_weight_n
-    ratio = np.linalg.norm(f[..., :2], axis=-1)[loaded] / (res.friction * fn[loaded]) if np.any(loaded) else np.zeros(1)
+    ratio = np.zeros(fn.shape)
+    ratio[loaded] = np.linalg.norm(f[..., :2], axis=-1)[loaded] / (res.friction * fn[loaded])
+    contact_frames = loaded.any(axis=1)
+    violated = (ratio > 1.0 + FRICTION_TOLERANCE).any(axis=1)
+    finite = np.any(np.isfinite(r))
     common = {
         "root_residual_rms_pct_bw": 100.0 * float(np.sqrt(np.nanmean(np.sum(r[:, :3] ** 2, axis=1)))),
-        "root_residual_moment_max_bw_m": float(np.nanmax(np.abs(r[:, 3:]))) if np.any(np.isfinite(r)) else float("nan"),
+        "root_residual_moment_rms_pct_bwh": 100.0 * float(np.sqrt(np.nanmean(np.sum(r[:, 3:] ** 2, axis=1)))) / res.body_height_m,
+        "root_residual_moment_max_bw_m": float(np.nanmax(np.abs(r[:, 3:]))) if finite else float("nan"),
         "friction_ratio_max": float(np.max(ratio)),
+        "friction_violation_pct": 100.0 * float(violated[contact_frames].mean()) if contact_frames.any() else 0.0,
         "vertical_force_mean_bw": float(np.mean(fn.sum(axis=1)) / res.body_weight_n),
     }
     if res.frame_seconds is not None:
@@ -584,6 +599,8 @@ def apply_physics(estimate: Estimate, scene: Scene, config: PhysicsConfig = Phys
     kin = body.forward_kinematics(T, R_local)
     forces = forces_bw * weight
     q = BodyModel.to_q(T, R_local)
+    com = centre_of_mass(body, kin)
+    torques = inverse_dynamics(body, q, estimate.stamps_ns, forces, points, segs)[:, 6:]
     est = Estimate(
         method=PHYSICS_METHOD,
         stamps_ns=estimate.stamps_ns.copy(),
@@ -593,16 +610,18 @@ def apply_physics(estimate: Estimate, scene: Scene, config: PhysicsConfig = Phys
         imu_mountings=dict(estimate.imu_mountings),
         imu_heading_offsets=dict(estimate.imu_heading_offsets),
         imu_clock_offsets=dict(estimate.imu_clock_offsets),
+        dynamics=Dynamics(points, forces, com, residual * weight, torques),
     )
     return PhysicsResult(
         estimate=est,
         forces=forces,
         points=points,
         contact_allowed=allowed,
-        com=centre_of_mass(body, kin),
+        com=com,
         root_residual=residual,
-        torques=inverse_dynamics(body, q, estimate.stamps_ns, forces, points, segs)[:, 6:],
+        torques=torques,
         body_weight_n=weight,
+        body_height_m=body.height,
         friction=config.friction,
         windows=stats,
     )

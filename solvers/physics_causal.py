@@ -70,7 +70,7 @@ from egograph.body import skeleton as sk
 from egograph.body.inertia import segment_inertias
 from egograph.body.model import NV, BodyModel
 from egograph.factors.contacts import ContactConfig, ground_plane, sole_points_local
-from egograph.recording import Estimate, KeypointStream, Scene
+from egograph.recording import Dynamics, Estimate, KeypointStream, Scene
 from egograph.solvers.contact_inference import infer_contacts, sole_heights_and_speeds
 from egograph.solvers.physics import GRAVITY, PhysicsResult, pyramid_edges
 
@@ -377,6 +377,8 @@ def detected_keypoint_sigma(keypoints: dict[str, KeypointStream], stamps_ns: np.
 def result_from_frames(frames: list[CausalFrame], like: Estimate, stage: CausalPhysics) -> PhysicsResult:
     """The :class:`PhysicsResult` of the frames (their stamps ``like``'s), the
     estimate's calibrations carried over from ``like``."""
+    forces, points, com = (np.stack([getattr(f, k) for f in frames]) for k in ("forces", "points", "com"))
+    residual, torques = np.stack([f.residual for f in frames]), np.stack([f.torques for f in frames])
     est = Estimate(
         method=CAUSAL_PHYSICS_METHOD,
         stamps_ns=np.array([f.stamp_ns for f in frames], dtype=np.int64),
@@ -386,16 +388,18 @@ def result_from_frames(frames: list[CausalFrame], like: Estimate, stage: CausalP
         imu_mountings=dict(like.imu_mountings),
         imu_heading_offsets=dict(like.imu_heading_offsets),
         imu_clock_offsets=dict(like.imu_clock_offsets),
+        dynamics=Dynamics(points, forces, com, residual * stage.weight, torques),
     )
     return PhysicsResult(
         estimate=est,
-        forces=np.stack([f.forces for f in frames]),
-        points=np.stack([f.points for f in frames]),
+        forces=forces,
+        points=points,
         contact_allowed=np.stack([f.allowed for f in frames]),
-        com=np.stack([f.com for f in frames]),
-        root_residual=np.stack([f.residual for f in frames]),
-        torques=np.stack([f.torques for f in frames]),
+        com=com,
+        root_residual=residual,
+        torques=torques,
         body_weight_n=stage.weight,
+        body_height_m=stage.body.height,
         friction=stage.config.friction,
         frame_seconds=np.array([f.seconds for f in frames]),
         restarts=stage.restarts,

@@ -152,11 +152,11 @@ def run_method(method: str, rec) -> tuple[object, dict]:
         return prior_estimate(rec), {}
     if method == "egograph-physics":
         from egograph.solvers.batch import BatchConfig, smooth
-        from egograph.solvers.physics import PhysicsConfig, apply_physics, physics_summary
+        from egograph.solvers.physics import PhysicsConfig, apply_physics
 
         kinematic, _ = smooth(rec, BatchConfig(progress=False))
         res = apply_physics(kinematic, rec.scene, PhysicsConfig(progress=False))
-        return res.estimate, physics_summary(res)
+        return res.estimate, physics_fields(res)
     from egograph.eval.baselines import BASELINES
 
     if method not in BASELINES:
@@ -176,7 +176,6 @@ def run_stream(rec, learned_prior: bool = True, physics: bool = False) -> tuple[
         raise BenchError("a method must never see the truth")
     from egograph.solvers.fixed_lag import FixedLagConfig
     from egograph.solvers.graph import enable_learned_prior
-    from egograph.solvers.physics import physics_summary
     from egograph.solvers.physics_causal import CausalPhysicsConfig, StreamPhysics
     from egograph.solvers.replay import stream_recording
 
@@ -196,9 +195,23 @@ def run_stream(rec, learned_prior: bool = True, physics: bool = False) -> tuple[
     if follower is not None:
         res = follower.result(causal)
         estimates[STREAMED_PHYSICS[0]] = res.estimate
-        speeds[STREAMED_PHYSICS[0]] = {**speed, **physics_summary(res)}
+        speeds[STREAMED_PHYSICS[0]] = {**speed, **physics_fields(res)}
         physics_s = float(res.frame_seconds.sum())
     return estimates, speeds, physics_s
+
+
+VERTICAL_FORCE_KEY = "vertical_force_bw_per_frame"
+"""The physics methods' per-frame vertical force over the body weight, in
+their speed fields until :func:`run_tasks` turns it into the
+quiet-standing metric with the truth (it never reaches a row)."""
+
+
+def physics_fields(res) -> dict:
+    """A physics method's fields: :func:`~egograph.solvers.physics.physics_summary`
+    and the per-frame vertical force under :data:`VERTICAL_FORCE_KEY`."""
+    from egograph.solvers.physics import physics_summary
+
+    return {**physics_summary(res), VERTICAL_FORCE_KEY: res.forces[..., 2].sum(axis=1) / res.body_weight_n}
 
 
 def run_task(task: BenchTask) -> dict:
@@ -212,7 +225,7 @@ def run_tasks(tasks: Sequence[BenchTask]) -> list[dict]:
     stream (:func:`run_stream`), whose wall time is each of their
     ``seconds``."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    from egograph.eval.metrics import evaluate
+    from egograph.eval.metrics import evaluate, quiet_standing_force_bw
     from egograph.sim.profile import load_profile
     from egograph.sim.simulate import load_motion, simulate
 
@@ -265,6 +278,10 @@ def run_tasks(tasks: Sequence[BenchTask]) -> list[dict]:
             latency_median_ms=None,
             latency_p99_ms=None,
         )
+        speed = dict(speed)
+        vertical = speed.pop(VERTICAL_FORCE_KEY, None)
+        if vertical is not None:
+            row["quiet_standing_force_bw"] = quiet_standing_force_bw(rec.truth, est.stamps_ns, vertical)
         row.update(speed)
     return rows
 
@@ -484,12 +501,24 @@ def summary_markdown(rows: Sequence[dict], columns: dict[str, str] | None = None
                       "mpjpe_cm": "MPJPE [cm]", "orientation_imu_deg": "IMU bones [deg]", "imu_offset_end_deg": "IMU offset end [deg]"}
         by_level = summarise(sweeps, ("sweep", "sweep_value", "method"), ignore=("seed",))
         out += ["### Robustness sweeps", "", markdown_table(by_level, sweep_cols)]
+    physics = [r for r in main if r.get("root_residual_rms_pct_bw") is not None]
+    if physics:
+        by_method = sorted(summarise(physics, ("method",)), key=lambda r: order.get(r["method"], 99))
+        cols = {k: v for k, v in PHYSICS_COLUMNS.items() if k in ("method", "num_rows") or any(r.get(k) is not None for r in by_method)}
+        out += ["### Physics (methods with dynamics; means)", "", markdown_table(by_method, cols)]
     failed = [r for r in rows if "error" in r]
     if failed:
         out += ["### Failed runs", ""] + [f"- {r['method']} on {r['clip']} (seed {r['seed']}): {r['error']}" for r in failed] + [""]
     out += [DISSERTATION, ""]
     return "\n".join(out)
 
+
+PHYSICS_COLUMNS = {"method": "method", "num_rows": "runs", "root_residual_rms_pct_bw": "residual force [% BW]",
+                   "root_residual_moment_rms_pct_bwh": "residual moment [% BW x h]", "friction_ratio_max": "friction ratio max",
+                   "friction_violation_pct": "over the cone [% contact frames]",
+                   "quiet_standing_force_bw": "quiet-standing force [BW]", "physics_step_median_ms": "step med [ms]",
+                   "physics_step_p99_ms": "step p99 [ms]", "window_seconds_median": "window [s]"}
+"""The physics table's columns (``../shared/bench/README.md``'s physics metrics)."""
 
 SPLIT_COLUMNS = {"split": "split", "method": "method", "num_rows": "runs", "mpjpe_cm": "MPJPE [cm]",
                  "mpjpe_visible_cm": "visible", "mpjpe_occluded_cm": "occluded", "mpjpe_outside_cm": "outside",

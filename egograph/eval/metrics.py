@@ -125,6 +125,7 @@ __all__ = [
     "ground_penetration",
     "foot_skate_mm_per_frame",
     "sole_heights_in_contact_mm",
+    "quiet_standing_force_bw",
     "estimated_contacts",
     "contact_precision_recall_pct",
     "sole_points",
@@ -377,6 +378,33 @@ def foot_skate_mm_per_frame(
     step = np.diff(np.arange(p.shape[0]) if frames is None else np.asarray(frames)) == 1
     counted = step[:, None] & contacts[1:] & contacts[:-1]
     return _mean(speed[counted], MM_PER_M)
+
+
+QUIET_SPEED_MPS = 0.05
+"""The truth's pelvis speed under which a frame with both feet in contact is quiet standing [m/s]."""
+
+
+def quiet_standing_force_bw(truth: Truth, stamps_ns: np.ndarray, vertical_force_bw: np.ndarray) -> float | None:
+    """Mean vertical ground reaction force over the body weight (the
+    protocol's physics metric) on the frames of quiet standing in the
+    truth: both feet in contact and the pelvis slower than
+    :data:`QUIET_SPEED_MPS` (central differences of the truth's pelvis
+    keypoint). ``vertical_force_bw`` (N,) at ``stamps_ns`` (N,); None where
+    the truth has no contacts or no quiet frame.
+    """
+    if truth.contacts is None:
+        return None
+    ti, ei = match_stamps(truth.stamps_ns, stamps_ns)
+    pelvis = truth.keypoints[:, list(sk.KEYPOINTS).index("pelvis")]
+    t = truth.stamps_ns.astype(float) * 1e-9
+    speed = np.full(len(t), np.inf)
+    if len(t) > 2:
+        speed[1:-1] = np.linalg.norm(pelvis[2:] - pelvis[:-2], axis=1) / (t[2:] - t[:-2])
+    quiet = np.asarray(truth.contacts, dtype=bool).all(axis=1) & (np.nan_to_num(speed, nan=np.inf) < QUIET_SPEED_MPS)
+    chosen = quiet[ti]
+    if not chosen.any():
+        return None
+    return float(np.mean(np.asarray(vertical_force_bw, dtype=float)[ei][chosen]))
 
 
 def sole_heights_in_contact_mm(heights_m: np.ndarray, contacts: np.ndarray) -> tuple[float | None, float | None]:

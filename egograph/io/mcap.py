@@ -32,6 +32,9 @@ the others carry one message per entry of their stream::
                                                                     optional imu_clock_offsets [s] (per frame)
     /estimate/configuration         egograph.Configuration          q: Pinocchio configuration (99 floats)
     /estimate/keypoints             egograph.KeypointPositions      positions [m] (world), optional sigma [m]
+    /estimate/dynamics              egograph.Dynamics               optional (a physics stage's): contact_points
+                                                                    [m], contact_forces [N] (world), com [m],
+                                                                    root_wrench [N, N m], joint_torques [N m]
     /truth/calibration           1  egograph.TruthCalibration       segment_names, bone_lengths [m] or null,
                                                                     imu_mountings, imu_heading_offsets [rad]
                                                                     (per IMU sample), imu_world_alignment,
@@ -68,7 +71,7 @@ Conventions in the files:
   wants ``"type": ["number", "null"]`` there.
 * Optional parts are absent channels (``headset``, truth fields set to None)
   or absent fields (``sigma``, truth ``bone_lengths``); an estimate with no
-  frames reads back without ``keypoint_sigma``.
+  frames reads back without ``keypoint_sigma`` and ``dynamics``.
 
 Reading checks everything it returns (see :class:`RecordingError`), values
 no device reports included (:data:`MAX_KEYPOINT_DEPTH_M` and the bounds
@@ -117,6 +120,7 @@ from egograph.recording import (
     SCHEMA_VERSION,
     VISIBLE,
     Box,
+    Dynamics,
     Estimate,
     FisheyeCamera,
     ForeignChannel,
@@ -177,6 +181,7 @@ _IMU = "/imu/{}"
 _ESTIMATE_CALIBRATION = "/estimate/calibration"
 _ESTIMATE_CONFIGURATION = "/estimate/configuration"
 _ESTIMATE_KEYPOINTS = "/estimate/keypoints"
+_ESTIMATE_DYNAMICS = "/estimate/dynamics"
 _TRUTH_CALIBRATION = "/truth/calibration"
 _TRUTH_KEYPOINTS = "/truth/keypoints"
 _TRUTH_SEGMENTS = "/truth/segment_orientations"
@@ -195,6 +200,7 @@ _IMU_SAMPLE = "egograph.ImuSample"
 _ESTIMATE_CALIBRATION_SCHEMA = "egograph.EstimateCalibration"
 _CONFIGURATION = "egograph.Configuration"
 _KEYPOINT_POSITIONS = "egograph.KeypointPositions"
+_DYNAMICS = "egograph.Dynamics"
 _TRUTH_CALIBRATION_SCHEMA = "egograph.TruthCalibration"
 _SEGMENT_ORIENTATIONS = "egograph.SegmentOrientations"
 _KEYPOINT_VISIBILITY = "egograph.KeypointVisibility"
@@ -405,6 +411,19 @@ def _build_schemas() -> dict[str, dict[str, Any]]:
             "3D keypoint positions at one frame.",
             {"positions": _POSITIONS, "sigma": _arr(_num(), "Per keypoint marginal std [m].")},
             optional=("sigma",),
+        ),
+        _message_schema(
+            _DYNAMICS,
+            "What a physics stage adds to an estimate at one frame.",
+            {
+                "contact_points": _arr(_vec3("[m], world."), "The points that may push on the floor (the sole points)."),
+                "contact_forces": _arr(_vec3("[N], world."), "The force at each contact point, in contact_points order."),
+                "com": _vec3("The body's centre of mass [m], world."),
+                "root_wrench": _arr(_num(nullable=True), "Residual root wrench: force [N] then moment [N m], in the "
+                                    "root's frame; null where the frame has no dynamics.", length=6),
+                "joint_torques": _arr(_num(nullable=True), "[N m], 23 joints x 3, each in its segment's frame; "
+                                      "null where unknown.", length=3 * NUM_BONES),
+            },
         ),
         _message_schema(
             _ESTIMATE_CALIBRATION_SCHEMA,
@@ -795,6 +814,17 @@ def _validate_estimate(e: Estimate, rec: Recording) -> None:
         _quaternions(calibration, f"imu_mountings[{imu!r}]", q, shape, one_off=True)
     _validate_imu_series(calibration, rec.rig, e.imu_heading_offsets, lambda imu, a: n, "imu_heading_offsets")
     _validate_imu_series(calibration, rec.rig, e.imu_clock_offsets, lambda imu, a: n, "imu_clock_offsets")
+    if e.dynamics is not None:
+        _validate_dynamics(_Where(_ESTIMATE_DYNAMICS, where.stamps_ns), e.dynamics, n)
+
+
+def _validate_dynamics(where: _Where, d: Dynamics, n: int) -> None:
+    p = np.shape(d.contact_points)[1] if np.ndim(d.contact_points) == 3 else -1
+    _finite(where, "contact_points", d.contact_points, (n, p, 3))
+    _finite(where, "contact_forces", d.contact_forces, (n, p, 3))
+    _finite(where, "com", d.com, (n, 3))
+    _finite(where, "root_wrench", d.root_wrench, (n, 6), allow_nan=True)
+    _finite(where, "joint_torques", d.joint_torques, (n, 3 * NUM_BONES), allow_nan=True)
 
 
 # --------------------------------------------------------------------------
@@ -993,11 +1023,19 @@ def _estimate_streams(e: Estimate, t0: int) -> list[_Stream]:
     keypoints = {"positions": _json_rows(e.keypoints, _vectors_json)}
     if e.keypoint_sigma is not None:
         keypoints["sigma"] = _json_rows(e.keypoint_sigma)
-    return [
+    streams = [
         calibration,
         _frame_stream(_ESTIMATE_CONFIGURATION, _CONFIGURATION, e.stamps_ns, q=_json_rows(e.q)),
         _frame_stream(_ESTIMATE_KEYPOINTS, _KEYPOINT_POSITIONS, e.stamps_ns, **keypoints),
     ]
+    if e.dynamics is not None:
+        d = e.dynamics
+        streams.append(_frame_stream(
+            _ESTIMATE_DYNAMICS, _DYNAMICS, e.stamps_ns,
+            contact_points=_json_rows(d.contact_points, _vectors_json), contact_forces=_json_rows(d.contact_forces, _vectors_json),
+            com=_json_rows(d.com, _vectors_json), root_wrench=_json_rows(d.root_wrench), joint_torques=_json_rows(d.joint_torques),
+        ))  # fmt: skip
+    return streams
 
 
 def _truth_streams(t: Truth, t0: int) -> list[_Stream]:
@@ -1783,6 +1821,7 @@ def _decode_estimate(c: _Contents, rig: Rig, calibration: _Where, doc: dict[str,
     at_keypoints, keypoint_messages = c.frames(_ESTIMATE_KEYPOINTS, _KEYPOINT_POSITIONS, like=where)
     k = len(rig.keypoint_names)
     sigma = _optional_column(at_keypoints, keypoint_messages, "sigma")
+    dynamics = _decode_dynamics(*c.frames(_ESTIMATE_DYNAMICS, _DYNAMICS, like=where)) if c.has(_ESTIMATE_DYNAMICS) else None
     return Estimate(
         method=_get(calibration, doc, "method", str),
         stamps_ns=where.stamps_ns,
@@ -1793,6 +1832,22 @@ def _decode_estimate(c: _Contents, rig: Rig, calibration: _Where, doc: dict[str,
         imu_heading_offsets=_decode_map(calibration, doc, "imu_heading_offsets", _number_list),
         keypoint_sigma=None if sigma is None else _array(at_keypoints, "sigma", sigma, (k,), _FLOAT),
         imu_clock_offsets=_decode_map(calibration, doc, "imu_clock_offsets", _number_list) if "imu_clock_offsets" in doc else {},
+        dynamics=dynamics,
+    )
+
+
+def _decode_dynamics(where: _Where, messages: _Messages) -> Dynamics | None:
+    """The dynamics of the messages; None without any (no frame to carry them)."""
+    if not messages:
+        return None
+    points = _column(where, messages, "contact_points")
+    p = len(points[0]) if points and isinstance(points[0], list) else 0
+    return Dynamics(
+        contact_points=_objects(where, "contact_points", points, _XYZ, (p,)),
+        contact_forces=_object_field(where, messages, "contact_forces", _XYZ, (p,)),
+        com=_object_field(where, messages, "com", _XYZ),
+        root_wrench=_field(where, messages, "root_wrench", (6,), _FLOAT),
+        joint_torques=_field(where, messages, "joint_torques", (3 * NUM_BONES,), _FLOAT),
     )
 
 

@@ -5,7 +5,7 @@
     +------------------------------+-------------------------------------------+
     | 3D: /world (body, truth,     | tabs: total cost per family | one tab per |
     | headset, frustums, IMUs,     | family (its series, one plot each) |      |
-    | floor, scene)                | calibration | contacts                    |
+    | floor, scene, forces)        | calibration | contacts | physics          |
     +--------------+---------------+                                           |
     | camera left  | camera right  |                                           |
     +--------------+---------------+-------------------------------------------+
@@ -58,6 +58,14 @@ def default_blueprint(rig: Rig, families: tuple[str, ...] = tuple(ent.FAMILY_SER
             rrb.TimeSeriesView(origin=ent.CONTACTS_ESTIMATE, name="contact weight (estimate)"),
             rrb.TimeSeriesView(origin=ent.CONTACTS_TRUTH, name="contact (truth)"),
             name="contacts",
+        )
+    )
+    tabs.append(
+        rrb.Vertical(
+            rrb.TimeSeriesView(origin=ent.ROOT_WRENCH, name="residual root wrench [N, N m]"),
+            rrb.TimeSeriesView(origin=ent.VERTICAL_FORCE, name="vertical contact force [N]"),
+            rrb.TimeSeriesView(origin=ent.TORQUES, name="joint torques [N m]"),
+            name="physics",
         )
     )
     return rrb.Blueprint(rrb.Horizontal(spatial, rrb.Tabs(*tabs), column_shares=[3.0, 2.0]))

@@ -20,6 +20,10 @@ the factor families (:data:`FAMILY_SERIES`)::
       /world/estimate/capsules             Capsules3D of the body's collision capsules (optional)
       /world/estimate/feet                 Points3D, each foot's sole centre, green in contact
                                            (the contact weight inferred from the estimate)
+      /world/estimate/forces               Arrows3D, a physics estimate's contact force at each sole
+                                           point (FORCE_SCALE_M_PER_N: 1 mm per N)
+      /world/estimate/com                  Points3D, its centre of mass and the CoM's projection on
+                                           the floor
       /world/estimate/imus/<imu>           Transform3D T_world_imu of the estimate (segment point,
                                            R_world_seg R_seg_imu), TransformAxes3D (static)
       /world/estimate/imus/<imu>/measured  Transform3D: the measured orientation, heading removed,
@@ -42,6 +46,11 @@ the factor families (:data:`FAMILY_SERIES`)::
     /residuals/total/<family>              Scalars: cost 0.5 |r|^2 of the family per frame
     /residuals/<family>/<series>           Scalars, one column per sensor, keypoint or joint
                                            (FAMILY_SERIES; keypoints: /residuals/keypoints/<cam>/<series>)
+    /residuals/physics/root_wrench         Scalars fx, fy, fz [N], mx, my, mz [N m]: a physics
+                                           estimate's residual root wrench (the physics stage's
+                                           residual, beside the factor families')
+    /physics/torques/<joint>               Scalars x, y, z: its joint torques [N m] (segment frame)
+    /physics/vertical_force_n              Scalars: the sum of its contact forces' vertical parts [N]
     /calibration/mounting_deg/<imu>        Scalars x, y, z: rotation vector of R_seg_imu [deg]
     /calibration/heading_deg               Scalars per IMU: heading offset [deg]
     /calibration/mounting_error_deg        Scalars per IMU: angle between estimated and true
@@ -77,6 +86,14 @@ FEET = "/world/estimate/feet"
 TRUTH_KEYPOINTS = "/world/truth/keypoints"
 PRIOR_KEYPOINTS = "/world/prior/keypoints"
 TRUTH_FEET = "/world/truth/feet"
+FORCES = "/world/estimate/forces"
+COM = "/world/estimate/com"
+ROOT_WRENCH = "/residuals/physics/root_wrench"
+VERTICAL_FORCE = "/physics/vertical_force_n"
+TORQUES = "/physics/torques"
+FORCE_SCALE_M_PER_N = 0.001
+"""Length of a contact force's arrow per newton [m]."""
+WRENCH_NAMES = ("fx", "fy", "fz", "mx", "my", "mz")
 CAMERAS = "/cameras"
 RESIDUALS = "/residuals"
 TOTAL = "/residuals/total"
@@ -117,6 +134,10 @@ def imu_measured(name: str) -> str:
 
 def mounting(name: str) -> str:
     return f"{CALIBRATION}/mounting_deg/{name}"
+
+
+def torque(joint: str) -> str:
+    return f"{TORQUES}/{joint}"
 
 
 def total(family: str) -> str:

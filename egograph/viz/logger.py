@@ -38,7 +38,7 @@ from egograph.factors.contacts import ground_plane
 from egograph.factors.core import Linearization
 from egograph.io.atomic import atomic_output
 from egograph.prior.predict import state_from_prediction, with_learned_prior
-from egograph.recording import Estimate, Recording, Rig, Truth
+from egograph.recording import Estimate, Recording, Rig, Scene, Truth
 from egograph.solvers.graph import FactorsConfig, body_batch
 from egograph.solvers.problem import Problem, build_problem
 from egograph.viz import entities as ent
@@ -268,8 +268,36 @@ class ViewerLogger:
             self.log_truth(problem, rec.truth)
         if problem.pose_prior is not None:
             self.log_prior(problem)
+        if estimate is not None and estimate.dynamics is not None:
+            self.log_dynamics(problem, estimate, rec.scene)
         log.info("logged %d frames in %.1f s", T, time.perf_counter() - start)
         return T
+
+    def log_dynamics(self, problem: Problem, estimate: Estimate, scene: Scene) -> None:
+        """A physics estimate's contact forces (arrows at the sole points),
+        centre of mass and its floor projection, residual root wrench and
+        joint torques, at its frames that are ``problem``'s."""
+        d = estimate.dynamics
+        at = np.minimum(np.searchsorted(problem.stamps_ns, estimate.stamps_ns), problem.num_frames - 1)
+        mine = problem.stamps_ns[at] == estimate.stamps_ns
+        if not mine.any():
+            return
+        frames, rows = at[mine], np.nonzero(mine)[0]
+        idx = self._index(frames, problem.stamps_ns[frames])
+        F, P = len(frames), d.contact_points.shape[1]
+        arrows = rr.Arrows3D.columns(origins=d.contact_points[rows].reshape(-1, 3),
+                                     vectors=(d.contact_forces[rows] * ent.FORCE_SCALE_M_PER_N).reshape(-1, 3))  # fmt: skip
+        self.stream.send_columns(ent.FORCES, indexes=idx, columns=arrows.partition(np.full(F, P)))
+        n, offset = ground_plane(scene)
+        com = d.com[rows]
+        ground = com - ((com @ n) - offset)[:, None] * n
+        cols = rr.Points3D.columns(positions=np.stack([com, ground], axis=1).reshape(-1, 3))
+        self.stream.send_columns(ent.COM, indexes=idx, columns=cols.partition(np.full(F, 2)))
+        self._scalars(ent.ROOT_WRENCH, idx, d.root_wrench[rows], ent.WRENCH_NAMES)
+        self._scalars(ent.VERTICAL_FORCE, idx, (d.contact_forces[rows] @ n).sum(axis=1)[:, None], ("vertical",))
+        torques = d.joint_torques[rows].reshape(F, sk.NUM_BONES, 3)
+        for j, joint in enumerate(sk.JOINTS[1:]):
+            self._scalars(ent.torque(joint), idx, torques[:, j], ("x", "y", "z"))
 
     def log_truth(self, problem: Problem, truth: Truth) -> None:
         """The truth on every frame of ``problem``: keypoints, feet and contacts, outlier flags."""

@@ -281,6 +281,20 @@ def test_sole_heights_in_contact_score_a_hovering_foot():
     assert m.sole_heights_in_contact_mm(heights, np.zeros((4, 2), bool)) == (None, None)
 
 
+def test_quiet_standing_force_reads_the_frames_where_the_truth_stands_still():
+    n = 8
+    root = np.zeros((n, 3))
+    root[5:, 0] = 0.1 * np.arange(1, 4)  # walks off at 3 m/s from frame 5
+    contacts = np.ones((n, 2), bool)
+    contacts[2, 1] = False  # one foot lifted at frame 2
+    truth, est, _ = make_pair(*configuration(n, root=root), contacts=contacts)
+    force = np.array([1.0, 0.9, 5.0, 1.1, 1.0, 9.0, 9.0, 9.0])
+    # quiet: frames 1, 3 (both feet, still; the ends have no central difference, 4-7 move)
+    assert m.quiet_standing_force_bw(truth, est.stamps_ns, force) == pytest.approx((0.9 + 1.1) / 2)
+    assert m.quiet_standing_force_bw(replace(truth, contacts=None), est.stamps_ns, force) is None
+    assert m.quiet_standing_force_bw(replace(truth, contacts=np.zeros((n, 2), bool)), est.stamps_ns, force) is None
+
+
 def test_estimated_contacts_follow_the_truths_rule_and_are_scored():
     stamps = np.arange(6) * 33_333_333
     p = np.zeros((6, 1, 1, 3))

@@ -31,6 +31,7 @@ from egograph.io.mcap import (
 from egograph.recording import (
     SCHEMA_VERSION,
     Box,
+    Dynamics,
     Estimate,
     FisheyeCamera,
     ForeignChannel,
@@ -129,6 +130,7 @@ def make_recording(seed: int = 0, n: int = 12) -> Recording:
         imu_heading_offsets={name: rng.normal(size=n) for name in IMUS},
         keypoint_sigma=rng.uniform(0.0, 0.1, (n, k)),
         imu_clock_offsets={name: rng.normal(size=n) * 0.01 for name in IMUS},
+        dynamics=_dynamics(rng, n),
     )
     return Recording(
         rig=rig,
@@ -140,6 +142,13 @@ def make_recording(seed: int = 0, n: int = 12) -> Recording:
         estimate=estimate,
         meta={"subject": "s01", "source": "unit test"},
     )
+
+
+def _dynamics(rng: np.random.Generator, n: int) -> Dynamics:
+    """A physics stage's outputs at n frames, the first frame without dynamics rows."""
+    wrench, torques = rng.normal(size=(n, 6)), rng.normal(size=(n, 3 * NUM_BONES))
+    wrench[:1] = torques[:1] = np.nan
+    return Dynamics(rng.normal(size=(n, 8, 3)), rng.normal(size=(n, 8, 3)), rng.normal(size=(n, 3)), wrench, torques)
 
 
 def assert_same(expected: Any, actual: Any, path: str = "recording") -> None:
@@ -221,8 +230,21 @@ def test_round_trip_of_empty_streams(tmp_path: Path) -> None:
     empty = make_recording(n=0)
     write_recording(tmp_path / "empty.mcap", empty)
     back = read_recording(tmp_path / "empty.mcap")
-    assert back.estimate.keypoint_sigma is None  # no frame to carry it (documented)
-    assert_same(dataclasses.replace(empty, estimate=dataclasses.replace(empty.estimate, keypoint_sigma=None)), back)
+    assert back.estimate.keypoint_sigma is None and back.estimate.dynamics is None  # no frame to carry them (documented)
+    expected = dataclasses.replace(empty.estimate, keypoint_sigma=None, dynamics=None)
+    assert_same(dataclasses.replace(empty, estimate=expected), back)
+
+
+def test_dynamics_are_checked_before_writing(tmp_path: Path, recording: Recording) -> None:
+    d = recording.estimate.dynamics
+    forces = d.contact_forces.copy()
+    forces[2, 3, 1] = np.inf
+    for bad, message in ((dataclasses.replace(d, contact_forces=forces), "contact_forces"),
+                         (dataclasses.replace(d, com=d.com[:-1]), "com has shape"),
+                         (dataclasses.replace(d, root_wrench=np.full_like(d.root_wrench, np.inf)), "root_wrench")):  # fmt: skip
+        with pytest.raises(RecordingError, match=message):
+            write_recording(tmp_path / "bad.mcap", dataclasses.replace(recording, estimate=dataclasses.replace(recording.estimate, dynamics=bad)))
+    assert not (tmp_path / "bad.mcap").exists()
 
 
 def test_truth_and_estimate_can_be_left_out(valid_file: Path, recording: Recording) -> None:

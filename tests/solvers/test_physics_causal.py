@@ -58,6 +58,9 @@ def test_a_body_standing_still_is_carried_by_its_soles():
     assert np.all(fn[~res.contact_allowed] < 1e-6 * weight)
     assert np.min(res.points[..., 2]) > -1e-6
     assert res.estimate.method == "egograph-fixedlag-physics" and res.restarts == 0
+    summary = physics_summary(dataclasses.replace(res, root_residual=res.root_residual[10:], forces=res.forces[10:]))
+    assert summary["friction_violation_pct"] == 0.0 and summary["friction_ratio_max"] <= 1.0 + 1e-6
+    assert summary["root_residual_moment_rms_pct_bwh"] < 2.0 and summary["vertical_force_mean_bw"] == pytest.approx(1.0, abs=0.05)
     assert np.isnan(res.root_residual[0]).all() and np.all(np.isfinite(res.root_residual[1:]))
 
 

@@ -13,6 +13,7 @@ from egograph.viz import ViewerConfig, open_viewer
 from egograph.viz import entities as ent
 from egograph.viz.residuals import estimate_at, estimate_body, linearize_estimate, residuals_at
 
+from viz.conftest import FACTORS
 from viz.rrd_reader import read_rrd
 
 FRAMES = (3, 117, 230)
@@ -191,3 +192,25 @@ def test_the_default_blueprint_shows_every_series(rrd, recording):
     wanted = {ent.WORLD, ent.TOTAL, *(ent.camera(c) for c in cams), *(ent.mounting(p.name) for p in recording.rig.imus)}
     wanted |= {p for f in ent.FAMILY_SERIES for p in ent.family_series_paths(f, cams)}
     assert wanted <= origins, sorted(wanted - origins)
+
+
+def test_a_physics_estimate_shows_its_forces_centre_of_mass_and_torques(tmp_path, recording, estimate):
+    """The causal physics stage on the truth estimate: its dynamics reach
+    the viewer at the estimate's frames (arrows at the soles, 1 mm per N)."""
+    from egograph.solvers.physics_causal import CausalPhysicsConfig, apply_causal_physics
+    from egograph.viz import write_rrd
+
+    phys = apply_causal_physics(estimate, recording.scene, CausalPhysicsConfig(progress=False)).estimate
+    path = tmp_path / "physics.rrd"
+    write_rrd(path, recording, phys, ViewerConfig(factors=FACTORS))
+    logged = read_rrd(path)
+    d, t = phys.dynamics, 117
+    arrows = logged[ent.FORCES]
+    np.testing.assert_allclose(arrows.at("origins", t), d.contact_points[t], atol=1e-5)
+    np.testing.assert_allclose(arrows.at("vectors", t), d.contact_forces[t] * ent.FORCE_SCALE_M_PER_N, atol=1e-5)
+    com = np.array(logged[ent.COM].at("positions", t))
+    np.testing.assert_allclose(com[0], d.com[t], atol=1e-5)
+    assert com[1][2] == pytest.approx(0.0, abs=1e-6) and np.allclose(com[1][:2], d.com[t, :2], atol=1e-5)
+    assert logged[ent.ROOT_WRENCH].static["names"] == list(ent.WRENCH_NAMES)
+    assert {ent.torque(j) for j in sk.JOINTS[1:]} <= set(logged) and ent.VERTICAL_FORCE in logged
+    assert len(logged[ent.FORCES].rows["vectors"]) == len(phys.stamps_ns)
