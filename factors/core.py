@@ -354,6 +354,15 @@ def tile_columns(used: np.ndarray) -> np.ndarray:
     return np.where(np.take_along_axis(used, order, axis=1), order, -1).astype(np.int64)
 
 
+def load_compiled_kernels() -> None:
+    """Start numba in this process by calling one (cached) kernel: the
+    first compiled call in a process loads numba's runtime, about 0.5 s
+    here, which a stream would otherwise pay on its first frame
+    (:class:`~egograph.solvers.fixed_lag.FixedLagEstimator` calls this when
+    it is made). The other kernels' cached code then loads in milliseconds."""
+    _used_columns(np.zeros((1, 1, 1)), np.full((1, 1), -1, dtype=np.int64))
+
+
 @njit(cache=True)
 def _used_columns(J, groups):
     """(G, dim) bool: the columns non-zero (or NaN) in any item's rows of each group."""

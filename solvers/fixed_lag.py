@@ -83,7 +83,7 @@ import numpy as np
 from egograph import keys, lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
-from egograph.factors.core import CALIBRATION_DIM, CalibrationState, Linearization
+from egograph.factors.core import CALIBRATION_DIM, CalibrationState, Linearization, load_compiled_kernels
 from egograph.factors.contacts import NUM_FEET, ContactConfig
 from egograph.factors.imu_acceleration import imu_point
 from egograph.factors.imu_orientation import placement_segment
@@ -357,6 +357,7 @@ class FixedLagEstimator:
     def __init__(self, rig: Rig, body: BodyModel | None = None, config: FixedLagConfig = FixedLagConfig(), scene: Scene = Scene()):
         if list(rig.keypoint_names) != list(sk.KEYPOINTS):
             raise ProblemError(f"rig keypoints {rig.keypoint_names} differ from the body's {sk.KEYPOINTS}")
+        load_compiled_kernels()  # before the first frame, not during it
         self.rig = rig
         self.config = config
         self.scene = scene

@@ -69,6 +69,18 @@ def test_stream_outputs_every_frame_causally_and_smoothed(rec, streamed):
     assert stats.latency_ms["median"] > 0
 
 
+def test_the_estimator_loads_the_compiled_kernels_before_its_first_frame(rec):
+    """Numba's runtime loads on a process's first compiled call (about 0.5 s):
+    making the estimator does it, so the stream's first frame does not."""
+    import numba
+
+    from egograph.factors.core import _used_columns
+
+    FixedLagEstimator(rec.rig, None, FixedLagConfig(), rec.scene)
+    warm = (numba.types.Array(numba.float64, 3, "C"), numba.types.Array(numba.int64, 2, "C"))
+    assert warm in _used_columns.signatures
+
+
 def test_isam2_and_batch_backends_agree_when_the_lag_covers_the_clip(rec):
     short = first_seconds(rec, 1.0)
     whole = 10.0
