@@ -395,7 +395,7 @@ def quiet_standing_force_bw(truth: Truth, stamps_ns: np.ndarray, vertical_force_
     if truth.contacts is None:
         return None
     ti, ei = match_stamps(truth.stamps_ns, stamps_ns)
-    pelvis = truth.keypoints[:, list(sk.KEYPOINTS).index("pelvis")]
+    pelvis = truth.keypoints[:, sk.KEYPOINTS.index("pelvis")]
     t = truth.stamps_ns.astype(float) * 1e-9
     speed = np.full(len(t), np.inf)
     if len(t) > 2:

@@ -34,6 +34,7 @@ import rerun as rr
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
+from egograph.eval.metrics import match_stamps
 from egograph.factors.contacts import ground_plane
 from egograph.factors.core import Linearization
 from egograph.io.atomic import atomic_output
@@ -278,11 +279,7 @@ class ViewerLogger:
         centre of mass and its floor projection, residual root wrench and
         joint torques, at its frames that are ``problem``'s."""
         d = estimate.dynamics
-        at = np.minimum(np.searchsorted(problem.stamps_ns, estimate.stamps_ns), problem.num_frames - 1)
-        mine = problem.stamps_ns[at] == estimate.stamps_ns
-        if not mine.any():
-            return
-        frames, rows = at[mine], np.nonzero(mine)[0]
+        frames, rows = match_stamps(problem.stamps_ns, estimate.stamps_ns)
         idx = self._index(frames, problem.stamps_ns[frames])
         F, P = len(frames), d.contact_points.shape[1]
         arrows = rr.Arrows3D.columns(origins=d.contact_points[rows].reshape(-1, 3),
