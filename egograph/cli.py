@@ -207,6 +207,17 @@ def cmd_smooth(args: argparse.Namespace) -> int:
         rec, args.iterations, progress=not args.no_progress, linear_solver=args.linear_solver, workers=args.workers or 0,
         learned_prior=args.learned_prior,
     )
+    summary = _solve_summary(est, report, seconds)
+    if args.physics:
+        from egograph.solvers.physics import PhysicsConfig, apply_physics, physics_summary
+
+        start = time.perf_counter()
+        res = apply_physics(est, rec.scene, PhysicsConfig(progress=not args.no_progress))
+        figures = physics_summary(res)
+        est = res.estimate
+        summary += (f"; then the physics stage ({len(res.windows)} windows, {time.perf_counter() - start:.1f} s): residual root "
+                    f"wrench RMS {figures['root_residual_rms_pct_bw']:.3g} % of body weight, friction ratio at most "
+                    f"{figures['friction_ratio_max']:.3f}")  # fmt: skip
     write_recording(args.out, dataclasses.replace(rec, estimate=est))
     outputs = [str(args.out)]
     if args.bvh is not None:
@@ -220,7 +231,7 @@ def cmd_smooth(args: argparse.Namespace) -> int:
 
         write_rrd(args.rrd, rec, est)
         outputs.append(str(args.rrd))
-    print(f"{args.recording} -> {', '.join(outputs)}: {_solve_summary(est, report, seconds)}")
+    print(f"{args.recording} -> {', '.join(outputs)}: {summary}")
     if rec.truth is not None:
         metrics = evaluate(rec.truth, est, scene=rec.scene, rig=rec.rig)
         print("accuracy against the recording's own truth (not used by the smoother):")
@@ -234,6 +245,8 @@ def _smooth_many(args: argparse.Namespace) -> int:
     for flag in ("bvh", "rrd", "export"):
         if getattr(args, flag) is not None:
             raise CliError(f"--{flag} is for one recording; many recordings write their MCAP estimates only")
+    if args.physics:
+        raise CliError("--physics is for one recording (run 'egograph physics' on each estimate)")
     if args.force:
         raise CliError("--force is for one recording; many recordings never write over an input")
     if args.address is not None and args.executor != "ray":
@@ -878,6 +891,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write the estimate beside --out as <stem>.smpl.npz (SMPL/AMASS), <stem>.c3d, "
                         "<stem>.trc and <stem>.mot (OpenSim): a comma-separated subset")
     p.add_argument("--iterations", type=int, default=None, help="LM iterations at most (default: BatchConfig's)")
+    p.add_argument("--physics", action="store_true",
+                   help="then the optimal-control physics stage on the estimate (as 'egograph physics'; slow: about a frame per "
+                        "second): --out, --bvh, --export and --rrd get its estimate (method egograph-physics)")
     p.add_argument("--lenient", action="store_true",
                    help="drop the recording's bad messages (counted, logged) instead of refusing it")
     p.add_argument("--linear-solver", choices=LINEAR_SOLVERS, default="banded",

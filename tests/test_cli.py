@@ -175,6 +175,22 @@ def test_physics_causal_writes_the_per_frame_stage(smoothed, tmp_path, capsys):
     assert r["physics_step_median_ms"] > 0 and len(r["contact_forces_n"]) == len(est.stamps_ns)
 
 
+def test_smooth_with_physics_writes_the_physics_stages_estimate(smoothed, tmp_path, capsys):
+    """A 0.4 s recording (one physics window: its NLP builds in about 20 s)."""
+    from egograph.io.mcap import write_recording
+    from test_fuzz import crop
+
+    short = tmp_path / "short.mcap"
+    write_recording(short, crop(read_recording(smoothed[0]), 0.4))
+    out = tmp_path / "phys.mcap"
+    assert main(["smooth", str(short), "--out", str(out), "--physics", "--iterations", "3", "--no-progress"]) == 0
+    assert "then the physics stage (1 windows" in capsys.readouterr().out
+    est = read_recording(out).estimate
+    assert est.method == "egograph-physics" and est.dynamics is not None and len(est.dynamics.com) == len(est.stamps_ns)
+    assert main(["smooth", str(tmp_path), "--out-dir", str(tmp_path / "many"), "--physics"]) == 2
+    assert "--physics is for one recording" in capsys.readouterr().err
+
+
 def test_smooth_refuses_no_workers_before_reading(tmp_path, capsys):
     missing = tmp_path / "never_read.mcap"  # not read: the option is refused first
     assert main(["smooth", str(missing), "--out", str(tmp_path / "est.mcap"), "--workers", "0", "--no-progress"]) == 2
