@@ -246,7 +246,8 @@ def physics_summary(res: PhysicsResult) -> dict[str, float]:
     1 [%]; the mean vertical force over the body weight; the windows' IPOPT
     iterations and seconds (the per-frame stage: its step's median and 99th
     percentile [ms] and restarts). The vertical force in quiet standing
-    needs the truth: :func:`egograph.eval.metrics.quiet_standing_force_bw`."""
+    needs the truth: :func:`egograph.eval.metrics.evaluate` reads it from
+    the estimate's :class:`~egograph.recording.Dynamics`."""
     r = res.root_residual
     f = res.forces
     fn = f[..., 2]

@@ -152,11 +152,11 @@ def run_method(method: str, rec) -> tuple[object, dict]:
         return prior_estimate(rec), {}
     if method == "egograph-physics":
         from egograph.solvers.batch import BatchConfig, smooth
-        from egograph.solvers.physics import PhysicsConfig, apply_physics
+        from egograph.solvers.physics import PhysicsConfig, apply_physics, physics_summary
 
         kinematic, _ = smooth(rec, BatchConfig(progress=False))
         res = apply_physics(kinematic, rec.scene, PhysicsConfig(progress=False))
-        return res.estimate, physics_fields(res)
+        return res.estimate, physics_summary(res)
     from egograph.eval.baselines import BASELINES
 
     if method not in BASELINES:
@@ -176,6 +176,7 @@ def run_stream(rec, learned_prior: bool = True, physics: bool = False) -> tuple[
         raise BenchError("a method must never see the truth")
     from egograph.solvers.fixed_lag import FixedLagConfig
     from egograph.solvers.graph import enable_learned_prior
+    from egograph.solvers.physics import physics_summary
     from egograph.solvers.physics_causal import CausalPhysicsConfig, StreamPhysics
     from egograph.solvers.replay import stream_recording
 
@@ -195,23 +196,9 @@ def run_stream(rec, learned_prior: bool = True, physics: bool = False) -> tuple[
     if follower is not None:
         res = follower.result(causal)
         estimates[STREAMED_PHYSICS[0]] = res.estimate
-        speeds[STREAMED_PHYSICS[0]] = {**speed, **physics_fields(res)}
+        speeds[STREAMED_PHYSICS[0]] = {**speed, **physics_summary(res)}
         physics_s = float(res.frame_seconds.sum())
     return estimates, speeds, physics_s
-
-
-VERTICAL_FORCE_KEY = "vertical_force_bw_per_frame"
-"""The physics methods' per-frame vertical force over the body weight, in
-their speed fields until :func:`run_tasks` turns it into the
-quiet-standing metric with the truth (it never reaches a row)."""
-
-
-def physics_fields(res) -> dict:
-    """A physics method's fields: :func:`~egograph.solvers.physics.physics_summary`
-    and the per-frame vertical force under :data:`VERTICAL_FORCE_KEY`."""
-    from egograph.solvers.physics import physics_summary
-
-    return {**physics_summary(res), VERTICAL_FORCE_KEY: res.forces[..., 2].sum(axis=1) / res.body_weight_n}
 
 
 def run_task(task: BenchTask) -> dict:
@@ -225,7 +212,7 @@ def run_tasks(tasks: Sequence[BenchTask]) -> list[dict]:
     stream (:func:`run_stream`), whose wall time is each of their
     ``seconds``."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    from egograph.eval.metrics import evaluate, quiet_standing_force_bw
+    from egograph.eval.metrics import evaluate
     from egograph.sim.profile import load_profile
     from egograph.sim.simulate import load_motion, simulate
 
@@ -278,10 +265,6 @@ def run_tasks(tasks: Sequence[BenchTask]) -> list[dict]:
             latency_median_ms=None,
             latency_p99_ms=None,
         )
-        speed = dict(speed)
-        vertical = speed.pop(VERTICAL_FORCE_KEY, None)
-        if vertical is not None:
-            row["quiet_standing_force_bw"] = quiet_standing_force_bw(rec.truth, est.stamps_ns, vertical)
         row.update(speed)
     return rows
 

@@ -88,6 +88,10 @@ non-finite truth or estimate is skipped; a mean over nothing is ``None``):
   minus true time), where both are given; ``imu_clock_end_ms``: their mean.
 * **Bone length [cm]** ``bone_length_cm``: mean absolute difference over
   the 23 bones, when truth and estimate both have them.
+* **Quiet-standing force [body weights]** ``quiet_standing_force_bw``, for
+  an estimate with a physics stage's ``dynamics``: its contact forces'
+  vertical part over the body weight on the truth's quiet-standing frames
+  (:func:`quiet_standing_force_bw`).
 """
 
 from __future__ import annotations
@@ -379,6 +383,9 @@ def foot_skate_mm_per_frame(
     counted = step[:, None] & contacts[1:] & contacts[:-1]
     return _mean(speed[counted], MM_PER_M)
 
+
+GRAVITY_MPS2 = 9.81
+"""|g| [m/s^2]: a body weight is its mass times this (as the physics stages weigh it)."""
 
 QUIET_SPEED_MPS = 0.05
 """The truth's pelvis speed under which a frame with both feet in contact is quiet standing [m/s]."""
@@ -706,6 +713,12 @@ def evaluate(
                 if sk.SEGMENT_INDEX.get(p.segment) in sk.PRIMARY_CHILD}
     row.update(_calibration_metrics(truth, estimate, calibration_times_s, imu_axes))
     row["bone_length_cm"] = bone_length_error_cm(estimate.bone_lengths, truth.bone_lengths)
+    if estimate.dynamics is not None:  # a physics stage's: its forces' vertical part over the body weight
+        normal = np.asarray(scene.ground_normal, dtype=float) / np.linalg.norm(scene.ground_normal)
+        vertical = np.asarray(estimate.dynamics.contact_forces) @ normal
+        row["quiet_standing_force_bw"] = quiet_standing_force_bw(
+            truth, estimate.stamps_ns, vertical.sum(axis=1) / (est_body.total_mass * GRAVITY_MPS2)
+        )
     return row
 
 

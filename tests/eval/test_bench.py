@@ -91,7 +91,7 @@ def test_the_streamed_rows_of_a_recording_come_from_one_stream(clip):
     assert physics["latency_median_ms"] == causal["latency_median_ms"] and physics["seconds"] > causal["seconds"]
     assert physics["physics_step_median_ms"] > 0 and physics["root_residual_rms_pct_bw"] >= 0
     assert "physics_step_median_ms" not in causal
-    assert "quiet_standing_force_bw" in physics and bench.VERTICAL_FORCE_KEY not in physics  # the metric, not the series
+    assert "quiet_standing_force_bw" in physics and "quiet_standing_force_bw" not in causal  # the metric of estimates with dynamics
     assert "### Physics (methods with dynamics; means)" in bench.summary_markdown(rows)
     assert causal["mpjpe_cm"] != smoothed["mpjpe_cm"]  # the two outputs of the stream
     assert rows[1]["latency_median_ms"] is None

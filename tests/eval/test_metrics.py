@@ -11,7 +11,7 @@ from egograph.body import skeleton as sk
 from egograph.body.geometry import rest_pose_root_height
 from egograph.body.model import BodyModel
 from egograph.eval import metrics as m
-from egograph.recording import OCCLUDED, OUTSIDE, VISIBLE, Estimate, Scene, Truth
+from egograph.recording import OCCLUDED, OUTSIDE, VISIBLE, Dynamics, Estimate, Scene, Truth
 
 rng = np.random.default_rng(3)
 BODY = BodyModel.template()
@@ -293,6 +293,13 @@ def test_quiet_standing_force_reads_the_frames_where_the_truth_stands_still():
     assert m.quiet_standing_force_bw(truth, est.stamps_ns, force) == pytest.approx((0.9 + 1.1) / 2)
     assert m.quiet_standing_force_bw(replace(truth, contacts=None), est.stamps_ns, force) is None
     assert m.quiet_standing_force_bw(replace(truth, contacts=np.zeros((n, 2), bool)), est.stamps_ns, force) is None
+    # through evaluate, from a physics estimate's dynamics [N]
+    weight = BODY.total_mass * m.GRAVITY_MPS2
+    forces = np.zeros((n, 8, 3))
+    forces[:, :, 2] = force[:, None] * weight / 8
+    dynamics = Dynamics(np.zeros((n, 8, 3)), forces, np.zeros((n, 3)), np.full((n, 6), np.nan), np.zeros((n, 69)))
+    assert m.evaluate(truth, replace(est, dynamics=dynamics))["quiet_standing_force_bw"] == pytest.approx((0.9 + 1.1) / 2)
+    assert "quiet_standing_force_bw" not in m.evaluate(truth, est)
 
 
 def test_estimated_contacts_follow_the_truths_rule_and_are_scored():
