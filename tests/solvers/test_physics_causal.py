@@ -13,7 +13,6 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.factors.contacts import sole_points_local
-from egograph.io.retarget import fit_configuration
 from egograph.recording import Estimate, Scene
 from egograph.sim.profile import load_profile
 from egograph.sim.simulate import load_motion, simulate
@@ -25,6 +24,8 @@ from egograph.solvers.physics_causal import (
     apply_causal_physics,
     detected_keypoint_sigma,
 )
+
+from viz.conftest import truth_estimate
 
 CONFIG = CausalPhysicsConfig(progress=False)
 FRAME_NS = 33_333_333
@@ -101,18 +102,12 @@ def test_a_body_without_support_is_reported():
 
 @pytest.fixture(scope="module")
 def walk():
-    """A simulated walk and its truth as a kinematic estimate (the template
-    body with the true bone lengths fitted to the true keypoints and
-    rotations), its keypoints jittered by 1 cm as a stream's are."""
+    """A simulated walk and its truth as a kinematic estimate, its keypoints
+    jittered by 1 cm as a stream's are."""
     rec = simulate(load_motion("procedural:8"), load_profile(None), seed=1)
-    t = rec.truth
-    body = BodyModel.template().with_bone_lengths(t.bone_lengths)
-    fit = fit_configuration(body, t.keypoints, joints=sk.KEYPOINT_JOINTS, R_target=lie.quat_to_matrix(t.q_world_segment),
-                            rotation_weight_m=0.1)  # fmt: skip
-    q = BodyModel.to_q(fit.T_world_pelvis, fit.R_local)
-    keypoints = body.forward_kinematics(fit.T_world_pelvis, fit.R_local).keypoints()
-    keypoints += np.random.default_rng(0).normal(0.0, 0.01, keypoints.shape)
-    return rec, Estimate(method="test", stamps_ns=t.stamps_ns, q=q, keypoints=keypoints, bone_lengths=t.bone_lengths.copy())
+    est = truth_estimate(rec)
+    keypoints = est.keypoints + np.random.default_rng(0).normal(0.0, 0.01, est.keypoints.shape)
+    return rec, dataclasses.replace(est, keypoints=keypoints)
 
 
 def test_each_frame_depends_only_on_the_frames_before(walk):
