@@ -15,6 +15,11 @@ the detections, then inverse kinematics of the template body.
    safer start than a stale or false detection.
 4. :func:`egograph.io.retarget.fit_configuration` fits the template body
    (bone lengths scaled to the height implied by the headset) to the points.
+   Where its feet then hover clear of the floor, its thighs and shanks are
+   scaled until it stands (:func:`legs_to_the_floor`): the template's leg
+   proportions are not the wearer's, and where the cameras never see the
+   legs nothing else would tell the solver, whose contacts start only at
+   soles near the floor.
 5. The upper arms and thighs turn about their own axes so that a bent
    elbow or knee bends in its hinge plane (:func:`turn_to_hinge_planes`);
    the forearms and shanks keep their rotations.
@@ -64,6 +69,7 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.limits import HINGE_LIMITS, hinge_angles
 from egograph.body.model import BodyModel
+from egograph.factors.contacts import ground_plane, sole_heights, sole_points_local
 from egograph.factors.core import CalibrationState
 from egograph.factors.headset import HeadsetConfig
 from egograph.factors.imu_orientation import CalibrationPriorConfig
@@ -81,11 +87,24 @@ class InitConfig:
     start_from_learned_prior: where the problem carries the learned prior's
         prediction, the inverse kinematics starts from its joint rotations
         instead of the rest pose (the joints no target reaches stay there).
+    support_percentile: :func:`legs_to_the_floor` puts this percentile over
+        the frames of the lowest sole point's height on the floor [%] (a low
+        one: the frames of standing on a straight leg; None: the template's
+        legs as they are), where that percentile is above ``support_gate_m``.
+    support_gate_m: the height [m] above which it does so: 5 cm, the
+        contact decision's 3 cm plus four of its widths (a sole there weighs
+        under 2 % as planted): a first guess above it in nine frames of ten
+        has next to none where a contact could start.
+    support_scale_bounds: the least and the most it scales the legs by [-]
+        (at least 1: :func:`legs_to_the_floor` says why it never shortens them).
     """
 
     max_range_m: float = 2.5
     median_window: int = 5
     start_from_learned_prior: bool = True
+    support_percentile: float | None = 10.0
+    support_gate_m: float = 0.05
+    support_scale_bounds: tuple[float, float] = (1.0, 1.25)
 
 
 def detected_points(problem, config: InitConfig = InitConfig()) -> tuple[np.ndarray, np.ndarray]:
@@ -187,7 +206,83 @@ def initialise(
     kin = body.forward_kinematics(fit.T_world_pelvis, R_local)
     calib = initial_calibration(problem, kin.R_world_seg, calibration_prior)
     _log_calibration(problem, calib)
-    return State(fit.T_world_pelvis, R_local, body.bone_lengths, calib)
+    lengths = legs_to_the_floor(body, fit.T_world_pelvis, R_local, problem.scene, config)
+    return State(fit.T_world_pelvis, R_local, lengths, calib)
+
+
+LEG_BONES = tuple(sk.BONE_NAMES.index(f"{s}_{a}->{s}_{b}") for s in "lr" for a, b in (("hip", "knee"), ("knee", "ankle")))
+"""The thighs and shanks (bone indices), which :func:`legs_to_the_floor` scales."""
+
+
+def legs_to_the_floor(body: BodyModel, T_world_pelvis: np.ndarray, R_local: np.ndarray, scene, config: InitConfig) -> np.ndarray:
+    """(23,) bone lengths [m]: ``body``'s, with its thighs and shanks scaled
+    by one factor ``s`` so that the first guess stands on the floor where it
+    hovers clear of every contact.
+
+    With ``h_t`` the lowest of the eight sole points' heights above the
+    floor in frame t and ``h`` its ``support_percentile``-th percentile over
+    the frames (frame t*): if ``h > support_gate_m``, ``s <- s (1 + h / e)``
+    with ``e`` the hip's height above the ankle in t* (the legs' vertical
+    extent that ``s`` scales), three times, ``s`` kept within
+    ``support_scale_bounds``; otherwise ``s = 1``.
+
+    Why: the template's legs are 0.228 of the body height each (thigh,
+    shank); the Bandai performers' are 0.25-0.26 at the same head height,
+    9 cm longer together. Where the cameras never see the knees and ankles,
+    the first guess's feet hover that high, no contact is ever inferred (a
+    sole counts from 3 cm), and the solve keeps the short legs
+    (egovip-realistic raise-up-left-hand, seed 15: sole height in contact
+    94 mm, MPJPE 4.62 cm; 1.1 mm and 3.18 cm with this). Below the gate the
+    solve brings the feet down itself from the frames whose soles come
+    within reach, and lengthening those legs too made the ideal profile's
+    estimates a little worse; nor are legs ever shortened: a first guess
+    with its soles in the floor still has its contacts, and its pose is as
+    likely wrong as its lengths (``docs/decisions.md`` "Legs that reach the
+    floor")."""
+    lengths = body.bone_lengths.copy()
+    if config.support_percentile is None or T_world_pelvis.shape[0] == 0:
+        return lengths
+    n, offset = ground_plane(scene)
+    lo, hi = config.support_scale_bounds
+    hip_ankle = np.array([sk.JOINT_INDEX["l_hip"], sk.JOINT_INDEX["l_ankle"]])
+    scale, before = 1.0, None
+    for _ in range(3):
+        scaled = lengths.copy()
+        scaled[list(LEG_BONES)] *= scale
+        legs = body.with_bone_lengths(scaled)
+        kin = legs.forward_kinematics(T_world_pelvis, R_local)
+        segments, p_seg = sole_points_local(legs)
+        lowest = sole_heights(kin.points(segments, p_seg), n, offset).min(axis=-1)  # (T,)
+        t = int(np.argsort(lowest)[min(int(len(lowest) * config.support_percentile / 100.0), len(lowest) - 1)])
+        if before is None:
+            before = float(lowest[t])
+            if before <= config.support_gate_m:
+                return lengths
+        hip, ankle = kin.points(hip_ankle, np.zeros((2, 3)))[t]
+        extent = max(float((hip - ankle) @ n), 0.3)
+        scale = float(np.clip(scale * (1.0 + lowest[t] / extent), lo, hi))
+    lengths[list(LEG_BONES)] *= scale
+    log.info("legs scaled by %.3f to stand on the floor (the lowest sole's %g-th percentile was %.1f mm up)", scale, config.support_percentile, 1e3 * before)
+    return lengths
+    n, offset = ground_plane(scene)
+    lo, hi = config.support_scale_bounds
+    hip_ankle = np.array([sk.JOINT_INDEX["l_hip"], sk.JOINT_INDEX["l_ankle"]])
+    scale, before = 1.0, None
+    for _ in range(3):
+        scaled = lengths.copy()
+        scaled[list(LEG_BONES)] *= scale
+        legs = body.with_bone_lengths(scaled)
+        kin = legs.forward_kinematics(T_world_pelvis, R_local)
+        segments, p_seg = sole_points_local(legs)
+        lowest = sole_heights(kin.points(segments, p_seg), n, offset).min(axis=-1)  # (T,)
+        t = int(np.argsort(lowest)[min(int(len(lowest) * config.support_percentile / 100.0), len(lowest) - 1)])
+        hip, ankle = kin.points(hip_ankle, np.zeros((2, 3)))[t]
+        extent = max(float((hip - ankle) @ n), 0.3)
+        before = lowest[t] if before is None else before
+        scale = float(np.clip(scale * (1.0 + lowest[t] / extent), lo, hi))
+    lengths[list(LEG_BONES)] *= scale
+    log.info("legs scaled by %.3f to stand on the floor (the lowest sole's %g-th percentile was %.1f mm up)", scale, config.support_percentile, 1e3 * before)
+    return lengths
 
 
 HINGE_BEND_SINES = (np.sin(np.deg2rad(5.0)), np.sin(np.deg2rad(20.0)))

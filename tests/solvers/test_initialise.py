@@ -125,3 +125,34 @@ def test_bent_hinges_are_turned_into_their_planes_and_nothing_moves():
     assert bent.sum() > 100 and np.degrees(np.abs(side_before[bent])).max() > 30.0
     assert np.degrees(np.abs(side[bent])).max() < 1e-6
     np.testing.assert_allclose(turned[straight], R_local[straight], atol=1e-12)
+
+
+def test_legs_are_scaled_until_the_body_stands_on_the_floor():
+    """A standing body whose template legs end 8 cm above the floor (a wearer
+    with longer legs than the template's) gets its thighs and shanks
+    stretched until the soles touch it, and nothing else changes; 3 cm above
+    the floor (within reach of the contacts), 3 cm in it, or without the
+    rule, the legs stay as they are."""
+    from egograph.body.geometry import rest_pose_root_height
+    from egograph.factors.contacts import ground_plane, sole_heights, sole_points_local
+    from egograph.recording import Scene
+    from egograph.solvers.initialise import LEG_BONES, InitConfig, legs_to_the_floor
+
+    body, scene = BodyModel.template(1.7), Scene()
+    R_local = np.tile(np.eye(3), (20, sk.NUM_BONES, 1, 1))
+    legs_bones = list(LEG_BONES)
+    for lift in (0.08, 0.03, -0.03):
+        T = np.tile(np.eye(4), (20, 1, 1))
+        T[:, 2, 3] = rest_pose_root_height(body) + lift + np.linspace(0.0, 0.04, 20)  # most frames higher still
+        lengths = legs_to_the_floor(body, T, R_local, scene, InitConfig())
+        np.testing.assert_array_equal(legs_to_the_floor(body, T, R_local, scene, InitConfig(support_percentile=None)), body.bone_lengths)
+        if lift < InitConfig().support_gate_m:
+            np.testing.assert_array_equal(lengths, body.bone_lengths)
+            continue
+        others = np.setdiff1d(np.arange(sk.NUM_BONES), legs_bones)
+        np.testing.assert_array_equal(lengths[others], body.bone_lengths[others])
+        assert np.all(lengths[legs_bones] > body.bone_lengths[legs_bones])
+        legs = body.with_bone_lengths(lengths)
+        segments, p_seg = sole_points_local(legs)
+        lowest = sole_heights(legs.forward_kinematics(T, R_local).points(segments, p_seg), *ground_plane(scene)).min(axis=-1)
+        assert abs(np.percentile(lowest, 10)) < 2e-3, np.percentile(lowest, 10)
