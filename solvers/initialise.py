@@ -264,25 +264,6 @@ def legs_to_the_floor(body: BodyModel, T_world_pelvis: np.ndarray, R_local: np.n
     lengths[list(LEG_BONES)] *= scale
     log.info("legs scaled by %.3f to stand on the floor (the lowest sole's %g-th percentile was %.1f mm up)", scale, config.support_percentile, 1e3 * before)
     return lengths
-    n, offset = ground_plane(scene)
-    lo, hi = config.support_scale_bounds
-    hip_ankle = np.array([sk.JOINT_INDEX["l_hip"], sk.JOINT_INDEX["l_ankle"]])
-    scale, before = 1.0, None
-    for _ in range(3):
-        scaled = lengths.copy()
-        scaled[list(LEG_BONES)] *= scale
-        legs = body.with_bone_lengths(scaled)
-        kin = legs.forward_kinematics(T_world_pelvis, R_local)
-        segments, p_seg = sole_points_local(legs)
-        lowest = sole_heights(kin.points(segments, p_seg), n, offset).min(axis=-1)  # (T,)
-        t = int(np.argsort(lowest)[min(int(len(lowest) * config.support_percentile / 100.0), len(lowest) - 1)])
-        hip, ankle = kin.points(hip_ankle, np.zeros((2, 3)))[t]
-        extent = max(float((hip - ankle) @ n), 0.3)
-        before = lowest[t] if before is None else before
-        scale = float(np.clip(scale * (1.0 + lowest[t] / extent), lo, hi))
-    lengths[list(LEG_BONES)] *= scale
-    log.info("legs scaled by %.3f to stand on the floor (the lowest sole's %g-th percentile was %.1f mm up)", scale, config.support_percentile, 1e3 * before)
-    return lengths
 
 
 HINGE_BEND_SINES = (np.sin(np.deg2rad(5.0)), np.sin(np.deg2rad(20.0)))
