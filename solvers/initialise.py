@@ -15,11 +15,6 @@ the detections, then inverse kinematics of the template body.
    safer start than a stale or false detection.
 4. :func:`egograph.io.retarget.fit_configuration` fits the template body
    (bone lengths scaled to the height implied by the headset) to the points.
-   Where its feet then hover clear of the floor, its thighs and shanks are
-   scaled until it stands (:func:`legs_to_the_floor`): the template's leg
-   proportions are not the wearer's, and where the cameras never see the
-   legs nothing else would tell the solver, whose contacts start only at
-   soles near the floor.
 5. The upper arms and thighs turn about their own axes so that a bent
    elbow or knee bends in its hinge plane (:func:`turn_to_hinge_planes`);
    the forearms and shanks keep their rotations.
@@ -27,6 +22,11 @@ the detections, then inverse kinematics of the template body.
    the keypoints cannot see; :func:`twist_segments_to_imus`), and the IMU
    mountings and headings are the ones that best explain the measured
    orientations under the calibration prior (:func:`initial_calibration`).
+7. Where the feet of that first guess hover clear of the floor, its thighs
+   and shanks are lengthened until it stands (:func:`legs_to_the_floor`):
+   the template's leg proportions are not the wearer's, and where the
+   cameras never see the legs nothing else would tell the solver, whose
+   contacts start only at soles near the floor.
 
 Without any detection or headset pose but with an IMU on the root segment
 (an IMU-only recording, :mod:`egograph.solvers.problem`),
@@ -227,7 +227,7 @@ def legs_to_the_floor(body: BodyModel, T_world_pelvis: np.ndarray, R_local: np.n
     ``support_scale_bounds``; otherwise ``s = 1``.
 
     Why: the template's legs are 0.228 of the body height each (thigh,
-    shank); the Bandai performers' are 0.25-0.26 at the same head height,
+    shank); the Bandai performers' are 0.25-0.27 at the same head height,
     9 cm longer together. Where the cameras never see the knees and ankles,
     the first guess's feet hover that high, no contact is ever inferred (a
     sole counts from 3 cm), and the solve keeps the short legs
