@@ -727,6 +727,7 @@ def _metrics_table(m: dict, frames_per_s: float | None = None) -> str:
             f"twist about it {_fmt(m.get('imu_offset_twist_end_deg'))})",
         ),
         ("IMU clock offset error [ms]", f"{_fmt(m.get('imu_clock_end_ms'))} at the end"),
+        ("headset clock offset error [ms]", f"{_fmt(m.get('headset_clock_end_ms'))} at the end"),
         (
             "ground penetration",
             f"NGP<0mm {_fmt(m.get('ngp_0mm_pct'), ' %', 1)} of frames, NGP<5mm {_fmt(m.get('ngp_5mm_pct'), ' %', 1)}, "

@@ -6,11 +6,12 @@ Two layouts of the same unknowns:
   ``root(t)`` Pose3 ``T_world_pelvis``, ``joint(t, j)`` Rot3 ``R_local[j]``
   (j = 1..23), ``lengths()`` Vector(23) bone lengths [m],
   ``mounting(i)`` Rot3 ``R_seg_imu``, ``heading(i)`` Vector(1) [rad],
-  ``clock_offset(i)`` Vector(1) [s];
+  ``clock_offset(i)`` Vector(1) [s], ``headset_clock_offset()`` Vector(1) [s];
 * **increment** (the batch solver's linear systems): one tangent vector per
   frame ``config(t)`` (75 = root 6 + joints 69, the layout of
-  :mod:`egograph.body.model`), ``lengths()`` (23) and ``imu_calibration(i)``
-  (5 = mounting rotation 3 + heading 1 + clock offset 1).
+  :mod:`egograph.body.model`), ``lengths()`` (23), ``imu_calibration(i)``
+  (5 = mounting rotation 3 + heading 1 + clock offset 1) and
+  ``headset_clock_offset()`` (1).
 
 Frame indices ``t`` are recording frame indices (integers), IMU indices
 ``i`` positions in the rig's IMU list.
@@ -66,6 +67,11 @@ def heading(i: int) -> int:
 def clock_offset(i: int) -> int:
     """Vector(1) clock offset [s] of IMU ``i`` (its stamps minus true time)."""
     return gtsam.symbol("o", int(i))
+
+
+def headset_clock_offset() -> int:
+    """Vector(1) clock offset [s] of the headset (its stamps minus true time), or its increment."""
+    return gtsam.symbol("k", 0)
 
 
 def imu_calibration(i: int) -> int:

@@ -180,6 +180,8 @@ class Truth:
         imu_world_alignment: sensor name -> (4,) rotation (w, x, y, z) from
             that sensor's own world frame to the truth world frame, where the
             reference system knows it (real recordings).
+        headset_clock_offset_s: the headset's stamps minus true time [s]
+            (constant), where known.
     """
 
     stamps_ns: np.ndarray
@@ -196,6 +198,7 @@ class Truth:
     q_world_head: np.ndarray | None = None
     imu_world_alignment: dict[str, np.ndarray] = field(default_factory=dict)
     imu_clock_offsets: dict[str, np.ndarray] = field(default_factory=dict)
+    headset_clock_offset_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -236,6 +239,8 @@ class Estimate:
         imu_heading_offsets: sensor name -> (N,) heading offset [rad] per frame.
         imu_clock_offsets: sensor name -> (N,) the IMU's clock offset [s]
             (its stamps minus camera time) per frame, where estimated.
+        headset_clock_offset_s: (N,) the headset's clock offset [s] (its
+            stamps minus camera time) per frame, or None where not estimated.
         keypoint_sigma: (N, K) marginal standard deviation [m] of each keypoint
             position (sqrt of the mean eigenvalue), or None.
         dynamics: the physics stages' forces, centre of mass, residual and
@@ -252,6 +257,7 @@ class Estimate:
     keypoint_sigma: np.ndarray | None = None
     imu_clock_offsets: dict[str, np.ndarray] = field(default_factory=dict)
     dynamics: Dynamics | None = None
+    headset_clock_offset_s: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

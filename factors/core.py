@@ -11,7 +11,8 @@ whitened residuals and their Jacobians with respect to named *roles*:
 * ``lengths``: the 23 bone lengths [m],
 * ``calibration``: one IMU's [mounting rotation (3, right perturbation of
   ``R_seg_imu``), heading (1, [rad]), clock offset (1, [s])]
-  (:data:`CALIBRATION_DIM`).
+  (:data:`CALIBRATION_DIM`),
+* ``headset_clock``: the headset's clock offset (1, [s]) against the cameras.
 
 Each Jacobian comes as :class:`Tiles` over row groups of the residual (the
 columns each group touches), which the solvers add straight into the
@@ -48,7 +49,9 @@ FRAME_ROLES = ("frame0", "frame1", "frame2")
 CALIBRATION_DIM = 5
 """One IMU's calibration tangent: mounting rotation (3), heading (1) [rad],
 clock offset (1) [s]."""
-ROLE_DIMS = {"frame0": NV, "frame1": NV, "frame2": NV, "lengths": sk.NUM_BONES, "calibration": CALIBRATION_DIM}
+ROLE_DIMS = {
+    "frame0": NV, "frame1": NV, "frame2": NV, "lengths": sk.NUM_BONES, "calibration": CALIBRATION_DIM, "headset_clock": 1,
+}
 KERNELS = ("huber", "cauchy")
 
 
@@ -127,24 +130,29 @@ class BodyBatch:
 
 @dataclass(frozen=True)
 class CalibrationState:
-    """Current IMU calibration: ``R_seg_imu`` (I, 3, 3), heading [rad] (I,)
-    and clock offset [s] (I,): IMU ``i``'s stamps are true (camera) time plus
-    ``clock_offset_s[i]``; None means 0 for every IMU."""
+    """Current rig calibration: ``R_seg_imu`` (I, 3, 3), heading [rad] (I,)
+    and clock offset [s] (I,) of each IMU: IMU ``i``'s stamps are true
+    (camera) time plus ``clock_offset_s[i]``; None means 0 for every IMU;
+    ``headset_clock_offset_s`` [s]: the headset's stamps minus true time."""
 
     R_seg_imu: np.ndarray
     heading: np.ndarray
     clock_offset_s: np.ndarray | None = None
+    headset_clock_offset_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.clock_offset_s is None:
             object.__setattr__(self, "clock_offset_s", np.zeros(np.shape(self.heading)))
 
-    def retract(self, delta: np.ndarray) -> "CalibrationState":
+    def retract(self, delta: np.ndarray, headset_clock_delta_s: float = 0.0) -> "CalibrationState":
         """The calibration moved by increments (I, :data:`CALIBRATION_DIM`):
-        ``R_seg_imu Exp(d[0:3])``, ``heading + d[3]``, ``clock_offset_s + d[4]``."""
+        ``R_seg_imu Exp(d[0:3])``, ``heading + d[3]``, ``clock_offset_s + d[4]``,
+        and the headset's clock offset by ``headset_clock_delta_s``."""
         d = np.asarray(delta, dtype=float).reshape(-1, CALIBRATION_DIM)
         R = self.R_seg_imu @ lie.so3_exp(d[:, :3]) if len(d) else np.array(self.R_seg_imu, dtype=float, copy=True)
-        return CalibrationState(R, self.heading + d[:, 3], self.clock_offset_s + d[:, 4])
+        return CalibrationState(
+            R, self.heading + d[:, 3], self.clock_offset_s + d[:, 4], self.headset_clock_offset_s + float(headset_clock_delta_s)
+        )
 
 
 @dataclass(frozen=True)
@@ -533,11 +541,13 @@ def custom_factor(
     dim: int,
     uses_lengths: bool = False,
     imu: int | None = None,
+    uses_headset_clock: bool = False,
 ) -> gtsam.CustomFactor:
     """A ``gtsam.CustomFactor`` with a ``dim``-dimensional (whitened) error
     over the nonlinear keys of ``frames`` (and the bone lengths / IMU ``imu``
-    calibration when used), computing error and Jacobians with
-    ``linearize_one``. Without ``uses_lengths`` the body's own lengths hold."""
+    calibration / the headset's clock offset when used), computing error and
+    Jacobians with ``linearize_one``. Without ``uses_lengths`` the body's own
+    lengths hold."""
     factor_keys: list[int] = []
     for t in frames:
         factor_keys += frame_keys(t)
@@ -545,6 +555,8 @@ def custom_factor(
         factor_keys.append(keys.lengths())
     if imu is not None:
         factor_keys += [keys.mounting(imu), keys.heading(imu), keys.clock_offset(imu)]
+    if uses_headset_clock:
+        factor_keys.append(keys.headset_clock_offset())
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
         b = body
@@ -554,12 +566,16 @@ def custom_factor(
             b = body.with_bone_lengths(lengths)
         batches = {FRAME_ROLES[f]: read_frame(values, t, b) for f, t in enumerate(frames)}
         calib = None
+        headset_clock = float(values.atVector(keys.headset_clock_offset())[0]) if uses_headset_clock else 0.0
         if imu is not None:
             calib = CalibrationState(
                 values.atRot3(keys.mounting(imu)).matrix()[None],
                 np.asarray(values.atVector(keys.heading(imu)), dtype=float),
                 np.asarray(values.atVector(keys.clock_offset(imu)), dtype=float),
+                headset_clock,
             )
+        elif uses_headset_clock:
+            calib = CalibrationState(np.zeros((0, 3, 3)), np.zeros(0), None, headset_clock)
         lin = linearize_one(batches, lengths, calib)
         if H is not None:
             blocks: list[np.ndarray] = []
@@ -571,6 +587,8 @@ def custom_factor(
             if imu is not None:
                 Jc = lin.jacobians["calibration"][0]
                 blocks += [Jc[:, 0:3], Jc[:, 3:4], Jc[:, 4:5]]
+            if uses_headset_clock:
+                blocks.append(lin.jacobians["headset_clock"][0])
             for i, block in enumerate(blocks):
                 H[i] = np.ascontiguousarray(block)
         return lin.residual[0]

@@ -12,6 +12,23 @@ bone direction, forward the head segment's x axis made orthogonal to up,
 and its origin ``p_headseg_head_m`` = 0.09 m forward and 0.07 m up of the
 head joint along those axes. The keypoint factors place the cameras on the
 same head frame.
+
+Clock. The headset's stamps are true (camera) time plus its clock offset
+``delta`` [s], so the pose it tracked at a frame's instant ``t`` is the one
+stamped ``t + delta``; to first order from the pose stamped ``t``,
+
+    R_meas(delta) = R_meas Exp(omega delta),   p_meas(delta) = p_meas + v delta,
+
+``omega`` the measured head's body-frame rate [rad/s] and ``v`` its world
+velocity [m/s] (central differences of the headset's own poses,
+:func:`egograph.solvers.problem.headset_rates`); within ``|a| delta^2 / 2``
+(0.1 mm for 5 ms at 10 m/s^2). Why: a headset 5 ms off the cameras puts
+the whole body 7 mm behind a head moving at walking pace (measured on the
+realistic profile's tuning clips: 3.21 -> 3.09 cm with the offset removed).
+Jacobians on ``delta`` (role ``headset_clock``): rotation, with
+``E = R_meas(delta)^T R_est`` and ``e = Log(E)``, ``Exp(-omega d) E =
+E Exp(-E^T omega d)``, so ``de/d delta = -Jr^-1(e) E^T omega``; position
+``-v``; both divided by their sigmas.
 """
 
 from __future__ import annotations
@@ -43,12 +60,22 @@ class HeadsetConfig:
         sigma_rot_rad: orientation noise [rad].
         p_headseg_head_m: headset origin from the head joint, (forward, left, up) [m].
         head_frame: how the head frame sits on the body (:data:`HEAD_FRAMES`).
+        estimate_clock_offset: estimate the headset's clock offset against
+            the cameras offline (module docstring); False takes the clocks
+            as one.
+        sigma_clock_offset_s: spread [s] of that offset's prior about 0.
     """
 
     sigma_t_m: float = 0.01
     sigma_rot_rad: float = np.deg2rad(1.0)
     p_headseg_head_m: tuple[float, float, float] = (0.09, 0.0, 0.07)
     head_frame: str = "profile"
+    estimate_clock_offset: bool = True
+    sigma_clock_offset_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not (self.sigma_t_m > 0 and self.sigma_rot_rad > 0 and self.sigma_clock_offset_s > 0):
+            raise ValueError("HeadsetConfig sigmas must be > 0")
 
 
 def headset_residual(
@@ -122,26 +149,67 @@ def _head_frame(batch: BodyBatch, off: np.ndarray, mode: str) -> HeadFrame:
 
 
 def linearize_headset(
-    batch: BodyBatch, frames: np.ndarray, T_world_head_meas: np.ndarray, config: HeadsetConfig
+    batch: BodyBatch,
+    frames: np.ndarray,
+    T_world_head_meas: np.ndarray,
+    config: HeadsetConfig,
+    rates: np.ndarray | None = None,
+    clock_offset_s: float = 0.0,
 ) -> Linearization:
     """Headset factors of N frames: ``batch`` holds those frames' configurations,
-    ``T_world_head_meas`` (N, 4, 4) the measured head poses."""
+    ``T_world_head_meas`` (N, 4, 4) the measured head poses; with ``rates``
+    (N, 6) [omega (rad/s, body frame), v (m/s, world)] the measurements are
+    carried to the frames' instants at the headset's ``clock_offset_s`` [s]
+    and the role ``headset_clock`` is its Jacobian (module docstring)."""
     hf = head_frame(batch, config.p_headseg_head_m, config.head_frame)
-    raw = headset_residual(hf.R_world_head, hf.p_world_head, T_world_head_meas[:, :3, :3], T_world_head_meas[:, :3, 3])
-    J_rot = lie.so3_right_jacobian_inverse(raw[:, 0:3]) @ hf.J_rot
+    R_meas, p_meas = T_world_head_meas[:, :3, :3], T_world_head_meas[:, :3, 3]
+    if rates is not None:
+        omega, v = rates[:, :3], rates[:, 3:]
+        R_meas = R_meas @ lie.so3_exp(omega * clock_offset_s)
+        p_meas = p_meas + v * clock_offset_s
+    raw = headset_residual(hf.R_world_head, hf.p_world_head, R_meas, p_meas)
+    Jr_inv = lie.so3_right_jacobian_inverse(raw[:, 0:3])
+    J_rot = Jr_inv @ hf.J_rot
     sig = np.array([config.sigma_rot_rad] * 3 + [config.sigma_t_m] * 3)
     e = (raw / sig)[:, None, :]
     J_cfg = np.concatenate([J_rot, hf.J_pos], axis=1) / sig[None, :, None]
     J_len = np.concatenate([np.zeros((len(frames), 3, sk.NUM_BONES)), hf.J_pos_lengths], axis=1) / sig[None, :, None]
-    r, J = robust_whiten(e, {"frame0": J_cfg[:, None], "lengths": J_len[:, None]}, None, 0.0)
+    jacobians = {"frame0": J_cfg[:, None], "lengths": J_len[:, None]}
+    if rates is not None:
+        E = np.swapaxes(R_meas, -1, -2) @ hf.R_world_head
+        d_rot = -np.einsum("nij,nkj,nk->ni", Jr_inv, E, omega)  # -Jr^-1(e) E^T omega
+        jacobians["headset_clock"] = (np.concatenate([d_rot, -v], axis=1) / sig[None, :])[:, None, :, None]
+    r, J = robust_whiten(e, jacobians, None, 0.0)
     return Linearization.dense("headset", np.asarray(frames)[:, None], r, J, raw=raw)
 
 
-def make_headset_factor(t: int, T_world_head_meas: np.ndarray, body: BodyModel, config: HeadsetConfig):
-    """Nonlinear headset factor of frame ``t`` (keys: frame t, bone lengths)."""
+def linearize_headset_clock_prior(clock_offset_s: float, config: HeadsetConfig) -> Linearization:
+    """The headset clock offset's prior (1): ``delta / sigma_clock_offset_s``,
+    role ``headset_clock`` only (one item, no frames)."""
+    sigma = config.sigma_clock_offset_s
+    return Linearization.dense(
+        "headset_clock_prior", np.zeros((1, 0), dtype=np.int64), np.array([[clock_offset_s / sigma]]),
+        {"headset_clock": np.full((1, 1, 1), 1.0 / sigma)}, raw=np.array([[clock_offset_s]]),
+    )
+
+
+def make_headset_factor(t: int, T_world_head_meas: np.ndarray, body: BodyModel, config: HeadsetConfig, rates: np.ndarray | None = None):
+    """Nonlinear headset factor of frame ``t`` (keys: frame t, bone lengths,
+    and the headset's clock offset where ``rates`` (6,) are given)."""
     T_meas = np.asarray(T_world_head_meas, dtype=float)[None]
+    r = None if rates is None else np.asarray(rates, dtype=float).reshape(1, 6)
 
     def one(batches, lengths, calib):
-        return linearize_headset(batches["frame0"], np.array([t]), T_meas, config)
+        offset = 0.0 if calib is None else calib.headset_clock_offset_s
+        return linearize_headset(batches["frame0"], np.array([t]), T_meas, config, r, offset)
 
-    return custom_factor(one, body, (t,), 6, uses_lengths=True)
+    return custom_factor(one, body, (t,), 6, uses_lengths=True, uses_headset_clock=rates is not None)
+
+
+def make_headset_clock_prior_factor(config: HeadsetConfig):
+    """Nonlinear prior factor of the headset's clock offset (key: that offset)."""
+
+    def one(batches, lengths, calib):
+        return linearize_headset_clock_prior(calib.headset_clock_offset_s, config)
+
+    return custom_factor(one, BodyModel.template(), (), 1, uses_headset_clock=True)

@@ -109,8 +109,10 @@ def stack(lins: list[Linearization], frame_keys: list[int], num_imus: int) -> St
                 start = frame_offset[lin.frames[:, int(role[-1])]]
             elif role == "lengths":
                 start = np.full(items, offsets[keys.lengths()])
-            else:
+            elif role == "calibration":
                 start = imu_offset[np.asarray(lin.imu)]
+            else:  # the headset's clock offset is estimated offline only (no key in the stream's graph)
+                raise ValueError(f"{lin.family}: role {role!r} has no key in a stacked system")
             if lin.given_tiles is not None:
                 t = lin.given_tiles[role]
                 r_idx = np.where(lin.groups >= 0, item_rows[:, None, None] + lin.groups, m)  # (N, G, r)

@@ -30,6 +30,7 @@ from egograph import keys, lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
 from egograph.factors.core import BodyBatch, Linearization, retract_configuration
+from egograph.factors.headset import HeadsetConfig
 from egograph.prior.predict import with_learned_prior
 from egograph.recording import Estimate, Recording
 from egograph.solvers import banded
@@ -206,7 +207,8 @@ def retract(
     ``length_bounds`` (min, max) [m]."""
     T_new, R_new = retract_configuration(state.T_world_pelvis, state.R_local, dx_frames)
     lengths = np.clip(state.lengths + dx_static[layout.length_columns], *length_bounds)
-    calib = state.calib.retract(dx_static[layout.imu_offset(0):].reshape(layout.num_imus, CALIBRATION_DIM))
+    imus = dx_static[layout.imu_offset(0):layout.headset_clock_column].reshape(layout.num_imus, CALIBRATION_DIM)
+    calib = state.calib.retract(imus, dx_static[layout.headset_clock_column])
     return State(T_new, R_new, lengths, calib)
 
 
@@ -497,15 +499,19 @@ def frame_covariances(
     return banded.factorize(system.band, system.border, system.corner, damping[0], damping[1], active_static).frame_covariances()
 
 
-def estimate_from_state(problem: Problem, state: State, method: str, keypoint_sigma: np.ndarray | None = None) -> Estimate:
+def estimate_from_state(
+    problem: Problem, state: State, method: str, keypoint_sigma: np.ndarray | None = None, headset_clock: bool = False
+) -> Estimate:
     """The :class:`Estimate` (configuration, keypoints, calibrations, and
-    ``keypoint_sigma`` (T, 15) [m] if given) of a state."""
+    ``keypoint_sigma`` (T, 15) [m] if given) of a state; ``headset_clock``:
+    it reports the state's headset clock offset (where it was estimated)."""
     kin = body_batch(state).kin
     names = [p.name for p in problem.rig.imus]
     mountings = {n: lie.matrix_to_quat(state.calib.R_seg_imu[i]) for i, n in enumerate(names)}
     headings = {n: np.full(problem.num_frames, state.calib.heading[i]) for i, n in enumerate(names)}
     clocks = {n: np.full(problem.num_frames, state.calib.clock_offset_s[i]) for i, n in enumerate(names)}
     return Estimate(
+        headset_clock_offset_s=np.full(problem.num_frames, state.calib.headset_clock_offset_s) if headset_clock else None,
         method=method,
         stamps_ns=problem.stamps_ns,
         q=BodyModel.to_q(state.T_world_pelvis, state.R_local),
@@ -516,6 +522,12 @@ def estimate_from_state(problem: Problem, state: State, method: str, keypoint_si
         keypoint_sigma=keypoint_sigma,
         imu_clock_offsets=clocks,
     )
+
+
+def _headset_clocked(problem: Problem, headset: HeadsetConfig) -> bool:
+    """Whether the headset's clock offset is estimated (and reported): asked
+    for, and the problem has a headset and cameras to time it against."""
+    return headset.estimate_clock_offset and problem.headset_rates is not None and len(problem.headset_frames) > 0 and bool(problem.cameras)
 
 
 def smooth(rec: Recording, config: BatchConfig = BatchConfig()) -> tuple[Estimate, SolveReport]:
@@ -530,7 +542,7 @@ def smooth(rec: Recording, config: BatchConfig = BatchConfig()) -> tuple[Estimat
         state = initialise(problem, config.factors.headset, config.factors.init, config.factors.calibration_prior)
         state, report = optimise(problem, state, config)
         sigma = keypoint_sigma(problem, state, config) if config.keypoint_uncertainty else None
-        return estimate_from_state(problem, state, "egograph-batch", sigma), report
+        return estimate_from_state(problem, state, "egograph-batch", sigma, _headset_clocked(problem, config.factors.headset)), report
     return _smooth_in_windows(problem, config)
 
 
@@ -659,11 +671,13 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
     T, n_imu = problem.num_frames, len(problem.rig.imus)
     T_world_pelvis, R_local = np.zeros((T, 4, 4)), np.zeros((T, sk.NUM_BONES, 3, 3))
     R_mount, heading, clock = np.zeros((T, n_imu, 3, 3)), np.zeros((T, n_imu)), np.zeros((T, n_imu))
+    headset_clock = np.zeros(T)
     sigma = np.full((T, len(sk.KEYPOINTS)), np.nan) if config.keypoint_uncertainty else None
     for (start, _, keep_start, keep_stop), (state, _, window_sigma) in zip(bounds, second):
         k = np.arange(keep_start, keep_stop)
         T_world_pelvis[k], R_local[k] = state.T_world_pelvis[k - start], state.R_local[k - start]
         R_mount[k], heading[k], clock[k] = state.calib.R_seg_imu, state.calib.heading, state.calib.clock_offset_s
+        headset_clock[k] = state.calib.headset_clock_offset_s
         if sigma is not None and window_sigma is None:
             sigma = None  # one window without: the estimate goes without
         elif sigma is not None:
@@ -684,6 +698,7 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
         imu_heading_offsets={n: heading[:, i].copy() for i, n in enumerate(names)},
         keypoint_sigma=sigma,
         imu_clock_offsets={n: clock[:, i].copy() for i, n in enumerate(names)},
+        headset_clock_offset_s=headset_clock if _headset_clocked(problem, config.factors.headset) else None,
     )
     reports = [r for _, r, _ in first + second]
     report = SolveReport(

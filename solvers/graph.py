@@ -39,7 +39,7 @@ from egograph.factors.contacts import (
     sole_points_local,
 )
 from egograph.factors.core import BodyBatch, Linearization
-from egograph.factors.headset import HeadsetConfig, linearize_headset
+from egograph.factors.headset import HeadsetConfig, linearize_headset, linearize_headset_clock_prior
 from egograph.factors.imu_acceleration import ImuAccelerationConfig, linearize_imu_acceleration
 from egograph.factors.imu_orientation import (
     CalibrationPriorConfig,
@@ -200,7 +200,23 @@ def _headset(ctx: Context) -> list[Linearization]:
     if not np.any(sel):
         return []
     f = p.headset_frames[sel]
-    return [linearize_headset(ctx.take(f), f, p.T_world_head[sel], ctx.config.headset)]
+    config = ctx.config.headset
+    if not _headset_clock_estimated(ctx):
+        return [linearize_headset(ctx.take(f), f, p.T_world_head[sel], config)]
+    offset = ctx.state.calib.headset_clock_offset_s
+    return [linearize_headset(ctx.take(f), f, p.T_world_head[sel], config, p.headset_rates[sel], offset)]
+
+
+def _headset_clock_estimated(ctx: Context) -> bool:
+    """Whether the headset's clock offset is an unknown here: where the
+    problem carries the headset's rates (offline) and the config asks for it."""
+    return ctx.config.headset.estimate_clock_offset and ctx.problem.headset_rates is not None and len(ctx.problem.headset_frames) > 0
+
+
+def _headset_clock_prior(ctx: Context) -> list[Linearization]:
+    if not _headset_clock_estimated(ctx):
+        return []
+    return [linearize_headset_clock_prior(ctx.state.calib.headset_clock_offset_s, ctx.config.headset)]
 
 
 def _keypoints(ctx: Context) -> list[Linearization]:
@@ -326,6 +342,7 @@ IMU_ACCELERATION = Family(
 CALIBRATION_PRIOR = Family(
     "calibration_prior", _calibration_prior, static=True, series=("whitened", "mounting_deg", "heading_deg"), per_sensor=True
 )
+HEADSET_CLOCK_PRIOR = Family("headset_clock_prior", _headset_clock_prior, static=True)
 MOUNTING_TWIST = Family("mounting_twist", _mounting_twist, static=True, series=("whitened", "twist_deg"), per_sensor=True)
 BONE_LENGTH_PRIOR = Family("bone_length_prior", _bone_length_prior, static=True, series=("whitened", "error_m"))
 BONE_SYMMETRY = Family("bone_symmetry", _bone_symmetry, static=True, series=("whitened", "difference_m"))
@@ -345,6 +362,7 @@ FAMILIES: tuple[Family, ...] = (
     IMU_ORIENTATION,
     IMU_ACCELERATION,
     CALIBRATION_PRIOR,
+    HEADSET_CLOCK_PRIOR,
     MOUNTING_TWIST,
     BONE_LENGTH_PRIOR,
     BONE_SYMMETRY,

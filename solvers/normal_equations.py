@@ -3,7 +3,7 @@ block-banded form.
 
 ::
 
-    unknowns:  frames 0 .. T-1 (75 each)  |  statics: bone lengths (23), IMU i calibration (4 each)
+    unknowns:  frames 0 .. T-1 (75 each)  |  statics: bone lengths (23), IMU i calibration (5 each), headset clock (1)
 
         G = | band (frames, block bandwidth 2)   border |      g = | g_frames |
             | border^T                           corner |          | g_static |
@@ -20,7 +20,8 @@ per joint, a keypoint's chain), not of dense 75-column rows.
 
 Static layout (:class:`Layout`): the 23 bone lengths first, then each IMU's
 [mounting rotation (3), heading (1), clock offset (1)]
-(:data:`~egograph.factors.core.CALIBRATION_DIM`).
+(:data:`~egograph.factors.core.CALIBRATION_DIM`), then the headset's clock
+offset (1).
 """
 
 from __future__ import annotations
@@ -49,15 +50,20 @@ class Layout:
 
     @property
     def num_static(self) -> int:
-        return sk.NUM_BONES + CALIBRATION_DIM * self.num_imus
+        return sk.NUM_BONES + CALIBRATION_DIM * self.num_imus + 1
 
     def imu_offset(self, imu: np.ndarray | int) -> np.ndarray | int:
         """Index of IMU ``imu``'s first calibration unknown among the statics."""
         return sk.NUM_BONES + CALIBRATION_DIM * imu
 
     def clock_columns(self) -> np.ndarray:
-        """(I,) indices of the IMUs' clock offsets among the statics."""
-        return self.imu_offset(np.arange(self.num_imus)) + CALIBRATION_DIM - 1
+        """(I + 1,) indices of the clock offsets among the statics: each IMU's, then the headset's."""
+        return np.append(self.imu_offset(np.arange(self.num_imus)) + CALIBRATION_DIM - 1, self.headset_clock_column)
+
+    @property
+    def headset_clock_column(self) -> int:
+        """Index of the headset's clock offset among the statics (the last)."""
+        return sk.NUM_BONES + CALIBRATION_DIM * self.num_imus
 
     @property
     def length_columns(self) -> slice:
@@ -119,6 +125,8 @@ def assemble(lins: list[Linearization], layout: Layout, reuse: BandedSystem | No
                 roles.append(("frame", np.ascontiguousarray(lin.frames[:, int(role[-1])], dtype=np.int64), tiles.cols, values))
             elif role == "lengths":
                 roles.append(("static", np.zeros(len(b), dtype=np.int64), tiles.cols, values))
+            elif role == "headset_clock":
+                roles.append(("static", np.full(len(b), layout.headset_clock_column, dtype=np.int64), tiles.cols, values))
             else:  # calibration
                 roles.append(("static", np.asarray(layout.imu_offset(np.asarray(lin.imu)), dtype=np.int64), tiles.cols, values))
         _check_band(lin, roles)
@@ -313,11 +321,14 @@ def _gradient(target, rows, off, groups, cols, V, b):
 
 
 def static_keys(layout: Layout) -> list[tuple[int, slice]]:
-    """(GTSAM key, columns among the statics) of each static unknown: the bone lengths, then each IMU's calibration."""
+    """(GTSAM key, columns among the statics) of each static unknown: the
+    bone lengths, then each IMU's calibration, then the headset's clock."""
     out = [(keys.lengths(), layout.length_columns)]
     for i in range(layout.num_imus):
         o = layout.imu_offset(i)
         out.append((keys.imu_calibration(i), slice(o, o + CALIBRATION_DIM)))
+    c = layout.headset_clock_column
+    out.append((keys.headset_clock_offset(), slice(c, c + 1)))
     return out
 
 

@@ -194,6 +194,10 @@ class Problem:
         stamps_ns: (T,) int64 frame stamps.
         headset_frames: (H,) frames with a headset pose (spikes dropped,
             :func:`headset_spikes`); T_world_head: (H, 4, 4).
+        headset_rates: (H, 6) the measured head's body-frame rate [rad/s]
+            and world velocity [m/s] at each pose (:func:`headset_rates`),
+            which carry the poses to the cameras' clock; None: the headset's
+            clock is taken as the cameras'.
         cameras: per camera, its detections.
         imus: per IMU, its orientations.
         pose_prior: the learned prior's prediction on every frame (None:
@@ -214,6 +218,7 @@ class Problem:
     imus: tuple[ImuData, ...]
     foot_acceleration_mps2: np.ndarray | None = None
     pose_prior: "JointRotationPrior | None" = None
+    headset_rates: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -265,6 +270,7 @@ class Problem:
             stamps_ns=self.stamps_ns[start:stop],
             headset_frames=self.headset_frames[h] - start,
             T_world_head=self.T_world_head[h],
+            headset_rates=None if self.headset_rates is None else self.headset_rates[h],
             cameras=tuple(cams),
             imus=tuple(imus),
         )
@@ -322,6 +328,56 @@ def root_imu(rec: Recording) -> str | None:
         if placement.segment == sk.SEGMENTS[0] and stream is not None and len(stream.stamps_ns) > 0:
             return placement.name
     return None
+
+
+HEADSET_RATE_GAP_PERIODS = 3.0
+"""A headset pose's neighbour farther than this many median intervals gives it no rate."""
+HEADSET_MAX_ACCELERATION = (200.0, 50.0)
+"""Largest plausible change of the head's rate between poses, [rad/s^2] and
+[m/s^2]: beyond it the two sides of a pose disagree (a relocalisation step)
+and the pose takes the side with the smaller rate."""
+
+
+def headset_rates(stamps_ns: np.ndarray, T_world_head: np.ndarray) -> np.ndarray:
+    """(H, 6) rate of each of H headset poses: body-frame angular rate
+    ``omega`` [rad/s] (``R(t + d) = R(t) Exp(omega d)``) and world velocity
+    ``v`` [m/s].
+
+    Central differences of the neighbouring poses; one-sided where one
+    neighbour is missing or farther than :data:`HEADSET_RATE_GAP_PERIODS`
+    median intervals, 0 where both are; where the two one-sided rates differ
+    by more than :data:`HEADSET_MAX_ACCELERATION` times the span (a
+    relocalisation's step on one side) the smaller one. Why: the headset's
+    clock offset carries each pose to the cameras' instant at this rate
+    (:mod:`egograph.factors.headset`)."""
+    t = np.asarray(stamps_ns, dtype=np.int64).astype(float) * 1e-9
+    H = len(t)
+    out = np.zeros((H, 6))
+    if H < 2:
+        return out
+    dt = np.diff(t)
+    ok = dt <= HEADSET_RATE_GAP_PERIODS * float(np.median(dt))  # (H-1,) usable intervals
+    R, p = T_world_head[:, :3, :3], T_world_head[:, :3, 3]
+    side = np.zeros((H - 1, 6))  # rate over each interval
+    side[:, :3] = lie.so3_log(np.swapaxes(R[:-1], -1, -2) @ R[1:]) / dt[:, None]
+    side[:, 3:] = (p[1:] - p[:-1]) / dt[:, None]
+    before = np.vstack([np.zeros((1, 6)), side])  # (H, 6): interval ending at each pose
+    after = np.vstack([side, np.zeros((1, 6))])
+    has_before = np.concatenate([[False], ok])
+    has_after = np.concatenate([ok, [False]])
+    span = np.concatenate([[0.0], dt]) * has_before + np.concatenate([dt, [0.0]]) * has_after
+    both = has_before & has_after
+    weight_after = np.where(both, np.concatenate([[0.0], dt]) / np.where(span > 0, span, 1.0), 1.0)
+    central = (1.0 - weight_after)[:, None] * before + weight_after[:, None] * after  # the three-point derivative (exact for a quadratic)
+    out[has_after & ~has_before] = after[has_after & ~has_before]
+    out[has_before & ~has_after] = before[has_before & ~has_after]
+    out[both] = central[both]
+    for cols, limit in zip((slice(0, 3), slice(3, 6)), HEADSET_MAX_ACCELERATION):
+        jump = both & (np.linalg.norm(after[:, cols] - before[:, cols], axis=1) > limit * span)
+        smaller = np.where((np.linalg.norm(before[:, cols], axis=1) <= np.linalg.norm(after[:, cols], axis=1))[:, None],
+                           before[:, cols], after[:, cols])  # fmt: skip
+        out[jump, cols] = smaller[jump]
+    return out
 
 
 def headset_positions_agree(dt_s: np.ndarray, p_a: np.ndarray, p_b: np.ndarray, gate: HeadsetGateConfig) -> np.ndarray:
@@ -427,11 +483,12 @@ def build_problem(rec: Recording, gate: HeadsetGateConfig = HeadsetGateConfig())
                 _frames_list(h_frames[spikes], grid),
             )
             h_frames, T_head = h_frames[~spikes], T_head[~spikes]
+        h_rates = headset_rates(grid[h_frames], T_head)
         missing = grid.size - len(rec.headset.stamps_ns)
         if missing:
             log.warning("headset: %d of %d frames have no pose (dropouts)", missing, grid.size)
     else:
-        h_frames, T_head = np.zeros(0, dtype=int), np.zeros((0, 4, 4))
+        h_frames, T_head, h_rates = np.zeros(0, dtype=int), np.zeros((0, 4, 4)), None
 
     imus = []
     feet = None
@@ -471,4 +528,4 @@ def build_problem(rec: Recording, gate: HeadsetGateConfig = HeadsetGateConfig())
                 placement.name, grid.size - 2 - len(a_idx), grid.size - 2,
             )
         imus.append(imu)
-    return Problem(rec.rig, rec.scene, grid, h_frames, T_head, tuple(cameras), tuple(imus), feet)
+    return Problem(rec.rig, rec.scene, grid, h_frames, T_head, tuple(cameras), tuple(imus), feet, headset_rates=h_rates)

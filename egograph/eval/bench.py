@@ -386,6 +386,7 @@ SUMMARY_COLUMNS = {
     "imu_offset_swing_end_deg": "swing",
     "imu_offset_twist_end_deg": "twist",
     "imu_clock_end_ms": "IMU clock [ms]",
+    "headset_clock_end_ms": "headset clock [ms]",
     "bone_length_cm": "bone len. [cm]",
     "frames_per_s": "frames/s",
     "latency_median_ms": "lat. med [ms]",

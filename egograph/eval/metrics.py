@@ -86,6 +86,7 @@ non-finite truth or estimate is skipped; a mean over nothing is ``None``):
   difference between the estimated clock offset at the estimate's last
   frame and the truth's mean stamp error of that sensor's samples (stamp
   minus true time), where both are given; ``imu_clock_end_ms``: their mean.
+  ``headset_clock_end_ms``: the same for the headset's clock offset.
 * **Bone length [cm]** ``bone_length_cm``: mean absolute difference over
   the 23 bones, when truth and estimate both have them.
 * **Quiet-standing force [body weights]** ``quiet_standing_force_bw``, for
@@ -653,6 +654,9 @@ def _calibration_metrics(
     }
     out["imu_clock_end_ms"] = _mean(list(clocks.values()))
     out.update({f"imu_clock_end_ms/{name}": v for name, v in clocks.items()})
+    headset = estimate.headset_clock_offset_s
+    known = truth.headset_clock_offset_s is not None and headset is not None and np.size(headset)
+    out["headset_clock_end_ms"] = abs(float(np.ravel(headset)[-1]) - truth.headset_clock_offset_s) * 1e3 if known else None
     return out
 
 

@@ -29,7 +29,8 @@ the others carry one message per entry of their stream::
                                                                     headset frame; for viewers, not read
     /estimate/calibration        1  egograph.EstimateCalibration    method, bone_lengths [m], imu_mountings,
                                                                     imu_heading_offsets [rad] (per frame),
-                                                                    optional imu_clock_offsets [s] (per frame)
+                                                                    optional imu_clock_offsets [s] (per frame),
+                                                                    optional headset_clock_offsets [s] (per frame)
     /estimate/configuration         egograph.Configuration          q: Pinocchio configuration (99 floats)
     /estimate/keypoints             egograph.KeypointPositions      positions [m] (world), optional sigma [m]
     /estimate/dynamics              egograph.Dynamics               optional (a physics stage's): contact_points
@@ -39,7 +40,8 @@ the others carry one message per entry of their stream::
                                                                     imu_mountings, imu_heading_offsets [rad]
                                                                     (per IMU sample), imu_world_alignment,
                                                                     optional imu_clock_offsets [s] (per IMU
-                                                                    sample: its stamp minus true time)
+                                                                    sample: its stamp minus true time),
+                                                                    optional headset_clock_offset [s]
     /truth/keypoints                egograph.KeypointPositions      positions [m] (world); the truth stamps
     /truth/segment_orientations     egograph.SegmentOrientations    orientations, in segment_names order
     /truth/camera/<cam>/visibility  egograph.KeypointVisibility     class per keypoint: 0 visible, 1 occluded,
@@ -434,8 +436,9 @@ def _build_schemas() -> dict[str, dict[str, Any]]:
                 "imu_mountings": _ESTIMATED_MOUNTINGS,
                 "imu_heading_offsets": _map(_NUMBERS, "IMU name -> heading offset [rad] per frame."),
                 "imu_clock_offsets": _map(_NUMBERS, "IMU name -> clock offset [s] (stamps minus camera time) per frame."),
+                "headset_clock_offsets": _arr(_num(), "The headset's clock offset [s] (stamps minus camera time) per frame."),
             },
-            optional=("imu_clock_offsets",),
+            optional=("imu_clock_offsets", "headset_clock_offsets"),
             versioned=True,
         ),
         _message_schema(
@@ -448,8 +451,9 @@ def _build_schemas() -> dict[str, dict[str, Any]]:
                 "imu_heading_offsets": _map(_NUMBERS, "IMU name -> heading error [rad] per IMU sample."),
                 "imu_world_alignment": _IMU_QUATERNIONS,
                 "imu_clock_offsets": _map(_NUMBERS, "IMU name -> stamp minus true time [s] per IMU sample."),
+                "headset_clock_offset": _num("The headset's stamps minus true time [s]."),
             },
-            optional=("bone_lengths", "imu_clock_offsets"),
+            optional=("bone_lengths", "imu_clock_offsets", "headset_clock_offset"),
             versioned=True,
         ),
         _message_schema(
@@ -776,6 +780,8 @@ def _validate_truth(t: Truth, rec: Recording) -> None:
 
     _validate_imu_series(calibration, rig, t.imu_heading_offsets, samples, "imu_heading_offsets")
     _validate_imu_series(calibration, rig, t.imu_clock_offsets, samples, "imu_clock_offsets")
+    if t.headset_clock_offset_s is not None:
+        _finite(calibration, "headset_clock_offset", np.asarray(t.headset_clock_offset_s, dtype=float), (), one_off=True)
     cameras = [c.name for c in rig.cameras]
     for cam, vis in t.visibility.items():
         topic = _TRUTH_VISIBILITY.format(cam)
@@ -814,6 +820,8 @@ def _validate_estimate(e: Estimate, rec: Recording) -> None:
         _quaternions(calibration, f"imu_mountings[{imu!r}]", q, shape, one_off=True)
     _validate_imu_series(calibration, rec.rig, e.imu_heading_offsets, lambda imu, a: n, "imu_heading_offsets")
     _validate_imu_series(calibration, rec.rig, e.imu_clock_offsets, lambda imu, a: n, "imu_clock_offsets")
+    if e.headset_clock_offset_s is not None:
+        _finite(calibration, "headset_clock_offsets", e.headset_clock_offset_s, (n,), one_off=True)
     if e.dynamics is not None:
         _validate_dynamics(_Where(_ESTIMATE_DYNAMICS, where.stamps_ns), e.dynamics, n)
 
@@ -1019,6 +1027,7 @@ def _estimate_streams(e: Estimate, t0: int) -> list[_Stream]:
         imu_mountings=_quaternion_map(e.imu_mountings),
         imu_heading_offsets=_floats_map(e.imu_heading_offsets),
         **({"imu_clock_offsets": _floats_map(e.imu_clock_offsets)} if e.imu_clock_offsets else {}),
+        **({"headset_clock_offsets": _floats(e.headset_clock_offset_s)} if e.headset_clock_offset_s is not None else {}),
     )
     keypoints = {"positions": _json_rows(e.keypoints, _vectors_json)}
     if e.keypoint_sigma is not None:
@@ -1050,6 +1059,8 @@ def _truth_streams(t: Truth, t0: int) -> list[_Stream]:
         calibration["bone_lengths"] = _floats(t.bone_lengths)
     if t.imu_clock_offsets:
         calibration["imu_clock_offsets"] = _floats_map(t.imu_clock_offsets)
+    if t.headset_clock_offset_s is not None:
+        calibration["headset_clock_offset"] = float(t.headset_clock_offset_s)
     streams = [
         _one_off(_TRUTH_CALIBRATION, _TRUTH_CALIBRATION_SCHEMA, t0, **calibration),
         _frame_stream(_TRUTH_KEYPOINTS, _KEYPOINT_POSITIONS, stamps, positions=_json_rows(t.keypoints, _vectors_json)),
@@ -1833,6 +1844,10 @@ def _decode_estimate(c: _Contents, rig: Rig, calibration: _Where, doc: dict[str,
         keypoint_sigma=None if sigma is None else _array(at_keypoints, "sigma", sigma, (k,), _FLOAT),
         imu_clock_offsets=_decode_map(calibration, doc, "imu_clock_offsets", _number_list) if "imu_clock_offsets" in doc else {},
         dynamics=dynamics,
+        headset_clock_offset_s=(
+            _number_list(calibration, "headset_clock_offsets", _get(calibration, doc, "headset_clock_offsets", list))
+            if "headset_clock_offsets" in doc else None
+        ),
     )
 
 
@@ -1898,6 +1913,9 @@ def _decode_truth(c: _Contents, rig: Rig, calibration: _Where, doc: dict[str, An
         q_world_head=None if head is None else head[1],
         imu_world_alignment=_decode_map(calibration, doc, "imu_world_alignment", _quaternion_value),
         imu_clock_offsets=_decode_map(calibration, doc, "imu_clock_offsets", _number_list) if "imu_clock_offsets" in doc else {},
+        headset_clock_offset_s=(
+            float(_get(calibration, doc, "headset_clock_offset", (int, float))) if "headset_clock_offset" in doc else None
+        ),
     )
 
 

@@ -266,6 +266,7 @@ def simulate(motion: Motion, profile: SensorProfile, seed: int) -> Recording:
         contacts=foot_contacts(motion, profile.ground_normal, profile.ground_offset),
         p_world_head=T_world_head[:, :3, 3],
         q_world_head=lie.matrix_to_quat(T_world_head[:, :3, :3]),
+        headset_clock_offset_s=float(offset),
     )
     _log_summary(motion, profile, seed, visibility, truth.contacts)
     return Recording(

@@ -91,7 +91,8 @@ def state_from_estimate(estimate: Estimate, rig: Rig, rows: slice = slice(None),
     T, R_local = BodyModel.from_q(np.asarray(estimate.q)[rows])
     R_mount, heading, clock = estimate_calibration(estimate, rig)
     c = (rows.start or 0) if calibration_row is None else calibration_row
-    calib = CalibrationState(R_mount[c], heading[c], clock[c])
+    headset = estimate.headset_clock_offset_s
+    calib = CalibrationState(R_mount[c], heading[c], clock[c], 0.0 if headset is None else float(np.ravel(headset)[c]))
     return State(T, R_local, np.asarray(estimate.bone_lengths, dtype=float).copy(), calib)
 
 

@@ -373,6 +373,17 @@ def test_calibration_through_evaluate():
     assert default["imu_offset_5s_deg"] is None and default["imu_offset_end_deg"] is None
 
 
+def test_clock_offsets_are_scored_at_the_last_frame():
+    truth, est, _ = make_pair(
+        *configuration(10), imu_clock_offsets={"l_wrist": np.full(20, 0.02)}, headset_clock_offset_s=0.005
+    )
+    ramp = np.linspace(0.0, 0.004, 10)
+    row = m.evaluate(truth, replace(est, imu_clock_offsets={"l_wrist": 0.015 + ramp}, headset_clock_offset_s=ramp))
+    assert row["imu_clock_end_ms/l_wrist"] == pytest.approx(1.0)
+    assert row["headset_clock_end_ms"] == pytest.approx(1.0)
+    assert m.evaluate(truth, est)["headset_clock_end_ms"] is None  # not estimated
+
+
 def test_mounting_twist_swing_split():
     axis = np.array([0.1, -0.3, -1.0])  # any length, any direction
     a = _unit(axis)

@@ -119,6 +119,7 @@ def make_recording(seed: int = 0, n: int = 12) -> Recording:
         q_world_head=_quats(rng, (n,)),
         imu_world_alignment={IMUS[0]: _quats(rng, ())},
         imu_clock_offsets={name: rng.normal(size=2 * n) * 0.01 for name in IMUS},
+        headset_clock_offset_s=0.007,
     )
     estimate = Estimate(
         method="batch",
@@ -131,6 +132,7 @@ def make_recording(seed: int = 0, n: int = 12) -> Recording:
         keypoint_sigma=rng.uniform(0.0, 0.1, (n, k)),
         imu_clock_offsets={name: rng.normal(size=n) * 0.01 for name in IMUS},
         dynamics=_dynamics(rng, n),
+        headset_clock_offset_s=rng.normal(size=n) * 0.01,
     )
     return Recording(
         rig=rig,
@@ -244,6 +246,18 @@ def test_dynamics_are_checked_before_writing(tmp_path: Path, recording: Recordin
                          (dataclasses.replace(d, root_wrench=np.full_like(d.root_wrench, np.inf)), "root_wrench")):  # fmt: skip
         with pytest.raises(RecordingError, match=message):
             write_recording(tmp_path / "bad.mcap", dataclasses.replace(recording, estimate=dataclasses.replace(recording.estimate, dynamics=bad)))
+    assert not (tmp_path / "bad.mcap").exists()
+
+
+def test_headset_clock_offsets_are_checked_before_writing(tmp_path: Path, recording: Recording) -> None:
+    e, t = recording.estimate, recording.truth
+    offsets = e.headset_clock_offset_s.copy()
+    offsets[1] = np.nan
+    for bad, message in ((dataclasses.replace(recording, estimate=dataclasses.replace(e, headset_clock_offset_s=offsets)), "headset_clock_offsets"),
+                         (dataclasses.replace(recording, estimate=dataclasses.replace(e, headset_clock_offset_s=offsets[:-1])), "headset_clock_offsets has shape"),
+                         (dataclasses.replace(recording, truth=dataclasses.replace(t, headset_clock_offset_s=np.inf)), "headset_clock_offset")):  # fmt: skip
+        with pytest.raises(RecordingError, match=message):
+            write_recording(tmp_path / "bad.mcap", bad)
     assert not (tmp_path / "bad.mcap").exists()
 
 

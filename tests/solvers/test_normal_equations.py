@@ -26,6 +26,8 @@ def dense_system(lins: list[Linearization], layout: Layout) -> tuple[np.ndarray,
                     J[i, :, t * NV:(t + 1) * NV] += Jr[i]
             elif role == "lengths":
                 J[:, :, T * NV:T * NV + ROLE_DIMS[role]] += Jr
+            elif role == "headset_clock":
+                J[:, :, T * NV + layout.headset_clock_column] += Jr[:, :, 0]
             else:
                 for i in range(n):
                     o = T * NV + layout.imu_offset(int(lin.imu[i]))

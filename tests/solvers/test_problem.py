@@ -12,7 +12,7 @@ from egograph.recording import HeadsetStream, ImuPlacement, ImuStream, KeypointS
 from egograph.sim.profile import load_profile
 from egograph.sim.simulate import load_motion, simulate
 from egograph.solvers.batch import BatchConfig, smooth
-from egograph.solvers.problem import HeadsetGateConfig, ProblemError, build_problem, check_anchored
+from egograph.solvers.problem import HeadsetGateConfig, ProblemError, build_problem, check_anchored, headset_rates
 
 FAST = BatchConfig(max_iterations=3, progress=False)
 """Few iterations: these tests check that smoothing runs and stays finite, not its accuracy."""
@@ -366,3 +366,26 @@ def test_a_segment_is_seen_where_a_camera_detects_both_its_ends(rec):
     camera_less = dataclasses.replace(problem, rig=dataclasses.replace(problem.rig, cameras=()), cameras=())
     assert segment_seen(camera_less, forearm) is None
     np.testing.assert_array_equal(segment_seen(dataclasses.replace(problem, cameras=()), forearm), False)
+
+
+def _poses_at(t, omega, v):
+    """Head poses turning at body rate ``omega`` and moving at ``v`` from the origin."""
+    R0 = lie.so3_exp(np.array([0.1, -0.2, 0.3]))
+    return lie.make_pose(R0 @ lie.so3_exp(t[:, None] * omega), t[:, None] * v)
+
+
+def test_headset_rates_are_exact_at_constant_rates_over_gaps_and_at_the_ends():
+    omega, v = np.array([0.4, -1.5, 2.0]), np.array([1.3, -0.2, 0.05])
+    t = np.array([0.0, 1, 2, 3, 4, 9, 10, 11, 20]) / 30.0  # a gap of 5 frames, then a pose alone
+    rates = headset_rates(np.round(t * 1e9).astype(np.int64), _poses_at(t, omega, v))
+    expected = np.tile(np.concatenate([omega, v]), (len(t), 1))
+    expected[-1] = 0.0  # no neighbour within 3 median intervals
+    np.testing.assert_allclose(rates, expected, atol=1e-9)
+
+
+def test_a_relocalisation_step_takes_the_headset_rate_from_its_other_side():
+    t = np.arange(8) / 30.0
+    T = _poses_at(t, np.zeros(3), np.array([1.0, 0.0, 0.0]))
+    T[4:, :3, 3] += [0.0, 0.3, 0.0]  # the tracker jumps 30 cm between poses 3 and 4
+    rates = headset_rates(np.round(t * 1e9).astype(np.int64), T)
+    np.testing.assert_allclose(rates[:, 3:], np.tile([1.0, 0.0, 0.0], (8, 1)), atol=1e-9)
