@@ -23,9 +23,8 @@ stamped ``t + delta``; to first order from the pose stamped ``t``,
 velocity [m/s] (central differences of the headset's own poses,
 :func:`egograph.solvers.problem.headset_rates`); within ``|a| delta^2 / 2``
 (0.1 mm for 5 ms at 10 m/s^2). Why: a headset 5 ms off the cameras puts
-the whole body 7 mm behind a head moving at walking pace (measured on the
-realistic profile's tuning clips: 3.21 -> 3.09 cm with the offset removed).
-Jacobians on ``delta`` (role ``headset_clock``): rotation, with
+the whole body 7 mm behind a head moving at walking pace. Offline only: the
+stream's graph has no key for it and takes the clocks as one. Jacobians on ``delta`` (role ``headset_clock``): rotation, with
 ``E = R_meas(delta)^T R_est`` and ``e = Log(E)``, ``Exp(-omega d) E =
 E Exp(-E^T omega d)``, so ``de/d delta = -Jr^-1(e) E^T omega``; position
 ``-v``; both divided by their sigmas.
