@@ -4,7 +4,7 @@ ad-hoc filters of the dissertation's chapter 4, then inverse kinematics.
 ::
 
     triangulated z_t (T, 15, 3), covariance R_t --constant-velocity Kalman filter per keypoint--> p_t
-        --exponential smoothing (alpha 0.5)--> s_t --fill before the first estimate--> per-frame IK --> Estimate
+        --exponential smoothing (alpha 0.75)--> s_t --fill before the first estimate--> per-frame IK --> Estimate
 
 Steps (all causal: frame t uses frames <= t only, except the IK's height
 from the headset, as in ``triangulate``):
@@ -36,13 +36,13 @@ from the headset, as in ``triangulate``):
    procedural clip a wrist coasting 1 s ended 3.7 m off and the returning
    detections then failed the gate.
 3. **Exponential smoothing** of the filtered positions,
-   ``s_t = alpha p_t + (1 - alpha) s_{t-1}`` with alpha = 0.5, starting
+   ``s_t = alpha p_t + (1 - alpha) s_{t-1}`` with alpha = 0.75, starting
    (again) at a track's first filtered position. It runs relative to the
    head (default): no lag from the body's translation, but the headset's
    noise passes through unsmoothed. ``smoothing_frame="world"`` smooths in
    the world instead, where it also smooths the headset's noise, which
-   every keypoint carries, but lags by ``(1 - alpha) / alpha`` = 1 frame:
-   4 cm at walking speed. The head frame was chosen on the benchmark's
+   every keypoint carries, but lags by ``(1 - alpha) / alpha`` frames
+   (1 frame at alpha 0.5: 4 cm at walking speed). The head frame was chosen on the benchmark's
    tuning clips (lower MPJPE for ``filtered``, ``kmeans-calib`` and
    ``pd-physics``; ``docs/decisions.md``).
 4. **Fill and IK.** Where a keypoint has no track (before its first
@@ -50,13 +50,17 @@ from the headset, as in ``triangulate``):
    in the head frame, or before that the first one (``triangulate``'s rule
    for a keypoint missing in both views); the IK is ``triangulate``'s.
 
-Noise values (physical units, not tuned against any truth):
+Noise values (physical units; ``q`` and ``alpha`` chosen on the tuning
+clips, the lowest MPJPE of a 4 x 3 grid, ``docs/decisions.md`` "The
+baselines' configuration"):
 
-* ``q = 1.0 m^2/s^3``: in a white-noise-acceleration model the velocity
-  changes by ``sqrt(q dt)`` per step, 0.18 m/s at 30 Hz, i.e. about
-  5.5 m/s^2 of unmodelled acceleration: the order of a wrist's or ankle's
-  acceleration in walking and ordinary gestures (a punch or kick exceeds it
-  for a few frames and is tracked with lag).
+* ``q = 4.0 m^2/s^3``: in a white-noise-acceleration model the velocity
+  changes by ``sqrt(q dt)`` per step, 0.37 m/s at 30 Hz, i.e. about
+  11 m/s^2 of unmodelled acceleration: a wrist's or ankle's in brisk
+  walking and gestures (a punch or kick exceeds it for a few frames and is
+  tracked with lag).
+* ``alpha = 0.75``: the exponential smoothing's weight of the newest
+  filtered position (a third of a frame's lag).
 * ``sigma_v0_m_s = 1.0``: a limb point's speed relative to the body at walking pace.
 * ``gate_chi2 = 16.27``: the 99.9 % quantile with 3 dof.
 * ``max_coast_s = 0.1``: bridges the short dropouts of a flickering
@@ -112,12 +116,12 @@ class FilteredConfig:
     """
 
     triangulate: TriangulateConfig = TriangulateConfig()
-    accel_psd_m2_s3: float = 1.0
+    accel_psd_m2_s3: float = 4.0
     sigma_v0_m_s: float = 1.0
     gate_chi2: float = CHI2_3DOF_999
     max_coast_s: float = 0.1
     reacquire_frames: int = 10
-    alpha: float = 0.5
+    alpha: float = 0.75
     smoothing_frame: str = "head"
 
     def __post_init__(self) -> None:

@@ -24,7 +24,10 @@ joint rotations) is smoothed recursively over the camera frames,
 position likewise by ``p_ref_t = p_ref_{t-1} + alpha (p_meas_t - p_ref_{t-1})``
 (``alpha`` = :attr:`PdPhysicsConfig.smoothing_alpha`, the weight of the new
 frame; a frame after a gap of g periods uses ``1 - (1 - alpha)^g``). This is
-causal exponential smoothing: with alpha 0.5 it lags by about one frame.
+causal exponential smoothing: with alpha 0.5 it lags by about one frame,
+with 0.75 (the default, chosen on the tuning clips among 0.5, 0.75 and 1
+by the baselines' common rule, the lowest MPJPE; ``docs/decisions.md``
+"The baselines' configuration") by a third of one.
 The smoothed frames are upsampled by slerp (lerp for the root position) to
 the simulation frames and their control iterations. Velocities
 ``v_ref`` (body-frame angular velocities of every rotation, world velocity of
@@ -201,7 +204,7 @@ class PdPhysicsConfig:
         progress: show a progress bar over the reference frames.
     """
 
-    smoothing_alpha: float = 0.5
+    smoothing_alpha: float = 0.75
     kp_per_s2: float = 50.0
     kd_per_s: float = 5.0
     sim_rate_hz: float = 60.0
