@@ -20,14 +20,16 @@ stamped ``t + delta``; to first order from the pose stamped ``t``,
     R_meas(delta) = R_meas Exp(omega delta),   p_meas(delta) = p_meas + v delta,
 
 ``omega`` the measured head's body-frame rate [rad/s] and ``v`` its world
-velocity [m/s] (central differences of the headset's own poses,
+velocity [m/s] (differences of the headset's own neighbouring poses,
 :func:`egograph.solvers.problem.headset_rates`); within ``|a| delta^2 / 2``
 (0.1 mm for 5 ms at 10 m/s^2). Why: a headset 5 ms off the cameras puts
 the whole body 7 mm behind a head moving at walking pace. Offline only: the
-stream's graph has no key for it and takes the clocks as one. Jacobians on ``delta`` (role ``headset_clock``): rotation, with
-``E = R_meas(delta)^T R_est`` and ``e = Log(E)``, ``Exp(-omega d) E =
-E Exp(-E^T omega d)``, so ``de/d delta = -Jr^-1(e) E^T omega``; position
-``-v``; both divided by their sigmas.
+stream's graph has no key for it and takes the clocks as one.
+
+Jacobians on ``delta`` (role ``headset_clock``): rotation, with ``E =
+R_meas(delta)^T R_est`` and ``e = Log(E)``, ``Exp(-omega d) E = E Exp(-E^T
+omega d)``, so ``de/d delta = -Jr^-1(e) E^T omega``; position ``-v``; both
+divided by their sigmas.
 """
 
 from __future__ import annotations

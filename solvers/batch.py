@@ -30,7 +30,6 @@ from egograph import keys, lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
 from egograph.factors.core import BodyBatch, Linearization, retract_configuration
-from egograph.factors.headset import HeadsetConfig
 from egograph.prior.predict import with_learned_prior
 from egograph.recording import Estimate, Recording
 from egograph.solvers import banded
@@ -38,6 +37,7 @@ from egograph.solvers.graph import (
     FactorsConfig,
     body_batch,
     contact_beliefs,
+    headset_clock_estimated,
     linearize_all,
     problem_template_lengths,
     relinearize_contacts,
@@ -511,7 +511,6 @@ def estimate_from_state(
     headings = {n: np.full(problem.num_frames, state.calib.heading[i]) for i, n in enumerate(names)}
     clocks = {n: np.full(problem.num_frames, state.calib.clock_offset_s[i]) for i, n in enumerate(names)}
     return Estimate(
-        headset_clock_offset_s=np.full(problem.num_frames, state.calib.headset_clock_offset_s) if headset_clock else None,
         method=method,
         stamps_ns=problem.stamps_ns,
         q=BodyModel.to_q(state.T_world_pelvis, state.R_local),
@@ -521,13 +520,8 @@ def estimate_from_state(
         imu_heading_offsets=headings,
         keypoint_sigma=keypoint_sigma,
         imu_clock_offsets=clocks,
+        headset_clock_offset_s=np.full(problem.num_frames, state.calib.headset_clock_offset_s) if headset_clock else None,
     )
-
-
-def _headset_clocked(problem: Problem, headset: HeadsetConfig) -> bool:
-    """Whether the headset's clock offset is estimated (and reported): asked
-    for, and the problem has a headset and cameras to time it against."""
-    return headset.estimate_clock_offset and problem.headset_rates is not None and len(problem.headset_frames) > 0 and bool(problem.cameras)
 
 
 def smooth(rec: Recording, config: BatchConfig = BatchConfig()) -> tuple[Estimate, SolveReport]:
@@ -542,7 +536,8 @@ def smooth(rec: Recording, config: BatchConfig = BatchConfig()) -> tuple[Estimat
         state = initialise(problem, config.factors.headset, config.factors.init, config.factors.calibration_prior)
         state, report = optimise(problem, state, config)
         sigma = keypoint_sigma(problem, state, config) if config.keypoint_uncertainty else None
-        return estimate_from_state(problem, state, "egograph-batch", sigma, _headset_clocked(problem, config.factors.headset)), report
+        clocked = headset_clock_estimated(problem, config.factors.headset)
+        return estimate_from_state(problem, state, "egograph-batch", sigma, clocked), report
     return _smooth_in_windows(problem, config)
 
 
@@ -698,7 +693,7 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
         imu_heading_offsets={n: heading[:, i].copy() for i, n in enumerate(names)},
         keypoint_sigma=sigma,
         imu_clock_offsets={n: clock[:, i].copy() for i, n in enumerate(names)},
-        headset_clock_offset_s=headset_clock if _headset_clocked(problem, config.factors.headset) else None,
+        headset_clock_offset_s=headset_clock if headset_clock_estimated(problem, config.factors.headset) else None,
     )
     reports = [r for _, r, _ in first + second]
     report = SolveReport(

@@ -201,20 +201,22 @@ def _headset(ctx: Context) -> list[Linearization]:
         return []
     f = p.headset_frames[sel]
     config = ctx.config.headset
-    if not _headset_clock_estimated(ctx):
+    if not headset_clock_estimated(ctx.problem, ctx.config.headset):
         return [linearize_headset(ctx.take(f), f, p.T_world_head[sel], config)]
     offset = ctx.state.calib.headset_clock_offset_s
     return [linearize_headset(ctx.take(f), f, p.T_world_head[sel], config, p.headset_rates[sel], offset)]
 
 
-def _headset_clock_estimated(ctx: Context) -> bool:
-    """Whether the headset's clock offset is an unknown here: where the
-    problem carries the headset's rates (offline) and the config asks for it."""
-    return ctx.config.headset.estimate_clock_offset and ctx.problem.headset_rates is not None and len(ctx.problem.headset_frames) > 0
+def headset_clock_estimated(problem: Problem, config: HeadsetConfig) -> bool:
+    """Whether the headset's clock offset is an unknown of ``problem``: the
+    config asks for it, the problem carries the headset's rates (offline)
+    and has cameras to time the headset against."""
+    has_headset = problem.headset_rates is not None and len(problem.headset_frames) > 0
+    return config.estimate_clock_offset and has_headset and bool(problem.cameras)
 
 
 def _headset_clock_prior(ctx: Context) -> list[Linearization]:
-    if not _headset_clock_estimated(ctx):
+    if not headset_clock_estimated(ctx.problem, ctx.config.headset):
         return []
     return [linearize_headset_clock_prior(ctx.state.calib.headset_clock_offset_s, ctx.config.headset)]
 
