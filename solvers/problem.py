@@ -368,7 +368,8 @@ def headset_rates(stamps_ns: np.ndarray, T_world_head: np.ndarray) -> np.ndarray
     span = np.concatenate([[0.0], dt]) * has_before + np.concatenate([dt, [0.0]]) * has_after
     both = has_before & has_after
     weight_after = np.where(both, np.concatenate([[0.0], dt]) / np.where(span > 0, span, 1.0), 1.0)
-    central = (1.0 - weight_after)[:, None] * before + weight_after[:, None] * after  # the three-point derivative (exact for a quadratic)
+    # the three-point derivative (exact for a quadratic) where both sides are there
+    central = (1.0 - weight_after)[:, None] * before + weight_after[:, None] * after
     out[has_after & ~has_before] = after[has_after & ~has_before]
     out[has_before & ~has_after] = before[has_before & ~has_after]
     out[both] = central[both]

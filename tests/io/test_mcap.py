@@ -253,11 +253,14 @@ def test_headset_clock_offsets_are_checked_before_writing(tmp_path: Path, record
     e, t = recording.estimate, recording.truth
     offsets = e.headset_clock_offset_s.copy()
     offsets[1] = np.nan
-    for bad, message in ((dataclasses.replace(recording, estimate=dataclasses.replace(e, headset_clock_offset_s=offsets)), "headset_clock_offsets"),
-                         (dataclasses.replace(recording, estimate=dataclasses.replace(e, headset_clock_offset_s=offsets[:-1])), "headset_clock_offsets has shape"),
-                         (dataclasses.replace(recording, truth=dataclasses.replace(t, headset_clock_offset_s=np.inf)), "headset_clock_offset")):  # fmt: skip
+    cases = (
+        (dataclasses.replace(e, headset_clock_offset_s=offsets), t, "headset_clock_offsets"),
+        (dataclasses.replace(e, headset_clock_offset_s=offsets[:-1]), t, "headset_clock_offsets has shape"),
+        (e, dataclasses.replace(t, headset_clock_offset_s=np.inf), "headset_clock_offset"),
+    )
+    for estimate, truth, message in cases:
         with pytest.raises(RecordingError, match=message):
-            write_recording(tmp_path / "bad.mcap", bad)
+            write_recording(tmp_path / "bad.mcap", dataclasses.replace(recording, estimate=estimate, truth=truth))
     assert not (tmp_path / "bad.mcap").exists()
 
 
