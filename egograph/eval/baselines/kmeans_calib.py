@@ -69,6 +69,10 @@ eight-IMU rig), frame by frame in time order (causal):
    ``sigma_floor_deg``). A near-vertical bone (a standing shank) fixes its
    axis long before its heading. Until its first acceptance each is the
    nominal one (identity, heading 0), afterwards the latest accepted one.
+   ``max_std_deg`` = 20 deg was chosen on the tuning clips (2.5 / 5 / 10 /
+   20 / 40 deg, with ``cauchy_deg`` 5 / 10 / 20, which changed nothing;
+   ``docs/decisions.md`` "The baselines' configuration"): an early
+   calibration beats the nominal one it replaces.
 6. **Eq. 5.16.** At every frame with an IMU sample,
    ``R_world_bone = Rz(-h) R_world_sensor R_seg_imu^T`` with the
    calibration in force for the segments in ``orientation_segments``
@@ -138,7 +142,7 @@ class KmeansCalibConfig:
     cauchy_deg: float = 10.0
     irls_rounds: int = 3
     alternations: int = 20
-    max_std_deg: float = 5.0
+    max_std_deg: float = 20.0
     sigma_floor_deg: float = 3.0
     length_tolerance: float = 0.3
     orientation_segments: tuple[str, ...] = ("l_forearm", "r_forearm", "l_shank", "r_shank")
