@@ -201,7 +201,7 @@ def _headset(ctx: Context) -> list[Linearization]:
         return []
     f = p.headset_frames[sel]
     config = ctx.config.headset
-    if not headset_clock_estimated(ctx.problem, ctx.config.headset):
+    if not headset_clock_estimated(p, config):
         return [linearize_headset(ctx.take(f), f, p.T_world_head[sel], config)]
     offset = ctx.state.calib.headset_clock_offset_s
     return [linearize_headset(ctx.take(f), f, p.T_world_head[sel], config, p.headset_rates[sel], offset)]

@@ -363,16 +363,14 @@ def headset_rates(stamps_ns: np.ndarray, T_world_head: np.ndarray) -> np.ndarray
     side[:, 3:] = (p[1:] - p[:-1]) / dt[:, None]
     before = np.vstack([np.zeros((1, 6)), side])  # (H, 6): interval ending at each pose
     after = np.vstack([side, np.zeros((1, 6))])
-    has_before = np.concatenate([[False], ok])
-    has_after = np.concatenate([ok, [False]])
-    span = np.concatenate([[0.0], dt]) * has_before + np.concatenate([dt, [0.0]]) * has_after
+    dt_before = np.concatenate([[0.0], dt * ok])  # (H,) 0 where that side is missing
+    dt_after = np.concatenate([dt * ok, [0.0]])
+    span = dt_before + dt_after
+    has_before, has_after = dt_before > 0, dt_after > 0
     both = has_before & has_after
-    weight_after = np.where(both, np.concatenate([[0.0], dt]) / np.where(span > 0, span, 1.0), 1.0)
+    out[has_after & ~has_before], out[has_before & ~has_after] = after[has_after & ~has_before], before[has_before & ~has_after]
     # the three-point derivative (exact for a quadratic) where both sides are there
-    central = (1.0 - weight_after)[:, None] * before + weight_after[:, None] * after
-    out[has_after & ~has_before] = after[has_after & ~has_before]
-    out[has_before & ~has_after] = before[has_before & ~has_after]
-    out[both] = central[both]
+    out[both] = (dt_after[both, None] * before[both] + dt_before[both, None] * after[both]) / span[both, None]
     for cols, limit in zip((slice(0, 3), slice(3, 6)), HEADSET_MAX_ACCELERATION):
         jump = both & (np.linalg.norm(after[:, cols] - before[:, cols], axis=1) > limit * span)
         smaller = np.where((np.linalg.norm(before[:, cols], axis=1) <= np.linalg.norm(after[:, cols], axis=1))[:, None],
