@@ -63,12 +63,12 @@ baselines' configuration"):
   filtered position (a third of a frame's lag).
 * ``sigma_v0_m_s = 1.0``: a limb point's speed relative to the body at walking pace.
 * ``gate_chi2 = 16.27``: the 99.9 % quantile with 3 dof.
-* ``max_coast_s = 0.1``: bridges the short dropouts of a flickering
-  detector (up to 3 frames at 30 Hz); a longer gap is an occlusion, over
+* ``max_coast_s = 0.07``: bridges the short dropouts of a flickering
+  detector (up to 2 frames at 30 Hz); a longer gap is an occlusion, over
   which a limb's velocity turns (arm swing and gait cycles last about 1 s),
-  so extrapolating overshoots and holding is better. (On seven shared clips
-  and the procedural one, seed 0, 0.2 s and 0.5 s gave 1.5 and 5.4 cm more
-  MPJPE: a sensitivity check, not a fit.)
+  so extrapolating overshoots and holding is better. Chosen on the tuning
+  clips with ``sigma_v0_m_s``, ``gate_chi2`` and ``reacquire_frames``
+  (``docs/decisions.md``).
 * ``reacquire_frames = 10`` (1/3 s at 30 Hz): longer than an isolated run
   of outliers, short enough that a track lost in a fast motion recovers.
 """
@@ -119,7 +119,7 @@ class FilteredConfig:
     accel_psd_m2_s3: float = 4.0
     sigma_v0_m_s: float = 1.0
     gate_chi2: float = CHI2_3DOF_999
-    max_coast_s: float = 0.1
+    max_coast_s: float = 0.07
     reacquire_frames: int = 10
     alpha: float = 0.75
     smoothing_frame: str = "head"

@@ -36,10 +36,12 @@ differences at the camera frames, interpolated linearly in between.
 
 **Controller (eq. 6.3).** Per rotation, in its tangent space (current frame),
 
-    a_des = a_ref + kp Log(R_cur^T R_ref) + kd (v_ref - v)        kp 50 1/s^2, kd 5 1/s,
+    a_des = a_ref + kp Log(R_cur^T R_ref) + kd (v_ref - v)        kp 50 1/s^2, kd 10 1/s,
 
 with ``v_ref`` and ``a_ref`` transported from the reference's frame into the
-current one, and for the root position in the world frame,
+current one (the chapter's kd is 5: damping ratio 0.35; 10, ratio 0.71, was
+chosen on the tuning clips: lower MPJPE and jitter at no more penetration,
+``docs/decisions.md`` "The baselines' configuration"), and for the root position in the world frame,
 ``p_dd_des = p_dd_ref + kp (p_ref - p) + kd (p_d_ref - p_d)``, expressed in
 Pinocchio's free-flyer coordinates (body-frame linear acceleration, less
 ``omega x v``). **The free-flyer root is driven by the same PD** as the
@@ -206,7 +208,7 @@ class PdPhysicsConfig:
 
     smoothing_alpha: float = 0.75
     kp_per_s2: float = 50.0
-    kd_per_s: float = 5.0
+    kd_per_s: float = 10.0
     sim_rate_hz: float = 60.0
     control_iterations: int = 4
     body_mass_kg: float = 75.0

@@ -53,15 +53,15 @@ def line(n: int, k: int = 2, v=(0.5, -0.2, 0.1)):
 
 def test_kalman_tracks_constant_velocity_and_predicts_through_a_gap():
     stamps, z, R, measured = line(60)
-    measured[30:33] = False  # 0.1 s without a measurement: prediction only
+    measured[30:32] = False  # 2 frames (0.067 s) without a measurement: prediction only
     truth = z.copy()
     z = np.where(measured[..., None], z, np.nan)
     out = fl.kalman_filter(stamps, z, R, measured, fl.FilteredConfig(), v_start=np.zeros((60, 3)))
-    assert not out.used[30:33].any() and out.used[measured].all()
+    assert not out.used[30:32].any() and out.used[measured].all()
     err = np.linalg.norm(out.p_world - truth, axis=-1)
     assert err[0].max() == 0.0  # starts at the measurement
     assert err[20:30].max() < 1e-3 and err[40:].max() < 1e-3  # converged: noise-free, velocity learnt
-    assert err[30:33].max() < 5e-3  # extrapolated along the learnt velocity
+    assert err[30:32].max() < 5e-3  # extrapolated along the learnt velocity
     np.testing.assert_allclose(out.v_world[-1], np.broadcast_to([0.5, -0.2, 0.1], (2, 3)), atol=0.02)
 
 
