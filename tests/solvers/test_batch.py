@@ -132,16 +132,28 @@ def perturbed(state: State) -> State:
     return dataclasses.replace(state, lengths=LENGTH_SCALE * state.lengths, calib=calib)
 
 
-@pytest.fixture(scope="module")
-def calibrated():
-    """Noise-free recording, optimised from the truth with wrong calibration."""
+def _calibrate(config: BatchConfig):
+    """Noise-free recording, optimised from the truth with wrong calibration
+    by ``config`` for 10 iterations; the metrics before and after (with the
+    rig: the mountings' swing and twist)."""
     rec = simulate(load_motion(MOTION), load_profile(None).without_noise(), seed=0)
     problem = build_problem(blind(rec))
     start = perturbed(truth_state(rec))
-    state, report = optimise(problem, start, dataclasses.replace(CONFIG, max_iterations=10))
-    before = evaluate(rec.truth, estimate_from_state(problem, start, "start"), scene=rec.scene)
-    after = evaluate(rec.truth, estimate_from_state(problem, state, "optimised"), scene=rec.scene)
+    state, report = optimise(problem, start, dataclasses.replace(config, max_iterations=10))
+    before = evaluate(rec.truth, estimate_from_state(problem, start, "start"), scene=rec.scene, rig=rec.rig)
+    after = evaluate(rec.truth, estimate_from_state(problem, state, "optimised"), scene=rec.scene, rig=rec.rig)
     return rec, before, after
+
+
+@pytest.fixture(scope="module")
+def calibrated():
+    return _calibrate(CONFIG)
+
+
+@pytest.fixture(scope="module")
+def calibrated_without_contacts():
+    families = tuple(f for f in CONFIG.factors.families if f.name not in ("contact", "floor_clearance"))
+    return _calibrate(dataclasses.replace(CONFIG, factors=dataclasses.replace(CONFIG.factors, families=families)))
 
 
 def test_wrong_bone_lengths_are_corrected(calibrated):
@@ -152,22 +164,43 @@ def test_wrong_bone_lengths_are_corrected(calibrated):
     )
 
 
+def test_wrong_wrist_mountings_are_corrected_where_the_keypoints_see_them(calibrated):
+    """The wrists' mountings 15 deg off (swing 15 deg): the swing, which the
+    forearm's keypoints reveal, comes back within a degree (measured 0.10 /
+    0.13 deg). Their twist about the forearm is the body's own forearm twist's
+    confound (no keypoint turns with a pronation), so it follows the priors:
+    3.4 / 7.1 deg after the solve from 1.6 / 0.3 at the start."""
+    _, before, after = calibrated
+    for name in ("l_wrist", "r_wrist"):
+        assert before[f"imu_offset_swing_end_deg/{name}"] > 14.0
+        assert after[f"imu_offset_swing_end_deg/{name}"] < 1.0, after[f"imu_offset_swing_end_deg/{name}"]
+
+
+def test_without_the_contact_family_the_ankle_mountings_are_corrected(calibrated_without_contacts):
+    """The ankles' mounting error after the solve is the contact model's: the
+    same solve without the contact and floor families brings both within
+    2.5 deg (measured 0.67 / 1.59; 0.22 / 0.44 after 40 iterations), where
+    with them they end 7.3 / 5.4 deg off (the xfail below)."""
+    _, before, after = calibrated_without_contacts
+    for name in ("l_ankle", "r_ankle"):
+        assert before[f"imu_offset_end_deg/{name}"] == pytest.approx(MOUNTING_ERROR_DEG)
+        assert after[f"imu_offset_end_deg/{name}"] < 2.5, after[f"imu_offset_end_deg/{name}"]
+
+
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "solver not good enough yet: from the truth with 15 deg wrong mountings (noise-free, 10 iterations) "
-        "the mountings end 0.5 / 1.5 / 6.3 / 5.0 deg off (l_wrist, r_wrist, l_ankle, r_ankle) with per-point "
-        "contacts (2.0 / 3.6 / 10.6 / 10.0 with one contact weight per foot); the truth is still not a minimum: "
-        "its cost is 1297 contact (2604 before) + 128 floor clearance against < 0.01 for keypoints, IMU "
-        "orientation and headset (measured 2026-12-12)"
+        "the contact model's bias: from the truth with 15 deg wrong mountings (noise-free, 10 iterations) the "
+        "ankles' mountings end 7.3 / 5.4 deg off (swing 7.2 / 2.9) with the contact family and 0.7 / 1.6 "
+        "without it (the test above): its static flat foot on the floor fits a turned shank better than the "
+        "true one (measured 2026-12-25)"
     ),
 )
-def test_wrong_mountings_are_corrected(calibrated):
-    rec, before, after = calibrated
-    names = [p.name for p in rec.rig.imus]
+def test_wrong_ankle_mountings_are_corrected(calibrated):
+    _, before, after = calibrated
+    errors = {n: after[f"imu_offset_end_deg/{n}"] for n in ("l_ankle", "r_ankle")}
     assert before["imu_offset_end_deg"] == pytest.approx(MOUNTING_ERROR_DEG)
-    errors = {n: after[f"imu_offset_end_deg/{n}"] for n in names}
-    assert all(e < 5.0 for e in errors.values()), f"mounting errors after optimising [deg]: {errors}"
+    assert all(e < 2.5 for e in errors.values()), f"ankle mounting errors after optimising [deg]: {errors}"
 
 
 # ------------------------------------------------------------------ outliers
