@@ -192,8 +192,7 @@ def test_without_the_contact_family_the_ankle_mountings_are_corrected(calibrated
     reason=(
         "the contact model's bias: from the truth with 15 deg wrong mountings (noise-free, 10 iterations) the "
         "ankles' mountings end 7.3 / 5.4 deg off (swing 7.2 / 2.9) with the contact family and 0.7 / 1.6 "
-        "without it (the test above): its static flat foot on the floor fits a turned shank better than the "
-        "true one (measured 2026-12-25)"
+        "without it (the test above): the contact family's pull, as on their clock offsets (measured 2026-12-25)"
     ),
 )
 def test_wrong_ankle_mountings_are_corrected(calibrated):
