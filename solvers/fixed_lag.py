@@ -114,8 +114,11 @@ behind its measurements; measured (causal MPJPE, 1 s lag, seed 0): on the
 (Huber at 1 sigma, q_joint 60) and 5.44 cm with Huber at q_joint 600; on 6
 Bandai clips 9.57 against 9.19 cm with the offline default."""
 
-CAUSAL_CONTACTS = ContactConfig(still_acceleration_mps2=3.0)
-"""The streaming estimator's contact inference: where a foot's IMU (shank or
+CAUSAL_CONTACTS = ContactConfig(still_acceleration_mps2=3.0, sigma_velocity_mps=0.1)
+"""The streaming estimator's contacts. A sole point in contact moves at 0.1
+m/s per axis (the offline smoother's 0.075): chosen on the tuning clips by
+the causal MPJPE (docs/decisions.md "The contact velocity's sigma"). Its
+inference: where a foot's IMU (shank or
 foot) measured the frame interval, its stillness takes the place of the
 estimate's sole speed (:func:`~egograph.solvers.contact_inference.foot_stillness`):
 the newest frame's speed is its prediction's, and an unseen foot held at
