@@ -42,7 +42,8 @@ with ``v_ref`` and ``a_ref`` transported from the reference's frame into the
 current one (the chapter's kd is 5, damping ratio 0.35; 10, ratio 0.71, was
 chosen on the tuning clips: lower MPJPE and jitter at no more penetration,
 ``docs/decisions.md`` "The baselines' configuration"), and for the root
-position in the world frame, ``p_dd_des = p_dd_ref + kp (p_ref - p) + kd (p_d_ref - p_d)``, expressed in
+position in the world frame,
+``p_dd_des = p_dd_ref + kp (p_ref - p) + kd (p_d_ref - p_d)``, expressed in
 Pinocchio's free-flyer coordinates (body-frame linear acceleration, less
 ``omega x v``). **The free-flyer root is driven by the same PD** as the
 joints: inverse dynamics then asks for a 6-D force/torque on the pelvis that
