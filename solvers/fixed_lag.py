@@ -116,7 +116,7 @@ Bandai clips 9.57 against 9.19 cm with the offline default."""
 
 CAUSAL_CONTACTS = ContactConfig(still_acceleration_mps2=3.0, sigma_velocity_mps=0.1)
 """The streaming estimator's contacts. A sole point in contact moves at 0.1
-m/s per axis (the offline smoother's 0.075): chosen on the tuning clips by
+m/s per axis (the offline smoother's 0.05): chosen on the tuning clips by
 the causal MPJPE (docs/decisions.md "The contact velocity's sigma"). Its
 inference: where a foot's IMU (shank or
 foot) measured the frame interval, its stillness takes the place of the

@@ -166,10 +166,10 @@ def test_wrong_bone_lengths_are_corrected(calibrated):
 
 def test_wrong_wrist_mountings_are_corrected_where_the_keypoints_see_them(calibrated):
     """The wrists' mountings 15 deg off (swing 15 deg): the swing, which the
-    forearm's keypoints reveal, comes back within a degree (measured 0.09 /
-    0.14 deg). Their twist about the forearm is the body's own forearm twist's
+    forearm's keypoints reveal, comes back within a degree (measured 0.10 /
+    0.13 deg). Their twist about the forearm is the body's own forearm twist's
     confound (no keypoint turns with a pronation), so it follows the priors:
-    3.3 / 7.1 deg after the solve from 1.6 / 0.3 at the start."""
+    3.4 / 7.1 deg after the solve from 1.6 / 0.3 at the start."""
     _, before, after = calibrated
     for name in ("l_wrist", "r_wrist"):
         assert before[f"imu_offset_swing_end_deg/{name}"] > 14.0
@@ -180,7 +180,7 @@ def test_without_the_contact_family_the_ankle_mountings_are_corrected(calibrated
     """The ankles' mounting error after the solve is the contact model's: the
     same solve without the contact and floor families brings both within
     2.5 deg (measured 0.67 / 1.59; 0.22 / 0.44 after 40 iterations), where
-    with them they end 6.2 / 5.5 deg off (the xfail below)."""
+    with them they end 7.3 / 5.4 deg off (the xfail below)."""
     _, before, after = calibrated_without_contacts
     for name in ("l_ankle", "r_ankle"):
         assert before[f"imu_offset_end_deg/{name}"] == pytest.approx(MOUNTING_ERROR_DEG)
@@ -191,7 +191,7 @@ def test_without_the_contact_family_the_ankle_mountings_are_corrected(calibrated
     strict=True,
     reason=(
         "the contact model's bias: from the truth with 15 deg wrong mountings (noise-free, 10 iterations) the "
-        "ankles' mountings end 6.2 / 5.5 deg off (swing 6.1 / 2.4) with the contact family and 0.7 / 1.6 "
+        "ankles' mountings end 7.3 / 5.4 deg off (swing 7.2 / 2.9) with the contact family and 0.7 / 1.6 "
         "without it (the test above): the contact family's pull, as on their clock offsets (measured 2026-12-25)"
     ),
 )
@@ -400,8 +400,8 @@ def test_imu_clock_offsets_are_estimated_where_the_limb_moves():
     """IMU stamps 20 ms ahead of the cameras (the egovip-realistic clocks'
     range), three noise draws: the wrists' offsets come back within 3 ms on
     each and the estimate is within 5 % of that of the same recordings without
-    the offset (measured 2026-12-25: 1.925 against 1.888 cm on average; one
-    draw alone varies +-7 %). The ankles' offsets are not asserted: the
+    the offset (measured 2026-12-25: 2.09 against 2.13 cm on average; one
+    draw alone varies by up to 14 %). The ankles' offsets are not asserted: the
     contact model pulls them (the README's status)."""
     base = load_profile(None)
     errors = {0.0: [], 0.02: []}

@@ -288,10 +288,10 @@ def test_an_unseen_walking_foot_is_not_pinned_behind_the_body():
     and the body walked away from it (measured: left ankle 38.5 cm off
     causally; 14.3 with the prediction turned by the IMUs and the ankle
     IMU's stillness deciding contact, 14.1 with the stillness alone, 17.1
-    with the turned prediction alone; 2026-12-25, with the contact velocity's
-    sigma at 0.075 offline and 0.1 here: 29.7 held, 14.2 now). Without the
-    learned prior, which fills in the unseen leg itself (the held variant
-    28.9 cm with it)."""
+    with the turned prediction alone; 2026-12-25, the stream's contact
+    velocity sigma 0.1, the held variant's the offline 0.05: 14.2 now, 34.4
+    held). Without the learned prior, which fills in the unseen leg itself
+    (the held variant 28.9 cm with it)."""
     from conftest import MOCAP_DIR, PROFILE, require
     from egograph.body import skeleton as sk
     from egograph.factors.contacts import ContactConfig
@@ -311,7 +311,7 @@ def test_an_unseen_walking_foot_is_not_pinned_behind_the_body():
         default, prediction_follows_imus=False, factors=dataclasses.replace(default.factors, contacts=ContactConfig())
     )
     now, pinned = ankle_error_m(default), ankle_error_m(held)
-    assert now < 0.20 and pinned > 0.25, (now, pinned)
+    assert now < 0.20 and pinned > 0.30, (now, pinned)
 
 
 def test_the_prediction_turns_each_imu_segment_as_its_imu_turned(rec):
