@@ -24,7 +24,9 @@ velocity [m/s] (differences of the headset's own neighbouring poses,
 :func:`egograph.solvers.problem.headset_rates`); within ``|a| delta^2 / 2``
 (0.1 mm for 5 ms at 10 m/s^2). Why: a headset 5 ms off the cameras puts
 the whole body 7 mm behind a head moving at walking pace. Offline only: the
-stream's graph has no key for it and takes the clocks as one.
+stream takes the clocks as one (estimated causally the offset takes up the
+newest frame's lag, about -17 ms whatever the truth; docs/decisions.md "The
+stream's headset clock").
 
 Jacobians on ``delta`` (role ``headset_clock``): rotation, with ``E =
 R_meas(delta)^T R_est`` and ``e = Log(E)``, ``Exp(-omega d) E = E Exp(-E^T

@@ -118,10 +118,10 @@ CAUSAL_CONTACTS = ContactConfig(still_acceleration_mps2=3.0, sigma_velocity_mps=
 """The streaming estimator's contacts. A sole point in contact moves at 0.1
 m/s per axis (the offline smoother's 0.05): chosen on the tuning clips by
 the causal MPJPE (docs/decisions.md "The contact velocity's sigma"). Its
-inference: where a foot's IMU (shank or
-foot) measured the frame interval, its stillness takes the place of the
-estimate's sole speed (:func:`~egograph.solvers.contact_inference.foot_stillness`):
-the newest frame's speed is its prediction's, and an unseen foot held at
+inference: where a foot's IMU (shank or foot) measured the frame interval,
+its stillness takes the place of the estimate's sole speed
+(:func:`~egograph.solvers.contact_inference.foot_stillness`): the newest
+frame's speed is its prediction's, and an unseen foot held at
 its last pose looked planted and stayed pinned while the body walked on
 (measured in :class:`~egograph.factors.contacts.ContactConfig` and at
 ``prediction_follows_imus``)."""

@@ -42,9 +42,9 @@ from the headset, as in ``triangulate``):
    noise passes through unsmoothed. ``smoothing_frame="world"`` smooths in
    the world instead, where it also smooths the headset's noise, which
    every keypoint carries, but lags by ``(1 - alpha) / alpha`` frames
-   (1 frame at alpha 0.5: 4 cm at walking speed). The head frame was chosen on the benchmark's
-   tuning clips (lower MPJPE for ``filtered``, ``kmeans-calib`` and
-   ``pd-physics``; ``docs/decisions.md``).
+   (1 frame at alpha 0.5: 4 cm at walking speed). The head frame was
+   chosen on the benchmark's tuning clips (lower MPJPE for ``filtered``,
+   ``kmeans-calib`` and ``pd-physics``; ``docs/decisions.md``).
 4. **Fill and IK.** Where a keypoint has no track (before its first
    measurement, after a deletion) it keeps its last smoothed position held
    in the head frame, or before that the first one (``triangulate``'s rule
