@@ -837,7 +837,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("simulate", help="simulate the egocentric device on a motion")
-    p.add_argument("motion", help='a BVH file or "procedural"')
+    p.add_argument("motion", help='a BVH file, "procedural", "procedural:<seconds>" or "step-up" (onto a box and down, the box in the scene)')
     p.add_argument("--profile", default=None, help="sensor profile YAML (default: packaged egovip)")
     p.add_argument("--variant", default=None, help='profile variant, e.g. "egovip8"')
     p.add_argument("--seed", type=int, default=0)

@@ -14,6 +14,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from egograph.recording import Box
+
 
 @dataclass(frozen=True)
 class Motion:
@@ -33,6 +35,9 @@ class Motion:
         p_world_joint: (T, J, 3) joint positions [m], world.
         R_world_joint: (T, J, 3, 3) rotation of each joint's local frame in
             the world (source local axes, so rest-pose conventions vary).
+        boxes: the scene's boxes that the motion stands on (a procedural
+            step-up's, :mod:`egograph.sim.step_up`); none for mocap, whose
+            files hold no scene. The simulator puts them in the recording's scene.
     """
 
     name: str
@@ -44,6 +49,7 @@ class Motion:
     frame_time_s: float
     p_world_joint: np.ndarray
     R_world_joint: np.ndarray
+    boxes: tuple[Box, ...] = ()
 
     @property
     def num_frames(self) -> int:

@@ -143,13 +143,87 @@ class Box:
     half_extents: np.ndarray
 
 
+BOX_CAPTURE_M = 0.05
+"""Depth [m] below a box's top face within which a point over the box still
+stands on it (:meth:`Scene.support_offsets`); deeper, it is beside the box:
+deep enough for an estimate's foot a few centimetres into the top, shallow
+enough that a foot on the floor next to the box is not lifted onto it
+(docs/decisions.md "Scene boxes as supports")."""
+
+
 @dataclass(frozen=True)
 class Scene:
-    """Known scene: ground plane ``normal . p = offset`` [m] and boxes."""
+    """Known scene: ground plane ``normal . p = offset`` [m] and boxes.
+
+    The boxes are axis-aligned in the world, so their top faces are level
+    only on a floor whose normal is the world's z: a scene with boxes needs
+    that floor (:meth:`support_offsets` stands points on the top faces)."""
 
     ground_normal: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
     ground_offset: float = 0.0
     boxes: tuple[Box, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.boxes:
+            n = np.asarray(self.ground_normal, dtype=float)
+            norm = float(np.linalg.norm(n))
+            if not (norm > 0 and np.allclose(n / norm, [0.0, 0.0, 1.0], atol=1e-6)):
+                raise ValueError(f"a scene with boxes needs the floor's normal along the world's z (the boxes are axis-aligned), got {n}")
+
+    def floor_plane(self) -> tuple[np.ndarray, float]:
+        """The floor as a unit normal (3,) and offset [m]: ``n . p = offset``."""
+        n = np.asarray(self.ground_normal, dtype=float)
+        norm = float(np.linalg.norm(n))
+        if not norm > 0:
+            raise ValueError(f"ground normal must be non-zero, got {n}")
+        return n / norm, float(self.ground_offset) / norm
+
+    def support_offsets(self, p_world: np.ndarray) -> np.ndarray:
+        """(...) offset [m] along the floor's unit normal of the surface that
+        supports each world point (..., 3): the top face of the highest box
+        whose footprint holds the point and which the point is above or at
+        most :data:`BOX_CAPTURE_M` below, else the floor.
+
+        A point deeper in a box counts as beside it, on the floor: only the
+        top faces are supports, not the sides (a foot that stands on a box
+        is held on its top; one that pushes into it from the side is not
+        stopped). The offsets are piecewise constant in the point, so a
+        height's Jacobian is the floor's normal everywhere."""
+        p = np.asarray(p_world, dtype=float)
+        _, floor = self.floor_plane()
+        out = np.full(p.shape[:-1], floor)
+        for box in self.boxes:
+            c, e = np.asarray(box.center, dtype=float), np.asarray(box.half_extents, dtype=float)
+            top = c[2] + e[2]
+            inside = (np.abs(p[..., 0] - c[0]) <= e[0]) & (np.abs(p[..., 1] - c[1]) <= e[1])
+            out = np.where(inside & (p[..., 2] >= top - BOX_CAPTURE_M) & (top > out), top, out)
+        return out
+
+    def sole_support_offsets(self, p_world_sole: np.ndarray) -> np.ndarray:
+        """(..., F, P) support offsets [m] of feet's sole points (..., F, P, 3):
+        each foot stands on the support under its sole's centre (the mean
+        of its P points; :meth:`support_offsets`), all its points on that
+        one surface. Per foot rather than per point, because a foot
+        straddling a box's edge belongs to one surface: per point, the toes
+        of a first guess's foot that reached over the edge of the step-up
+        motion's box hooked onto its top (docs/decisions.md "Scene boxes as
+        supports")."""
+        p = np.asarray(p_world_sole, dtype=float)
+        return np.broadcast_to(self.support_offsets(p.mean(axis=-2))[..., None], p.shape[:-1])
+
+    def sole_support_heights(self, p_world_sole: np.ndarray) -> np.ndarray:
+        """(..., F, P) signed heights [m] of feet's sole points (..., F, P, 3)
+        above the surface each foot stands on (:meth:`sole_support_offsets`)."""
+        n, _ = self.floor_plane()
+        p = np.asarray(p_world_sole, dtype=float)
+        return p @ n - self.sole_support_offsets(p)
+
+    def support_heights(self, p_world: np.ndarray) -> np.ndarray:
+        """(...) signed height [m] of world points (..., 3) above the
+        surface that supports each (:meth:`support_offsets`)."""
+        n, _ = self.floor_plane()
+        p = np.asarray(p_world, dtype=float)
+        return p @ n - self.support_offsets(p)
 
 
 @dataclass(frozen=True)

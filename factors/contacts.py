@@ -22,9 +22,11 @@ still (:mod:`egograph.solvers.contact_inference`).
             w (T, 2, 4) in [0, 1] --> contact factors of the next solve
 
 The floor is the scene's ground plane ``normal . p = offset`` [m] (normalised
-here, so any positive multiple of the normal works), raised by
+here, so any positive multiple of the normal works); a foot over one of
+the scene's boxes stands on its top face instead (:meth:`Scene.sole_support_offsets`:
+the support under each foot at the current estimate). Both are raised by
 ``floor_margin_m`` for these factors: heights ``h`` below are above that
-raised plane. The sole points are the
+raised support. The sole points are the
 four of :func:`egograph.body.geometry.foot_geometry` per foot, left then
 right, each foot in :data:`~egograph.body.geometry.SOLE_POINT_NAMES` order
 (heel, medial ball, lateral ball, toe).
@@ -186,24 +188,9 @@ def sole_points_local(body: BodyModel) -> tuple[np.ndarray, np.ndarray]:
     return segments, np.concatenate([f.sole_points for f in feet])
 
 
-def ground_plane(scene: Scene) -> tuple[np.ndarray, float]:
-    """The scene's ground plane as a unit normal (3,) and offset [m]."""
-    n = np.asarray(scene.ground_normal, dtype=float)
-    norm = float(np.linalg.norm(n))
-    if not norm > 0:
-        raise ValueError(f"ground normal must be non-zero, got {n}")
-    return n / norm, float(scene.ground_offset) / norm
-
-
-def target_plane(scene: Scene, config: ContactConfig) -> tuple[np.ndarray, float]:
-    """The plane the clearance and contact height terms aim at: the scene's
-    floor raised by ``config.floor_margin_m`` (unit normal (3,), offset [m])."""
-    n, offset = ground_plane(scene)
-    return n, offset + config.floor_margin_m
-
-
-def sole_heights(p_world_sole: np.ndarray, n_world_ground: np.ndarray, ground_offset_m: float) -> np.ndarray:
-    """(...) signed height [m] above the floor of world points (..., 3)."""
+def sole_heights(p_world_sole: np.ndarray, n_world_ground: np.ndarray, ground_offset_m: float | np.ndarray) -> np.ndarray:
+    """(...) signed height [m] of world points (..., 3) above the plane
+    ``n . p = offset`` (``offset`` a number or an array broadcast against the points)."""
     return p_world_sole @ n_world_ground - ground_offset_m
 
 
@@ -226,7 +213,7 @@ def soft_lowest(h: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------
 
 
-def floor_clearance_residual(p_world_sole: np.ndarray, n_world_ground: np.ndarray, ground_offset_m: float) -> np.ndarray:
+def floor_clearance_residual(p_world_sole: np.ndarray, n_world_ground: np.ndarray, ground_offset_m: float | np.ndarray) -> np.ndarray:
     """(N, P) penetration depth [m] of sole points (N, P, 3): ``max(0, offset - n . p)``."""
     return np.maximum(0.0, -sole_heights(p_world_sole, n_world_ground, ground_offset_m))
 
@@ -236,7 +223,7 @@ def contact_residual(
     p_world_sole: np.ndarray,
     dt_s: np.ndarray,
     n_world_ground: np.ndarray,
-    ground_offset_m: float,
+    ground_offset_m: float | np.ndarray,
     height_softmin_m: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Raw contact residual of N frame pairs.
@@ -260,6 +247,13 @@ def contact_residual(
 # --------------------------------------------------------------------------
 
 
+def _sole_offsets(p_world_sole: np.ndarray, scene: Scene) -> np.ndarray:
+    """(N, 8) support offsets [m] of sole points (N, 8, 3), each foot's
+    points on the surface under that foot (:meth:`Scene.sole_support_offsets`)."""
+    n = p_world_sole.shape[0]
+    return scene.sole_support_offsets(p_world_sole.reshape(n, NUM_FEET, POINTS_PER_FOOT, 3)).reshape(n, NUM_SOLE_POINTS)
+
+
 def _sole(batch: BodyBatch, sole: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
     return sole_points_local(batch.body) if sole is None else sole
 
@@ -279,8 +273,8 @@ def linearize_floor_clearance(
     """
     segments, p_seg = _sole(batch, sole)
     p, Jp, JL = batch.points(segments, p_seg)
-    n, offset = target_plane(scene, config)
-    raw = floor_clearance_residual(p, n, offset)
+    n, _ = scene.floor_plane()
+    raw = floor_clearance_residual(p, n, _sole_offsets(p, scene) + config.floor_margin_m)
     below = (raw > 0.0)[..., None] / config.sigma_clearance_m
     J_cfg = -np.einsum("i,npid->npd", n, Jp) * below
     J_len = -np.einsum("i,npid->npd", n, JL) * below
@@ -339,14 +333,15 @@ def linearize_contact(
         raise ValueError(f"weights must be ({n_items}, 2, {POINTS_PER_FOOT}) in [0, 1], got {weights}")
     segments, p_seg = _sole(batch, sole)
     p, J, L = batch.points(segments, p_seg)
-    n, offset = target_plane(scene, config)
+    n, _ = scene.floor_plane()
     shape = (n_items, NUM_FEET, POINTS_PER_FOOT)
     p1 = p[rows[:, 1]]
+    offset = (_sole_offsets(p1, scene) + config.floor_margin_m).reshape(shape)
     v, h = contact_residual(p[rows[:, 0]].reshape(shape + (3,)), p1.reshape(shape + (3,)), dt_s, n, offset, config.height_softmin_m)
     # velocity: (N, 8, 3) measurements of dimension 3; height: (N, 2, 1), at t only
     r_v, M_v = robust_whitening(v.reshape(n_items, NUM_SOLE_POINTS, 3) / config.sigma_velocity_mps, config.kernel, config.kernel_threshold)
     r_h, M_h = robust_whitening((h / config.sigma_height_m)[..., None], config.kernel, config.kernel_threshold)
-    _, grad = soft_lowest(sole_heights(p1, n, offset).reshape(shape), config.height_softmin_m)
+    _, grad = soft_lowest(sole_heights(p1.reshape(shape + (3,)), n, offset), config.height_softmin_m)
 
     sw_point = np.sqrt(weights).reshape(n_items, NUM_SOLE_POINTS)
     sw_foot = np.sqrt(foot_contact_weights(weights))

@@ -24,8 +24,6 @@ from egograph.factors.contacts import (
     POINTS_PER_FOOT,
     ContactConfig,
     _sole,
-    ground_plane,
-    sole_heights,
 )
 from egograph.factors.core import BodyBatch
 from egograph.recording import Scene
@@ -44,15 +42,16 @@ def sole_heights_and_speeds(
         p_world_sole: (T, 2, P, 3) sole points [m] per frame and foot.
         stamps_ns: (T,) int64 frame stamps [ns].
 
-    Returns ``heights`` (T, 2, P) [m] above the floor and ``speeds``
+    Returns ``heights`` (T, 2, P) [m] above the floor (or the box under
+    each foot, :meth:`~egograph.recording.Scene.sole_support_offsets`) and ``speeds``
     (T, 2, P) [m/s] along the floor: the backward difference over
     (t-1, t), i.e. the interval of the contact factor of frame pair
     (t-1, t); frame 0 takes the first interval's (0 when T == 1).
     """
     p = np.asarray(p_world_sole, dtype=float)
     stamps_ns = np.asarray(stamps_ns)
-    n, offset = ground_plane(scene)
-    heights = sole_heights(p, n, offset)
+    n, _ = scene.floor_plane()
+    heights = scene.sole_support_heights(p)
     speeds = np.zeros(heights.shape)
     if p.shape[0] > 1:
         dt = np.diff(stamps_ns).astype(float) * 1e-9

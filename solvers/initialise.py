@@ -69,7 +69,7 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.limits import HINGE_LIMITS, hinge_angles
 from egograph.body.model import BodyModel
-from egograph.factors.contacts import ground_plane, sole_heights, sole_points_local
+from egograph.factors.contacts import sole_points_local
 from egograph.factors.core import CalibrationState
 from egograph.factors.headset import HeadsetConfig
 from egograph.factors.imu_orientation import CalibrationPriorConfig
@@ -152,7 +152,9 @@ def head_joint_positions(problem, headset: HeadsetConfig) -> np.ndarray:
 
 def height_from_headset(problem, headset: HeadsetConfig, default_m: float = sk.TEMPLATE_HEIGHT) -> float:
     """Body height [m] that puts the template's head joint at the headset's
-    median height above the floor (the default without a headset)."""
+    90th-percentile height above the floor, or above the top of a scene box
+    the head is over (:meth:`~egograph.recording.Scene.support_offsets`;
+    the default without a headset)."""
     head = head_joint_positions(problem, headset)
     if not np.isfinite(head).any():
         return default_m
@@ -160,7 +162,7 @@ def height_from_headset(problem, headset: HeadsetConfig, default_m: float = sk.T
     from egograph.body.geometry import rest_pose_root_height
 
     head_height_template = rest_pose_root_height(rest) + rest.rest_joint_positions()[sk.JOINT_INDEX["head"], 2]
-    z = np.nanpercentile(head[:, 2] - problem.scene.ground_offset, 90)  # standing tall most of the time
+    z = np.nanpercentile(problem.scene.support_heights(head), 90)  # standing tall most of the time
     height = float(np.clip(default_m * z / head_height_template, 1.3, 2.2))
     return height
 
@@ -242,7 +244,7 @@ def legs_to_the_floor(body: BodyModel, T_world_pelvis: np.ndarray, R_local: np.n
     lengths = body.bone_lengths.copy()
     if config.support_percentile is None or T_world_pelvis.shape[0] == 0:
         return lengths
-    n, offset = ground_plane(scene)
+    n, _ = scene.floor_plane()
     lo, hi = config.support_scale_bounds
     hip_ankle = np.array([sk.JOINT_INDEX["l_hip"], sk.JOINT_INDEX["l_ankle"]])
     scale, before = 1.0, None
@@ -252,7 +254,7 @@ def legs_to_the_floor(body: BodyModel, T_world_pelvis: np.ndarray, R_local: np.n
         legs = body.with_bone_lengths(scaled)
         kin = legs.forward_kinematics(T_world_pelvis, R_local)
         segments, p_seg = sole_points_local(legs)
-        lowest = sole_heights(kin.points(segments, p_seg), n, offset).min(axis=-1)  # (T,)
+        lowest = scene.sole_support_heights(kin.points(segments, p_seg).reshape(len(R_local), 2, -1, 3)).min(axis=(-2, -1))  # (T,)
         t = int(np.argsort(lowest)[min(int(len(lowest) * config.support_percentile / 100.0), len(lowest) - 1)])
         if before is None:
             before = float(lowest[t])
@@ -529,13 +531,13 @@ def _legged_odometry(
     """(T, 3) root positions [m] that keep the stance foot still on the floor
     (module docstring, step 4); ``stance`` (T,) the stance foot of each
     frame, or None for the foot with the lowest sole point."""
-    from egograph.factors.contacts import ground_plane, sole_points_local
+    from egograph.factors.contacts import sole_points_local
 
     n = problem.num_frames
     segments, p_seg = sole_points_local(body)
     kin = body.forward_kinematics(lie.make_pose(R_world_pelvis, np.zeros((n, 3))), R_local)
     p_rel = kin.points(segments, p_seg).reshape(n, 2, -1, 3)  # sole points with the root at the origin
-    normal, offset = ground_plane(problem.scene)
+    normal, offset = problem.scene.floor_plane()
     height = p_rel @ normal  # (T, 2, P) relative to the root
     if stance is None:
         stance = np.argmin(height.min(axis=-1), axis=1)

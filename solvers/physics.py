@@ -12,7 +12,7 @@
               lambda_t (P x E) contact-force coefficients on each sole point's pyramid edges, >= 0
               s_t (6)          residual root wrench (a slack, heavily penalised, reported)
         s.t.  centroidal dynamics, 6 rows per interior frame
-              sole points on or above the floor
+              sole points on or above their support (the floor or a box's top)
     --> PhysicsResult: the corrected Estimate, contact forces, CoM, root residual, joint torques
 
 **Dynamics.** The six unactuated rows of the body's equations of motion
@@ -40,16 +40,22 @@ cost computes anyway; the joint torques follow afterwards by inverse
 dynamics (:func:`inverse_dynamics`, Pinocchio's RNEA with the contact forces).
 
 **Contacts.** Each foot's 4 sole points (:func:`egograph.factors.contacts.sole_points_local`)
-may push on the floor with ``f_k = M |g| sum_e lambda_ke g_e``, ``lambda >= 0``,
+may push on its support with ``f_k = M |g| sum_e lambda_ke g_e``, ``lambda >= 0``,
 the ``g_e = mu (cos a_e t1 + sin a_e t2) + n`` the edges of a pyramid
 inscribed in the friction cone (``n`` the floor's normal, ``t1, t2`` its
 tangents): every force is inside the cone by construction. A point may push
 only on frames where the kinematic estimate holds it within
-``contact_height_m`` of the floor (a schedule from the estimate; a gate by
+``contact_height_m`` of its support (a schedule from the estimate; a gate by
 the sole's speed leaves no support at heel-strike and toe-off, as issue
 24's prototype found). A loaded point is held
 on the floor and from sliding by costs weighted by its normal force (slip
-and height below). Every sole point stays on or above the floor (hard).
+and height below). Every sole point stays on or above its support (hard).
+A foot's support is the floor, or the top face of a scene box where the
+kinematic estimate's foot is over one (:meth:`~egograph.recording.Scene.sole_support_offsets`;
+the tops are parallel to the floor, so the cones' axes are the floor's
+normal): a parameter of each frame and point, taken from the estimate, so
+a foot stepping onto a box lands on its top, but nothing stops a point
+that the stage moves into a box from the side.
 
 **Cost** (``0.5 sum (r / sigma)^2`` per term unless said):
 
@@ -65,7 +71,7 @@ and height below). Every sole point stays on or above the floor (hard).
   its tangential displacement since the frame before [m]: a point that
   carries the body or stands on the floor does not slide (with the force
   alone, foot skate doubled on the tuning walks: ``docs/decisions.md``);
-  height: ``f_n h / sigma_height``, ``h`` its height above the floor;
+  height: ``f_n h / sigma_height``, ``h`` its height above its support;
 * the slack: ``s / sigma_residual``.
 
 Frames next to an interval longer than ``max_interval_s`` (a gap) have no
@@ -88,7 +94,7 @@ from egograph.body import skeleton as sk
 from egograph.body.inertia import segment_inertias
 from egograph.body.model import NV, BodyModel
 from egograph.body.symbolic import frame_function
-from egograph.factors.contacts import ContactConfig, ground_plane, sole_points_local
+from egograph.factors.contacts import ContactConfig, sole_points_local
 from egograph.factors.core import BodyBatch
 from egograph.recording import Dynamics, Estimate, Scene
 from egograph.solvers.contact_inference import infer_contacts_from_batch
@@ -111,10 +117,10 @@ class PhysicsConfig:
     """Settings of the physics stage (module docstring for each term).
 
     Attributes:
-        friction: friction coefficient mu of the floor.
+        friction: friction coefficient mu of the floor and the boxes.
         pyramid_edges: edges of the friction pyramid per point.
         contact_height_m: a sole point may push on frames where the kinematic
-            estimate holds it within this height of the floor.
+            estimate holds it within this height of its support.
         window: frames per window; advance: frames it moves on by (the
             windows overlap by ``window - advance``).
         sigma_min_m, sigma_max_m: clip of the keypoint sigmas.
@@ -304,7 +310,7 @@ class _WindowProblem:
     alternatives measured: ``docs/decisions.md``).
     """
 
-    def __init__(self, body: BodyModel, W: int, normal: np.ndarray, offset: float, config: PhysicsConfig):
+    def __init__(self, body: BodyModel, W: int, normal: np.ndarray, config: PhysicsConfig):
         start = time.perf_counter()
         segs, p_sole = sole_points_local(body)
         P, E = len(segs), config.pyramid_edges
@@ -331,9 +337,9 @@ class _WindowProblem:
 
         # one frame: keypoints, priors, heights (constraint), loaded height
         y, d, lam = ca.SX.sym("y", ny), ca.SX.sym("d", NV), ca.SX.sym("lam", P * E)
-        kp_ref, kp_w = ca.SX.sym("kp_ref", 3 * K), ca.SX.sym("kp_w", K)
+        kp_ref, kp_w, support = ca.SX.sym("kp_ref", 3 * K), ca.SX.sym("kp_w", K), ca.SX.sym("support", P)
         j, _, _, pts = unpack(y)
-        h = nv.T @ pts - offset
+        h = nv.T @ pts - support.T
         _, fn = force(lam)
         r_frame = ca.vertcat(
             (ca.vec(j[:, list(sk.KEYPOINT_JOINTS)]) - kp_ref) * ca.vec(ca.repmat(kp_w.T, 3, 1)),
@@ -341,7 +347,7 @@ class _WindowProblem:
             lam / config.sigma_force_bw,
             (fn * h).T / config.sigma_height_m,
         )
-        frame = ca.Function("frame", [y, d, lam, kp_ref, kp_w], [r_frame, h.T])
+        frame = ca.Function("frame", [y, d, lam, kp_ref, kp_w, support], [r_frame, h.T])
         # one interval: slip of loaded points, force rate
         y0, y1, lam0, lam1 = ca.SX.sym("y0", ny), ca.SX.sym("y1", ny), ca.SX.sym("lam0", P * E), ca.SX.sym("lam1", P * E)
         _, _, _, pts0 = unpack(y0)
@@ -392,12 +398,13 @@ class _WindowProblem:
         KP = ca.SX.sym("kp_ref", 3 * K, W)
         KW = ca.SX.sym("kp_w", K, W)
         CW = ca.SX.sym("contact_w", P, W)
+        SO = ca.SX.sym("support", P, W)
         DT = ca.SX.sym("dt", 1, W - 1)
         O = ca.SX.sym("origin", 3)
         X_y = ca.horzcat(*[ca.vertcat(*kin(X_d[:, t], R_root[:, t], p_root[:, t], R_local[:, t])) for t in range(W)])
         r_all, g_dyn, g_h = [], [], []
         for t in range(W):
-            rf, gh = frame(X_y[:, t], X_d[:, t], X_l[:, t], KP[:, t], KW[:, t])
+            rf, gh = frame(X_y[:, t], X_d[:, t], X_l[:, t], KP[:, t], KW[:, t], SO[:, t])
             r_all.append(rf)
             g_h.append(gh)
         for t in range(1, W):
@@ -408,7 +415,7 @@ class _WindowProblem:
             r_all.append(rq)
             g_dyn.append(gd)
         x = ca.vertcat(ca.vec(X_d), ca.vec(X_l), ca.vec(X_s))
-        p = ca.vertcat(ca.vec(R_root), ca.vec(p_root), ca.vec(R_local), ca.vec(KP), ca.vec(KW), ca.vec(CW), ca.vec(DT), O)
+        p = ca.vertcat(ca.vec(R_root), ca.vec(p_root), ca.vec(R_local), ca.vec(KP), ca.vec(KW), ca.vec(CW), ca.vec(SO), ca.vec(DT), O)
         r = ca.vertcat(*r_all)
         g = ca.vertcat(*g_dyn, *g_h)
         opts = {
@@ -506,7 +513,8 @@ def windows(num_frames: int, config: PhysicsConfig) -> list[tuple[int, int, int]
 
 def apply_physics(estimate: Estimate, scene: Scene, config: PhysicsConfig = PhysicsConfig()) -> PhysicsResult:
     """The physics stage over a whole recording (module docstring): the
-    kinematic ``estimate`` made dynamically consistent on ``scene``'s floor."""
+    kinematic ``estimate`` made dynamically consistent on ``scene``'s floor
+    and boxes."""
     N = len(estimate.stamps_ns)
     if N < 3:
         raise ValueError(f"physics needs at least 3 frames, got {N}")
@@ -514,15 +522,15 @@ def apply_physics(estimate: Estimate, scene: Scene, config: PhysicsConfig = Phys
         raise ValueError("physics: the estimate's stamps must increase")
     if not (np.all(np.isfinite(estimate.q)) and np.all(np.isfinite(estimate.bone_lengths))):
         raise ValueError("physics: the estimate's configuration and bone lengths must be finite")
-    if scene.boxes:
-        log.warning("physics: the scene's %d boxes are not modelled; only the floor supports the body", len(scene.boxes))
     body = BodyModel.template().with_bone_lengths(estimate.bone_lengths)
-    normal, offset = ground_plane(scene)
+    normal, _ = scene.floor_plane()
     T_ref, R_ref = BodyModel.from_q(estimate.q)
     segs, p_sole = sole_points_local(body)
     P = len(segs)
     kin = body.forward_kinematics(T_ref, R_ref)
-    allowed = kin.points(segs, p_sole) @ normal - offset <= config.contact_height_m  # (N, P)
+    p_ref = kin.points(segs, p_sole).reshape(N, 2, P // 2, 3)
+    support = scene.sole_support_offsets(p_ref).reshape(N, P)  # the floor or the box under each foot of the estimate
+    allowed = scene.sole_support_heights(p_ref).reshape(N, P) <= config.contact_height_m
     slip_weight = infer_contacts_from_batch(BodyBatch(body, T_ref, R_ref), estimate.stamps_ns, scene, ContactConfig()).reshape(N, P)
     if estimate.keypoint_sigma is None:
         log.warning("physics: the estimate has no keypoint sigmas; every keypoint tracked at %.3f m", config.sigma_max_m)
@@ -546,13 +554,14 @@ def apply_physics(estimate: Estimate, scene: Scene, config: PhysicsConfig = Phys
     previous, previous_start = None, 0
     for start, W, commit_end in tqdm(plan, desc="physics", unit="window", disable=not config.progress):
         if W not in problems:
-            problems[W] = _WindowProblem(body, W, normal, offset, config)
+            problems[W] = _WindowProblem(body, W, normal, config)
         prob = problems[W]
         sl = slice(start, start + W)
         E = prob.E
         p = np.concatenate([
             T_ref[sl, :3, :3].reshape(-1), T_ref[sl, :3, 3].reshape(-1), R_ref[sl].reshape(-1),
-            kp_ref[sl].reshape(-1), inv_sigma[sl].reshape(-1), slip_weight[sl].reshape(-1), dt[start:start + W - 1],
+            kp_ref[sl].reshape(-1), inv_sigma[sl].reshape(-1), slip_weight[sl].reshape(-1), support[sl].reshape(-1),
+            dt[start:start + W - 1],
             T_ref[start, :3, 3],
         ])  # fmt: skip
         # bounds: frames committed already are held; forces only where allowed

@@ -12,9 +12,12 @@
               + 0.5 |lambda|^2 / sigma_f^2 + 0.5 |lambda - lambda_t-1|^2 / sigma_rate^2
               + 0.5 |s|^2 / sigma_s^2                               the residual root wrench
         s.t.  (M_u a + h_u) / (M |g|) - J_u^T G lambda - s = 0       the six unactuated rows
-              n . (p_k + dt J_k (v + a dt)) >= offset                every sole point on or above the floor
+              n . (p_k + dt J_k (v + a dt)) >= offset_k              every sole point on or above its support
                                                                      (to first order in the step)
     --> v_t = v + a dt, q_t = q (+) v_t dt (semi-implicit Euler); tau = RNEA(q, v, a) - J^T f
+
+``offset_k``: the floor's, or a scene box's top where the estimate's foot is
+over the box (:meth:`~egograph.recording.Scene.sole_support_offsets`).
 
 **Tracking** (a stable PD: its error and velocity taken at the end of the
 step, so any gain is stable at the frame interval ``dt``)::
@@ -69,7 +72,7 @@ from tqdm import tqdm
 from egograph.body import skeleton as sk
 from egograph.body.inertia import segment_inertias
 from egograph.body.model import NV, BodyModel
-from egograph.factors.contacts import ContactConfig, ground_plane, sole_points_local
+from egograph.factors.contacts import ContactConfig, sole_points_local
 from egograph.recording import Dynamics, Estimate, KeypointStream, Scene
 from egograph.solvers.contact_inference import infer_contacts, sole_heights_and_speeds
 from egograph.solvers.physics import GRAVITY, PhysicsResult, pyramid_edges
@@ -179,10 +182,9 @@ class CausalPhysics:
     """The per-frame stage's state: feed it each new kinematic frame in order (:meth:`step`)."""
 
     def __init__(self, bone_lengths: np.ndarray, scene: Scene, config: CausalPhysicsConfig = CausalPhysicsConfig()):
-        if scene.boxes:
-            log.warning("causal physics: the scene's %d boxes are not modelled; only the floor supports the body", len(scene.boxes))
         self.config = config
-        self.normal, self.offset = ground_plane(scene)
+        self.scene = scene
+        self.normal, _ = scene.floor_plane()
         self.contact_config = ContactConfig()
         self._build_body(np.asarray(bone_lengths, dtype=float))
         E = config.pyramid_edges
@@ -290,7 +292,7 @@ class CausalPhysics:
                         c.max_deviation_m, stamp_ns)  # fmt: skip
             return self._restart(stamp_ns, q_ref, ref_sole, ref_kp, start)
         contact = self._contact_weights(ref_sole, stamp_ns - self.stamp_ns)
-        heights = sole @ self.normal - self.offset
+        heights = sole @ self.normal - self._support(ref_sole)
         allowed = heights <= c.contact_height_m
         a_des = self._pd(pin.difference(self.model, q, q_ref), v, pin.difference(self.model, self.q_ref, q_ref) / dt, dt)
         kv = J_kp @ v
@@ -339,7 +341,8 @@ class CausalPhysics:
 
     def _restart(self, stamp_ns: int, q_ref: np.ndarray, ref_sole: np.ndarray, ref_kp: np.ndarray, start: float) -> CausalFrame:
         """The state at rest at ``q_ref``, lifted out of the floor."""
-        lift = max(0.0, float(self.offset - np.min(ref_sole @ self.normal))) * self.normal
+        support = self._support(ref_sole)
+        lift = max(0.0, float(np.max(support - ref_sole @ self.normal))) * self.normal
         q = q_ref.copy()
         q[:3] += lift
         self._restart_state(q)
@@ -347,13 +350,19 @@ class CausalPhysics:
         sole = ref_sole + lift
         com = pin.centerOfMass(self.model, self.data, q).copy()
         return CausalFrame(stamp_ns, q.copy(), ref_kp + lift, com, np.zeros((self.P, 3)), sole,
-                           sole @ self.normal - self.offset <= self.config.contact_height_m,
+                           sole @ self.normal - support <= self.config.contact_height_m,
                            np.full(6, np.nan), np.full(NV - 6, np.nan), True, time.perf_counter() - start)  # fmt: skip
+
+    def _support(self, ref_sole: np.ndarray) -> np.ndarray:
+        """(P,) support offsets [m] of the sole points: the floor or the box
+        under each foot of the estimate's ``ref_sole`` (P, 3)
+        (:meth:`~egograph.recording.Scene.sole_support_offsets`)."""
+        return self.scene.sole_support_offsets(ref_sole.reshape(2, -1, 3)).reshape(-1)
 
     def _contact_weights(self, ref_sole: np.ndarray, dt_ns: int) -> np.ndarray:
         """(P,) the estimate's contact weight of each sole point over the last interval."""
         pts = np.stack([self.ref_sole, ref_sole])[:, None]  # (2, 1, P, 3)
-        h, s = sole_heights_and_speeds(pts, np.array([0, dt_ns]), Scene(ground_normal=self.normal, ground_offset=self.offset))
+        h, s = sole_heights_and_speeds(pts, np.array([0, dt_ns]), self.scene)
         return infer_contacts(h[1:], s[1:], self.contact_config)[0].reshape(-1)
 
 

@@ -45,7 +45,9 @@ non-finite truth or estimate is skipped; a mean over nothing is ``None``):
   truth and the estimate are finite at all three (same entries for both).
 * **Ground penetration.** Per frame the depth is ``max`` over the
   estimate's sole points of ``offset - n . p`` (positive below the ground
-  plane ``n . p = offset``, unit n). A frame penetrates when its depth
+  plane ``n . p = offset``, unit n; for a foot over a scene box, the top's
+  plane: :meth:`~egograph.recording.Scene.sole_support_offsets`, which also
+  measures the heights below). A frame penetrates when its depth
   exceeds ``penetration_tolerance_m`` (1 um by default, so that sole points
   held exactly on the floor do not count through rounding). ``agp_mm``:
   mean depth over penetrating frames (``None`` when none penetrates);
@@ -605,7 +607,7 @@ def _bone_metrics(truth: Truth, kin: Kinematics, axes_body: BodyModel, ti: np.nd
 def _contact_metrics(
     truth: Truth, p_sole: np.ndarray, scene: Scene, ti: np.ndarray, tolerance_m: float
 ) -> dict:
-    heights = plane_heights(p_sole, scene.ground_normal, scene.ground_offset)  # (N, F, P)
+    heights = scene.sole_support_heights(p_sole)  # (N, F, P), above the floor or the box under each foot
     agp, ngp = ground_penetration(penetration_depths(heights.reshape(len(ti), -1)), NGP_THRESHOLDS_MM, tolerance_m)
     out = {"agp_mm": agp, **{f"ngp_{t:g}mm_pct": v for t, v in ngp.items()}}
     keys = ("foot_skate_mm_per_frame", "sole_height_contact_mm", "sole_height_contact_p95_mm", "contact_precision_pct", "contact_recall_pct")
@@ -685,7 +687,8 @@ def evaluate(
             refers to; the template when None. Its bone lengths are replaced
             by ``estimate.bone_lengths`` (see :func:`estimate_body`), and its
             rest directions give the long axes of the direction error.
-        scene: its ground plane is the floor (default z = 0).
+        scene: its ground plane is the floor (default z = 0), its boxes
+            supports too (:meth:`~egograph.recording.Scene.support_heights`).
         penetration_tolerance_m: depth [m] below which a frame does not penetrate.
         calibration_times_s: times [s] of the IMU offset error (plus the end).
         rig: the recording's nominal rig: which segment carries each IMU,

@@ -18,7 +18,7 @@ the others carry one message per entry of their stream::
     /rig/calibration             1  egograph.RigCalibration         cameras: name, width, height [px], K [px],
                                                                     D, T_head_cam; IMU placements; keypoint
                                                                     names
-    /scene                       1  egograph.Scene                  ground: unit normal, offset [m]; boxes [m]
+    /scene                       1  egograph.Scene                  ground: unit normal, offset [m]; boxes [m] (axis-aligned: a level floor)
     /headset/pose                   foxglove.PoseInFrame            T_world_head: position [m], orientation
     /camera/<cam>/keypoints         egograph.CameraKeypoints        names, u, v [px], depth [m], confidence,
                                                                     visible
@@ -1732,11 +1732,14 @@ def _decode_scene(c: _Contents) -> Scene:
         )
         for i, box in enumerate(_get(where, doc, "boxes", list))
     )
-    return Scene(
-        ground_normal=_get_object(where, ground, "normal", _XYZ, "ground"),
-        ground_offset=float(_get(where, ground, "offset", (int, float), "ground")),
-        boxes=boxes,
-    )
+    try:
+        return Scene(
+            ground_normal=_get_object(where, ground, "normal", _XYZ, "ground"),
+            ground_offset=float(_get(where, ground, "offset", (int, float), "ground")),
+            boxes=boxes,
+        )
+    except ValueError as exc:
+        raise where.fail(0, str(exc)) from None
 
 
 def _decode_poses(where: _Where, messages: _Messages) -> tuple[np.ndarray, np.ndarray]:

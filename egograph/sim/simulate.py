@@ -29,7 +29,8 @@ else the toe joint), each lowered along the floor normal by the lowest
 height that kind of point reaches over the clip and both feet (the clip's
 flat-foot stance stands in for a rest pose, which Bandai-Namco files do not
 have). A foot is in contact in a frame when
-one of its sole points is within :data:`CONTACT_HEIGHT_M` of the floor and
+one of its sole points is within :data:`CONTACT_HEIGHT_M` of the floor (or
+of the top of a scene box the foot is over) and
 slower than :data:`CONTACT_SPEED_M_S` (central differences), the benchmark's
 definition. On a clip whose feet never stand flat the sole sits low, which
 errs towards contact.
@@ -83,6 +84,7 @@ RATE_TOLERANCE = 1e-3
 """Largest relative difference between the motion's frame rate and the camera rate."""
 
 PROCEDURAL = "procedural"
+STEP_UP = "step-up"
 
 PEAK_BASE_BYTES = 200e6
 PEAK_BYTES_PER_MESSAGE = 3e3
@@ -107,14 +109,20 @@ def stream_rng(seed: int, stream: str) -> np.random.Generator:
 
 
 def load_motion(spec: str, *, units: str = "auto", up: str = "y") -> Motion:
-    """A motion from a spec: a BVH path, or "procedural" / "procedural:<seconds>"
-    (the seconds a finite number within the procedural motion's bounds).
+    """A motion from a spec: a BVH path, "procedural" / "procedural:<seconds>"
+    (the seconds a finite number within the procedural motion's bounds), or
+    "step-up" (:mod:`egograph.sim.step_up`: onto a box and down, the box in
+    the motion's scene).
 
     ``units`` and ``up`` are the BVH file's (:func:`egograph.io.bvh.read_bvh`);
     a procedural motion is in metres with z up, so other values are refused."""
-    if spec.partition(":")[0] == PROCEDURAL and (units, up) != ("auto", "y"):
+    if spec.partition(":")[0] in (PROCEDURAL, STEP_UP) and (units, up) != ("auto", "y"):
         raise ValueError(f"motion spec {spec!r}: units and up (--units, --up) apply to BVH files, "
                          "a procedural motion is in metres with z up")
+    if spec == STEP_UP:
+        from egograph.sim.step_up import step_up_motion
+
+        return step_up_motion()
     if spec == PROCEDURAL or spec.startswith(PROCEDURAL + ":"):
         from egograph.sim.procedural import procedural_motion
 
@@ -131,7 +139,7 @@ def load_motion(spec: str, *, units: str = "auto", up: str = "y") -> Motion:
             raise ValueError(f"motion spec {spec!r}: {exc}") from None
     path = Path(spec)
     if not path.name.lower().endswith((".bvh", ".bvh.gz")):
-        raise ValueError(f"motion spec {spec!r} is neither a .bvh (.bvh.gz) file nor '{PROCEDURAL}[:<seconds>]'")
+        raise ValueError(f"motion spec {spec!r} is neither a .bvh (.bvh.gz) file nor '{PROCEDURAL}[:<seconds>]' nor '{STEP_UP}'")
     if not path.is_file():
         raise FileNotFoundError(f"motion file {spec!r} not found")
     from egograph.io.bvh import read_bvh
@@ -153,12 +161,11 @@ def _check_motion(motion: Motion, profile: SensorProfile) -> None:
         raise ValueError(f"motion {motion.name!r} has non-finite joint positions or rotations")
 
 
-def foot_contacts(
-    motion: Motion, ground_normal: np.ndarray = (0.0, 0.0, 1.0), ground_offset: float = 0.0
-) -> np.ndarray:
-    """(T, 2) bool left/right foot contacts of a mocap motion (module docstring)."""
+def foot_contacts(motion: Motion, scene: Scene = Scene()) -> np.ndarray:
+    """(T, 2) bool left/right foot contacts of a mocap motion (module
+    docstring), heights above the floor or the box under each foot
+    (:meth:`~egograph.recording.Scene.sole_support_heights`)."""
     family = family_by_name(motion.family)
-    n = np.asarray(ground_normal, dtype=float)
     points = []
     for side in ("l", "r"):
         ankle = motion.index(family.joint_map[f"{side}_ankle"])
@@ -166,7 +173,7 @@ def foot_contacts(
         tip = motion.p_world_joint[:, toe] + motion.R_world_joint[:, toe] @ motion.end_offsets[toe]
         points.append(np.stack([motion.p_world_joint[:, ankle], tip], axis=1))
     p = np.stack(points, axis=1)  # (T, foot, point, 3)
-    height = p @ n - ground_offset
+    height = scene.sole_support_heights(p)
     rest = np.maximum(height.min(axis=(0, 1), keepdims=True), 0.0)  # per point kind, both feet
     sole_height = height - rest
     speed = np.linalg.norm(np.gradient(p, motion.frame_time_s, axis=0), axis=-1)
@@ -195,6 +202,7 @@ def simulate(motion: Motion, profile: SensorProfile, seed: int) -> Recording:
         log.info("resampling %s from %.3f to %g frames/s (the camera rate)", motion.name, motion.fps, profile.camera_rate_hz)
         motion = resample_motion(motion, profile.camera_rate_hz)
     ret = retarget(motion)
+    scene = Scene(ground_normal=np.array(profile.ground_normal), ground_offset=profile.ground_offset, boxes=motion.boxes)
     stamps = motion.stamps_ns()
     times_s = stamps * 1e-9
     P, R_seg = ret.p_world_joint, ret.R_world_seg
@@ -263,7 +271,7 @@ def simulate(motion: Motion, profile: SensorProfile, seed: int) -> Recording:
         imu_clock_offsets=clocks,
         visibility=visibility,
         outliers=outliers,
-        contacts=foot_contacts(motion, profile.ground_normal, profile.ground_offset),
+        contacts=foot_contacts(motion, scene),
         p_world_head=T_world_head[:, :3, 3],
         q_world_head=lie.matrix_to_quat(T_world_head[:, :3, :3]),
         headset_clock_offset_s=float(offset),
@@ -274,7 +282,7 @@ def simulate(motion: Motion, profile: SensorProfile, seed: int) -> Recording:
         headset=headset,
         keypoints=keypoint_streams,
         imus=imu_streams,
-        scene=Scene(ground_normal=np.array(profile.ground_normal), ground_offset=profile.ground_offset),
+        scene=scene,
         truth=truth,
         meta={
             "simulator": "egograph.sim",

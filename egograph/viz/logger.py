@@ -35,7 +35,6 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.eval.metrics import match_stamps
-from egograph.factors.contacts import ground_plane
 from egograph.factors.core import Linearization
 from egograph.io.atomic import atomic_output
 from egograph.prior.predict import state_from_prediction, with_learned_prior
@@ -224,7 +223,7 @@ class ViewerLogger:
 
     def _floor_grid(self, rec: Recording) -> list[np.ndarray]:
         """Grid lines on the ground plane around the headset's path (or 3 m around the origin)."""
-        n, offset = ground_plane(rec.scene)
+        n, offset = rec.scene.floor_plane()
         u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
         u /= np.linalg.norm(u)
         v = np.cross(n, u)
@@ -285,7 +284,7 @@ class ViewerLogger:
         arrows = rr.Arrows3D.columns(origins=d.contact_points[rows].reshape(-1, 3),
                                      vectors=(d.contact_forces[rows] * ent.FORCE_SCALE_M_PER_N).reshape(-1, 3))  # fmt: skip
         self.stream.send_columns(ent.FORCES, indexes=idx, columns=arrows.partition(np.full(F, P)))
-        n, offset = ground_plane(scene)
+        n, offset = scene.floor_plane()
         com = d.com[rows]
         ground = com - ((com @ n) - offset)[:, None] * n
         cols = rr.Points3D.columns(positions=np.stack([com, ground], axis=1).reshape(-1, 3))

@@ -19,7 +19,7 @@ from egograph.factors.contacts import (
     soft_lowest,
 )
 from egograph.factors.core import BodyBatch, insert_frame
-from egograph.recording import Scene
+from egograph.recording import Box, Scene
 
 from jacobian_check import assert_factor_jacobians, random_values
 
@@ -237,3 +237,46 @@ def test_a_rolling_foot_pins_only_its_points_on_the_floor():
     np.testing.assert_array_equal(same.jacobians["frame1"], full.jacobians["frame1"])  # (N, 2): one weight per foot
 
 
+
+
+# a box 0.2 m high whose front face is 0.3 m ahead of the rest pose's ankles
+BOX_SCENE = Scene(boxes=(Box(center=np.array([0.55, 0.0, 0.1]), half_extents=np.array([0.25, 0.5, 0.1])),))
+
+
+def _on_box(body, dz):
+    """The rest pose standing on the box's top (the factors' margin above
+    it), shifted by dz up [m]."""
+    return _rest(body, dz=0.2 + dz, dx=0.45)
+
+
+def test_a_foot_over_a_box_stands_on_its_top():
+    body = BodyModel.template()
+    cfg = ContactConfig()
+    for dz, depth in ((0.0, 0.0), (-0.02, 0.02)):  # on the top; sunk 2 cm into it
+        T, R = _on_box(body, dz)
+        lin = linearize_floor_clearance(BodyBatch(body, T, R), np.array([0]), BOX_SCENE, cfg)
+        np.testing.assert_allclose(lin.raw, depth, atol=1e-12)
+    # the same pose over the floor (behind the box): no box under the feet
+    T, R = _rest(body, dz=0.2)
+    lin = linearize_floor_clearance(BodyBatch(body, T, R), np.array([0]), BOX_SCENE, cfg)
+    np.testing.assert_allclose(lin.raw, 0.0)
+    # standing still on the top: the contact's velocity and height rows cost nothing
+    T, R = _on_box(body, 0.0)
+    T, R = np.concatenate([T, T]), np.concatenate([R, R])
+    lin = linearize_contact(BodyBatch(body, T, R), np.array([[0, 1]]), np.array([[0, 1]]), np.array([DT]), np.ones((1, 2, 4)), BOX_SCENE, cfg)
+    np.testing.assert_allclose(lin.raw, 0.0, atol=1e-12)
+
+
+def test_a_foot_reaching_over_a_box_edge_stays_on_the_floor():
+    """The toes over the box's footprint and just below its top, the foot's
+    centre not over it: the whole foot is on the floor (one surface per
+    foot), so the toes are not pulled up onto the top, as they would be
+    point by point."""
+    body = BodyModel.template()
+    T, R = _rest(body, dz=0.17, dx=0.18)  # toes at x = 0.37, heels at 0.12; the box from 0.3
+    segments, p_seg = sole_points_local(body)
+    p = BodyBatch(body, T, R).kin.points(segments, p_seg)[0]
+    assert BOX_SCENE.support_offsets(p)[3] == pytest.approx(0.2)  # the left toe alone would be on the box
+    lin = linearize_floor_clearance(BodyBatch(body, T, R), np.array([0]), BOX_SCENE, ContactConfig())
+    np.testing.assert_allclose(lin.raw, 0.0)
+    assert np.all(lin.residual == 0.0)

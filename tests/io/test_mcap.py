@@ -714,3 +714,10 @@ def _raw_messages(path: Path, prefix: str) -> dict[str, list[tuple[int, bytes]]]
             if channel.topic.startswith(prefix):
                 out.setdefault(channel.topic, []).append((message.log_time, message.data))
     return out
+
+
+def test_boxes_on_a_tilted_floor_are_refused(valid_file: Path, tmp_path: Path) -> None:
+    """The scene's boxes are axis-aligned, so their tops are supports only on a level floor."""
+    edit = edit_at("/scene", 0, lambda m: m["ground"].update(normal={"x": 0.0, "y": 0.6, "z": 0.8}))
+    with pytest.raises(RecordingError, match=r"/scene message 0.*floor's normal along the world's z"):
+        read_recording(rewrite(valid_file, tmp_path / "bad.mcap", edit))

@@ -134,7 +134,7 @@ def test_legs_are_scaled_until_the_body_stands_on_the_floor():
     the floor (within reach of the contacts), 3 cm in it, or without the
     rule, the legs stay as they are."""
     from egograph.body.geometry import rest_pose_root_height
-    from egograph.factors.contacts import ground_plane, sole_heights, sole_points_local
+    from egograph.factors.contacts import sole_heights, sole_points_local
     from egograph.recording import Scene
     from egograph.solvers.initialise import LEG_BONES, InitConfig, legs_to_the_floor
 
@@ -154,5 +154,5 @@ def test_legs_are_scaled_until_the_body_stands_on_the_floor():
         assert np.all(lengths[legs_bones] > body.bone_lengths[legs_bones])
         legs = body.with_bone_lengths(lengths)
         segments, p_seg = sole_points_local(legs)
-        lowest = sole_heights(legs.forward_kinematics(T, R_local).points(segments, p_seg), *ground_plane(scene)).min(axis=-1)
+        lowest = sole_heights(legs.forward_kinematics(T, R_local).points(segments, p_seg), *scene.floor_plane()).min(axis=-1)
         assert abs(np.percentile(lowest, 10)) < 2e-3, np.percentile(lowest, 10)

@@ -72,13 +72,18 @@ def test_windows_commit_every_frame_once():
     assert windows(8, config) == [(0, 8, 8)]
 
 
-@pytest.fixture(scope="module")
-def smoothed():
-    rec = simulate(load_motion("procedural:8"), load_profile(None), seed=0)
+def _smoothed(motion: str):
+    """A recording of ``motion`` and its quick kinematic estimate (10 iterations)."""
+    rec = simulate(load_motion(motion), load_profile(None), seed=0)
     device = dataclasses.replace(rec, truth=None, estimate=None)
     est, _ = smooth(device, BatchConfig(progress=False, max_iterations=10, acceleration_start_iteration=5,
                                         acceleration_lengths_held_iterations=2))  # fmt: skip
     return rec, est
+
+
+@pytest.fixture(scope="module")
+def smoothed():
+    return _smoothed("procedural:8")
 
 
 def test_physics_makes_the_estimate_dynamically_consistent(smoothed):
@@ -164,3 +169,30 @@ def test_inverse_dynamics_of_a_body_balanced_on_its_soles_has_no_root_wrench():
     assert np.max(np.abs(tau[:, :6])) < 1e-6 * weight
     tau_free = inverse_dynamics(body, q, stamps, np.zeros_like(forces), points, segs)
     assert tau_free[2, 2] == pytest.approx(weight, rel=1e-9)  # the root's vertical force, in its own frame
+
+
+@pytest.fixture(scope="module")
+def on_the_box():
+    """The step-up motion's kinematic estimate while both feet stand on the box (3.8-4.6 s)."""
+    rec, est = _smoothed("step-up")
+    frames = slice(114, 138)
+    est = dataclasses.replace(est, stamps_ns=est.stamps_ns[frames], q=est.q[frames], keypoints=est.keypoints[frames],
+                              keypoint_sigma=est.keypoint_sigma[frames])  # fmt: skip
+    return rec, est
+
+
+def test_a_box_supports_the_body(on_the_box):
+    rec, est = on_the_box
+    (box,) = rec.scene.boxes
+    top = box.center[2] + box.half_extents[2]
+    res = apply_physics(est, rec.scene, CONFIG)
+    assert all(w.status == "Solve_Succeeded" for w in res.windows), res.windows
+    # the feet push on the box's top, carry the body, and do not sink into it
+    assert res.contact_allowed.reshape(-1, 2, 4).any(axis=-1).all()  # each foot may push in every frame
+    fn = res.forces[..., 2]
+    assert 0.8 < np.mean(fn.sum(axis=1)) / res.body_weight_n < 1.2
+    assert np.min(res.points[..., 2]) > top - 1e-6
+    assert np.nanmax(np.abs(res.root_residual[1:-1])) < 1e-2
+    # on the floor alone nothing could push: the feet are a box's height above it
+    floor_only = dataclasses.replace(rec.scene, boxes=())
+    assert np.all(floor_only.sole_support_heights(res.points.reshape(-1, 2, 4, 3)) > top - 0.05)
