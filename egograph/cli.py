@@ -736,7 +736,7 @@ def _metrics_table(m: dict, frames_per_s: float | None = None) -> str:
         ("foot skate [mm/frame]", _fmt(m.get("foot_skate_mm_per_frame"))),
         (
             "feet in contact",
-            f"lowest sole point {_fmt(m.get('sole_height_contact_mm'), ' mm')} above the floor "
+            f"lowest sole point {_fmt(m.get('sole_height_contact_mm'), ' mm')} above its support (floor or box) "
             f"(95th percentile {_fmt(m.get('sole_height_contact_p95_mm'), ' mm')}), contacts found: "
             f"precision {_fmt(m.get('contact_precision_pct'), ' %', 1)}, recall {_fmt(m.get('contact_recall_pct'), ' %', 1)}",
         ),
@@ -928,7 +928,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write the contact forces, centre of mass, residual root wrench and joint torques per frame as JSON")
     p.add_argument("--window", type=int, default=None, help="frames per window (default: PhysicsConfig's, 30)")
     p.add_argument("--advance", type=int, default=None, help="frames a window moves on by (default 15)")
-    p.add_argument("--friction", type=float, default=None, help="the floor's friction coefficient (default 0.8)")
+    p.add_argument("--friction", type=float, default=None, help="the friction coefficient of the floor and the scene's boxes (default 0.8)")
     p.add_argument("--causal", action="store_true",
                    help="the causal per-frame stage (one QP per frame, as behind 'egograph stream --physics') instead of the windows")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -313,6 +313,22 @@ def test_the_floor_must_be_given_once(tmp_path):
         import_recording(rig)
 
 
+def test_boxes_in_the_rig_file_become_the_scene(tmp_path):
+    box = "\nboxes:\n  - {center: [0.55, 0.0, 0.1], half_extents: [0.25, 0.5, 0.1]}\n"
+    rec = import_recording(_rig(tmp_path, lambda t: t + box))
+    (b,) = rec.scene.boxes
+    np.testing.assert_allclose(b.center, [0.55, 0.0, 0.1])
+    np.testing.assert_allclose(b.half_extents, [0.25, 0.5, 0.1])
+    assert rec.scene.support_offsets(np.array([0.5, 0.0, 0.25])) == pytest.approx(0.2)
+    for bad, message in (
+        ("\nboxes: {center: [0, 0, 0]}\n", "expected a list of boxes"),
+        ("\nboxes:\n  - {center: [0, 0, 0.1], half_extents: [0.2, 0.2, 0]}\n", r"boxes\[0\].half_extents: must be positive"),
+        ("\nboxes:\n  - {centre: [0, 0, 0.1], half_extents: [0.2, 0.2, 0.1]}\n", "centre \\(did you mean 'center'\\?\\)"),
+    ):
+        with pytest.raises(ImportFileError, match=message):
+            import_recording(_rig(tmp_path, lambda t, bad=bad: t + bad))
+
+
 def test_a_stream_on_another_clock_is_refused_with_the_offset_it_needs(tmp_path):
     rig = _rig(tmp_path, lambda t: t.replace("clock_offset_s: 0.00}", "clock_offset_s: 100.00}", 1))
     with pytest.raises(ImportFileError, match="IMU l_wrist: .* do not overlap .* clock_offset_s 0.000000 would"):

@@ -23,6 +23,8 @@ The rig file (YAML; paths relative to it; every key below, unknown keys refused)
       gravity_world: [0, 0, -9.81]   # tum only: gravity in the tracker's world
       clock_offset_s: 0.0
     floor: {head_height_m: 1.62}     # or {z_m: -1.55}: the floor in the levelled tracker world
+    boxes:                           # optional: boxes the wearer may stand on (the floor at z = 0)
+      - {center: [0.55, 0.0, 0.1], half_extents: [0.25, 0.5, 0.1]}   # axis-aligned [m]
     imus:                            # one CSV per sensor (imu_files)
       l_wrist: {file: l_wrist.csv, segment: l_forearm, along: 0.9, clock_offset_s: 0.0,
                 columns: [t, qw, qx, qy, qz, ax, ay, az, gx, gy, gz], time_unit: s,
@@ -35,7 +37,9 @@ Frames and conventions. egograph's head frame is x forward, y left, z up
 it); the tracker's world is levelled (gravity onto -z, heading kept) and
 shifted so that the floor is z = 0: ``floor.z_m`` is the floor's height in
 the levelled world, or ``floor.head_height_m`` the head frame's height above
-the floor at the first pose (the wearer standing).
+the floor at the first pose (the wearer standing). ``boxes`` are in that
+world (floor at z = 0, axis-aligned), the scene's supports besides the
+floor (:meth:`egograph.recording.Scene.support_offsets`).
 
 Clocks. The cameras' clock is the recording's. Each source's
 ``clock_offset_s`` is its clock minus the cameras' [s] (the sign of
@@ -71,7 +75,18 @@ from egograph.io.importers import ImportFileError
 from egograph.io.importers import calibration_files, imu_files, keypoint_files, mvnx, trajectory_files
 from egograph.io.importers.tables import read_table, stamps_ns
 from egograph.io.mcap import RecordingError, validate_recording
-from egograph.recording import FisheyeCamera, HeadsetStream, ImuPlacement, ImuStream, KeypointStream, Recording, Rig, Truth
+from egograph.recording import (
+    Box,
+    FisheyeCamera,
+    HeadsetStream,
+    ImuPlacement,
+    ImuStream,
+    KeypointStream,
+    Recording,
+    Rig,
+    Scene,
+    Truth,
+)
 from egograph.yaml_config import Reader, load_yaml
 
 log = logging.getLogger(__name__)
@@ -227,6 +242,23 @@ def _floor_z(rd: _RigReader, root: Mapping[str, Any], T_world_head: np.ndarray) 
     return float(T_world_head[0, 2, 3]) - rd.number(node, "head_height_m", "floor", lo=0.3, hi=2.5)
 
 
+def _read_boxes(rd: _RigReader, root: Mapping[str, Any]) -> tuple[Box, ...]:
+    items, path = rd.value(root, "boxes", "")
+    if not isinstance(items, list):
+        raise rd.error(path, f"expected a list of boxes ({{center: [x, y, z], half_extents: [hx, hy, hz]}}), got {items!r}")
+    boxes = []
+    for i, item in enumerate(items):
+        where = f"boxes[{i}]"
+        if not isinstance(item, Mapping):
+            raise rd.error(where, f"expected {{center: [x, y, z], half_extents: [hx, hy, hz]}}, got {item!r}")
+        rd.only(item, {"center", "half_extents"}, where)
+        half = np.array(rd.vector(item, "half_extents", where, 3))
+        if not np.all(half > 0):
+            raise rd.error(f"{where}.half_extents", f"must be positive [m], got {half.tolist()}")
+        boxes.append(Box(center=np.array(rd.vector(item, "center", where, 3)), half_extents=half))
+    return tuple(boxes)
+
+
 def _read_imu(rd: _RigReader, spec: Mapping[str, Any], path: str, name: str,
               columns: tuple[str, ...] | None) -> tuple[ImuStream, Path]:
     """One IMU's stream and its file: an MVNX suit's sensor (``mvnx_sensor``) or a CSV file."""
@@ -331,7 +363,7 @@ def import_recording(rig_path: str | Path, *, imu_columns: tuple[str, ...] | Non
     if not isinstance(root, Mapping):
         raise ImportFileError(f"{rig_path}: expected a mapping (keypoints, calibration, headset, floor, imus)")
     rd = _RigReader(rig_path)
-    rd.only(root, {"keypoints", "calibration", "headset", "floor", "imus", "truth"}, "")
+    rd.only(root, {"keypoints", "calibration", "headset", "floor", "boxes", "imus", "truth"}, "")
     sources: list[_Source] = []
     keypoints, cameras = {}, ()
     if "keypoints" in root:
@@ -343,8 +375,11 @@ def import_recording(rig_path: str | Path, *, imu_columns: tuple[str, ...] | Non
         traj, T_world_head, head_source = _read_headset(rd, root)
         sources.append(head_source)
         T_world_head[:, 2, 3] -= _floor_z(rd, root, T_world_head)
-    elif "floor" in root:
-        raise rd.error("floor", "only meaningful with a headset (the floor is placed in its world)")
+    else:
+        for key in ("floor", "boxes"):
+            if key in root:
+                raise rd.error(key, "only meaningful with a headset (placed in its world)")
+    boxes = _read_boxes(rd, root) if "boxes" in root else ()
     imus, placements, imu_sources = _read_imus(rd, root, imu_columns) if "imus" in root else ({}, (), [])
     sources += imu_sources
     truth = None
@@ -373,7 +408,7 @@ def import_recording(rig_path: str | Path, *, imu_columns: tuple[str, ...] | Non
         headset = HeadsetStream(frames[ok], T[:, :3, 3], lie.matrix_to_quat(T[:, :3, :3]))
     rec = Recording(
         rig=Rig(cameras=cameras, imus=placements, keypoint_names=sk.KEYPOINTS),
-        headset=headset, keypoints=keypoints, imus=imus, truth=truth,
+        headset=headset, keypoints=keypoints, imus=imus, truth=truth, scene=Scene(boxes=boxes),
         meta={
             "source": f"egograph import {rig_path.name}",
             "clock_origin_ns": str(origin),
