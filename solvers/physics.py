@@ -82,6 +82,7 @@ from __future__ import annotations
 
 import logging
 import time
+import dataclasses
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -93,7 +94,7 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.inertia import segment_inertias
 from egograph.body.model import NV, BodyModel
-from egograph.body.symbolic import frame_function
+from egograph.body.symbolic import SymbolicBody, frame_function
 from egograph.factors.contacts import ContactConfig, sole_points_local
 from egograph.factors.core import BodyBatch
 from egograph.recording import Dynamics, Estimate, Scene
@@ -300,7 +301,10 @@ def pyramid_edges(normal: np.ndarray, friction: float, edges: int) -> np.ndarray
 
 
 class _WindowProblem:
-    """The NLP of one window length, built once and solved for every window of that length.
+    """The NLP of one window length, built once and solved for every window
+    of that length, of any body of ``body``'s skeleton: the body's constants
+    are parameters (``self.body``, :class:`~egograph.body.symbolic.SymbolicBody`,
+    the last entries of the NLP's parameter vector).
 
     Its terms are written once per frame as CasADi functions (the
     kinematics of a frame; the terms of one frame: keypoints, priors,
@@ -316,11 +320,14 @@ class _WindowProblem:
         P, E = len(segs), config.pyramid_edges
         K = len(sk.KEYPOINTS)
         self.E = E
-        mass, _, inertia = segment_inertias(body.offsets, body.total_mass)
-        M = float(np.sum(mass))
+        self.body = SymbolicBody(body, p_sole)
+        B = self.body.sym
+        mvec = ca.vertcat(*self.body.mass)
+        inertia = [self.body.mat("inertia", i) for i in range(sk.NUM_JOINTS)]
+        M = ca.sum1(mvec)
         G = ca.DM(pyramid_edges(normal, config.friction, E).T)  # (3, E)
         nv = ca.DM(normal)
-        kin = frame_function(body, segs, p_sole)
+        kin = frame_function(body, segs, p_sole, self.body)
         ends = np.cumsum([kin.size1_out(i) for i in range(kin.n_out())])  # joints, rotations, coms, points
         ny = int(ends[-1])
 
@@ -371,12 +378,11 @@ class _WindowProblem:
         c_a, c_b, c_c = c_a - o, c_b - o, c_c - o
         hh = 0.5 * (dt0 + dt1)
         acc = ((jc - jb) / dt1 - (jb - ja) / dt0) / hh
-        mvec = ca.DM(mass)
         cdd = ((c_c - c_b) / dt1 - (c_b - c_a) / dt0) / hh
         fb, _ = force(lamb)
         lin = (cdd @ mvec) / (M * GRAVITY) + nv - ca.sum2(fb)
-        L1 = _momentum(c_b, c_c, rb, rc, dt1, mass, inertia)
-        L0 = _momentum(c_a, c_b, ra, rb, dt0, mass, inertia)
+        L1 = _momentum(c_b, c_c, rb, rc, dt1, mvec, inertia)
+        L0 = _momentum(c_a, c_b, ra, rb, dt0, mvec, inertia)
         com = (c_b @ mvec) / M
         moment = ca.sum2(_cross(pb - ca.repmat(origin, 1, P), fb))
         ang = (L1 - L0) / hh / (M * GRAVITY) - moment - _cross(com, -nv)
@@ -385,7 +391,7 @@ class _WindowProblem:
             (dc - 2 * db + da) / config.sigma_correction_dd_rad,
             slack / config.sigma_residual_bw,
         )
-        interior = ca.Function("interior", [ya, yb, yc, da, db, dc, lamb, slack, dt0, dt1, origin],
+        interior = ca.Function("interior", [ya, yb, yc, da, db, dc, lamb, slack, dt0, dt1, origin, B],
                                [r_interior, ca.vertcat(lin, ang) - slack])  # fmt: skip
 
         # the window: every frame's kinematics as expressions of its correction
@@ -401,7 +407,7 @@ class _WindowProblem:
         SO = ca.SX.sym("support", P, W)
         DT = ca.SX.sym("dt", 1, W - 1)
         O = ca.SX.sym("origin", 3)
-        X_y = ca.horzcat(*[ca.vertcat(*kin(X_d[:, t], R_root[:, t], p_root[:, t], R_local[:, t])) for t in range(W)])
+        X_y = ca.horzcat(*[ca.vertcat(*kin(X_d[:, t], R_root[:, t], p_root[:, t], R_local[:, t], B)) for t in range(W)])
         r_all, g_dyn, g_h = [], [], []
         for t in range(W):
             rf, gh = frame(X_y[:, t], X_d[:, t], X_l[:, t], KP[:, t], KW[:, t], SO[:, t])
@@ -411,11 +417,11 @@ class _WindowProblem:
             r_all.append(interval(X_y[:, t - 1], X_y[:, t], X_l[:, t - 1], X_l[:, t], CW[:, t]))
         for t in range(1, W - 1):
             rq, gd = interior(X_y[:, t - 1], X_y[:, t], X_y[:, t + 1], X_d[:, t - 1], X_d[:, t], X_d[:, t + 1],
-                              X_l[:, t], X_s[:, t - 1], DT[t - 1], DT[t], O)  # fmt: skip
+                              X_l[:, t], X_s[:, t - 1], DT[t - 1], DT[t], O, B)  # fmt: skip
             r_all.append(rq)
             g_dyn.append(gd)
         x = ca.vertcat(ca.vec(X_d), ca.vec(X_l), ca.vec(X_s))
-        p = ca.vertcat(ca.vec(R_root), ca.vec(p_root), ca.vec(R_local), ca.vec(KP), ca.vec(KW), ca.vec(CW), ca.vec(SO), ca.vec(DT), O)
+        p = ca.vertcat(ca.vec(R_root), ca.vec(p_root), ca.vec(R_local), ca.vec(KP), ca.vec(KW), ca.vec(CW), ca.vec(SO), ca.vec(DT), O, B)
         r = ca.vertcat(*r_all)
         g = ca.vertcat(*g_dyn, *g_h)
         opts = {
@@ -456,17 +462,37 @@ class _WindowProblem:
         return np.concatenate(out)
 
 
+_PROBLEMS: dict[tuple, _WindowProblem] = {}
+"""The window NLPs built in this process, by window length, floor normal,
+settings and the body's sparsity (:func:`window_problem`)."""
+
+
+def window_problem(body: BodyModel, W: int, normal: np.ndarray, config: PhysicsConfig) -> _WindowProblem:
+    """The NLP of ``W``-frame windows for ``body`` on a floor of ``normal``:
+    built on the first call (about 45 s), then the same one for every body
+    of the skeleton (its constants are parameters, :class:`SymbolicBody`),
+    so a process smoothing many recordings builds it once."""
+    _, p_sole = sole_points_local(body)
+    pattern = SymbolicBody(body, p_sole).pattern
+    key = (W, tuple(np.round(normal, 12)), repr(dataclasses.replace(config, progress=True)),
+           tuple(m.tobytes() for m in pattern.values()))  # fmt: skip
+    if key not in _PROBLEMS:
+        _PROBLEMS[key] = _WindowProblem(body, W, normal, config)
+    return _PROBLEMS[key]
+
+
 def _momentum(c0, c1, r0, r1, dt, mass, inertia):
     """Angular momentum about the origin over one interval (module docstring):
     centres of mass ``c0, c1`` (3, 24) relative to the origin, rotations
-    ``r0, r1`` (216,) row-major."""
-    L = ca.sum2(_cross(c0, (c1 - c0) / dt) * ca.repmat(ca.DM(mass).T, 3, 1))
+    ``r0, r1`` (216,) row-major, segment masses ``mass`` (24, 1) and
+    inertias ``inertia`` (24 of (3, 3))."""
+    L = ca.sum2(_cross(c0, (c1 - c0) / dt) * ca.repmat(mass.T, 3, 1))
     for i in range(sk.NUM_JOINTS):
         R0 = ca.reshape(r0[9 * i:9 * i + 9], 3, 3).T
         R1 = ca.reshape(r1[9 * i:9 * i + 9], 3, 3).T
         A = R0.T @ R1
         w = ca.vertcat(A[2, 1] - A[1, 2], A[0, 2] - A[2, 0], A[1, 0] - A[0, 1]) / (2 * dt)
-        L += R0 @ (ca.DM(inertia[i]) @ w)
+        L += R0 @ (inertia[i] @ w)
     return L
 
 
@@ -547,22 +573,19 @@ def apply_physics(estimate: Estimate, scene: Scene, config: PhysicsConfig = Phys
     forces_bw = np.zeros((N, P, 3))
     points = np.zeros((N, P, 3))
     residual = np.full((N, 6), np.nan)
-    problems: dict[int, _WindowProblem] = {}
     stats = []
     plan = windows(N, config)
     committed = 0
     previous, previous_start = None, 0
     for start, W, commit_end in tqdm(plan, desc="physics", unit="window", disable=not config.progress):
-        if W not in problems:
-            problems[W] = _WindowProblem(body, W, normal, config)
-        prob = problems[W]
+        prob = window_problem(body, W, normal, config)
         sl = slice(start, start + W)
         E = prob.E
         p = np.concatenate([
             T_ref[sl, :3, :3].reshape(-1), T_ref[sl, :3, 3].reshape(-1), R_ref[sl].reshape(-1),
             kp_ref[sl].reshape(-1), inv_sigma[sl].reshape(-1), slip_weight[sl].reshape(-1), support[sl].reshape(-1),
             dt[start:start + W - 1],
-            T_ref[start, :3, 3],
+            T_ref[start, :3, 3], prob.body.values(body, p_sole),
         ])  # fmt: skip
         # bounds: frames committed already are held; forces only where allowed
         lbd, ubd = np.full((W, NV), -np.inf), np.full((W, NV), np.inf)

@@ -38,7 +38,7 @@ from egograph.body import skeleton as sk
 from egograph.body.inertia import segment_inertias
 from egograph.body.model import NV, BodyModel
 
-__all__ = ["cayley", "frame_function", "FRAME_OUTPUTS"]
+__all__ = ["cayley", "frame_function", "FRAME_OUTPUTS", "SymbolicBody"]
 
 FRAME_OUTPUTS = ("joints", "rotations", "coms", "points")
 """Outputs of :func:`frame_function`, in order."""
@@ -58,12 +58,69 @@ def cayley(w):
     return ca.SX.eye(3) + (W + 0.5 * (W @ W)) / (1 + 0.25 * ca.dot(w, w))
 
 
-def frame_function(body: BodyModel, point_segments: np.ndarray, p_seg_points: np.ndarray) -> ca.Function:
+class SymbolicBody:
+    """A body's constants as CasADi parameters: its joint offsets (24, 3),
+    segment masses (24,), centres of mass (24, 3) and inertias (24, 3, 3)
+    (:func:`~egograph.body.inertia.segment_inertias`) and P points fixed on
+    its segments (P, 3), one symbol per entry that is non-zero in the body
+    it is made from (``sym``), structural zeros elsewhere.
+
+    Why: an NLP built on these symbols serves every body of the same
+    skeleton (other bone lengths scale the template's offsets, and with
+    them the centres of mass and inertias, so the zeros stay where they
+    are), and building the physics stage's NLP takes most of a minute;
+    with the zeros structural its expressions are as sparse as with the
+    numbers baked in. :meth:`values` gives a body's parameter vector."""
+
+    NAMES = ("offsets", "mass", "com", "inertia", "points")
+
+    def __init__(self, body: BodyModel, p_seg_points: np.ndarray):
+        self.pattern = {k: v != 0 for k, v in self._constants(body, p_seg_points).items()}
+        self.sym = ca.SX.sym("body", int(sum(m.sum() for m in self.pattern.values())))
+        start = 0
+        for name in self.NAMES:
+            mask = self.pattern[name]
+            flat = np.empty(mask.size, dtype=object)
+            flat[:] = [ca.SX(0) for _ in range(mask.size)]
+            for i in np.flatnonzero(mask.ravel()):
+                flat[i] = self.sym[start]
+                start += 1
+            setattr(self, name, flat.reshape(mask.shape))
+
+    @staticmethod
+    def _constants(body: BodyModel, p_seg_points: np.ndarray) -> dict[str, np.ndarray]:
+        mass, com, inertia = segment_inertias(body.offsets, body.total_mass)
+        return {"offsets": np.asarray(body.offsets, dtype=float), "mass": mass, "com": com, "inertia": inertia,
+                "points": np.asarray(p_seg_points, dtype=float)}  # fmt: skip
+
+    def values(self, body: BodyModel, p_seg_points: np.ndarray) -> np.ndarray:
+        """The parameter vector of ``body`` and its points; ValueError where
+        it has a non-zero constant that this one holds as a structural zero."""
+        out = []
+        for name, v in self._constants(body, p_seg_points).items():
+            if v.shape != self.pattern[name].shape or np.any(v[~self.pattern[name]] != 0):
+                raise ValueError(f"the body's {name} do not fit this symbolic body's sparsity")
+            out.append(v[self.pattern[name]])
+        return np.concatenate(out)
+
+    def vec(self, name: str, i: int) -> ca.SX:
+        """Row ``i`` of one of the (N, 3) constants as a (3, 1) SX vector."""
+        return ca.vertcat(*getattr(self, name)[i])
+
+    def mat(self, name: str, i: int) -> ca.SX:
+        """Entry ``i`` of the (24, 3, 3) inertias as a (3, 3) SX matrix."""
+        return ca.vertcat(*[ca.horzcat(*row) for row in getattr(self, name)[i]])
+
+
+def frame_function(body: BodyModel, point_segments: np.ndarray, p_seg_points: np.ndarray,
+                   parameters: SymbolicBody | None = None) -> ca.Function:  # fmt: skip
     """The kinematics of one frame as a CasADi function.
 
     Inputs: ``delta`` (75,), ``R_root`` (9,) and ``p_root`` (3,) the
     reference root pose (rotation row-major), ``R_local`` (207,) the 23
-    reference joint rotations (row-major, joint by joint).
+    reference joint rotations (row-major, joint by joint); with
+    ``parameters``, also ``body``: the body's constants
+    (:meth:`SymbolicBody.values`) instead of ``body``'s numbers.
 
     Outputs (all world frame, [m]): ``joints`` (72,) the 24 joint positions;
     ``rotations`` (216,) the 24 segment rotations (row-major); ``coms``
@@ -71,7 +128,27 @@ def frame_function(body: BodyModel, point_segments: np.ndarray, p_seg_points: np
     fixed on ``point_segments`` (P,) at ``p_seg_points`` (P, 3) in those
     segments' frames (the sole points).
     """
-    _, com, _ = segment_inertias(body.offsets, body.total_mass)
+    if parameters is None:
+        _, com_num, _ = segment_inertias(body.offsets, body.total_mass)
+        p_num = np.asarray(p_seg_points, dtype=float)
+
+        def offset(j):
+            return body.offsets[j]
+
+        def com(i):
+            return com_num[i]
+
+        def point(k):
+            return p_num[k]
+    else:
+        def offset(j):
+            return parameters.vec("offsets", j)
+
+        def com(i):
+            return parameters.vec("com", i)
+
+        def point(k):
+            return parameters.vec("points", k)
     delta = ca.SX.sym("delta", NV)
     R_root = ca.SX.sym("R_root", 9)
     p_root = ca.SX.sym("p_root", 3)
@@ -86,16 +163,19 @@ def frame_function(body: BodyModel, point_segments: np.ndarray, p_seg_points: np
     p[0] = p_root + delta[3:6]
     for j in range(1, sk.NUM_JOINTS):
         par = sk.PARENTS[j]
-        p[j] = p[par] + R[par] @ body.offsets[j]
+        p[j] = p[par] + R[par] @ offset(j)
         c = 6 + 3 * (j - 1)
         R[j] = R[par] @ (mat(R_local[9 * (j - 1):9 * j]) @ cayley(delta[c:c + 3]))
-    coms = [p[i] + R[i] @ com[i] for i in range(sk.NUM_JOINTS)]
-    points = [p[s] + R[s] @ np.asarray(x, dtype=float) for s, x in zip(point_segments, p_seg_points)]
+    coms = [p[i] + R[i] @ com(i) for i in range(sk.NUM_JOINTS)]
+    points = [p[s] + R[s] @ point(k) for k, s in enumerate(point_segments)]
     flat = [ca.vec(Ri.T) for Ri in R]  # row-major
+    inputs, names = [delta, R_root, p_root, R_local], ["delta", "R_root", "p_root", "R_local"]
+    if parameters is not None:
+        inputs, names = inputs + [parameters.sym], names + ["body"]
     return ca.Function(
         "frame_kinematics",
-        [delta, R_root, p_root, R_local],
+        inputs,
         [ca.vertcat(*p), ca.vertcat(*flat), ca.vertcat(*coms), ca.vertcat(*points)],
-        ["delta", "R_root", "p_root", "R_local"],
+        names,
         list(FRAME_OUTPUTS),
     )

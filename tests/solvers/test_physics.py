@@ -12,7 +12,7 @@ import pytest
 from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
-from egograph.body.symbolic import frame_function
+from egograph.body.symbolic import SymbolicBody, frame_function
 from egograph.factors.contacts import sole_points_local
 from egograph.sim.profile import load_profile
 from egograph.sim.simulate import load_motion, simulate
@@ -24,6 +24,7 @@ from egograph.solvers.physics import (
     corrected_configuration,
     inverse_dynamics,
     pyramid_edges,
+    window_problem,
     windows,
 )
 
@@ -52,6 +53,37 @@ def test_symbolic_kinematics_match_numpy():
     np.testing.assert_allclose(pin.centerOfMass(body.pin_model, body.pin_data, q), centre_of_mass(body, kin)[0], atol=1e-12)
     # the Cayley map is a rotation
     assert np.allclose(R2[0] @ np.swapaxes(R2[0], -1, -2), np.eye(3), atol=1e-12)
+
+
+def test_a_symbolic_body_gives_each_body_its_own_kinematics():
+    """One function on the template's sparsity, any body's constants as its
+    parameters: the same numbers as the function with that body's built in."""
+    rng = np.random.default_rng(1)
+    template = BodyModel.template()
+    segs, p_sole = sole_points_local(template)
+    symbolic = SymbolicBody(template, p_sole)
+    F = frame_function(template, segs, p_sole, symbolic)
+    body = template.with_bone_lengths(template.bone_lengths * rng.uniform(0.9, 1.1, sk.NUM_BONES))
+    _, p_body = sole_points_local(body)
+    T = lie.make_pose(lie.so3_exp(rng.normal(size=(1, 3))), rng.normal(size=(1, 3)))
+    R_local = lie.so3_exp(0.3 * rng.normal(size=(1, sk.NUM_BONES, 3)))
+    args = (0.2 * rng.normal(size=NV), T[0, :3, :3].reshape(-1), T[0, :3, 3], R_local[0].reshape(-1))
+    expected = frame_function(body, segs, p_body)(*args)
+    for a, b in zip(F(*args, symbolic.values(body, p_body)), expected):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # a constant where the template has a structural zero does not fit
+    offsets = body.offsets.copy()
+    offsets[sk.JOINT_INDEX["l_knee"], 0] = 0.01
+    with pytest.raises(ValueError, match="offsets do not fit"):
+        symbolic.values(BodyModel(offsets), p_body)
+
+
+def test_the_window_nlp_is_built_once_for_every_body(smoothed):
+    rec, est = smoothed
+    template = BodyModel.template()
+    other = template.with_bone_lengths(est.bone_lengths)
+    normal = np.array([0.0, 0.0, 1.0])
+    assert window_problem(template, 10, normal, CONFIG) is window_problem(other, 10, normal, CONFIG)
 
 
 def test_pyramid_edges_lie_on_the_friction_cone():
