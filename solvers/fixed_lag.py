@@ -89,7 +89,7 @@ from egograph.factors.imu_acceleration import imu_point
 from egograph.factors.imu_orientation import placement_segment
 from egograph.factors.smoothness import SmoothnessConfig
 from egograph.messages import Message
-from egograph.prior.predict import StreamingPrior, usable_prior
+from egograph.prior.predict import StreamingPrior, prior_fits_scene, usable_prior
 from egograph.recording import Rig, Scene
 from egograph.solvers.alignment import acceleration_magnitudes, hat_averages
 from egograph.solvers.assembly import StackedSystem, stack
@@ -389,6 +389,8 @@ class FixedLagEstimator:
         self.skipped = 0
         self._last: tuple[list[Linearization], np.ndarray] = ([], np.zeros(0, dtype=np.int64))
         prior = usable_prior(rig, config.factors.learned_prior)
+        if prior is not None and not prior_fits_scene(scene):
+            prior = None
         self._learned_prior = None if prior is None else StreamingPrior(prior, scene.ground_normal, scene.ground_offset)
 
     # ------------------------------------------------------------ public

@@ -15,7 +15,7 @@ from egograph.factors.headset import HeadsetConfig, head_frame
 from egograph.factors.learned_prior import LearnedPriorConfig
 from egograph.prior import features
 from egograph.prior.network import PosePrior, load_prior
-from egograph.recording import Estimate, Recording, Rig
+from egograph.recording import Estimate, Recording, Rig, Scene
 from egograph.solvers.initialise import height_from_headset
 from egograph.solvers.problem import JointRotationPrior, Problem, build_problem
 from egograph.solvers.state import State
@@ -63,18 +63,34 @@ def usable_prior(rig: Rig, config: LearnedPriorConfig) -> PosePrior | None:
     return load_prior(config.weights)
 
 
+def prior_fits_scene(scene: Scene) -> bool:
+    """Whether the prior was trained for ``scene``: level-floor motion only,
+    so not a scene with boxes to stand on (logged), where it made the
+    step-up motion's estimates worse offline and in the stream
+    (docs/decisions.md "Scene boxes as supports")."""
+    if scene.boxes:
+        log.warning("learned prior left out: it was trained on level-floor motion; this scene has %d box(es) to stand on",
+                    len(scene.boxes))  # fmt: skip
+        return False
+    return True
+
+
 def with_learned_prior(problem: Problem, config: LearnedPriorConfig) -> Problem:
     """``problem`` with the prior's prediction when ``config.enabled``; a
     rig the network does not read, a recording without headset poses or one
     whose detections have no depth (:func:`features.detections_without_depth`:
     trained with depth, the network made the offline estimate worse on
-    such recordings, README "Without depth") is estimated without it
-    (logged)."""
+    such recordings, README "Without depth") or whose scene has boxes to
+    stand on (trained on level-floor motion, it made the step-up motion's
+    estimates worse: docs/decisions.md "Scene boxes as supports") is
+    estimated without it (logged)."""
     prior = usable_prior(problem.rig, config)
     if prior is None:
         return problem
     if features.detections_without_depth(problem):
         log.warning("learned prior left out: it was trained on detections with depth; this recording's have none")
+        return problem
+    if not prior_fits_scene(problem.scene):
         return problem
     try:
         prediction = predict_joint_rotations(problem, prior)

@@ -139,6 +139,24 @@ def test_detections_without_depth_are_estimated_without_the_prior(recording, cap
     assert with_learned_prior(with_depth, LearnedPriorConfig(enabled=True)).pose_prior is not None
 
 
+def test_a_scene_with_boxes_is_estimated_without_the_prior(recording, caplog):
+    """Trained on level-floor motion, the prior is left out (logged) where
+    the scene has boxes to stand on, offline and in the stream."""
+    from egograph.factors.learned_prior import LearnedPriorConfig
+    from egograph.recording import Box
+    from egograph.solvers.fixed_lag import FixedLagConfig, FixedLagEstimator
+
+    box = Box(center=np.array([5.0, 0.0, 0.1]), half_extents=np.array([0.3, 0.3, 0.1]))
+    boxed = dataclasses.replace(recording, truth=None, scene=dataclasses.replace(recording.scene, boxes=(box,)))
+    with caplog.at_level(logging.WARNING):
+        out = with_learned_prior(build_problem(boxed), LearnedPriorConfig(enabled=True))
+    assert out.pose_prior is None and "trained on level-floor motion" in caplog.text
+    config = FixedLagConfig()
+    assert config.factors.learned_prior.enabled
+    assert FixedLagEstimator(boxed.rig, config=config, scene=boxed.scene)._learned_prior is None
+    assert FixedLagEstimator(boxed.rig, config=config, scene=recording.scene)._learned_prior is not None
+
+
 def test_the_prior_alone_puts_the_head_on_the_headset(recording):
     est = prior_estimate(dataclasses.replace(recording, truth=None))
     problem = build_problem(recording)
