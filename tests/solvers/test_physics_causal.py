@@ -13,7 +13,7 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.factors.contacts import sole_points_local
-from egograph.recording import Estimate, Scene
+from egograph.recording import Box, Estimate, Scene
 from egograph.sim.profile import load_profile
 from egograph.sim.simulate import load_motion, simulate
 from egograph.solvers.physics import physics_summary
@@ -63,6 +63,15 @@ def test_a_body_standing_still_is_carried_by_its_soles():
     assert summary["friction_violation_pct"] == 0.0 and summary["friction_ratio_max"] <= 1.0 + 1e-6
     assert summary["root_residual_moment_rms_pct_bwh"] < 2.0 and summary["vertical_force_mean_bw"] == pytest.approx(1.0, abs=0.05)
     assert np.isnan(res.root_residual[0]).all() and np.all(np.isfinite(res.root_residual[1:]))
+
+
+def test_a_body_standing_on_a_box_is_carried_by_its_top():
+    box = Box(center=np.array([0.0, 0.0, 0.1]), half_extents=np.array([0.5, 0.5, 0.1]))
+    res = apply_causal_physics(standing(30, lift_m=0.2), Scene(boxes=(box,)), CONFIG)
+    assert res.contact_allowed[10:].all()
+    assert np.mean(res.forces[10:, :, 2].sum(axis=1)) / res.body_weight_n == pytest.approx(1.0, abs=0.05)
+    assert np.nanmax(np.abs(res.root_residual[10:, :3])) < 0.02
+    assert np.min(res.points[..., 2]) > 0.2 - 1e-6
 
 
 def test_the_dynamics_rows_hold_as_rnea_computes_them():
