@@ -782,6 +782,8 @@ def _describe(rec) -> str:
         parts.append(f"camera {name} {len(kp.stamps_ns)} frames ({reported:.0f}% keypoints reported)")
     for name, imu in rec.imus.items():
         parts.append(f"imu {name} {len(imu.stamps_ns)} samples")
+    if rec.scene.boxes:
+        parts.append(f"scene {len(rec.scene.boxes)} box(es) to stand on")
     if rec.truth is not None:
         parts.append("truth")
     if rec.estimate is not None:

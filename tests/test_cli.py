@@ -24,6 +24,14 @@ def test_simulate_info_and_variant(tmp_path, capsys):
     assert "imu l_thigh" in printed and "left/occluded" in printed
 
 
+def test_simulate_the_step_up_with_its_box(tmp_path, capsys):
+    out = tmp_path / "step.mcap"
+    assert main(["simulate", "step-up", "--out", str(out)]) == 0
+    assert len(read_recording(out).scene.boxes) == 1
+    assert main(["info", str(out)]) == 0
+    assert "scene 1 box(es) to stand on" in capsys.readouterr().out
+
+
 def test_demo_simulates_smooths_and_scores(tmp_path, capsys):
     argv = ["demo", "--out", str(tmp_path), "--duration", "8", "--iterations", "2", "--no-progress"]
     assert main(argv) == 0
