@@ -48,7 +48,7 @@ only on frames where the kinematic estimate holds it within
 ``contact_height_m`` of its support (a schedule from the estimate; a gate by
 the sole's speed leaves no support at heel-strike and toe-off, as issue
 24's prototype found). A loaded point is held
-on the floor and from sliding by costs weighted by its normal force (slip
+on its support and from sliding by costs weighted by its normal force (slip
 and height below). Every sole point stays on or above its support (hard).
 A foot's support is the floor, or the top face of a scene box where the
 kinematic estimate's foot is over one (:meth:`~egograph.recording.Scene.sole_support_offsets`;
@@ -80,9 +80,9 @@ dynamics rows: nothing links motion across a gap (their residual is NaN).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
-import dataclasses
 from dataclasses import dataclass, field
 
 import casadi as ca

@@ -1,5 +1,5 @@
 """A procedural motion that steps up onto a box and down again, with its box:
-the scene for testing contact with a box (issue 24).
+the scene for testing contact with a box.
 
 ::
 
