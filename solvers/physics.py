@@ -63,7 +63,10 @@ that the stage moves into a box from the side.
   the estimate's keypoint sigma (clipped to ``[sigma_min, sigma_max]``):
   well-seen joints are held, unseen ones are free to obey the dynamics;
 * accelerations: the joints' second differences of position [m/s^2];
-* corrections: ``delta``'s second difference [rad] and ``delta`` itself;
+* corrections: ``delta``'s second difference [rad] and ``delta`` itself,
+  and, with ``sigma_twist_rad``, each joint's twist ``a_j . delta_j``
+  (``a_j`` the unit long axis of its child segment) held closer: no
+  keypoint sees a limb's twist, which the dynamics are otherwise free to turn;
 * forces: ``lambda`` and its change between frames [body weights];
 * slip: ``(f_n + w) d_t / sigma_slip`` per point, ``f_n`` its normal force
   [body weights], ``w`` its contact weight in the kinematic estimate (the
@@ -92,6 +95,7 @@ from tqdm import tqdm
 
 from egograph import lie
 from egograph.body import skeleton as sk
+from egograph.body.geometry import segment_axes
 from egograph.body.inertia import segment_inertias
 from egograph.body.model import NV, BodyModel
 from egograph.body.symbolic import SymbolicBody, frame_function
@@ -129,6 +133,12 @@ class PhysicsConfig:
         sigma_correction_rad: ``delta`` (its rotations [rad], and the root's
             translation [m] at the same number); sigma_correction_dd_rad: its
             second difference.
+        sigma_twist_rad: each joint's correction about its child segment's
+            long axis (its twist, which no keypoint sees) [rad], on top of
+            ``sigma_correction_rad``; None (the default): that alone. 0.1
+            measured better on the bone orientation and the skate of two
+            tuning clips, not yet on the benchmark (docs/decisions.md "The
+            twists' prior").
         sigma_force_bw, sigma_force_rate_bw: forces and their change per frame [body weights].
         sigma_slip_m, sigma_height_m: a loaded point's slip and height.
         sigma_residual_bw: the residual root wrench's slack.
@@ -150,6 +160,7 @@ class PhysicsConfig:
     sigma_accel_mps2: float = 20.0
     sigma_correction_rad: float = 0.5
     sigma_correction_dd_rad: float = 0.02
+    sigma_twist_rad: float | None = None
     sigma_force_bw: float = 1.0
     sigma_force_rate_bw: float = 0.2
     sigma_slip_m: float = 0.001
@@ -173,7 +184,7 @@ class PhysicsConfig:
             raise ValueError(f"PhysicsConfig: need 3 <= advance <= window - 3, got window {self.window}, advance {self.advance}")
         if self.hessian not in HESSIANS:
             raise ValueError(f"PhysicsConfig.hessian must be one of {HESSIANS}, got {self.hessian!r}")
-        sigmas = [v for k, v in vars(self).items() if k.startswith("sigma_")]
+        sigmas = [v for k, v in vars(self).items() if k.startswith("sigma_") and v is not None]
         if not all(np.isfinite(s) and s > 0 for s in sigmas) or self.sigma_min_m > self.sigma_max_m:
             raise ValueError("PhysicsConfig: every sigma must be finite and > 0, sigma_min_m <= sigma_max_m")
 
@@ -342,6 +353,13 @@ class _WindowProblem:
             L = ca.reshape(lam, E, P)
             return G @ L, ca.sum1(L)  # (3, P) body weights, (1, P) normal parts
 
+        # each joint's correction about its child segment's long axis (its twist)
+        axes = segment_axes(body.offsets)
+        axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+        twist = np.zeros((sk.NUM_BONES if config.sigma_twist_rad else 0, NV))
+        for j in range(1, sk.NUM_JOINTS) if config.sigma_twist_rad else ():
+            twist[j - 1, 6 + 3 * (j - 1):9 + 3 * (j - 1)] = axes[j]
+        twist = ca.DM(twist)
         # one frame: keypoints, priors, heights (constraint), loaded height
         y, d, lam = ca.SX.sym("y", ny), ca.SX.sym("d", NV), ca.SX.sym("lam", P * E)
         kp_ref, kp_w, support = ca.SX.sym("kp_ref", 3 * K), ca.SX.sym("kp_w", K), ca.SX.sym("support", P)
@@ -351,6 +369,7 @@ class _WindowProblem:
         r_frame = ca.vertcat(
             (ca.vec(j[:, list(sk.KEYPOINT_JOINTS)]) - kp_ref) * ca.vec(ca.repmat(kp_w.T, 3, 1)),
             d / config.sigma_correction_rad,
+            (twist @ d) / (config.sigma_twist_rad or 1.0),
             lam / config.sigma_force_bw,
             (fn * h).T / config.sigma_height_m,
         )

@@ -144,6 +144,26 @@ def test_physics_makes_the_estimate_dynamically_consistent(smoothed):
     assert res.estimate.method == "egograph-physics"
 
 
+def test_the_twists_prior_holds_the_limbs_twists(smoothed):
+    """With ``sigma_twist_rad`` the stage turns the joints less about their
+    child segments' long axes (the twists no keypoint sees)."""
+    from egograph.body.geometry import segment_axes
+
+    rec, est = smoothed
+    n = 24
+    est = dataclasses.replace(est, stamps_ns=est.stamps_ns[:n], q=est.q[:n], keypoints=est.keypoints[:n],
+                              keypoint_sigma=est.keypoint_sigma[:n])  # fmt: skip
+    _, R_ref = BodyModel.from_q(est.q)
+    axes = segment_axes(BodyModel.template().offsets)[1:]
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+
+    def twist(config):
+        _, R = BodyModel.from_q(apply_physics(est, rec.scene, config).estimate.q)
+        return np.mean(np.abs(np.einsum("tji,ji->tj", lie.so3_log(np.swapaxes(R_ref, -1, -2) @ R), axes)))
+
+    assert twist(dataclasses.replace(CONFIG, sigma_twist_rad=0.01)) < 0.5 * twist(CONFIG)
+
+
 def test_a_body_without_support_is_reported(smoothed):
     """The same motion lifted 0.5 m off the floor: no sole point may push, so
     the residual root wrench (the slack) carries the body weight and says so."""
