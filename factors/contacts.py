@@ -247,11 +247,13 @@ def contact_residual(
 # --------------------------------------------------------------------------
 
 
-def _sole_offsets(p_world_sole: np.ndarray, scene: Scene) -> np.ndarray:
-    """(N, 8) support offsets [m] of sole points (N, 8, 3), each foot's
-    points on the surface under that foot (:meth:`Scene.sole_support_offsets`)."""
-    n = p_world_sole.shape[0]
-    return scene.sole_support_offsets(p_world_sole.reshape(n, NUM_FEET, POINTS_PER_FOOT, 3)).reshape(n, NUM_SOLE_POINTS)
+def sole_point_supports(p_world_sole: np.ndarray, scene: Scene) -> np.ndarray:
+    """(..., 8) support offsets [m] of the sole points (..., 8, 3), left foot
+    then right: each foot's points on the surface under that foot
+    (:meth:`Scene.sole_support_offsets`)."""
+    p = np.asarray(p_world_sole, dtype=float)
+    lead = p.shape[:-2]
+    return scene.sole_support_offsets(p.reshape(lead + (NUM_FEET, POINTS_PER_FOOT, 3))).reshape(lead + (NUM_SOLE_POINTS,))
 
 
 def _sole(batch: BodyBatch, sole: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
@@ -274,7 +276,7 @@ def linearize_floor_clearance(
     segments, p_seg = _sole(batch, sole)
     p, Jp, JL = batch.points(segments, p_seg)
     n, _ = scene.floor_plane()
-    raw = floor_clearance_residual(p, n, _sole_offsets(p, scene) + config.floor_margin_m)
+    raw = floor_clearance_residual(p, n, sole_point_supports(p, scene) + config.floor_margin_m)
     below = (raw > 0.0)[..., None] / config.sigma_clearance_m
     J_cfg = -np.einsum("i,npid->npd", n, Jp) * below
     J_len = -np.einsum("i,npid->npd", n, JL) * below
@@ -336,7 +338,7 @@ def linearize_contact(
     n, _ = scene.floor_plane()
     shape = (n_items, NUM_FEET, POINTS_PER_FOOT)
     p1 = p[rows[:, 1]]
-    offset = (_sole_offsets(p1, scene) + config.floor_margin_m).reshape(shape)
+    offset = (sole_point_supports(p1, scene) + config.floor_margin_m).reshape(shape)
     v, h = contact_residual(p[rows[:, 0]].reshape(shape + (3,)), p1.reshape(shape + (3,)), dt_s, n, offset, config.height_softmin_m)
     # velocity: (N, 8, 3) measurements of dimension 3; height: (N, 2, 1), at t only
     r_v, M_v = robust_whitening(v.reshape(n_items, NUM_SOLE_POINTS, 3) / config.sigma_velocity_mps, config.kernel, config.kernel_threshold)

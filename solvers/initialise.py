@@ -69,7 +69,7 @@ from egograph import lie
 from egograph.body import skeleton as sk
 from egograph.body.limits import HINGE_LIMITS, hinge_angles
 from egograph.body.model import BodyModel
-from egograph.factors.contacts import sole_points_local
+from egograph.factors.contacts import sole_point_supports, sole_points_local
 from egograph.factors.core import CalibrationState
 from egograph.factors.headset import HeadsetConfig
 from egograph.factors.imu_orientation import CalibrationPriorConfig
@@ -254,7 +254,8 @@ def legs_to_the_floor(body: BodyModel, T_world_pelvis: np.ndarray, R_local: np.n
         legs = body.with_bone_lengths(scaled)
         kin = legs.forward_kinematics(T_world_pelvis, R_local)
         segments, p_seg = sole_points_local(legs)
-        lowest = scene.sole_support_heights(kin.points(segments, p_seg).reshape(len(R_local), 2, -1, 3)).min(axis=(-2, -1))  # (T,)
+        p_sole = kin.points(segments, p_seg)
+        lowest = (p_sole @ n - sole_point_supports(p_sole, scene)).min(axis=-1)  # (T,)
         t = int(np.argsort(lowest)[min(int(len(lowest) * config.support_percentile / 100.0), len(lowest) - 1)])
         if before is None:
             before = float(lowest[t])

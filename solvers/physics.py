@@ -99,7 +99,7 @@ from egograph.body.geometry import segment_axes
 from egograph.body.inertia import segment_inertias
 from egograph.body.model import NV, BodyModel
 from egograph.body.symbolic import SymbolicBody, frame_function
-from egograph.factors.contacts import ContactConfig, sole_points_local
+from egograph.factors.contacts import ContactConfig, sole_point_supports, sole_points_local
 from egograph.factors.core import BodyBatch
 from egograph.recording import Dynamics, Estimate, Scene
 from egograph.solvers.contact_inference import infer_contacts_from_batch
@@ -353,12 +353,13 @@ class _WindowProblem:
             L = ca.reshape(lam, E, P)
             return G @ L, ca.sum1(L)  # (3, P) body weights, (1, P) normal parts
 
-        # each joint's correction about its child segment's long axis (its twist)
-        axes = segment_axes(body.offsets)
-        axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-        twist = np.zeros((sk.NUM_BONES if config.sigma_twist_rad else 0, NV))
-        for j in range(1, sk.NUM_JOINTS) if config.sigma_twist_rad else ():
-            twist[j - 1, 6 + 3 * (j - 1):9 + 3 * (j - 1)] = axes[j]
+        # each joint's correction about its child segment's long axis (its twist), if held
+        twist = np.zeros((0, NV))
+        if config.sigma_twist_rad:
+            axes = segment_axes(body.offsets)
+            twist = np.zeros((sk.NUM_BONES, NV))
+            for j in range(1, sk.NUM_JOINTS):
+                twist[j - 1, 6 + 3 * (j - 1):9 + 3 * (j - 1)] = axes[j] / np.linalg.norm(axes[j])
         twist = ca.DM(twist)
         # one frame: keypoints, priors, heights (constraint), loaded height
         y, d, lam = ca.SX.sym("y", ny), ca.SX.sym("d", NV), ca.SX.sym("lam", P * E)
@@ -492,7 +493,7 @@ def window_problem(body: BodyModel, W: int, normal: np.ndarray, config: PhysicsC
     of the skeleton (its constants are parameters, :class:`SymbolicBody`),
     so a process smoothing many recordings builds it once."""
     _, p_sole = sole_points_local(body)
-    pattern = SymbolicBody(body, p_sole).pattern
+    pattern = SymbolicBody.sparsity(body, p_sole)
     key = (W, tuple(np.round(normal, 12)), repr(dataclasses.replace(config, progress=True)),
            tuple(m.tobytes() for m in pattern.values()))  # fmt: skip
     if key not in _PROBLEMS:
@@ -573,9 +574,9 @@ def apply_physics(estimate: Estimate, scene: Scene, config: PhysicsConfig = Phys
     segs, p_sole = sole_points_local(body)
     P = len(segs)
     kin = body.forward_kinematics(T_ref, R_ref)
-    p_ref = kin.points(segs, p_sole).reshape(N, 2, P // 2, 3)
-    support = scene.sole_support_offsets(p_ref).reshape(N, P)  # the floor or the box under each foot of the estimate
-    allowed = scene.sole_support_heights(p_ref).reshape(N, P) <= config.contact_height_m
+    p_ref = kin.points(segs, p_sole)
+    support = sole_point_supports(p_ref, scene)  # (N, P): the floor or the box under each foot of the estimate
+    allowed = p_ref @ normal - support <= config.contact_height_m
     slip_weight = infer_contacts_from_batch(BodyBatch(body, T_ref, R_ref), estimate.stamps_ns, scene, ContactConfig()).reshape(N, P)
     if estimate.keypoint_sigma is None:
         log.warning("physics: the estimate has no keypoint sigmas; every keypoint tracked at %.3f m", config.sigma_max_m)
@@ -594,17 +595,19 @@ def apply_physics(estimate: Estimate, scene: Scene, config: PhysicsConfig = Phys
     residual = np.full((N, 6), np.nan)
     stats = []
     plan = windows(N, config)
+    problems = {W: window_problem(body, W, normal, config) for W in {W for _, W, _ in plan}}
+    body_values = {W: prob.body.values(body, p_sole) for W, prob in problems.items()}
     committed = 0
     previous, previous_start = None, 0
     for start, W, commit_end in tqdm(plan, desc="physics", unit="window", disable=not config.progress):
-        prob = window_problem(body, W, normal, config)
+        prob = problems[W]
         sl = slice(start, start + W)
         E = prob.E
         p = np.concatenate([
             T_ref[sl, :3, :3].reshape(-1), T_ref[sl, :3, 3].reshape(-1), R_ref[sl].reshape(-1),
             kp_ref[sl].reshape(-1), inv_sigma[sl].reshape(-1), slip_weight[sl].reshape(-1), support[sl].reshape(-1),
             dt[start:start + W - 1],
-            T_ref[start, :3, 3], prob.body.values(body, p_sole),
+            T_ref[start, :3, 3], body_values[W],
         ])  # fmt: skip
         # bounds: frames committed already are held; forces only where allowed
         lbd, ubd = np.full((W, NV), -np.inf), np.full((W, NV), np.inf)

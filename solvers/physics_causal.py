@@ -72,7 +72,7 @@ from tqdm import tqdm
 from egograph.body import skeleton as sk
 from egograph.body.inertia import segment_inertias
 from egograph.body.model import NV, BodyModel
-from egograph.factors.contacts import ContactConfig, sole_points_local
+from egograph.factors.contacts import ContactConfig, sole_point_supports, sole_points_local
 from egograph.recording import Dynamics, Estimate, KeypointStream, Scene
 from egograph.solvers.contact_inference import infer_contacts, sole_heights_and_speeds
 from egograph.solvers.physics import GRAVITY, PhysicsResult, pyramid_edges
@@ -292,7 +292,7 @@ class CausalPhysics:
                         c.max_deviation_m, stamp_ns)  # fmt: skip
             return self._restart(stamp_ns, q_ref, ref_sole, ref_kp, start)
         contact = self._contact_weights(ref_sole, stamp_ns - self.stamp_ns)
-        heights = sole @ self.normal - self._support(ref_sole)
+        heights = sole @ self.normal - sole_point_supports(ref_sole, self.scene)
         allowed = heights <= c.contact_height_m
         a_des = self._pd(pin.difference(self.model, q, q_ref), v, pin.difference(self.model, self.q_ref, q_ref) / dt, dt)
         kv = J_kp @ v
@@ -341,7 +341,7 @@ class CausalPhysics:
 
     def _restart(self, stamp_ns: int, q_ref: np.ndarray, ref_sole: np.ndarray, ref_kp: np.ndarray, start: float) -> CausalFrame:
         """The state at rest at ``q_ref``, lifted out of the floor."""
-        support = self._support(ref_sole)
+        support = sole_point_supports(ref_sole, self.scene)
         lift = max(0.0, float(np.max(support - ref_sole @ self.normal))) * self.normal
         q = q_ref.copy()
         q[:3] += lift
@@ -352,12 +352,6 @@ class CausalPhysics:
         return CausalFrame(stamp_ns, q.copy(), ref_kp + lift, com, np.zeros((self.P, 3)), sole,
                            sole @ self.normal - support <= self.config.contact_height_m,
                            np.full(6, np.nan), np.full(NV - 6, np.nan), True, time.perf_counter() - start)  # fmt: skip
-
-    def _support(self, ref_sole: np.ndarray) -> np.ndarray:
-        """(P,) support offsets [m] of the sole points: the floor or the box
-        under each foot of the estimate's ``ref_sole`` (P, 3)
-        (:meth:`~egograph.recording.Scene.sole_support_offsets`)."""
-        return self.scene.sole_support_offsets(ref_sole.reshape(2, -1, 3)).reshape(-1)
 
     def _contact_weights(self, ref_sole: np.ndarray, dt_ns: int) -> np.ndarray:
         """(P,) the estimate's contact weight of each sole point over the last interval."""

@@ -75,7 +75,7 @@ class SymbolicBody:
     NAMES = ("offsets", "mass", "com", "inertia", "points")
 
     def __init__(self, body: BodyModel, p_seg_points: np.ndarray):
-        self.pattern = {k: v != 0 for k, v in self._constants(body, p_seg_points).items()}
+        self.pattern = self.sparsity(body, p_seg_points)
         self.sym = ca.SX.sym("body", int(sum(m.sum() for m in self.pattern.values())))
         start = 0
         for name in self.NAMES:
@@ -86,6 +86,11 @@ class SymbolicBody:
                 flat[i] = self.sym[start]
                 start += 1
             setattr(self, name, flat.reshape(mask.shape))
+
+    @classmethod
+    def sparsity(cls, body: BodyModel, p_seg_points: np.ndarray) -> dict[str, np.ndarray]:
+        """Where each of ``body``'s constants is non-zero (bool arrays by name)."""
+        return {k: v != 0 for k, v in cls._constants(body, p_seg_points).items()}
 
     @staticmethod
     def _constants(body: BodyModel, p_seg_points: np.ndarray) -> dict[str, np.ndarray]:
@@ -129,26 +134,11 @@ def frame_function(body: BodyModel, point_segments: np.ndarray, p_seg_points: np
     segments' frames (the sole points).
     """
     if parameters is None:
-        _, com_num, _ = segment_inertias(body.offsets, body.total_mass)
-        p_num = np.asarray(p_seg_points, dtype=float)
-
-        def offset(j):
-            return body.offsets[j]
-
-        def com(i):
-            return com_num[i]
-
-        def point(k):
-            return p_num[k]
+        _, com, _ = segment_inertias(body.offsets, body.total_mass)
+        offsets, fixed = body.offsets, np.asarray(p_seg_points, dtype=float)
     else:
-        def offset(j):
-            return parameters.vec("offsets", j)
-
-        def com(i):
-            return parameters.vec("com", i)
-
-        def point(k):
-            return parameters.vec("points", k)
+        offsets, com, fixed = ([parameters.vec(name, i) for i in range(len(getattr(parameters, name)))]
+                                for name in ("offsets", "com", "points"))  # fmt: skip
     delta = ca.SX.sym("delta", NV)
     R_root = ca.SX.sym("R_root", 9)
     p_root = ca.SX.sym("p_root", 3)
@@ -163,11 +153,11 @@ def frame_function(body: BodyModel, point_segments: np.ndarray, p_seg_points: np
     p[0] = p_root + delta[3:6]
     for j in range(1, sk.NUM_JOINTS):
         par = sk.PARENTS[j]
-        p[j] = p[par] + R[par] @ offset(j)
+        p[j] = p[par] + R[par] @ offsets[j]
         c = 6 + 3 * (j - 1)
         R[j] = R[par] @ (mat(R_local[9 * (j - 1):9 * j]) @ cayley(delta[c:c + 3]))
-    coms = [p[i] + R[i] @ com(i) for i in range(sk.NUM_JOINTS)]
-    points = [p[s] + R[s] @ point(k) for k, s in enumerate(point_segments)]
+    coms = [p[i] + R[i] @ com[i] for i in range(sk.NUM_JOINTS)]
+    points = [p[s] + R[s] @ fixed[k] for k, s in enumerate(point_segments)]
     flat = [ca.vec(Ri.T) for Ri in R]  # row-major
     inputs, names = [delta, R_root, p_root, R_local], ["delta", "R_root", "p_root", "R_local"]
     if parameters is not None:
