@@ -708,6 +708,10 @@ def _fmt(v, unit: str = "", digits: int = 2) -> str:
 
 def _metrics_table(m: dict, frames_per_s: float | None = None) -> str:
     """The main metrics of :func:`egograph.eval.metrics.evaluate` as a compact table."""
+    clocks = f"{_fmt(m.get('imu_clock_end_ms'))} at the end"
+    if m.get("imu_clock_determined_share") is not None:
+        clocks += (f"; {_fmt(m.get('imu_clock_determined_end_ms'))} over the offsets the recording determined "
+                   f"({100 * m['imu_clock_determined_share']:.0f} % of them)")  # fmt: skip
     rows = [
         (
             "MPJPE [cm]",
@@ -726,7 +730,7 @@ def _metrics_table(m: dict, frames_per_s: float | None = None) -> str:
             f"(swing of the limb axis {_fmt(m.get('imu_offset_swing_end_deg'))}, "
             f"twist about it {_fmt(m.get('imu_offset_twist_end_deg'))})",
         ),
-        ("IMU clock offset error [ms]", f"{_fmt(m.get('imu_clock_end_ms'))} at the end"),
+        ("IMU clock offset error [ms]", clocks),
         ("headset clock offset error [ms]", f"{_fmt(m.get('headset_clock_end_ms'))} at the end"),
         (
             "ground penetration",

@@ -297,6 +297,16 @@ class Dynamics:
     joint_torques: np.ndarray
 
 
+UNDETERMINED_CLOCK_SIGMA_S = 0.005
+"""An IMU clock offset whose marginal sigma exceeds this [s] is not
+determined by its recording (logged by the estimator; left out of the
+benchmark's determined-offset column): a limb that barely moves, or that
+nothing times against the cameras, leaves the offset near its prior (50
+ms). Measured on the realistic benchmark: the sigmas fall into about 2 ms
+(a moving, timed limb) and about 28 ms (the others), medians
+(``docs/decisions.md`` "Which IMU clocks a recording determines")."""
+
+
 @dataclass(frozen=True)
 class Estimate:
     """What an estimator reports, at camera-rate frames.
@@ -313,6 +323,10 @@ class Estimate:
         imu_heading_offsets: sensor name -> (N,) heading offset [rad] per frame.
         imu_clock_offsets: sensor name -> (N,) the IMU's clock offset [s]
             (its stamps minus camera time) per frame, where estimated.
+        imu_clock_sigmas: sensor name -> (N,) the marginal standard deviation
+            [s] of that offset per frame, where the estimator gives it (the
+            offline smoother); above :data:`UNDETERMINED_CLOCK_SIGMA_S` the
+            recording did not determine the offset.
         headset_clock_offset_s: (N,) the headset's clock offset [s] (its
             stamps minus camera time) per frame, or None where not estimated.
         keypoint_sigma: (N, K) marginal standard deviation [m] of each keypoint
@@ -331,6 +345,7 @@ class Estimate:
     keypoint_sigma: np.ndarray | None = None
     imu_clock_offsets: dict[str, np.ndarray] = field(default_factory=dict)
     dynamics: Dynamics | None = None
+    imu_clock_sigmas: dict[str, np.ndarray] = field(default_factory=dict)
     headset_clock_offset_s: np.ndarray | None = None
 
 

@@ -12,8 +12,8 @@ straight into the block-banded normal equations
 solves (:mod:`egograph.solvers.banded`; GTSAM's multifrontal elimination of
 the same system is the reference, ``linear_solver="gtsam"``); the step is
 retracted on the manifold in numpy and accepted when the total cost
-decreases. The keypoints' marginal uncertainty comes from the same system
-at the solution (:func:`keypoint_sigma`).
+decreases. The keypoints' and the IMU clock offsets' marginal uncertainty
+comes from the same system at the solution (:func:`uncertainty`).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from egograph.body import skeleton as sk
 from egograph.body.model import NV, BodyModel
 from egograph.factors.core import BodyBatch, Linearization, retract_configuration
 from egograph.prior.predict import with_learned_prior
-from egograph.recording import Estimate, Recording
+from egograph.recording import UNDETERMINED_CLOCK_SIGMA_S, Estimate, Recording
 from egograph.solvers import banded
 from egograph.solvers.graph import (
     FactorsConfig,
@@ -53,6 +53,7 @@ from egograph.solvers.normal_equations import (
     marquardt_damping,
     predicted_decrease,
     solve_gtsam,
+    static_keys,
     to_gtsam,
 )
 from egograph.solvers.problem import Problem, build_problem
@@ -79,8 +80,8 @@ class BatchConfig:
     """Settings of the offline smoother: the factors' (:class:`FactorsConfig`)
     and the solver's.
 
-    ``keypoint_uncertainty`` adds each keypoint's marginal standard deviation
-    to the estimate (:func:`keypoint_sigma`). A recording longer than
+    ``uncertainty`` adds each keypoint's and each IMU clock offset's
+    marginal standard deviation to the estimate (:func:`uncertainty`). A recording longer than
     ``window_frames`` frames is solved in windows of that many frames
     overlapping by ``window_overlap_frames`` (:func:`smooth`), which bounds
     the memory and the linear solves' size, in ``window_chains`` chains
@@ -120,7 +121,7 @@ class BatchConfig:
     window_overlap_frames: int = 60
     window_chains: int = 4
     workers: int = 0
-    keypoint_uncertainty: bool = True
+    uncertainty: bool = True
     linear_solver: str = "banded"
     factor_precision: str = "float32"
     progress: bool = True
@@ -452,18 +453,36 @@ system too poorly conditioned (measured: the bow clip with 1 px detection
 noise, whose strong factors dwarf the first)."""
 
 
-def keypoint_sigma(problem: Problem, state: State, config: BatchConfig) -> np.ndarray | None:
-    """(T, 15) marginal standard deviation [m] of each keypoint (sqrt of the
-    mean eigenvalue of its 3x3 covariance) at ``state``, a solution; None
-    (logged) when GTSAM cannot compute the marginals.
+@dataclass(frozen=True)
+class Uncertainty:
+    """Marginal standard deviations of a solution (:func:`uncertainty`).
+
+    Attributes:
+        keypoint_sigma: (T, 15) [m] of each keypoint position (sqrt of the
+            mean eigenvalue of its 3x3 covariance).
+        clock_sigma_s: (I,) [s] of each IMU's clock offset, or None for a
+            recording without cameras (whose clocks are held, nothing to time them against).
+    """
+
+    keypoint_sigma: np.ndarray
+    clock_sigma_s: np.ndarray | None
+
+
+def uncertainty(problem: Problem, state: State, config: BatchConfig) -> Uncertainty | None:
+    """The marginal standard deviations of ``state``, a solution; None
+    (logged) when the marginals cannot be computed.
 
     The Gauss-Newton information of every factor at ``state`` (robust
-    kernels included, as the solver weighs them) is eliminated by GTSAM
-    (multifrontal) and each frame's marginal covariance read from the Bayes
-    tree; the keypoints' follow through their Jacobians. The bone lengths
-    are held (their uncertainty, shared by every frame, is left out). A
-    Gaussian approximation at the solution: model errors (a template
-    skeleton, unseen limbs) are not in it.
+    kernels included, as the solver weighs them) is factorised (the banded
+    Cholesky, or GTSAM's multifrontal elimination) and each frame's and the
+    statics' marginal covariance read from it; the keypoints' follow
+    through their Jacobians, the clock offsets' are the statics' diagonal.
+    The bone lengths are held (their uncertainty, shared by every frame, is
+    left out). A Gaussian approximation at the solution: model errors (a
+    template skeleton, unseen limbs, the stance model's timing) are not in
+    it. Why the clocks': an offset that the recording cannot determine (a
+    limb that barely moves, or that no camera sees and no contact times)
+    stays near its prior, and its sigma says so (:data:`UNDETERMINED_CLOCK_SIGMA_S`).
     """
     template = problem_template_lengths(problem, config.factors)
     lins = linearize_all(problem, state, contact_beliefs(problem, state, config.factors), template, config.factors)
@@ -474,42 +493,68 @@ def keypoint_sigma(problem: Problem, state: State, config: BatchConfig) -> np.nd
     for prior_sigma in UNCERTAINTY_PRIOR_SIGMAS:
         prior = (np.full_like(d_frames, prior_sigma**-2), np.full_like(d_static, prior_sigma**-2))
         try:
-            cov = frame_covariances(system, layout, prior, active, config.linear_solver)
+            cov, cov_static = marginal_covariances(system, layout, prior, active, config.linear_solver)
             break
         except (RuntimeError, banded.NotPositiveDefinite) as exc:
-            log.warning("keypoint uncertainty: failed with a %.2g prior (%s)", prior_sigma, str(exc).strip().splitlines()[0])
+            log.warning("uncertainty: failed with a %.2g prior (%s)", prior_sigma, str(exc).strip().splitlines()[0])
     else:
-        log.warning("keypoint uncertainty left out of the estimate: the system is too poorly conditioned")
+        log.warning("uncertainty left out of the estimate: the system is too poorly conditioned")
         return None
     batch = body_batch(state)
     J = batch.body.keypoint_jacobians(batch.kin).reshape(layout.num_frames, -1, NV)  # (T, 15 x 3, 75)
     C = np.sum((J @ cov) * J, axis=-1).reshape(layout.num_frames, -1, 3).sum(axis=-1)  # (T, 15) traces of J C J^T
-    return np.sqrt(np.maximum(C, 0.0) / 3.0)
+    clocks = layout.clock_columns()[: layout.num_imus]
+    timed = bool(problem.cameras) and bool(np.all(active[clocks]))
+    clock_sigma = np.sqrt(np.maximum(np.diag(cov_static)[clocks], 0.0)) if timed else None
+    return Uncertainty(np.sqrt(np.maximum(C, 0.0) / 3.0), clock_sigma)
 
 
-def frame_covariances(
+def marginal_covariances(
     system: BandedSystem, layout: Layout, damping: tuple[np.ndarray, np.ndarray], active_static: np.ndarray, method: str
-) -> np.ndarray:
-    """(T, 75, 75) the frames' diagonal blocks of ``(G + D)^-1``: by selected
-    inversion of the banded Cholesky, or (method "gtsam") from GTSAM's Bayes tree."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """The frames' diagonal blocks (T, 75, 75) of ``(G + D)^-1`` and its
+    statics' block (S, S): by selected inversion of the banded Cholesky, or
+    (method "gtsam") from GTSAM's Bayes tree (there each static key's own
+    block, the blocks between keys 0)."""
     if method == "gtsam":
         graph, ordering = to_gtsam(system, layout, damping, active_static)
         tree = graph.eliminateMultifrontal(ordering)
-        return np.stack([tree.marginalCovariance(keys.config(t)) for t in range(layout.num_frames)])
-    return banded.factorize(system.band, system.border, system.corner, damping[0], damping[1], active_static).frame_covariances()
+        frames = np.stack([tree.marginalCovariance(keys.config(t)) for t in range(layout.num_frames)])
+        statics = np.zeros((len(active_static), len(active_static)))
+        for key, cols in static_keys(layout):
+            if np.any(active_static[cols]):
+                statics[cols, cols] = tree.marginalCovariance(key)
+        return frames, statics
+    factor = banded.factorize(system.band, system.border, system.corner, damping[0], damping[1], active_static)
+    return factor.frame_covariances(), factor.static_covariance()
+
+
+def log_undetermined_clocks(estimate: Estimate) -> None:
+    """Warn of each IMU whose clock offset's sigma exceeds
+    :data:`UNDETERMINED_CLOCK_SIGMA_S` on any of the estimate's frames."""
+    for name, sigma in estimate.imu_clock_sigmas.items():
+        over = np.asarray(sigma) > UNDETERMINED_CLOCK_SIGMA_S
+        if np.any(over):
+            log.warning(
+                "IMU %s: its clock offset is not determined by this recording (sigma up to %.0f ms on %.0f %% of the "
+                "frames: the limb barely moves, or nothing times it against the cameras); it stays near its prior",
+                name, 1e3 * float(np.max(sigma)), 100.0 * float(np.mean(over)),
+            )  # fmt: skip
 
 
 def estimate_from_state(
-    problem: Problem, state: State, method: str, keypoint_sigma: np.ndarray | None = None, headset_clock: bool = False
+    problem: Problem, state: State, method: str, sigmas: Uncertainty | None = None, headset_clock: bool = False
 ) -> Estimate:
     """The :class:`Estimate` (configuration, keypoints, calibrations, and
-    ``keypoint_sigma`` (T, 15) [m] if given) of a state; ``headset_clock``:
-    it reports the state's headset clock offset (where it was estimated)."""
+    the marginal sigmas if given) of a state; ``headset_clock``: it reports
+    the state's headset clock offset (where it was estimated)."""
     kin = body_batch(state).kin
     names = [p.name for p in problem.rig.imus]
     mountings = {n: lie.matrix_to_quat(state.calib.R_seg_imu[i]) for i, n in enumerate(names)}
     headings = {n: np.full(problem.num_frames, state.calib.heading[i]) for i, n in enumerate(names)}
     clocks = {n: np.full(problem.num_frames, state.calib.clock_offset_s[i]) for i, n in enumerate(names)}
+    clock_sigma = None if sigmas is None else sigmas.clock_sigma_s
+    clock_sigmas = {} if clock_sigma is None else {n: np.full(problem.num_frames, clock_sigma[i]) for i, n in enumerate(names)}
     return Estimate(
         method=method,
         stamps_ns=problem.stamps_ns,
@@ -518,8 +563,9 @@ def estimate_from_state(
         bone_lengths=state.lengths.copy(),
         imu_mountings=mountings,
         imu_heading_offsets=headings,
-        keypoint_sigma=keypoint_sigma,
+        keypoint_sigma=None if sigmas is None else sigmas.keypoint_sigma,
         imu_clock_offsets=clocks,
+        imu_clock_sigmas=clock_sigmas,
         headset_clock_offset_s=np.full(problem.num_frames, state.calib.headset_clock_offset_s) if headset_clock else None,
     )
 
@@ -535,10 +581,13 @@ def smooth(rec: Recording, config: BatchConfig = BatchConfig()) -> tuple[Estimat
     if problem.num_frames <= config.window_frames:
         state = initialise(problem, config.factors.headset, config.factors.init, config.factors.calibration_prior)
         state, report = optimise(problem, state, config)
-        sigma = keypoint_sigma(problem, state, config) if config.keypoint_uncertainty else None
+        sigmas = uncertainty(problem, state, config) if config.uncertainty else None
         clocked = headset_clock_estimated(problem, config.factors.headset)
-        return estimate_from_state(problem, state, "egograph-batch", sigma, clocked), report
-    return _smooth_in_windows(problem, config)
+        estimate = estimate_from_state(problem, state, "egograph-batch", sigmas, clocked)
+    else:
+        estimate, report = _smooth_in_windows(problem, config)
+    log_undetermined_clocks(estimate)
+    return estimate, report
 
 
 def window_bounds(num_frames: int, window: int, overlap: int) -> list[tuple[int, int, int, int]]:
@@ -569,9 +618,9 @@ class _Chain:
     hold_lengths: bool
 
 
-def _solve_chain(chain: _Chain) -> list[tuple[State, SolveReport, np.ndarray | None]]:
-    """Each window's solution, report and keypoints' sigma (None unless
-    ``chain.config.keypoint_uncertainty``)."""
+def _solve_chain(chain: _Chain) -> list[tuple[State, SolveReport, Uncertainty | None]]:
+    """Each window's solution, report and marginal sigmas (None unless
+    ``chain.config.uncertainty``)."""
     factors, out = chain.config.factors, []
     previous: tuple[int, State] | None = None
     for problem, start in zip(chain.problems, chain.starts):
@@ -586,13 +635,13 @@ def _solve_chain(chain: _Chain) -> list[tuple[State, SolveReport, np.ndarray | N
                 state.R_local[shared - start] = prev.R_local[shared - prev_start]
                 state = dataclasses.replace(state, lengths=prev.lengths.copy(), calib=prev.calib)
         state, report = optimise(problem, state, chain.config, hold_lengths=chain.hold_lengths)
-        sigma = keypoint_sigma(problem, state, chain.config) if chain.config.keypoint_uncertainty else None
-        out.append((state, report, sigma))
+        sigmas = uncertainty(problem, state, chain.config) if chain.config.uncertainty else None
+        out.append((state, report, sigmas))
         previous = (start, state)
     return out
 
 
-def _solve_chains(chains: list[_Chain], workers: int, bar: tqdm) -> list[list[tuple[State, SolveReport, np.ndarray | None]]]:
+def _solve_chains(chains: list[_Chain], workers: int, bar: tqdm) -> list[list[tuple[State, SolveReport, Uncertainty | None]]]:
     """Every chain's results in order: on ``workers`` forked processes, or
     in this one (one worker, one chain, or inside a pool's worker)."""
     workers = min(workers, len(chains))
@@ -652,7 +701,7 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
     subs = [problem.window(start, stop) for start, stop, _, _ in bounds]
     starts = [b[0] for b in bounds]
     bar = tqdm(total=len(splits) + len(bounds), desc="smoothing", unit="window", disable=not config.progress)
-    free = dataclasses.replace(inner, keypoint_uncertainty=False)
+    free = dataclasses.replace(inner, uncertainty=False)
     heads = [_Chain([subs[c[0]]], [starts[c[0]]], None, free, False) for c in splits]
     first = [results[0] for results in _solve_chains(heads, workers, bar)]
     lengths = np.mean([state.lengths for state, _, _ in first], axis=0)
@@ -667,16 +716,21 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
     T_world_pelvis, R_local = np.zeros((T, 4, 4)), np.zeros((T, sk.NUM_BONES, 3, 3))
     R_mount, heading, clock = np.zeros((T, n_imu, 3, 3)), np.zeros((T, n_imu)), np.zeros((T, n_imu))
     headset_clock = np.zeros(T)
-    sigma = np.full((T, len(sk.KEYPOINTS)), np.nan) if config.keypoint_uncertainty else None
-    for (start, _, keep_start, keep_stop), (state, _, window_sigma) in zip(bounds, second):
+    sigma = np.full((T, len(sk.KEYPOINTS)), np.nan) if config.uncertainty else None
+    clock_sigma = np.full((T, n_imu), np.nan) if config.uncertainty else None
+    for (start, _, keep_start, keep_stop), (state, _, window_sigmas) in zip(bounds, second):
         k = np.arange(keep_start, keep_stop)
         T_world_pelvis[k], R_local[k] = state.T_world_pelvis[k - start], state.R_local[k - start]
         R_mount[k], heading[k], clock[k] = state.calib.R_seg_imu, state.calib.heading, state.calib.clock_offset_s
         headset_clock[k] = state.calib.headset_clock_offset_s
-        if sigma is not None and window_sigma is None:
-            sigma = None  # one window without: the estimate goes without
-        elif sigma is not None:
-            sigma[k] = window_sigma[k - start]
+        if window_sigmas is None:
+            sigma = clock_sigma = None  # one window without: the estimate goes without
+        if sigma is not None:
+            sigma[k] = window_sigmas.keypoint_sigma[k - start]
+        if clock_sigma is not None and window_sigmas.clock_sigma_s is None:
+            clock_sigma = None
+        elif clock_sigma is not None:
+            clock_sigma[k] = window_sigmas.clock_sigma_s
     families: dict[str, float] = {}
     for _, report, _ in second:
         for k, v in report.family_costs.items():
@@ -693,6 +747,7 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
         imu_heading_offsets={n: heading[:, i].copy() for i, n in enumerate(names)},
         keypoint_sigma=sigma,
         imu_clock_offsets={n: clock[:, i].copy() for i, n in enumerate(names)},
+        imu_clock_sigmas={} if clock_sigma is None else {n: clock_sigma[:, i].copy() for i, n in enumerate(names)},
         headset_clock_offset_s=headset_clock if headset_clock_estimated(problem, config.factors.headset) else None,
     )
     reports = [r for _, r, _ in first + second]

@@ -665,6 +665,7 @@ def apply_physics(estimate: Estimate, scene: Scene, config: PhysicsConfig = Phys
         imu_mountings=dict(estimate.imu_mountings),
         imu_heading_offsets=dict(estimate.imu_heading_offsets),
         imu_clock_offsets=dict(estimate.imu_clock_offsets),
+        imu_clock_sigmas=dict(estimate.imu_clock_sigmas),
         dynamics=Dynamics(points, forces, com, residual * weight, torques),
     )
     return PhysicsResult(

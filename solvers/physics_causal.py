@@ -391,6 +391,7 @@ def result_from_frames(frames: list[CausalFrame], like: Estimate, stage: CausalP
         imu_mountings=dict(like.imu_mountings),
         imu_heading_offsets=dict(like.imu_heading_offsets),
         imu_clock_offsets=dict(like.imu_clock_offsets),
+        imu_clock_sigmas=dict(like.imu_clock_sigmas),
         dynamics=Dynamics(points, forces, com, residual * stage.weight, torques),
     )
     return PhysicsResult(

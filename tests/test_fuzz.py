@@ -401,7 +401,7 @@ def clean_errors(clean) -> dict[str, float]:
     rec, _ = clean
     device = dataclasses.replace(rec, truth=None)
     causal, _, _ = stream_recording(device, FixedLagConfig())
-    est, _ = smooth(device, BatchConfig(max_iterations=SMOOTH_ITERATIONS, progress=False, keypoint_uncertainty=False))
+    est, _ = smooth(device, BatchConfig(max_iterations=SMOOTH_ITERATIONS, progress=False, uncertainty=False))
     return {"stream": evaluate(rec.truth, causal)["mpjpe_cm"], "smooth": evaluate(rec.truth, est)["mpjpe_cm"]}
 
 
@@ -422,7 +422,7 @@ def test_damaged_recordings_stream_and_smooth_to_a_bounded_error(clean, clean_er
         error = evaluate(rec.truth, causal)["mpjpe_cm"]
         assert error <= clean_errors["stream"] + STREAM_MARGIN_CM, (k, sorted(faults), error, clean_errors)
         if k < 2:  # offline: the slower one, on fewer
-            est, _ = smooth(device, BatchConfig(max_iterations=SMOOTH_ITERATIONS, progress=False, keypoint_uncertainty=False))
+            est, _ = smooth(device, BatchConfig(max_iterations=SMOOTH_ITERATIONS, progress=False, uncertainty=False))
             error = evaluate(rec.truth, est)["mpjpe_cm"]
             assert error <= clean_errors["smooth"] + SMOOTH_MARGIN_CM, (k, sorted(faults), error, clean_errors)
 

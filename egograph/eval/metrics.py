@@ -88,6 +88,12 @@ non-finite truth or estimate is skipped; a mean over nothing is ``None``):
   difference between the estimated clock offset at the estimate's last
   frame and the truth's mean stamp error of that sensor's samples (stamp
   minus true time), where both are given; ``imu_clock_end_ms``: their mean.
+  Where the estimate gives each offset's sigma (``imu_clock_sigma_end_ms/<sensor>``,
+  at the last frame): ``imu_clock_determined_end_ms`` the mean over the
+  offsets the recording determined (sigma at most
+  :data:`~egograph.recording.UNDETERMINED_CLOCK_SIGMA_S`), and
+  ``imu_clock_determined_share`` their share of the IMUs (an offset that
+  nothing times, a still limb's, is no estimator's to recover).
   ``headset_clock_end_ms``: the same for the headset's clock offset.
 * **Bone length [cm]** ``bone_length_cm``: mean absolute difference over
   the 23 bones, when truth and estimate both have them.
@@ -109,7 +115,7 @@ from egograph.body import skeleton as sk
 from egograph.body.geometry import foot_geometry
 from egograph.body.limits import hinge_angles
 from egograph.body.model import BodyModel, Kinematics
-from egograph.recording import OCCLUDED, OUTSIDE, VISIBILITY_NAMES, VISIBLE, Estimate, Rig, Scene, Truth
+from egograph.recording import OCCLUDED, OUTSIDE, UNDETERMINED_CLOCK_SIGMA_S, VISIBILITY_NAMES, VISIBLE, Estimate, Rig, Scene, Truth
 from egograph.sim.simulate import CONTACT_HEIGHT_M, CONTACT_SPEED_M_S
 
 __all__ = [
@@ -656,6 +662,11 @@ def _calibration_metrics(
     }
     out["imu_clock_end_ms"] = _mean(list(clocks.values()))
     out.update({f"imu_clock_end_ms/{name}": v for name, v in clocks.items()})
+    sigmas = {name: float(np.ravel(estimate.imu_clock_sigmas[name])[-1]) for name in clocks if np.size(estimate.imu_clock_sigmas.get(name, ()))}
+    determined = [clocks[name] for name, s in sigmas.items() if s <= UNDETERMINED_CLOCK_SIGMA_S]
+    out["imu_clock_determined_end_ms"] = _mean(determined)
+    out["imu_clock_determined_share"] = len(determined) / len(sigmas) if sigmas else None
+    out.update({f"imu_clock_sigma_end_ms/{name}": s * 1e3 for name, s in sigmas.items()})
     headset = estimate.headset_clock_offset_s
     known = truth.headset_clock_offset_s is not None and headset is not None and np.size(headset)
     out["headset_clock_end_ms"] = abs(float(np.ravel(headset)[-1]) - truth.headset_clock_offset_s) * 1e3 if known else None

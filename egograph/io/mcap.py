@@ -30,6 +30,7 @@ the others carry one message per entry of their stream::
     /estimate/calibration        1  egograph.EstimateCalibration    method, bone_lengths [m], imu_mountings,
                                                                     imu_heading_offsets [rad] (per frame),
                                                                     optional imu_clock_offsets [s] (per frame),
+                                                                    optional imu_clock_sigmas [s] (per frame),
                                                                     optional headset_clock_offsets [s] (per frame)
     /estimate/configuration         egograph.Configuration          q: Pinocchio configuration (99 floats)
     /estimate/keypoints             egograph.KeypointPositions      positions [m] (world), optional sigma [m]
@@ -436,9 +437,10 @@ def _build_schemas() -> dict[str, dict[str, Any]]:
                 "imu_mountings": _ESTIMATED_MOUNTINGS,
                 "imu_heading_offsets": _map(_NUMBERS, "IMU name -> heading offset [rad] per frame."),
                 "imu_clock_offsets": _map(_NUMBERS, "IMU name -> clock offset [s] (stamps minus camera time) per frame."),
+                "imu_clock_sigmas": _map(_NUMBERS, "IMU name -> marginal standard deviation [s] of its clock offset per frame."),
                 "headset_clock_offsets": _arr(_num(), "The headset's clock offset [s] (stamps minus camera time) per frame."),
             },
-            optional=("imu_clock_offsets", "headset_clock_offsets"),
+            optional=("imu_clock_offsets", "imu_clock_sigmas", "headset_clock_offsets"),
             versioned=True,
         ),
         _message_schema(
@@ -820,6 +822,9 @@ def _validate_estimate(e: Estimate, rec: Recording) -> None:
         _quaternions(calibration, f"imu_mountings[{imu!r}]", q, shape, one_off=True)
     _validate_imu_series(calibration, rec.rig, e.imu_heading_offsets, lambda imu, a: n, "imu_heading_offsets")
     _validate_imu_series(calibration, rec.rig, e.imu_clock_offsets, lambda imu, a: n, "imu_clock_offsets")
+    _validate_imu_series(calibration, rec.rig, e.imu_clock_sigmas, lambda imu, a: n, "imu_clock_sigmas")
+    for imu, a in e.imu_clock_sigmas.items():
+        _require(calibration, f"imu_clock_sigmas[{imu!r}]", np.asarray(a) < 0, "is negative", np.asarray(a), one_off=True)
     if e.headset_clock_offset_s is not None:
         _finite(calibration, "headset_clock_offsets", e.headset_clock_offset_s, (n,), one_off=True)
     if e.dynamics is not None:
@@ -1027,6 +1032,7 @@ def _estimate_streams(e: Estimate, t0: int) -> list[_Stream]:
         imu_mountings=_quaternion_map(e.imu_mountings),
         imu_heading_offsets=_floats_map(e.imu_heading_offsets),
         **({"imu_clock_offsets": _floats_map(e.imu_clock_offsets)} if e.imu_clock_offsets else {}),
+        **({"imu_clock_sigmas": _floats_map(e.imu_clock_sigmas)} if e.imu_clock_sigmas else {}),
         **({"headset_clock_offsets": _floats(e.headset_clock_offset_s)} if e.headset_clock_offset_s is not None else {}),
     )
     keypoints = {"positions": _json_rows(e.keypoints, _vectors_json)}
@@ -1846,6 +1852,7 @@ def _decode_estimate(c: _Contents, rig: Rig, calibration: _Where, doc: dict[str,
         imu_heading_offsets=_decode_map(calibration, doc, "imu_heading_offsets", _number_list),
         keypoint_sigma=None if sigma is None else _array(at_keypoints, "sigma", sigma, (k,), _FLOAT),
         imu_clock_offsets=_decode_map(calibration, doc, "imu_clock_offsets", _number_list) if "imu_clock_offsets" in doc else {},
+        imu_clock_sigmas=_decode_map(calibration, doc, "imu_clock_sigmas", _number_list) if "imu_clock_sigmas" in doc else {},
         dynamics=dynamics,
         headset_clock_offset_s=(
             _number_list(calibration, "headset_clock_offsets", _get(calibration, doc, "headset_clock_offsets", list))

@@ -509,6 +509,7 @@ def estimate_at(estimate: Estimate, rows) -> Estimate:
     mount = {k: (v[frames] if np.ndim(v) == 2 else v) for k, v in estimate.imu_mountings.items()}
     heading = {k: np.asarray(v)[frames] for k, v in estimate.imu_heading_offsets.items()}
     clock = {k: np.asarray(v)[frames] for k, v in estimate.imu_clock_offsets.items()}
+    clock_sigma = {k: np.asarray(v)[frames] for k, v in estimate.imu_clock_sigmas.items()}
     sigma = None if estimate.keypoint_sigma is None else estimate.keypoint_sigma[frames]
     return dataclasses.replace(
         estimate,
@@ -519,6 +520,7 @@ def estimate_at(estimate: Estimate, rows) -> Estimate:
         imu_heading_offsets=heading,
         keypoint_sigma=sigma,
         imu_clock_offsets=clock,
+        imu_clock_sigmas=clock_sigma,
     )
 
 
@@ -544,6 +546,9 @@ def stack_estimates(estimates: Sequence[Estimate]) -> Estimate:
         },
         imu_clock_offsets={
             k: np.concatenate([np.asarray(e.imu_clock_offsets[k]).reshape(1) for e in estimates]) for k in first.imu_clock_offsets
+        },
+        imu_clock_sigmas={
+            k: np.concatenate([np.asarray(e.imu_clock_sigmas[k]).reshape(1) for e in estimates]) for k in first.imu_clock_sigmas
         },
         keypoint_sigma=sigma,
     )

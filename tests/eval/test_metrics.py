@@ -382,6 +382,22 @@ def test_clock_offsets_are_scored_at_the_last_frame():
     assert row["imu_clock_end_ms/l_wrist"] == pytest.approx(1.0)
     assert row["headset_clock_end_ms"] == pytest.approx(1.0)
     assert m.evaluate(truth, est)["headset_clock_end_ms"] is None  # not estimated
+    assert row["imu_clock_determined_share"] is None  # no sigmas given
+
+
+def test_only_the_clock_offsets_a_recording_determined_are_scored_as_determined():
+    clocks = {"l_wrist": np.full(20, 0.02), "r_wrist": np.full(20, -0.01)}
+    truth, est, _ = make_pair(*configuration(10), imu_clock_offsets=clocks)
+    est = replace(
+        est,
+        imu_clock_offsets={"l_wrist": np.full(10, 0.021), "r_wrist": np.full(10, 0.0)},
+        imu_clock_sigmas={"l_wrist": np.full(10, 0.001), "r_wrist": np.full(10, 0.04)},  # r_wrist: at its prior
+    )
+    row = m.evaluate(truth, est)
+    assert row["imu_clock_end_ms"] == pytest.approx(5.5)
+    assert row["imu_clock_determined_end_ms"] == pytest.approx(1.0)
+    assert row["imu_clock_determined_share"] == pytest.approx(0.5)
+    assert row["imu_clock_sigma_end_ms/r_wrist"] == pytest.approx(40.0)
 
 
 def test_mounting_twist_swing_split():

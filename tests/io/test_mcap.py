@@ -131,6 +131,7 @@ def make_recording(seed: int = 0, n: int = 12) -> Recording:
         imu_heading_offsets={name: rng.normal(size=n) for name in IMUS},
         keypoint_sigma=rng.uniform(0.0, 0.1, (n, k)),
         imu_clock_offsets={name: rng.normal(size=n) * 0.01 for name in IMUS},
+        imu_clock_sigmas={name: rng.uniform(0.0, 0.05, n) for name in IMUS},
         dynamics=_dynamics(rng, n),
         headset_clock_offset_s=rng.normal(size=n) * 0.01,
     )
@@ -563,6 +564,16 @@ def test_writer_refuses_negative_depth(tmp_path: Path, recording: Recording) -> 
     depth[2, np.flatnonzero(np.isfinite(depth[2]))[0]] = -1.0
     bad = dataclasses.replace(recording, keypoints={**recording.keypoints, "left": dataclasses.replace(left, depth=depth)})
     with pytest.raises(RecordingError, match=r"/camera/left/keypoints message 2 .*depth"):
+        write_recording(tmp_path / "bad.mcap", bad)
+
+
+def test_writer_refuses_a_negative_clock_sigma(tmp_path: Path, recording: Recording) -> None:
+    est = recording.estimate
+    name = next(iter(est.imu_clock_sigmas))
+    sigma = est.imu_clock_sigmas[name].copy()
+    sigma[1] = -0.001
+    bad = dataclasses.replace(recording, estimate=dataclasses.replace(est, imu_clock_sigmas={**est.imu_clock_sigmas, name: sigma}))
+    with pytest.raises(RecordingError, match=r"/estimate/calibration message 0: imu_clock_sigmas.*is negative"):
         write_recording(tmp_path / "bad.mcap", bad)
 
 

@@ -325,7 +325,7 @@ def test_the_smoother_with_the_prior_uses_it_and_stays_accurate(recording):
     from egograph.solvers.graph import FactorsConfig
 
     device = dataclasses.replace(recording, truth=None)
-    base = BatchConfig(max_iterations=12, acceleration_start_iteration=6, keypoint_uncertainty=False, progress=False)
+    base = BatchConfig(max_iterations=12, acceleration_start_iteration=6, uncertainty=False, progress=False)
     with_prior = dataclasses.replace(base, factors=FactorsConfig(learned_prior=LearnedPriorConfig(enabled=True)))
     est_a, _ = smooth(device, base)
     est_b, report = smooth(device, with_prior)
@@ -364,7 +364,7 @@ def test_measurements_that_contradict_the_prior_win(recording):
 
     assert swing_deg(walk_prediction.R_local[:, shoulder], truth[:, shoulder]).mean() > 45.0  # the prior contradicts
 
-    config = BatchConfig(max_iterations=12, acceleration_start_iteration=6, keypoint_uncertainty=False, progress=False,
+    config = BatchConfig(max_iterations=12, acceleration_start_iteration=6, uncertainty=False, progress=False,
                          factors=FactorsConfig(learned_prior=LearnedPriorConfig(enabled=True)))  # fmt: skip
     arm_cm = {}
     for name, prob in (("with", problem), ("without", dataclasses.replace(problem, pose_prior=None))):

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from egograph.solvers import banded
-from egograph.solvers.batch import frame_covariances, solve_damped
-from egograph.solvers.normal_equations import assemble, marquardt_damping
+from egograph.solvers.batch import marginal_covariances, solve_damped
+from egograph.solvers.normal_equations import assemble, marquardt_damping, static_keys
 
 N = 75
 
@@ -102,7 +102,7 @@ def test_a_singular_direction_is_refused_not_solved_into_noise():
 
 
 def test_a_real_step_and_its_covariances_equal_gtsams(real_lins):
-    """Same damped step and the same frame marginals as GTSAM's multifrontal
+    """Same damped step and the same frame and static marginals as GTSAM's multifrontal
     elimination, on every family of a real recording's linearisation."""
     lins, layout = real_lins
     system = assemble(lins, layout)
@@ -112,6 +112,9 @@ def test_a_real_step_and_its_covariances_equal_gtsams(real_lins):
     reference = solve_damped(system, layout, damping, active, "gtsam")
     for a, b in zip(ours, reference):
         assert np.abs(a - b).max() <= 1e-9 * np.abs(b).max()
-    cov = frame_covariances(system, layout, damping, active, "banded")
-    cov_ref = frame_covariances(system, layout, damping, active, "gtsam")
+    cov, static = marginal_covariances(system, layout, damping, active, "banded")
+    cov_ref, static_ref = marginal_covariances(system, layout, damping, active, "gtsam")
     assert np.abs(cov - cov_ref).max() <= 1e-9 * np.abs(cov_ref).max()
+    for _, cols in static_keys(layout):  # GTSAM gives each static key's own block
+        if np.any(active[cols]):
+            assert np.abs(static[cols, cols] - static_ref[cols, cols]).max() <= 1e-9 * np.abs(static_ref).max()

@@ -17,6 +17,7 @@ from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.eval.metrics import evaluate
 from egograph.factors.core import CalibrationState
+from egograph.recording import UNDETERMINED_CLOCK_SIGMA_S
 from egograph.io.retarget import fit_configuration
 from egograph.sim.profile import ClockProfile, load_profile
 from egograph.sim.simulate import load_motion, simulate
@@ -266,7 +267,7 @@ def test_windowed_estimate_does_not_depend_on_the_number_of_processes(noisy):
     """The chains of windows solved in one process or in two forked ones give
     the same estimate: it is a function of the configuration only."""
     rec = noisy[0]
-    config = dataclasses.replace(CONFIG, max_iterations=3, window_frames=60, window_overlap_frames=20, keypoint_uncertainty=False)
+    config = dataclasses.replace(CONFIG, max_iterations=3, window_frames=60, window_overlap_frames=20, uncertainty=False)
     one, report_one = smooth(blind(rec), dataclasses.replace(config, workers=1))
     two, report_two = smooth(blind(rec), dataclasses.replace(config, workers=2))
     np.testing.assert_allclose(one.q, two.q, atol=1e-9)
@@ -411,7 +412,35 @@ def test_imu_clock_offsets_are_estimated_where_the_limb_moves():
         errors[offset] = evaluate(rec.truth, est, scene=rec.scene)["mpjpe_cm"]
         for wrist in ("l_wrist", "r_wrist"):
             assert abs(est.imu_clock_offsets[wrist][-1] - offset) < 0.003, (wrist, offset, est.imu_clock_offsets[wrist][-1])
+        for wrist in ("l_wrist", "r_wrist"):  # determined, and the error within the estimate's own sigma
+            sigma = est.imu_clock_sigmas[wrist][-1]
+            assert sigma < UNDETERMINED_CLOCK_SIGMA_S and abs(est.imu_clock_offsets[wrist][-1] - offset) < 3.0 * sigma, (wrist, sigma)
     assert errors[0.02] < 1.05 * errors[0.0], errors
+
+
+def test_an_imu_that_reports_no_motion_has_an_undetermined_clock(caplog):
+    """A wrist IMU whose stream is frozen at its first sample (no rotation,
+    no rate, no change of specific force) holds no timing information: its
+    clock offset's sigma is its prior's, and the smoother says so."""
+    import logging
+
+    rec = simulate(load_motion(MOTION), load_profile(None), seed=0)
+    frozen = {}
+    for name, s in rec.imus.items():
+        if name == "l_wrist":
+            n = len(s.stamps_ns)
+            s = dataclasses.replace(s, q_world_sensor=np.repeat(s.q_world_sensor[:1], n, axis=0),
+                                    specific_force=np.repeat(s.specific_force[:1], n, axis=0),
+                                    angular_velocity=np.zeros((n, 3)))  # fmt: skip
+        frozen[name] = s
+    config = BatchConfig(max_iterations=10, acceleration_start_iteration=4, floor_stage_iterations=0, progress=False)
+    with caplog.at_level(logging.WARNING):
+        est, _ = smooth(blind(dataclasses.replace(rec, imus=frozen)), config)
+    prior = config.factors.calibration_prior.sigma_clock_offset_s
+    assert est.imu_clock_sigmas["l_wrist"][-1] > 0.9 * prior
+    assert est.imu_clock_sigmas["r_wrist"][-1] < UNDETERMINED_CLOCK_SIGMA_S
+    warned = [r.message for r in caplog.records if "not determined" in r.message]
+    assert len(warned) == 1 and "l_wrist" in warned[0], warned
 
 
 def test_a_late_headset_clock_is_estimated_and_the_estimate_follows_it():
@@ -513,11 +542,12 @@ def test_a_solve_that_ends_before_the_accelerometers_reports_the_whole_objective
     assert sum(report.family_costs.values()) == pytest.approx(report.cost_final, rel=1e-9)
 
 
-def test_keypoint_uncertainty_is_reported_and_larger_where_no_camera_sees(noisy):
-    from egograph.solvers.batch import keypoint_sigma
+def test_uncertainty_is_reported_and_larger_where_no_camera_sees(noisy):
+    from egograph.solvers.batch import uncertainty
 
     rec, problem, _, state, _ = noisy
-    sigma = keypoint_sigma(problem, state, CONFIG)
+    sigmas = uncertainty(problem, state, CONFIG)
+    sigma = sigmas.keypoint_sigma
     assert sigma.shape == (problem.num_frames, len(sk.KEYPOINTS)) and np.all(np.isfinite(sigma)) and np.all(sigma > 0)
     from egograph.recording import VISIBLE
 
@@ -525,11 +555,13 @@ def test_keypoint_uncertainty_is_reported_and_larger_where_no_camera_sees(noisy)
     seen = vis.any(axis=0)
     assert np.median(sigma[seen]) < 0.02  # about a centimetre where the cameras see
     assert np.median(sigma[~seen]) > 1.2 * np.median(sigma[seen])
-    est = estimate_from_state(problem, state, "test", sigma)
+    est = estimate_from_state(problem, state, "test", sigmas)
     assert est.keypoint_sigma is sigma
+    assert set(est.imu_clock_sigmas) == {i.name for i in rec.rig.imus}
+    assert all(np.all(s == sigmas.clock_sigma_s[i]) for i, s in enumerate(est.imu_clock_sigmas.values()))
 
 
-def test_keypoint_uncertainty_falls_back_then_is_left_out_with_a_warning(noisy, monkeypatch, caplog):
+def test_uncertainty_falls_back_then_is_left_out_with_a_warning(noisy, monkeypatch, caplog):
     import logging
 
     from egograph.solvers import batch
@@ -537,11 +569,11 @@ def test_keypoint_uncertainty_falls_back_then_is_left_out_with_a_warning(noisy, 
     rec, problem, _, state, _ = noisy
     monkeypatch.setattr(batch, "UNCERTAINTY_PRIOR_SIGMAS", (1e12, 1.0))  # no prior to speak of, then the usual one
     with caplog.at_level(logging.WARNING):
-        sigma = batch.keypoint_sigma(problem, state, CONFIG)
-    assert sigma is not None and np.all(np.isfinite(sigma))
+        sigmas = batch.uncertainty(problem, state, CONFIG)
+    assert sigmas is not None and np.all(np.isfinite(sigmas.keypoint_sigma)) and np.all(np.isfinite(sigmas.clock_sigma_s))
     assert any("failed with a" in r.message for r in caplog.records)
     monkeypatch.setattr(batch, "UNCERTAINTY_PRIOR_SIGMAS", (1e12,))
     caplog.clear()
     with caplog.at_level(logging.WARNING):
-        assert batch.keypoint_sigma(problem, state, CONFIG) is None
+        assert batch.uncertainty(problem, state, CONFIG) is None
     assert any("left out of the estimate" in r.message for r in caplog.records)
