@@ -302,9 +302,9 @@ UNDETERMINED_CLOCK_SIGMA_S = 0.005
 determined by its recording (logged by the estimator; left out of the
 benchmark's determined-offset column): a limb that barely moves, or that
 nothing times against the cameras, leaves the offset near its prior (50
-ms). Measured on the realistic benchmark: the sigmas fall into about 2 ms
-(a moving, timed limb) and about 28 ms (the others), medians
-(``docs/decisions.md`` "Which IMU clocks a recording determines")."""
+ms). On the realistic benchmark the median sigma is 2.0 ms below this
+threshold and 28 ms above it, few fall near it (``docs/decisions.md``
+"Which IMU clocks a recording determines")."""
 
 
 @dataclass(frozen=True)
