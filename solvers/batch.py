@@ -725,11 +725,11 @@ def _smooth_in_windows(problem: Problem, config: BatchConfig) -> tuple[Estimate,
         headset_clock[k] = state.calib.headset_clock_offset_s
         if window_sigmas is None:
             sigma = clock_sigma = None  # one window without: the estimate goes without
+        elif window_sigmas.clock_sigma_s is None:
+            clock_sigma = None  # no cameras: nothing timed the clocks
         if sigma is not None:
             sigma[k] = window_sigmas.keypoint_sigma[k - start]
-        if clock_sigma is not None and window_sigmas.clock_sigma_s is None:
-            clock_sigma = None
-        elif clock_sigma is not None:
+        if clock_sigma is not None:
             clock_sigma[k] = window_sigmas.clock_sigma_s
     families: dict[str, float] = {}
     for _, report, _ in second:

@@ -253,6 +253,8 @@ def test_long_recordings_are_solved_in_overlapping_windows(noisy, windowed):
     assert len(bounds) == 3 and report.iterations >= 3
     assert est.imu_mountings["l_wrist"].shape == (n, 4)  # each frame carries its window's calibration
     assert est.keypoint_sigma.shape == (n, len(sk.KEYPOINTS)) and np.all(np.isfinite(est.keypoint_sigma))
+    assert set(est.imu_clock_sigmas) == set(est.imu_clock_offsets)  # each frame its window's clock sigmas
+    assert all(s.shape == (n,) and np.all(np.isfinite(s)) and np.all(s > 0) for s in est.imu_clock_sigmas.values())
     m_whole = evaluate(rec.truth, whole, scene=rec.scene)["mpjpe_cm"]
     m_windowed = evaluate(rec.truth, est, scene=rec.scene)["mpjpe_cm"]
     assert m_windowed < 1.25 * m_whole + 0.5, (m_windowed, m_whole)
