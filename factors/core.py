@@ -49,6 +49,8 @@ FRAME_ROLES = ("frame0", "frame1", "frame2")
 CALIBRATION_DIM = 5
 """One IMU's calibration tangent: mounting rotation (3), heading (1) [rad],
 clock offset (1) [s]."""
+CALIBRATION_HEADING = 3
+"""The heading's column in that tangent."""
 ROLE_DIMS = {
     "frame0": NV, "frame1": NV, "frame2": NV, "lengths": sk.NUM_BONES, "calibration": CALIBRATION_DIM, "headset_clock": 1,
 }
@@ -294,15 +296,21 @@ class Linearization:
             return dataclasses.replace(self, given_tiles={r: t for r, t in self.given_tiles.items() if r != role})
         return dataclasses.replace(self, given_jacobians={r: J for r, J in self.given_jacobians.items() if r != role})
 
-    def with_items_zeroed(self, role: str, items: np.ndarray) -> "Linearization":
-        """``role``'s Jacobian zeroed on ``items`` (N,) bool: those items no longer inform it."""
+    def with_items_zeroed(self, role: str, items: np.ndarray, columns: np.ndarray | None = None) -> "Linearization":
+        """``role``'s Jacobian zeroed on ``items`` (N,) bool, in its tangent's
+        ``columns`` (all when None): those items no longer inform them."""
         if self.given_tiles is not None:
+            if columns is not None:
+                raise ValueError(f"{self.family}: columns of a tiled role cannot be zeroed")
             t = self.given_tiles[role]
             values = t.values.copy()
             values[items] = 0.0
             return dataclasses.replace(self, given_tiles={**self.given_tiles, role: Tiles(t.cols, values)})
         J = self.given_jacobians[role].copy()
-        J[items] = 0.0
+        if columns is None:
+            J[items] = 0.0
+        else:
+            J[np.ix_(np.flatnonzero(items), np.arange(J.shape[1]), np.asarray(columns))] = 0.0
         return dataclasses.replace(self, given_jacobians={**self.given_jacobians, role: J})
 
     def __post_init__(self):

@@ -57,7 +57,20 @@ calibration at full weight: it has no calibration Jacobian, so the consider
 weighting above leaves it alone. Down-weighting it by the calibration's
 uncertainty all the same (a Schmidt consider parameter) was measured worse
 on every figure, foot skate most (:class:`FixedLagConfig`): the limb then
-follows the prediction, which lags, instead of its IMU.
+follows the prediction, which lags, instead of its IMU. The shanks' IMUs
+learn their headings on every frame all the same
+(``headings_on_every_frame``, :data:`HEADINGS_ON_EVERY_FRAME`): the
+glasses' cameras see a whole shank in 6-7 % of the frames (under 2 %
+in most clips), so under the rule their headings (tens of degrees off in a
+real device) never moved from 0, and for a near-vertical shank a heading
+error is a turn about its long axis, which the knee's hinge carried to the
+thigh (legs 25-38 deg off). The hip's and knee's priors (posture, learned
+prior) are what tells that turn apart from the heading. The first frame's
+guess turns a clearly bent elbow or knee that the inverse kinematics bent
+backwards to the flexion side (``InitConfig.flex_clear_bends``): a single
+frame's first step against the joint limits otherwise turned the limb,
+and the IMU's calibration took the turn up for good (a forearm 124 deg off
+through a whole clip).
 
 Failures. Any exception of GTSAM during an update (indeterminate system,
 keys left behind, ...) is caught and logged as one warning line with its
@@ -97,7 +110,7 @@ from egograph.solvers.batch import BONE_LENGTH_BOUNDS
 from egograph.solvers.contact_inference import foot_of_imu_segment
 from egograph.solvers.graph import IMU_ORIENTATION, FactorsConfig, contact_beliefs, linearize_all
 from egograph.solvers.framing import FrameAssembler, FrameMeasurements
-from egograph.solvers.initialise import height_from_headset, initialise
+from egograph.solvers.initialise import InitConfig, height_from_headset, initialise
 from egograph.solvers.problem import CameraData, ImuData, JointRotationPrior, Problem, ProblemError
 from egograph.solvers.state import State
 
@@ -127,6 +140,12 @@ its last pose looked planted and stayed pinned while the body walked on
 ``prediction_follows_imus``)."""
 
 
+HEADINGS_ON_EVERY_FRAME = ("l_shank", "r_shank")
+"""The segments whose IMU headings the stream learns on every frame, not
+only where the cameras see the segment (module docstring); chosen on the
+tuning clips (docs/decisions.md "The stream's leg calibrations")."""
+
+
 @dataclass(frozen=True)
 class FixedLagConfig:
     """Settings of the streaming estimator.
@@ -145,9 +164,10 @@ class FixedLagConfig:
             every factor is relinearised at every iteration, it halves the
             error of the unseen legs. The IMU calibrations learn only on
             frames whose segment the cameras see
-            (``calibrate_on_seen_segments_only``, module docstring).
-            Measured (causal, 1 s lag, 21 Bandai clips, seed 0; every
-            frame / seen frames only): MPJPE 5.84 / 4.90 cm, occluded 12.15
+            (``calibrate_on_seen_segments_only``, module docstring), the
+            shanks' headings on every frame (:data:`HEADINGS_ON_EVERY_FRAME`).
+            Measured before that exception (causal, 1 s lag, 21 Bandai
+            clips, seed 0; every frame / seen frames only): MPJPE 5.84 / 4.90 cm, occluded 12.15
             / 10.07, bone orientation 23.7 / 15.3 deg, IMU mounting at the
             end 16.9 / 11.0 deg (its swing 13.3 / 6.6), jitter 11.1 / 10.3
             mm, foot skate 12.1 / 11.2 mm per frame, fixed-lag smoothed
@@ -214,7 +234,9 @@ class FixedLagConfig:
 
     factors: FactorsConfig = field(
         default_factory=lambda: FactorsConfig(
-            smoothness=CAUSAL_SMOOTHNESS, contacts=CAUSAL_CONTACTS, imu_acceleration=None, calibrate_on_seen_segments_only=True
+            smoothness=CAUSAL_SMOOTHNESS, contacts=CAUSAL_CONTACTS, imu_acceleration=None,
+            calibrate_on_seen_segments_only=True, headings_on_every_frame=HEADINGS_ON_EVERY_FRAME,
+            init=InitConfig(flex_clear_bends=True),
         )
     )
     lag_s: float = 1.0

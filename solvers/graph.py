@@ -30,6 +30,7 @@ from functools import cached_property
 
 import numpy as np
 
+from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.factors.bone_lengths import BoneLengthConfig, linearize_bone_length_prior, linearize_bone_symmetry
 from egograph.factors.contacts import (
@@ -38,7 +39,7 @@ from egograph.factors.contacts import (
     linearize_floor_clearance,
     sole_points_local,
 )
-from egograph.factors.core import BodyBatch, Linearization
+from egograph.factors.core import CALIBRATION_DIM, CALIBRATION_HEADING, BodyBatch, Linearization
 from egograph.factors.headset import HeadsetConfig, linearize_headset, linearize_headset_clock_prior
 from egograph.factors.imu_acceleration import ImuAccelerationConfig, linearize_imu_acceleration
 from egograph.factors.imu_orientation import (
@@ -60,6 +61,10 @@ from egograph.solvers.problem import Problem, segment_seen
 from egograph.solvers.state import State
 
 
+CALIBRATION_NOT_HEADING = np.delete(np.arange(CALIBRATION_DIM), CALIBRATION_HEADING)
+"""The calibration tangent's columns other than the heading's."""
+
+
 @dataclass(frozen=True)
 class FactorsConfig:
     """Every family's settings (noise, kernels) and the initialiser's: what
@@ -74,7 +79,9 @@ class FactorsConfig:
     camera sees both ends of its segment
     (:func:`~egograph.solvers.problem.segment_seen`; on every frame for a
     segment without keypoints at both ends, or a rig without cameras); on the
-    others it holds the segment to the current calibration. The streaming
+    others it holds the segment to the current calibration, except the
+    heading of the IMUs on ``headings_on_every_frame`` (segment names),
+    which every frame informs. The streaming
     estimator's default (:class:`~egograph.solvers.fixed_lag.FixedLagConfig`);
     offline, where the unseen frames are smoothed from both sides, they
     inform the calibration well (21 Bandai clips, seed 0: MPJPE 2.80 cm
@@ -94,7 +101,13 @@ class FactorsConfig:
     smoothness: SmoothnessConfig = field(default_factory=SmoothnessConfig)
     init: InitConfig = field(default_factory=InitConfig)
     calibrate_on_seen_segments_only: bool = False
+    headings_on_every_frame: tuple[str, ...] = ()
     families: tuple["Family", ...] = field(default_factory=lambda: FAMILIES)
+
+    def __post_init__(self):
+        unknown = sorted(set(self.headings_on_every_frame) - set(sk.SEGMENTS))
+        if unknown:
+            raise ValueError(f"headings_on_every_frame: no segments {unknown}; the body's are {list(sk.SEGMENTS)}")
 
     def with_learned_prior(self, enabled: bool = True) -> "FactorsConfig":
         """These settings with the learned prior's family on or off (its own settings kept)."""
@@ -243,7 +256,9 @@ def _imu_orientation(ctx: Context) -> list[Linearization]:
         f = imu.frames[sel]
         lin = linearize_imu_orientation(ctx.take(f), f, imu.orientations.take(sel), imu.segment, imu.index, ctx.state.calib, ctx.config.imu)
         if ctx.config.calibrate_on_seen_segments_only:
-            lin = lin.with_items_zeroed("calibration", ~segment_seen(ctx.problem, imu.segment)[f])
+            keep_heading = sk.SEGMENTS[imu.segment] in ctx.config.headings_on_every_frame
+            columns = CALIBRATION_NOT_HEADING if keep_heading else None
+            lin = lin.with_items_zeroed("calibration", ~segment_seen(ctx.problem, imu.segment)[f], columns)
         out.append(lin)
     return out
 

@@ -97,6 +97,13 @@ class InitConfig:
         has next to none where a contact could start.
     support_scale_bounds: the least and the most it scales the legs by [-]
         (at least 1: :func:`legs_to_the_floor` says why it never shortens them).
+    flex_clear_bends: :func:`turn_to_hinge_planes` turns a clearly bent
+        elbow or knee that the IK bent backwards to the flexion side (off
+        here; the stream's first frame has it on, docs/decisions.md "The
+        stream's leg calibrations": offline, where the solve over every
+        frame recovers from such a guess, it measured mixed: MPJPE with the
+        prior 2.29 -> 2.28 cm, orientation 9.06 -> 9.08 deg, without it
+        2.71 -> 2.74).
     """
 
     max_range_m: float = 2.5
@@ -105,6 +112,7 @@ class InitConfig:
     support_percentile: float | None = 10.0
     support_gate_m: float = 0.05
     support_scale_bounds: tuple[float, float] = (1.0, 1.25)
+    flex_clear_bends: bool = False
 
 
 def detected_points(problem, config: InitConfig = InitConfig()) -> tuple[np.ndarray, np.ndarray]:
@@ -200,7 +208,7 @@ def initialise(
         body, targets, joints=joints, weights=w, R_target=R_target, rotation_weight_m=rot_w, init=(T0, R0), max_iterations=25
     )
     log.info("initialised %d frames: height %.2f m, IK RMS %.1f cm", problem.num_frames, height, 100 * np.nanmedian(fit.rms_m))
-    R_local = turn_to_hinge_planes(body, fit.R_local)
+    R_local = turn_to_hinge_planes(body, fit.R_local, config.flex_clear_bends)
     kin = body.forward_kinematics(fit.T_world_pelvis, R_local)
     # the first calibration only gives the headings the twists are taken with
     calib = initial_calibration(problem, kin.R_world_seg, calibration_prior)
@@ -274,7 +282,7 @@ HINGE_BEND_SINES = (np.sin(np.deg2rad(5.0)), np.sin(np.deg2rad(20.0)))
 it is used in full, by :func:`turn_to_hinge_planes` (in between: a share)."""
 
 
-def turn_to_hinge_planes(body: BodyModel, R_local: np.ndarray) -> np.ndarray:
+def turn_to_hinge_planes(body: BodyModel, R_local: np.ndarray, flex_clear_bends: bool = False) -> np.ndarray:
     """(T, 23, 3, 3) joint rotations with each hinge's parent segment (upper
     arm, thigh) turned about its own long axis ``a_p`` so that the child bone
     bends in the hinge plane: its direction ``d = R_hinge a`` (parent frame)
@@ -286,7 +294,11 @@ def turn_to_hinge_planes(body: BodyModel, R_local: np.ndarray) -> np.ndarray:
     ``m`` to ``d``'s part normal to ``a_p``, used in full where the bend is
     clear (:data:`HINGE_BEND_SINES`) and not at all for a nearly straight
     limb, whose plane the keypoints do not show. The IK's rest prior alone
-    would leave the parent's twist wherever the fit started."""
+    would leave the parent's twist wherever the fit started. With
+    ``flex_clear_bends`` a clear bend also takes the flexion side (``m``
+    itself): bent by 20 deg or more it cannot be a hyperextension the
+    limits allow (5 deg), so the bend is the IK's, not the body's
+    (:attr:`InitConfig.flex_clear_bends`)."""
     R_local = R_local.copy()
     lo, hi = HINGE_BEND_SINES
     for lim in HINGE_LIMITS:
@@ -296,8 +308,9 @@ def turn_to_hinge_planes(body: BodyModel, R_local: np.ndarray) -> np.ndarray:
         d = R_local[:, j - 1] @ body.bone_directions[sk.PRIMARY_CHILD[j] - 1]
         d_perp = d - np.outer(d @ a_p, a_p)
         b = np.arctan2(np.cross(m, d_perp) @ a_p, d_perp @ m)
-        b = (b + np.pi / 2) % np.pi - np.pi / 2  # the plane, not the side: hyperextension keeps it
         share = np.clip((np.linalg.norm(d_perp, axis=-1) - lo) / (hi - lo), 0.0, 1.0)
+        plane = (b + np.pi / 2) % np.pi - np.pi / 2  # the plane, not the side: hyperextension keeps it
+        b = np.where(flex_clear_bends & (share >= 1.0), b, plane)
         turn = lie.so3_exp((share * b)[:, None] * a_p)
         R_local[:, parent - 1] = R_local[:, parent - 1] @ turn
         R_local[:, j - 1] = np.swapaxes(turn, -1, -2) @ R_local[:, j - 1]

@@ -376,7 +376,10 @@ def test_stream_system_of_wide_narrow_and_tiled_items_is_the_dense_normal_equati
 def test_calibration_learns_only_on_seen_segments_when_asked(noisy):
     """With ``calibrate_on_seen_segments_only`` an IMU orientation factor's
     calibration Jacobian is zero exactly on the frames whose segment no
-    camera sees both ends of; its residual and frame Jacobian are unchanged."""
+    camera sees both ends of; its residual and frame Jacobian are unchanged;
+    a segment in ``headings_on_every_frame`` keeps its heading column."""
+    from egograph.body import skeleton as sk
+    from egograph.factors.core import CALIBRATION_HEADING
     from egograph.solvers.graph import contact_beliefs, linearize_all, problem_template_lengths
     from egograph.solvers.problem import segment_seen
 
@@ -394,6 +397,16 @@ def test_calibration_learns_only_on_seen_segments_when_asked(noisy):
         np.testing.assert_array_equal(a.jacobians["frame0"], b.jacobians["frame0"])
         np.testing.assert_array_equal(b.jacobians["calibration"][seen], a.jacobians["calibration"][seen])
         assert np.all(b.jacobians["calibration"][~seen] == 0) and np.any(a.jacobians["calibration"][~seen] != 0)
+    # a segment's heading exempted: only its heading column stays on the unseen frames
+    shanks = dataclasses.replace(factors, calibrate_on_seen_segments_only=True, headings_on_every_frame=("l_shank", "r_shank"))
+    exempt = [lin for lin in linearize_all(*args, shanks) if lin.family == "imu_orientation"]
+    heading = CALIBRATION_HEADING
+    for imu, a, b, c in zip(problem.imus, every, seen_only, exempt):
+        expected = a if sk.SEGMENTS[imu.segment] in shanks.headings_on_every_frame else b
+        np.testing.assert_array_equal(c.jacobians["calibration"][..., heading], expected.jacobians["calibration"][..., heading])
+        np.testing.assert_array_equal(np.delete(c.jacobians["calibration"], heading, -1), np.delete(b.jacobians["calibration"], heading, -1))
+    with pytest.raises(ValueError, match="no segments"):
+        dataclasses.replace(factors, headings_on_every_frame=("l_ankle",))
 
 
 # ------------------------------------------------------------------ clocks

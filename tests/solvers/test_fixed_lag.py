@@ -404,15 +404,25 @@ def test_imus_off_the_camera_grid_stream_without_a_recovery(rec, streamed, caplo
 
 def test_the_stream_learns_a_clock_offset_from_the_frames_that_see_the_limb():
     """IMU stamps 20 ms ahead of the cameras: by the end of the 8 s clip the
-    wrists' offsets are within a few ms (measured: 17.95 and 20.35 ms). The
-    ankles learn only in the few frames that see the shank whole (measured:
-    -3.0 and 1.1 ms), so they are not asserted."""
+    wrists' offsets are within a few ms (measured: 17.88 and 20.63 ms). The
+    ankles learn their clocks only in the few frames that see the shank
+    whole (measured: -7.1 and 1.6 ms), so they are not asserted; their
+    headings learn on every frame, which takes them nearer the truth
+    (measured 10.1 and 13.2 deg off) than learning only where seen (16.6
+    and 18.9)."""
     profile = dataclasses.replace(load_profile(None), clocks=ClockProfile(imu_offset_s=(0.02, 0.02)))
     rec = simulate(load_motion("procedural:8"), profile, seed=0)
     causal, _, stats = stream_recording(rec, FixedLagConfig(lag_s=1.0))
     assert stats.recoveries == 0
     for wrist in ("l_wrist", "r_wrist"):
         assert abs(causal.imu_clock_offsets[wrist][-1] - 0.02) < 0.005, (wrist, causal.imu_clock_offsets[wrist][-1])
+    default = FixedLagConfig(lag_s=1.0)
+    seen_only = dataclasses.replace(default, factors=dataclasses.replace(default.factors, headings_on_every_frame=()))
+    gated, _, _ = stream_recording(rec, seen_only)
+    for ankle in ("l_ankle", "r_ankle"):
+        truth = np.degrees(rec.truth.imu_heading_offsets[ankle][-1])
+        error = abs(np.degrees(causal.imu_heading_offsets[ankle][-1]) - truth)
+        assert error < abs(np.degrees(gated.imu_heading_offsets[ankle][-1]) - truth) - 3.0, (ankle, error)
 
 
 def test_a_failure_is_named_in_one_line():

@@ -9,7 +9,7 @@ from egograph.body import skeleton as sk
 from egograph.body.model import BodyModel
 from egograph.factors.core import CalibrationState
 from egograph.factors.imu_orientation import CalibrationPriorConfig
-from egograph.body.limits import HINGE_LIMITS
+from egograph.body.limits import HINGE_LIMITS, hinge_angles
 from egograph.factors.posture import hinge_plane_angles
 from egograph.solvers.initialise import HEADING_GRID, initial_calibration, turn_to_hinge_planes, twist_segments_to_imus
 from egograph.solvers.problem import ImuData
@@ -125,6 +125,15 @@ def test_bent_hinges_are_turned_into_their_planes_and_nothing_moves():
     assert bent.sum() > 100 and np.degrees(np.abs(side_before[bent])).max() > 30.0
     assert np.degrees(np.abs(side[bent])).max() < 1e-6
     np.testing.assert_allclose(turned[straight], R_local[straight], atol=1e-12)
+
+    # the plane only keeps a backward bend; flex_clear_bends turns it forward
+    flexed = turn_to_hinge_planes(body, R_local, flex_clear_bends=True)
+    np.testing.assert_allclose(body.forward_kinematics(T, flexed).p_world_joint, kin.p_world_joint, atol=1e-12)
+    flexion = np.stack([hinge_angles(turned[:, lim.joint - 1], lim.axis)[0] for lim in HINGE_LIMITS], axis=1)
+    flexion_after = np.stack([hinge_angles(flexed[:, lim.joint - 1], lim.axis)[0] for lim in HINGE_LIMITS], axis=1)
+    assert (flexion[bent] < np.deg2rad(-20.0)).sum() > 20
+    assert np.all(flexion_after[bent] > np.deg2rad(19.0))
+    np.testing.assert_allclose(flexed[straight], R_local[straight], atol=1e-12)
 
 
 def test_legs_are_scaled_until_the_body_stands_on_the_floor():
