@@ -98,12 +98,10 @@ class InitConfig:
     support_scale_bounds: the least and the most it scales the legs by [-]
         (at least 1: :func:`legs_to_the_floor` says why it never shortens them).
     flex_clear_bends: :func:`turn_to_hinge_planes` turns a clearly bent
-        elbow or knee that the IK bent backwards to the flexion side (off
-        here; the stream's first frame has it on, docs/decisions.md "The
-        stream's leg calibrations": offline, where the solve over every
-        frame recovers from such a guess, it measured mixed: MPJPE with the
-        prior 2.29 -> 2.28 cm, orientation 9.06 -> 9.08 deg, without it
-        2.71 -> 2.74).
+        elbow or knee that the IK bent backwards to the flexion side. Off
+        here: the solve over every frame recovers from such a guess (and
+        measured mixed with the rule); the stream's first frame, which does
+        not, has it on (docs/decisions.md "The stream's leg calibrations").
     """
 
     max_range_m: float = 2.5
