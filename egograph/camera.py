@@ -1,4 +1,4 @@
-"""OpenCV fisheye camera model (equidistant + k1..k4), vectorised numpy.
+"""OpenCV fisheye camera model (equidistant + k1..k4), vectorised.
 
 ::
 
@@ -27,7 +27,11 @@ Units: p_cam [m] (any unit, the model is scale-free), pixels [px], angles [rad].
 
 from __future__ import annotations
 
+import math
+from functools import lru_cache
+
 import numpy as np
+from numba import njit
 
 __all__ = [
     "intrinsic_matrix",
@@ -76,6 +80,12 @@ def max_valid_angle(D: np.ndarray) -> float:
     D = np.asarray(D, dtype=float).reshape(-1)
     if D.shape != (4,):
         raise ValueError(f"D must hold the 4 fisheye coefficients k1..k4, got {D.size}")
+    return _max_valid_angle(tuple(D.tolist()))
+
+
+@lru_cache(maxsize=64)
+def _max_valid_angle(D: tuple[float, float, float, float]) -> float:
+    """:func:`max_valid_angle` of one camera's coefficients, kept: every projection asks for it."""
     k1, k2, k3, k4 = D
     # d theta_d / d theta as a polynomial in u = theta^2, highest power first
     roots = np.roots(np.trim_zeros([9 * k4, 7 * k3, 5 * k2, 3 * k1, 1.0], "f"))
@@ -85,21 +95,41 @@ def max_valid_angle(D: np.ndarray) -> float:
 
 
 def _distorted(p_cam: np.ndarray, D: np.ndarray):
-    """Intermediate quantities shared by projection and its Jacobian."""
-    X, Y, Z = p_cam[..., 0], p_cam[..., 1], p_cam[..., 2]
-    r = np.hypot(X, Y)
-    rho2 = r * r + Z * Z
-    theta = np.arctan2(r, Z)
-    theta_d, dtheta_d = _theta_d(theta, D)
-    small = r < _SMALL_RATIO * np.abs(Z)
-    Z_safe = np.where(Z > 0, Z, 1.0)
-    r_safe = np.where(small | (r == 0), 1.0, r)
-    # s = theta_d / r and g = (ds/dr) / r, with their series near the axis
-    s = np.where(small, (1.0 + (D[0] - 1.0 / 3.0) * (r / Z_safe) ** 2) / Z_safe, theta_d / r_safe)
-    g_exact = (dtheta_d * Z * r / np.where(rho2 > 0, rho2, 1.0) - theta_d) / r_safe**3
-    g = np.where(small, 2.0 * (D[0] - 1.0 / 3.0) / Z_safe**3, g_exact)
-    ds_dZ = -dtheta_d / np.where(rho2 > 0, rho2, 1.0)
-    return X, Y, Z, theta, s, g, ds_dZ
+    """Intermediate quantities shared by projection and its Jacobian, each
+    (...): X, Y, Z, theta, ``s = theta_d / r`` and ``g = (ds/dr) / r`` (their
+    series near the axis) and ``ds/dZ``."""
+    shape = p_cam.shape[:-1]
+    out = np.empty((7,) + shape)
+    _distorted_kernel(np.ascontiguousarray(p_cam, dtype=float).reshape(-1, 3), D, out.reshape(7, -1), _SMALL_RATIO)
+    return tuple(out)
+
+
+@njit(cache=True)
+def _distorted_kernel(p, D, out, small_ratio):
+    """:func:`_distorted` point by point (out: (7, N)); compiled because the
+    stream projects one frame's 15 keypoints per call, where numpy's
+    per-operation overhead was the cost."""
+    k1, k2, k3, k4 = D[0], D[1], D[2], D[3]
+    for n in range(p.shape[0]):
+        X, Y, Z = p[n, 0], p[n, 1], p[n, 2]
+        r = math.hypot(X, Y)
+        rho2 = r * r + Z * Z
+        theta = math.atan2(r, Z)
+        t2 = theta * theta
+        theta_d = theta * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+        dtheta_d = 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+        Z_safe = Z if Z > 0 else 1.0
+        rho2_safe = rho2 if rho2 > 0 else 1.0
+        if r < small_ratio * abs(Z):
+            q = r / Z_safe
+            s = (1.0 + (k1 - 1.0 / 3.0) * q * q) / Z_safe
+            g = 2.0 * (k1 - 1.0 / 3.0) / Z_safe**3
+        else:
+            r_safe = 1.0 if r == 0 else r
+            s = theta_d / r_safe
+            g = (dtheta_d * Z * r / rho2_safe - theta_d) / r_safe**3
+        out[0, n], out[1, n], out[2, n], out[3, n] = X, Y, Z, theta
+        out[4, n], out[5, n], out[6, n] = s, g, -dtheta_d / rho2_safe
 
 
 def _in_front(Z: np.ndarray, theta: np.ndarray, D: np.ndarray) -> np.ndarray:

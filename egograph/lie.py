@@ -16,7 +16,10 @@ All functions are vectorised over leading axes.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 __all__ = [
     "QuaternionError",
@@ -27,6 +30,7 @@ __all__ = [
     "twist_gtsam_to_pinocchio",
     "twist_pinocchio_to_gtsam",
     "skew",
+    "cross",
     "so3_exp",
     "so3_log",
     "quat_to_matrix",
@@ -98,16 +102,60 @@ def skew(v: np.ndarray) -> np.ndarray:
     return out
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., 3) cross products ``a x b``, broadcast (``np.cross`` spends most of a
+    one-frame call on its axis handling: 30 -> 10 us)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def so3_exp(omega: np.ndarray) -> np.ndarray:
-    """(..., 3) rotation vector [rad] -> (..., 3, 3) rotation matrix (Rodrigues)."""
+    """(..., 3) rotation vector [rad] -> (..., 3, 3) rotation matrix (Rodrigues:
+    ``I + sin(t)/t K + (1 - cos(t))/t^2 K^2``, ``K = skew(omega)``, ``t = |omega|``)."""
     omega = np.asarray(omega, dtype=float)
-    theta = np.linalg.norm(omega, axis=-1)[..., None, None]
-    K = skew(omega)
-    small = theta < 1e-8
-    safe = np.where(small, 1.0, theta)
-    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
-    return np.eye(3) + a * K + b * (K @ K)
+    out = np.empty(omega.shape[:-1] + (3, 3))
+    _so3_exp_kernel(_rows(omega, 3), out.reshape(-1, 3, 3))
+    return out
+
+
+def _rows(a: np.ndarray, *tail: int) -> np.ndarray:
+    """``a`` as a C-contiguous (N, *tail) float array for the compiled kernels."""
+    return np.ascontiguousarray(a, dtype=float).reshape((-1,) + tail)
+
+
+# The compiled kernels below run the formulas element by element: these
+# functions are called on one frame's few rotations thousands of times per
+# second by the stream, where numpy's per-call overhead was most of their
+# cost (so3_exp of one rotation 34 -> 2 us).
+
+
+@njit(cache=True)
+def _so3_exp_kernel(w, out):
+    for n in range(w.shape[0]):
+        x, y, z = w[n, 0], w[n, 1], w[n, 2]
+        t2 = x * x + y * y + z * z
+        theta = math.sqrt(t2)
+        if theta < 1e-8:
+            a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+        else:
+            a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / t2
+        _rodrigues(x, y, z, t2, a, b, out[n])
+
+
+@njit(cache=True)
+def _rodrigues(x, y, z, t2, a, b, out):
+    """``out = I + a K + b K^2`` for ``K = skew((x, y, z))`` (``K^2 = w w^T - t2 I``)."""
+    out[0, 0] = 1.0 + b * (x * x - t2)
+    out[1, 1] = 1.0 + b * (y * y - t2)
+    out[2, 2] = 1.0 + b * (z * z - t2)
+    out[0, 1] = -a * z + b * x * y
+    out[1, 0] = a * z + b * x * y
+    out[0, 2] = a * y + b * x * z
+    out[2, 0] = -a * y + b * x * z
+    out[1, 2] = -a * x + b * y * z
+    out[2, 1] = a * x + b * y * z
 
 
 SO3_LOG_QUATERNION_COS = -0.9
@@ -120,34 +168,33 @@ def so3_log(R: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotation matrix -> (..., 3) rotation vector [rad], angle in [0, pi].
 
     From the skew part ``R - R^T`` (``2 sin(theta) u``) and the trace
-    (``1 + 2 cos(theta)``), a few array operations (it runs in every
-    linearisation); near a half turn through :func:`matrix_to_quat`.
+    (``1 + 2 cos(theta)``); near a half turn (cosine below
+    :data:`SO3_LOG_QUATERNION_COS`) through the quaternion
+    (:func:`matrix_to_quat`), since the skew part it reads the axis from vanishes.
     """
     R = np.asarray(R, dtype=float)
-    if R.ndim == 2:
-        return so3_log(R[None])[0]
-    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
-    c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
-    s = 0.5 * np.linalg.norm(v, axis=-1)
-    theta = np.arctan2(s, c)
-    small = s < 1e-8
-    scale = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * np.where(small, 1.0, s)))
-    out = v * scale[..., None]
-    near_pi = c < SO3_LOG_QUATERNION_COS
-    if np.any(near_pi):
-        out[near_pi] = _quat_to_rotvec(matrix_to_quat(R[near_pi]))
+    out = np.empty(R.shape[:-2] + (3,))
+    _so3_log_kernel(_rows(R, 3, 3), out.reshape(-1, 3), SO3_LOG_QUATERNION_COS)
     return out
 
 
-def _quat_to_rotvec(q_wxyz: np.ndarray) -> np.ndarray:
-    q = np.where(q_wxyz[..., :1] < 0, -q_wxyz, q_wxyz)
-    w = np.clip(q[..., 0], -1.0, 1.0)
-    v = q[..., 1:4]
-    s = np.linalg.norm(v, axis=-1)
-    angle = 2.0 * np.arctan2(s, w)
-    small = s < 1e-12
-    scale = np.where(small, 2.0 / np.where(w == 0, 1.0, w), angle / np.where(small, 1.0, s))
-    return v * scale[..., None]
+@njit(cache=True)
+def _so3_log_kernel(R, out, quaternion_cos):
+    q = np.empty(4)
+    for n in range(R.shape[0]):
+        v0, v1, v2 = R[n, 2, 1] - R[n, 1, 2], R[n, 0, 2] - R[n, 2, 0], R[n, 1, 0] - R[n, 0, 1]
+        c = 0.5 * (R[n, 0, 0] + R[n, 1, 1] + R[n, 2, 2] - 1.0)
+        if c < quaternion_cos:
+            _quat_of(R[n], q)
+            w = min(max(q[0], -1.0), 1.0)  # q[0] >= 0
+            s = math.sqrt(q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+            scale = (2.0 / (w if w != 0.0 else 1.0)) if s < 1e-12 else 2.0 * math.atan2(s, w) / s
+            out[n, 0], out[n, 1], out[n, 2] = q[1] * scale, q[2] * scale, q[3] * scale
+            continue
+        s = 0.5 * math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        theta = math.atan2(s, c)
+        scale = 0.5 + theta * theta / 12.0 if s < 1e-8 else theta / (2.0 * s)
+        out[n, 0], out[n, 1], out[n, 2] = v0 * scale, v1 * scale, v2 * scale
 
 
 def rotation_angle(R: np.ndarray) -> np.ndarray:
@@ -174,29 +221,49 @@ def quat_to_matrix(q_wxyz: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrix -> (..., 4) unit quaternion (w, x, y, z), w >= 0."""
+    """(..., 3, 3) rotation matrix -> (..., 4) unit quaternion (w, x, y, z), w >= 0
+    (Shepperd's method: from the largest of the trace and the diagonal, for stability)."""
     R = np.asarray(R, dtype=float)
-    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    out = np.empty(R.shape[:-2] + (4,))
+    _matrix_to_quat_kernel(_rows(R, 3, 3), out.reshape(-1, 4))
+    return out
+
+
+@njit(cache=True)
+def _matrix_to_quat_kernel(R, out):
+    for n in range(R.shape[0]):
+        _quat_of(R[n], out[n])
+
+
+@njit(cache=True)
+def _quat_of(R, q):
+    """``q`` (4,) = the unit quaternion (w >= 0) of one (3, 3) rotation ``R``
+    (a NaN on the diagonal or trace propagates, as numpy's argmax picks it)."""
+    m00, m11, m22 = R[0, 0], R[1, 1], R[2, 2]
     trace = m00 + m11 + m22
-    # Shepperd's method: pick the largest of 4 candidates for stability.
-    cands = np.stack([trace, m00, m11, m22], axis=-1)
-    pick = np.argmax(cands, axis=-1)
-    q = np.empty(R.shape[:-2] + (4,))
-    r21, r12 = R[..., 2, 1], R[..., 1, 2]
-    r02, r20 = R[..., 0, 2], R[..., 2, 0]
-    r10, r01 = R[..., 1, 0], R[..., 0, 1]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        s0 = np.sqrt(np.maximum(1.0 + trace, 1e-300)) * 2
-        s1 = np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 1e-300)) * 2
-        s2 = np.sqrt(np.maximum(1.0 - m00 + m11 - m22, 1e-300)) * 2
-        s3 = np.sqrt(np.maximum(1.0 - m00 - m11 + m22, 1e-300)) * 2
-        c0 = np.stack([0.25 * s0, (r21 - r12) / s0, (r02 - r20) / s0, (r10 - r01) / s0], -1)
-        c1 = np.stack([(r21 - r12) / s1, 0.25 * s1, (r01 + r10) / s1, (r02 + r20) / s1], -1)
-        c2 = np.stack([(r02 - r20) / s2, (r01 + r10) / s2, 0.25 * s2, (r12 + r21) / s2], -1)
-        c3 = np.stack([(r10 - r01) / s3, (r02 + r20) / s3, (r12 + r21) / s3, 0.25 * s3], -1)
-    q = np.choose(pick[..., None], [c0, c1, c2, c3])
-    q = np.where(q[..., :1] < 0, -q, q)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    pick, best = 0, trace
+    for i, c in enumerate((m00, m11, m22)):
+        if math.isnan(best):
+            break
+        if math.isnan(c) or c > best:
+            pick, best = i + 1, c
+    r21, r12, r02, r20, r10, r01 = R[2, 1], R[1, 2], R[0, 2], R[2, 0], R[1, 0], R[0, 1]
+    if pick == 0:
+        s = math.sqrt(max(1.0 + trace, 1e-300)) * 2
+        q[0], q[1], q[2], q[3] = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
+    elif pick == 1:
+        s = math.sqrt(max(1.0 + m00 - m11 - m22, 1e-300)) * 2
+        q[0], q[1], q[2], q[3] = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
+    elif pick == 2:
+        s = math.sqrt(max(1.0 - m00 + m11 - m22, 1e-300)) * 2
+        q[0], q[1], q[2], q[3] = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
+    else:
+        s = math.sqrt(max(1.0 - m00 - m11 + m22, 1e-300)) * 2
+        q[0], q[1], q[2], q[3] = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
+    sign = -1.0 if q[0] < 0 else 1.0
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    for i in range(4):
+        q[i] = sign * q[i] / norm
 
 
 def check_unit_quaternions(
@@ -330,26 +397,37 @@ def invert_pose(T: np.ndarray) -> np.ndarray:
 
 
 def so3_right_jacobian(omega: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 3, 3) right Jacobian: ``Exp(w + d) = Exp(w) Exp(Jr(w) d)`` to first order in d."""
+    """(..., 3) -> (..., 3, 3) right Jacobian: ``Exp(w + d) = Exp(w) Exp(Jr(w) d)`` to first order in d;
+    ``Jr = I - (1 - cos t)/t^2 K + (t - sin t)/t^3 K^2``."""
     omega = np.asarray(omega, dtype=float)
-    theta = np.linalg.norm(omega, axis=-1)[..., None, None]
-    K = skew(omega)
-    small = theta < 1e-6
-    safe = np.where(small, 1.0, theta)
-    a = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(safe)) / safe**2)
-    b = np.where(small, 1.0 / 6 - theta**2 / 120, (safe - np.sin(safe)) / safe**3)
-    return np.eye(3) - a * K + b * (K @ K)
+    out = np.empty(omega.shape[:-1] + (3, 3))
+    _right_jacobian_kernel(_rows(omega, 3), out.reshape(-1, 3, 3), False)
+    return out
 
 
 def so3_right_jacobian_inverse(omega: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 3, 3) inverse right Jacobian: ``Log(Exp(w) Exp(d)) = w + Jr^-1(w) d``."""
+    """(..., 3) -> (..., 3, 3) inverse right Jacobian: ``Log(Exp(w) Exp(d)) = w + Jr^-1(w) d``;
+    ``Jr^-1 = I + K / 2 + (1/t^2 - (1 + cos t) / (2 t sin t)) K^2``."""
     omega = np.asarray(omega, dtype=float)
-    theta = np.linalg.norm(omega, axis=-1)[..., None, None]
-    K = skew(omega)
-    small = theta < 1e-6
-    safe = np.where(small, 1.0, theta)
-    c = np.where(small, 1.0 / 12 + theta**2 / 720, 1 / safe**2 - (1 + np.cos(safe)) / (2 * safe * np.sin(safe)))
-    return np.eye(3) + 0.5 * K + c * (K @ K)
+    out = np.empty(omega.shape[:-1] + (3, 3))
+    _right_jacobian_kernel(_rows(omega, 3), out.reshape(-1, 3, 3), True)
+    return out
+
+
+@njit(cache=True)
+def _right_jacobian_kernel(w, out, inverse):
+    for n in range(w.shape[0]):
+        x, y, z = w[n, 0], w[n, 1], w[n, 2]
+        t2 = x * x + y * y + z * z
+        theta = math.sqrt(t2)
+        small = theta < 1e-6
+        if inverse:
+            a = 0.5
+            b = 1.0 / 12 + t2 / 720 if small else 1 / t2 - (1 + math.cos(theta)) / (2 * theta * math.sin(theta))
+        else:
+            a = -(0.5 - t2 / 24 if small else (1 - math.cos(theta)) / t2)
+            b = 1.0 / 6 - t2 / 120 if small else (theta - math.sin(theta)) / (t2 * theta)
+        _rodrigues(x, y, z, t2, a, b, out[n])
 
 
 def se3_exp(xi: np.ndarray) -> np.ndarray:

@@ -422,16 +422,6 @@ TILE_DENSE_FRACTION = 0.6
 # --------------------------------------------------------------------------
 
 
-def _rho(s: np.ndarray, kernel: str, k: float) -> tuple[np.ndarray, np.ndarray]:
-    """Robust loss rho(s) and its derivative for residual norms ``s`` >= 0."""
-    if kernel == "huber":
-        quad = s <= k
-        return np.where(quad, 0.5 * s**2, k * s - 0.5 * k**2), np.where(quad, s, k)
-    if kernel == "cauchy":
-        return 0.5 * k**2 * np.log1p((s / k) ** 2), s / (1.0 + (s / k) ** 2)
-    raise ValueError(f"unknown robust kernel {kernel!r}; use one of {KERNELS} or None")
-
-
 def check_kernel(owner: str, kernel: str | None, threshold: float) -> None:
     """ValueError unless ``kernel`` is one of :data:`KERNELS` (or None) with a
     positive ``threshold``; ``owner`` names the config in the message."""
@@ -482,23 +472,50 @@ def robust_whitening(e: np.ndarray, kernel: str | None, threshold: float) -> tup
     """The robust residual (N, P*d) of :func:`robust_whiten` and the (N, P,
     d, d) matrices ``M`` of each measurement's ``dr = M de`` (the identity
     for least squares), for families that chain ``M`` into their own
-    Jacobians."""
+    Jacobians.
+
+    Huber: ``rho = s^2 / 2`` for ``s <= k``, else ``k s - k^2 / 2``; Cauchy:
+    ``rho = k^2 / 2 log(1 + (s / k)^2)``. ``M = phi/s I + (phi' - phi/s) u u^T``
+    (``u = e / s``; the identity as ``s -> 0``)."""
     n, P, d = e.shape
     if kernel is None:
         return e.reshape(n, P * d), np.broadcast_to(np.eye(d), (n, P, d, d))
-    s = np.linalg.norm(e, axis=-1)
-    rho, drho = _rho(s, kernel, threshold)
-    phi = np.sqrt(2.0 * rho)
-    tiny = s < 1e-9
-    s_safe = np.where(tiny, 1.0, s)
-    scale = np.where(tiny, 1.0, phi / s_safe)  # phi(s)/s -> 1 as s -> 0
-    dphi = np.where(tiny, 1.0, drho / np.where(phi > 0, phi, 1.0))
-    u = e / s_safe[..., None]
-    r = scale[..., None] * e
-    # M = scale I + (dphi - scale) u u^T, applied to each Jacobian
-    coef = (dphi - scale)[..., None, None]
-    M = scale[..., None, None] * np.eye(d) + coef * (u[..., :, None] * u[..., None, :])
-    return r.reshape(n, P * d), np.where(tiny[..., None, None], np.eye(d), M)
+    if kernel not in KERNELS:
+        raise ValueError(f"unknown robust kernel {kernel!r}; use one of {KERNELS} or None")
+    r, M = np.empty((n * P, d)), np.empty((n * P, d, d))
+    _robust_whitening(np.ascontiguousarray(e, dtype=float).reshape(-1, d), KERNELS.index(kernel), float(threshold), r, M)
+    return r.reshape(n, P * d), M.reshape(n, P, d, d)
+
+
+@njit(cache=True)
+def _robust_whitening(e, kernel, k, r, M):
+    """:func:`robust_whitening` measurement by measurement (``kernel``: index
+    in :data:`KERNELS`); compiled because the stream whitens one frame's few
+    measurements per call, where numpy's per-operation overhead was the cost."""
+    d = e.shape[1]
+    for n in range(e.shape[0]):
+        s = 0.0
+        for i in range(d):
+            s += e[n, i] * e[n, i]
+        s = np.sqrt(s)
+        if kernel == 0:  # huber
+            rho, drho = (0.5 * s * s, s) if s <= k else (k * s - 0.5 * k * k, k)
+        else:  # cauchy
+            q = (s / k) ** 2
+            rho, drho = 0.5 * k * k * np.log1p(q), s / (1.0 + q)
+        phi = np.sqrt(2.0 * rho)
+        if s < 1e-9:  # phi(s)/s -> 1 as s -> 0
+            for i in range(d):
+                r[n, i] = e[n, i]
+                for j in range(d):
+                    M[n, i, j] = 1.0 if i == j else 0.0
+            continue
+        scale = phi / s
+        coef = drho / (phi if phi > 0 else 1.0) - scale
+        for i in range(d):
+            r[n, i] = scale * e[n, i]
+            for j in range(d):
+                M[n, i, j] = (scale if i == j else 0.0) + coef * (e[n, i] / s) * (e[n, j] / s)
 
 
 def measurement_products(M: np.ndarray, J: np.ndarray) -> np.ndarray:

@@ -135,7 +135,7 @@ def _head_frame(batch: BodyBatch, off: np.ndarray, mode: str) -> HeadFrame:
             bad = int(np.argmax(g_norm[:, 0] < _PARALLEL_TOLERANCE))
             raise ValueError(f"item {bad}: the head segment's forward axis is parallel to neck->head")
         f = g / g_norm
-        left = np.cross(u, f)
+        left = lie.cross(u, f)
         R = np.stack([f, left, u], axis=-1)
         c = au / g_norm  # (N, 1)
         Jr = body.rotation_jacobians(kin, np.array([NECK, HEAD]))

@@ -93,7 +93,7 @@ def hinge_angle_jacobians(R_local: np.ndarray, axis: np.ndarray) -> tuple[np.nda
     has_swing = b > _NO_SWING
     has_twist = t >= _SINGULAR_TWIST_NORM
     u = v_perp / np.where(has_swing, b, 1.0)[..., None]
-    m = np.cross(n, u)
+    m = lie.cross(n, u)
     t_safe = np.where(has_twist, t, 1.0)[..., None]
     a_, b_ = a[..., None], b[..., None]
     d_flex = n + (b_ / t_safe**2) * (w * m + a_ * u)

@@ -9,11 +9,13 @@
 
 The newest frame's items touch at most three frames, the bone lengths and the
 IMU calibrations: a few hundred rows by at most ``3 * 75 + 23 + 4 I``
-columns, so one dense product is cheaper than any bookkeeping of blocks
-(the offline smoother's banded assembly, :mod:`egograph.solvers.normal_equations`,
-is for whole recordings). Each role's Jacobian (tiles or dense) is written
-straight into ``J`` by one indexed assignment. ``graph.error(dx)`` of the
-factor is the linearised cost ``0.5 ||J dx + r||^2``.
+columns, so dense rows are cheaper than the offline smoother's tile
+bookkeeping (:mod:`egograph.solvers.normal_equations`, measured slower here:
+``docs/decisions.md`` "The stream's iterations"); each block of ``G`` is the
+product of the rows that touch both of its keys. Each role's Jacobian
+(tiles or dense) is written straight into ``J`` (tiles by a compiled
+scatter). ``graph.error(dx)`` of the factor is the linearised cost
+``0.5 ||J dx + r||^2``.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
+from numba import njit
 
 from egograph import keys
 from egograph.factors.core import ROLE_DIMS, Linearization
@@ -59,13 +62,20 @@ class StackedSystem:
         every ``covariance_every``-th update 3x slower)."""
         if not self.keys:
             return None
-        G, g, f = self.J.T @ self.J, self.J.T @ self.b, float(self.b @ self.b)
+        # each block of G from the rows that touch both keys (most rows touch
+        # one or two of them: measured 1.15 ms per update for the dense J^T J)
+        touches = np.stack([np.any(self.block(k) != 0, axis=1) for k in self.keys], axis=1)  # (m, keys)
+        f = float(self.b @ self.b)
         graph = gtsam.GaussianFactorGraph()
         for a, ka in enumerate(self.keys):
-            sa = self.columns[ka]
-            graph.push_back(gtsam.HessianFactor(ka, G[sa, sa], g[sa], f if a == 0 else 0.0))
-            for kc in self.keys[a + 1:]:
-                block = G[sa, self.columns[kc]]
+            rows = np.flatnonzero(touches[:, a])
+            Ja = self.J[rows, self.columns[ka]]
+            graph.push_back(gtsam.HessianFactor(ka, Ja.T @ Ja, Ja.T @ self.b[rows], f if a == 0 else 0.0))
+            for c in range(a + 1, len(self.keys)):
+                kc, both = self.keys[c], np.flatnonzero(touches[:, a] & touches[:, c])
+                if not len(both):
+                    continue
+                block = self.J[both, self.columns[ka]].T @ self.J[both, self.columns[kc]]
                 if np.any(block):
                     da, dc = block.shape
                     graph.push_back(gtsam.HessianFactor(
@@ -96,14 +106,12 @@ def stack(lins: list[Linearization], frame_keys: list[int], num_imus: int) -> St
     imu_offset = np.array([offsets.get(keys.imu_calibration(i), -1) for i in range(num_imus)], dtype=np.int64)
     n = int(bounds[-1])
     m = sum(lin.residual.size for lin in lins)
-    # one spare row and column take the tiles' padding (-1) entries
-    J = np.zeros((m + 1, n + 1))
-    b = np.zeros(m + 1)
+    J = np.zeros((m, n))
+    b = np.zeros(m)
     row0 = 0
     for lin in lins:
         items, rows = lin.residual.shape
         b[row0:row0 + items * rows] = -lin.residual.reshape(-1)
-        item_rows = row0 + rows * np.arange(items)  # (N,) first row of each item
         for role in lin.roles:
             if role.startswith("frame"):
                 start = frame_offset[lin.frames[:, int(role[-1])]]
@@ -115,17 +123,30 @@ def stack(lins: list[Linearization], frame_keys: list[int], num_imus: int) -> St
                 raise ValueError(f"{lin.family}: role {role!r} has no key in a stacked system")
             if lin.given_tiles is not None:
                 t = lin.given_tiles[role]
-                r_idx = np.where(lin.groups >= 0, item_rows[:, None, None] + lin.groups, m)  # (N, G, r)
-                c_idx = np.where(t.cols >= 0, start[:, None, None] + t.cols, n)  # (N, G, c)
-                J[r_idx[..., :, None], c_idx[..., None, :]] = t.values
+                _scatter_tiles(J, row0, rows, np.ascontiguousarray(start, dtype=np.int64), lin.groups, t.cols, np.ascontiguousarray(t.values))
             else:
                 Jr = lin.given_jacobians[role]  # (N, rows, d)
-                r_idx = item_rows[:, None] + np.arange(rows)
-                c_idx = start[:, None] + np.arange(Jr.shape[2])
-                J[r_idx[:, :, None], c_idx[:, None, :]] = Jr
+                for i in range(items):
+                    J[row0 + i * rows:row0 + (i + 1) * rows, start[i]:start[i] + Jr.shape[2]] = Jr[i]
         row0 += items * rows
     columns = {k: slice(int(a), int(a) + d) for k, a, d in zip(key_list, bounds[:-1], dims)}
-    return StackedSystem(key_list, columns, J[:m, :n], b[:m])
+    return StackedSystem(key_list, columns, J, b)
+
+
+@njit(cache=True)
+def _scatter_tiles(J, row0, rows, start, groups, cols, values):
+    """``J[row0 + n rows + groups[g, k], start[n] + cols[g, i]] = values[n, g, k, i]``
+    (padding -1 skipped): one role's tiles written into the stacked rows."""
+    for n in range(values.shape[0]):
+        for g in range(groups.shape[0]):
+            for k in range(groups.shape[1]):
+                row = groups[g, k]
+                if row < 0:
+                    continue
+                for i in range(cols.shape[1]):
+                    c = cols[g, i]
+                    if c >= 0:
+                        J[row0 + n * rows + row, start[n] + c] = values[n, g, k, i]
 
 
 def _touched(lins: list[Linearization], num_imus: int) -> dict:
@@ -137,13 +158,13 @@ def _touched(lins: list[Linearization], num_imus: int) -> dict:
     lengths = False
     for lin in lins:
         frame_roles = [int(r[-1]) for r in lin.roles if r.startswith("frame")]
-        used = lin.frames[:, frame_roles]
-        if len(frame_roles) > 1 and np.any(np.sort(used, axis=1)[:, 1:] == np.sort(used, axis=1)[:, :-1]):
+        used = lin.frames[:, frame_roles].tolist()
+        if len(frame_roles) > 1 and any(len(set(item)) < len(item) for item in used):
             raise ValueError(f"{lin.family}: an item's frame roles repeat a frame")
-        frames.update(np.unique(used).tolist())
+        frames.update(f for item in used for f in item)
         lengths |= "lengths" in lin.roles
         if "calibration" in lin.roles:
-            ids = np.unique(np.asarray(lin.imu)).tolist()
+            ids = set(np.asarray(lin.imu).reshape(-1).tolist())
             if ids and not 0 <= min(ids) <= max(ids) < num_imus:
                 raise ValueError(f"{lin.family}: IMU index outside 0..{num_imus - 1}")
             imus.update(ids)

@@ -16,10 +16,11 @@ call it once per factor, so the families' vectorised numpy linearisation
 (the same code as offline) runs here, once per frame and iteration, and
 GTSAM receives ``LinearContainerFactor`` s (a Hessian and its linearisation
 point) that it re-centres, eliminates and marginalises in C++. Each frame is
-relinearised ``iterations`` times while it is the newest (its previous
-linearisation is removed from the smoother and replaced): Gauss-Newton
-iterations on the newest frame, damped by a transient prior at the current
-estimate (GTSAM sees only quadratic models and cannot control the step);
+relinearised while it is the newest (its previous linearisation is removed
+from the smoother and replaced): Gauss-Newton iterations on the newest
+frame, damped by a transient prior at the current estimate (GTSAM sees only
+quadratic models and cannot control the step), until a step is small
+against that damping (``step_tolerance``) or after ``iterations`` of them;
 older frames keep their last linearisation. Each frame also keeps weak
 motion priors from its prediction: relative to the frame it was predicted
 from (``prediction_sigma``) and, weaker, at the prediction itself
@@ -108,7 +109,7 @@ from egograph.solvers.alignment import acceleration_magnitudes, hat_averages
 from egograph.solvers.assembly import StackedSystem, stack
 from egograph.solvers.batch import BONE_LENGTH_BOUNDS
 from egograph.solvers.contact_inference import foot_of_imu_segment
-from egograph.solvers.graph import IMU_ORIENTATION, FactorsConfig, contact_beliefs, linearize_all
+from egograph.solvers.graph import IMU_ORIENTATION, FactorsConfig, body_batch, contact_beliefs, linearize_all
 from egograph.solvers.framing import FrameAssembler, FrameMeasurements
 from egograph.solvers.initialise import InitConfig, height_from_headset, initialise
 from egograph.solvers.problem import CameraData, ImuData, JointRotationPrior, Problem, ProblemError
@@ -180,7 +181,13 @@ class FixedLagConfig:
         lag_s: smoother lag [s]: frames older than this leave the window.
         backend: "isam2" (IncrementalFixedLagSmoother) or "batch"
             (BatchFixedLagSmoother, for comparison).
-        iterations: Gauss-Newton relinearisations of the newest frame per update.
+        iterations: the most Gauss-Newton relinearisations of the newest
+            frame per update.
+        step_tolerance: the relinearisations stop after a step of the newest
+            frame's increment below this share of ``damping_sigma`` in every
+            component (0: always ``iterations``). Most frames converge in
+            one or two; the damped steps of a fast or mispredicted frame
+            need more (docs/decisions.md "The stream's iterations").
         covariance_every: frames between refreshes of the IMU calibrations'
             marginal covariances (for the consider down-weighting).
         first_frame_sigma: sigmas of the weak prior on the first frame's
@@ -241,7 +248,8 @@ class FixedLagConfig:
     )
     lag_s: float = 1.0
     backend: str = "isam2"
-    iterations: int = 2
+    iterations: int = 6
+    step_tolerance: float = 0.6
     covariance_every: int = 10
     first_frame_sigma: tuple[float, float, float] = (1.0, 1.0, 1.0)
     prediction_sigma: tuple[float, float, float] = (0.3, 0.1, 0.2)
@@ -261,6 +269,8 @@ class FixedLagConfig:
             raise ValueError(f"lag_s must be positive, got {self.lag_s}")
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+        if not self.step_tolerance >= 0:
+            raise ValueError(f"step_tolerance must be >= 0, got {self.step_tolerance}")
 
 
 @dataclass(frozen=True)
@@ -299,12 +309,15 @@ class StreamOutput:
         latency_s: wall time of the update [s] (from the completing message
             to the estimate).
         recovered: the smoother failed and was rebuilt during this update.
+        relinearisations: how often the newest frame was relinearised
+            (``FixedLagConfig.step_tolerance``; 0 when it was not solved).
     """
 
     newest: FrameEstimate
     finalised: list[FrameEstimate]
     latency_s: float
     recovered: bool = False
+    relinearisations: int = 0
 
 
 def failure_cause(exc: BaseException) -> str:
@@ -477,7 +490,7 @@ class FixedLagEstimator:
         recovered = False
         before = list(self._frames)
         try:
-            self._solve(frame)
+            relinearisations = self._solve(frame)
         except (RuntimeError, ValueError, IndexError) as exc:
             log.warning("frame %d: smoother failed (%s); rebuilding the window from the last good estimate",
                         frame.index, failure_cause(exc))
@@ -487,7 +500,7 @@ class FixedLagEstimator:
             try:
                 dropped += self._restart()
                 frame = self._new_frame(meas, index=frame.index)
-                self._solve(frame)
+                relinearisations = self._solve(frame)
             except (RuntimeError, ValueError, IndexError) as exc2:
                 log.error("frame %d: failed again after the restart (%s); output is the prediction, the window starts afresh",
                           frame.index, failure_cause(exc2))
@@ -498,7 +511,7 @@ class FixedLagEstimator:
         self._updates += 1
         if self.rig.imus and self._updates % self.config.covariance_every == 0:
             self._refresh_covariances()
-        return StreamOutput(self._frame_estimate(frame), finalised, time.perf_counter() - start, recovered)
+        return StreamOutput(self._frame_estimate(frame), finalised, time.perf_counter() - start, recovered, relinearisations)
 
     def _new_frame(self, meas: FrameMeasurements, index: int | None = None) -> _Frame:
         index = self._next_index if index is None else index
@@ -610,8 +623,9 @@ class FixedLagEstimator:
                     out[k, foot] = np.fmax(out[k, foot], acceleration_magnitudes(meas.specific_force[p.name][1]).max())
         return out
 
-    def _solve(self, frame: _Frame) -> None:
-        """Add ``frame`` to the smoother and relinearise it ``iterations`` times.
+    def _solve(self, frame: _Frame) -> int:
+        """Add ``frame`` to the smoother and relinearise it until its step is
+        small (``step_tolerance``), at most ``iterations`` times; returns how often.
 
         Each iteration replaces the frame's previous linearisation (every
         factor of it touches the frame's key) and adds the transient factor
@@ -636,6 +650,7 @@ class FixedLagEstimator:
         remove = list(self._transient)
         now = (frame.stamp_ns - self._t0_ns) * 1e-9
         for it in range(self.config.iterations):
+            start = frame.delta.copy()
             factors = self._linearise(problem, window)
             for prior in priors:
                 factors.push_back(prior)
@@ -659,7 +674,10 @@ class FixedLagEstimator:
             if it == 0:
                 self._frames.append(frame)
             self._read_estimate()
+            if np.all(np.abs(frame.delta - start) < self.config.step_tolerance * self._sigmas(self.config.damping_sigma)):
+                break
         frame.solved = True
+        return it + 1
 
     def _with_learned_prior(self, problem: Problem) -> Problem:
         """``problem`` with the learned prior's prediction on its newest frame
@@ -699,9 +717,10 @@ class FixedLagEstimator:
         T = np.stack([f.configuration()[0] for f in window])
         R = np.stack([f.configuration()[1] for f in window])
         state = State(T, R, self._lengths.copy(), self.calibration())
-        weights = contact_beliefs(problem, state, self.config.factors)
+        batch = body_batch(state)
+        weights = contact_beliefs(problem, state, self.config.factors, batch)
         newest = np.array([len(window) - 1])
-        lins = linearize_all(problem, state, weights, self._template, self.config.factors, newest=newest, static=static)
+        lins = linearize_all(problem, state, weights, self._template, self.config.factors, newest, static, batch)
         lins = [lin for lin in lins if any(r.startswith("frame") for r in lin.roles) != static]
         if not static:
             self._last = (lins, np.array([f.index for f in window]))
@@ -739,16 +758,14 @@ class FixedLagEstimator:
         ``J_r(delta_j)``; per IMU the mounting's ``J_r(d)``
         (:func:`~egograph.lie.so3_right_jacobian`)."""
         d = np.stack([f.delta for f in window])
-        A = np.zeros((len(window), NV, NV))  # per frame, block-diagonal
-        A[:, 0:3, 0:3] = lie.so3_right_jacobian(d[:, 0:3])
-        A[:, 3:6, 3:6] = np.stack([f.configuration()[0][:3, :3].T for f in window])
-        rows = 6 + 3 * np.arange(sk.NUM_BONES)[:, None, None] + np.arange(3)[:, None]  # (bones, 3, 1)
-        cols = 6 + 3 * np.arange(sk.NUM_BONES)[:, None, None] + np.arange(3)  # (bones, 1, 3)
-        A[:, rows, cols] = lie.so3_right_jacobian(d[:, 6:].reshape(len(window), sk.NUM_BONES, 3))
+        A = np.empty((len(window), NV // 3, 3, 3))  # block-diagonal: (root rotation, root position, 23 joints) per frame
+        A[:, 0] = lie.so3_right_jacobian(d[:, 0:3])
+        A[:, 1] = np.swapaxes(np.stack([f.configuration()[0][:3, :3] for f in window]), 1, 2)
+        A[:, 2:] = lie.so3_right_jacobian(d[:, 6:].reshape(len(window), sk.NUM_BONES, 3))
         for w, f in enumerate(window):
             if keys.config(f.index) in system.columns:
                 J = system.block(keys.config(f.index))
-                J[:] = J @ A[w]
+                J[:] = (J.reshape(len(J), NV // 3, 3).transpose(1, 0, 2) @ A[w]).transpose(1, 0, 2).reshape(len(J), NV)
         A_mount = lie.so3_right_jacobian(self._calib_delta[:, :3])
         for i in range(len(self.rig.imus)):
             if keys.imu_calibration(i) in system.columns:

@@ -413,12 +413,14 @@ def context(
     template_lengths: np.ndarray,
     config: FactorsConfig,
     newest: np.ndarray | None = None,
+    batch: BodyBatch | None = None,
 ) -> Context:
     """The :class:`Context` of every frame (``newest`` None) or of the items
-    whose newest frame is one of ``newest`` (frame indices)."""
+    whose newest frame is one of ``newest`` (frame indices); ``batch`` is
+    :func:`body_batch` of ``state`` where the caller has it already."""
     keep = np.zeros(problem.num_frames, dtype=bool)
     keep[np.arange(problem.num_frames) if newest is None else np.asarray(newest, dtype=int)] = True
-    batch = body_batch(state)
+    batch = body_batch(state) if batch is None else batch
     batch.kin  # once for all frames: every family's take() slices it
     return Context(problem, state, contact_weights, template_lengths, config, keep, batch)
 
@@ -431,6 +433,7 @@ def linearize_all(
     config: FactorsConfig,
     newest: np.ndarray | None = None,
     static: bool = True,
+    batch: BodyBatch | None = None,
 ) -> list[Linearization]:
     """Every factor of ``config``'s families (:data:`FAMILIES` by default), linearised at ``state``.
 
@@ -440,9 +443,11 @@ def linearize_all(
     (frame indices) keeps only the items whose newest frame is one of them
     (a sliding window adds the factors of its new frames this way; default:
     every frame); ``static`` adds the static families (priors on the bone
-    lengths and IMU calibrations).
+    lengths and IMU calibrations); ``batch`` is :func:`body_batch` of
+    ``state`` where the caller has it already (the stream: shared with
+    :func:`contact_beliefs`, the feet's geometry with it).
     """
-    ctx = context(problem, state, contact_weights, template_lengths, config, newest)
+    ctx = context(problem, state, contact_weights, template_lengths, config, newest, batch)
     return [lin for fam in config.families if static or not fam.static for lin in fam.linearize(ctx)]
 
 
@@ -451,11 +456,12 @@ def problem_template_lengths(problem: Problem, config: FactorsConfig) -> np.ndar
     return BodyModel.template(height_from_headset(problem, config.headset)).bone_lengths
 
 
-def contact_beliefs(problem: Problem, state: State, config: FactorsConfig) -> np.ndarray:
+def contact_beliefs(problem: Problem, state: State, config: FactorsConfig, batch: BodyBatch | None = None) -> np.ndarray:
     """(T, 2, 4) contact weights of the sole points inferred from ``state``
-    and the feet's IMU accelerations."""
+    (``batch``: its :func:`body_batch` where the caller has it) and the
+    feet's IMU accelerations."""
     return infer_contacts_from_batch(
-        body_batch(state), problem.stamps_ns, problem.scene, config.contacts, foot_acceleration_mps2=problem.foot_acceleration_mps2
+        body_batch(state) if batch is None else batch, problem.stamps_ns, problem.scene, config.contacts, foot_acceleration_mps2=problem.foot_acceleration_mps2
     )
 
 

@@ -36,6 +36,8 @@ class StreamStats:
         frames: frames output; skipped: frames not solved (real time, behind);
         recoveries: smoother restarts; dropped_messages: by reason.
         latency_ms: update latency of the solved frames (median, p99, max) [ms].
+        relinearisations: their mean relinearisations per frame
+            (:attr:`StreamOutput.relinearisations`).
         wall_s: wall time of the whole replay [s]; peak_rss_mb: peak resident memory [MB].
     """
 
@@ -46,6 +48,7 @@ class StreamStats:
     latency_ms: dict[str, float]
     wall_s: float
     peak_rss_mb: float
+    relinearisations: float = 0.0
 
 
 def estimate_from_frames(frames: list[FrameEstimate], rig: Rig, method: str) -> Estimate:
@@ -107,6 +110,7 @@ def stream_recording(
     causal: list[FrameEstimate] = []
     smoothed: list[FrameEstimate] = []
     latencies: list[float] = []
+    relinearisations: list[int] = []
     period_s = _frame_period_s(device)
 
     def take(out: StreamOutput) -> None:
@@ -114,6 +118,7 @@ def stream_recording(
         smoothed.extend(out.finalised)
         if not out.newest.predicted:
             latencies.append(out.latency_s)
+            relinearisations.append(out.relinearisations)
         if on_output is not None:
             on_output(out, est)
 
@@ -149,11 +154,13 @@ def stream_recording(
         latency_ms=latency_summary(latencies),
         wall_s=time.perf_counter() - wall0,
         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        relinearisations=float(np.mean(relinearisations)) if relinearisations else 0.0,
     )
     log.info(
-        "streamed %d frames in %.1f s: latency median %.1f ms, p99 %.1f ms, max %.1f ms; %d skipped, %d recoveries",
+        "streamed %d frames in %.1f s: latency median %.1f ms, p99 %.1f ms, max %.1f ms, %.2f relinearisations per frame; "
+        "%d skipped, %d recoveries",
         stats.frames, stats.wall_s, stats.latency_ms["median"], stats.latency_ms["p99"], stats.latency_ms["max"],
-        stats.skipped, stats.recoveries,
+        stats.relinearisations, stats.skipped, stats.recoveries,
     )
     solved = [f for f in smoothed if not f.predicted] or smoothed
     return (
@@ -185,6 +192,8 @@ class SoakStats:
         passes: recordings streamed (each loop of each one counts);
         recoveries, skipped, dropped_messages: as :class:`StreamStats`.
         latency_ms: update latency of the solved frames (median, p99, max) [ms].
+        relinearisations: their mean relinearisations per frame
+            (:attr:`StreamOutput.relinearisations`).
         rss_mb: (stream time [s], resident memory [MB]) sampled along the way.
         rss_growth_mb: resident memory at the end less that after the first
             recording's pass (the warm-up: imports, caches, first window).

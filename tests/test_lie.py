@@ -142,3 +142,23 @@ def test_euler_zxy_inverts_from_euler_zxy_and_survives_gimbal_lock():
     np.testing.assert_allclose(lie.euler_zxy(lie.from_euler_zxy(angles)), angles, atol=1e-9)
     locked = lie.from_euler_zxy(np.array([0.3, np.pi / 2, 0.2]))
     np.testing.assert_allclose(lie.from_euler_zxy(lie.euler_zxy(locked)), locked, atol=1e-9)
+
+
+def test_compiled_rotations_keep_any_shape_and_propagate_nan():
+    """The compiled kernels behind so3_exp / so3_log / matrix_to_quat / the
+    right Jacobians take any leading shape and strided input, and a NaN in
+    gives NaN out (never a plausible rotation); cross broadcasts as np.cross."""
+    rng = np.random.default_rng(7)
+    w = 0.5 * rng.normal(size=(2, 5, 3))  # angles below pi: the log gives w back
+    R = lie.so3_exp(w)
+    assert R.shape == (2, 5, 3, 3) and lie.so3_log(R).shape == (2, 5, 3) and lie.matrix_to_quat(R).shape == (2, 5, 4)
+    assert lie.so3_right_jacobian(w).shape == lie.so3_right_jacobian_inverse(w).shape == (2, 5, 3, 3)
+    np.testing.assert_allclose(lie.so3_log(R), w, atol=1e-12)
+    strided = rng.normal(size=(4, 6))[:, ::2]
+    np.testing.assert_array_equal(lie.so3_exp(strided), lie.so3_exp(np.ascontiguousarray(strided)))
+    assert lie.so3_exp(np.array([2.0, 1.0, 0.5])).shape == (3, 3) and lie.so3_log(np.eye(3)).shape == (3,)
+    bad = np.array([np.nan, 0.0, 0.0])
+    assert np.all(np.isnan(lie.so3_exp(bad))) and np.all(np.isnan(lie.so3_right_jacobian_inverse(bad)))
+    assert np.all(np.isnan(lie.so3_log(np.full((3, 3), np.nan)))) and np.all(np.isnan(lie.matrix_to_quat(np.full((3, 3), np.nan))))
+    a, b = rng.normal(size=(5, 3)), rng.normal(size=(2, 1, 3))
+    np.testing.assert_allclose(lie.cross(a, b), np.cross(a, b), atol=1e-15)

@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from egograph import lie
 from egograph.body import skeleton as sk
 
 if TYPE_CHECKING:
@@ -286,7 +287,7 @@ def _foot_geometry(offsets_bytes: bytes, shape: tuple[int, ...]) -> tuple[FootGe
         ball = offsets[sk.JOINT_INDEX[f"{side}_foot"]]
         toes = axes[sk.SEGMENT_INDEX[f"{side}_toes"]]
         forward = toes / np.linalg.norm(toes)
-        lateral = outward * np.cross(up, forward)
+        lateral = outward * lie.cross(up, forward)
         depth = max(TEMPLATE_ANKLE_ABOVE_SOLE * scale, -ball[2] + TEMPLATE_BALL_ABOVE_SOLE * scale)
         ball_sole = np.array([ball[0], ball[1], -depth])
         half_width = TEMPLATE_BALL_HALF_WIDTH * scale

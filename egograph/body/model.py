@@ -313,13 +313,7 @@ class BodyModel:
             raise ValueError(f"R_local must be ({n}, 23, 3, 3), got {R_local.shape}")
         R_w = np.empty((n, sk.NUM_JOINTS, 3, 3))
         p_w = np.empty((n, sk.NUM_JOINTS, 3))
-        R_w[:, 0] = T[:, :3, :3]
-        p_w[:, 0] = T[:, :3, 3]
-        for j in range(1, sk.NUM_JOINTS):
-            par = sk.PARENTS[j]
-            R_par = R_w[:, par]
-            p_w[:, j] = p_w[:, par] + R_par @ self.offsets[j]
-            R_w[:, j] = R_par @ R_local[:, j - 1]
+        _forward_kinematics(np.ascontiguousarray(T), np.ascontiguousarray(R_local), self.offsets, _PARENTS, R_w, p_w)
         return Kinematics(R_w, p_w)
 
     def point_jacobians(
@@ -375,3 +369,30 @@ class BodyModel:
         dirs = np.einsum("nbij,bj->nbi", kin.R_world_seg[:, parents], self.bone_directions)  # (N, 23, 3)
         J = dirs[:, None] * mask[None, :, :, None]  # (N, P, 23, 3)
         return np.swapaxes(J, -1, -2)
+
+
+_PARENTS = np.array(sk.PARENTS, dtype=np.int64)
+
+
+@njit(cache=True)
+def _forward_kinematics(T, R_local, offsets, parents, R_w, p_w):
+    """Parents before children (``parents[j] < j``): ``R_w[j] = R_w[par] R_local[j - 1]``,
+    ``p_w[j] = p_w[par] + R_w[par] offsets[j]``. Compiled: the stream's
+    one-frame calls were 48 small numpy products each."""
+    for n in range(T.shape[0]):
+        for a in range(3):
+            p_w[n, 0, a] = T[n, a, 3]
+            for b in range(3):
+                R_w[n, 0, a, b] = T[n, a, b]
+        for j in range(1, parents.shape[0]):
+            par = parents[j]
+            for a in range(3):
+                p_w[n, j, a] = p_w[n, par, a] + (
+                    R_w[n, par, a, 0] * offsets[j, 0] + R_w[n, par, a, 1] * offsets[j, 1] + R_w[n, par, a, 2] * offsets[j, 2]
+                )
+                for b in range(3):
+                    R_w[n, j, a, b] = (
+                        R_w[n, par, a, 0] * R_local[n, j - 1, 0, b]
+                        + R_w[n, par, a, 1] * R_local[n, j - 1, 1, b]
+                        + R_w[n, par, a, 2] * R_local[n, j - 1, 2, b]
+                    )

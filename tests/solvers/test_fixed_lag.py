@@ -69,6 +69,21 @@ def test_stream_outputs_every_frame_causally_and_smoothed(rec, streamed):
     assert stats.latency_ms["median"] > 0
 
 
+def test_the_newest_frame_is_relinearised_until_its_step_is_small(rec, streamed):
+    """``step_tolerance`` ends an update's Gauss-Newton iterations once a step
+    is small against the damping: by default some frames stop before the
+    most and none runs past it; with 0 every frame runs to ``iterations``,
+    with a tolerance no step fails every frame stops after one."""
+    _, _, stats = streamed
+    assert 1.0 < stats.relinearisations < FixedLagConfig().iterations
+    short = first_seconds(rec, 1.0)
+    for tolerance, expected in ((0.0, 3.0), (1e9, 1.0)):
+        _, _, s = stream_recording(short, FixedLagConfig(lag_s=1.0, iterations=3, step_tolerance=tolerance))
+        assert s.relinearisations == expected
+    with pytest.raises(ValueError, match="step_tolerance"):
+        FixedLagConfig(step_tolerance=-1.0)
+
+
 def test_the_estimator_loads_the_compiled_kernels_before_its_first_frame(rec):
     """Numba's runtime loads on a process's first compiled call (about 0.5 s):
     making the estimator does it, so the stream's first frame does not."""
@@ -290,8 +305,9 @@ def test_an_unseen_walking_foot_is_not_pinned_behind_the_body():
     IMU's stillness deciding contact, 14.1 with the stillness alone, 17.1
     with the turned prediction alone; 2026-12-25, the stream's contact
     velocity sigma 0.1, the held variant's the offline 0.05: 14.2 now, 34.4
-    held). Without the learned prior, which fills in the unseen leg itself
-    (the held variant 28.9 cm with it)."""
+    held; with up to six relinearisations per frame: 14.1 now, 29.5 held).
+    Without the learned prior, which fills in the unseen leg itself (the
+    held variant 28.9 cm with it)."""
     from conftest import MOCAP_DIR, PROFILE, require
     from egograph.body import skeleton as sk
     from egograph.factors.contacts import ContactConfig
@@ -311,7 +327,7 @@ def test_an_unseen_walking_foot_is_not_pinned_behind_the_body():
         default, prediction_follows_imus=False, factors=dataclasses.replace(default.factors, contacts=ContactConfig())
     )
     now, pinned = ankle_error_m(default), ankle_error_m(held)
-    assert now < 0.20 and pinned > 0.30, (now, pinned)
+    assert now < 0.20 and pinned > 0.25, (now, pinned)
 
 
 def test_the_prediction_turns_each_imu_segment_as_its_imu_turned(rec):

@@ -460,11 +460,6 @@ class _Contact:
     forces: np.ndarray
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(3,) cross product ``a x b`` (np.cross is slow on single vectors)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
 def solve_penalty(
     W: np.ndarray, v_free: np.ndarray, depth: np.ndarray, n: np.ndarray,
     k: float, c: float, c_t: float, mu: float, h: float,
@@ -594,7 +589,7 @@ class _Simulator:
         v_lin, w_root = v[0:3], v[3:6]
         p_ddot = tg.p_ddot[k] + self.kp * (tg.p[k] - q[0:3]) + self.kd * (tg.p_dot[k] - R @ v_lin)
         a = self.a_des
-        a[0:3] = R.T @ p_ddot - _cross(w_root, v_lin)  # d/dt (R^T p_dot) = R^T p_ddot - omega x v
+        a[0:3] = R.T @ p_ddot - lie.cross(w_root, v_lin)  # d/dt (R^T p_dot) = R^T p_ddot - omega x v
         a[_ROT] = a_rot.ravel()
         return a
 
