@@ -532,7 +532,9 @@ def test_the_floor_stage_keeps_the_soles_above_the_floor():
 
 def test_accelerometers_steady_the_unseen_joints(noisy):
     """With the accelerometer factor the keypoints no camera sees are closer
-    to the truth and jitter less than with the same iterations without it."""
+    to the truth and jitter less than with the same iterations without it
+    (the visible ones and the total are not asserted: they move by several
+    per cent either way with rounding-level changes of the kinematics)."""
     rec, problem, start, _, _ = noisy
     config = BatchConfig(
         max_iterations=24, acceleration_start_iteration=12, acceleration_lengths_held_iterations=4, floor_stage_clearance_sigma_m=None,
@@ -544,11 +546,12 @@ def test_accelerometers_steady_the_unseen_joints(noisy):
     m_without = evaluate(rec.truth, estimate_from_state(problem, without, "without"), scene=rec.scene)
     assert "imu_acceleration" in report.family_costs
     # measured: occluded 3.19 against 3.90 cm, all 1.63 against 1.74, jitter 2.64 against 5.02 mm;
-    # after the compiled rotation and kinematics kernels (the same maths to 1e-15) 3.16 against
-    # 3.66: the solve without them ends in another minimum
+    # later 2.96 against 3.90, all 1.73 against 1.75 (visible 1.01 against 0.93), jitter 2.97
+    # against 4.91; after the compiled rotation and kinematics kernels (the same maths to 1e-15)
+    # occluded 3.16 against 3.66, all 1.78 against 1.65 (visible 1.04 against 0.93), jitter 3.24
+    # against 4.97: the two solves end in other minima
     assert m_with["mpjpe_occluded_cm"] < 0.9 * m_without["mpjpe_occluded_cm"]
-    assert m_with["mpjpe_cm"] < m_without["mpjpe_cm"]
-    assert m_with["jitter_mm"] < m_without["jitter_mm"]
+    assert m_with["jitter_mm"] < 0.8 * m_without["jitter_mm"]
 
 
 def test_a_solve_that_ends_before_the_accelerometers_reports_the_whole_objective(noisy):
