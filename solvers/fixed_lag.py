@@ -649,6 +649,7 @@ class FixedLagEstimator:
         problem = self._with_learned_prior(self._window_problem([f.measurements for f in window]))
         remove = list(self._transient)
         now = (frame.stamp_ns - self._t0_ns) * 1e-9
+        small_step = self.config.step_tolerance * self._sigmas(self.config.damping_sigma)
         for it in range(self.config.iterations):
             start = frame.delta.copy()
             factors = self._linearise(problem, window)
@@ -674,7 +675,7 @@ class FixedLagEstimator:
             if it == 0:
                 self._frames.append(frame)
             self._read_estimate()
-            if np.all(np.abs(frame.delta - start) < self.config.step_tolerance * self._sigmas(self.config.damping_sigma)):
+            if np.all(np.abs(frame.delta - start) < small_step):
                 break
         frame.solved = True
         return it + 1
