@@ -66,7 +66,15 @@ in most clips), so under the rule their headings (tens of degrees off in a
 real device) never moved from 0, and for a near-vertical shank a heading
 error is a turn about its long axis, which the knee's hinge carried to the
 thigh (legs 25-38 deg off). The hip's and knee's priors (posture, learned
-prior) are what tells that turn apart from the heading. The first frame's
+prior) are what tells that turn apart from the heading. With the learned
+prior their mountings learn on the unseen frames too while the shank
+turns slower than :data:`MOUNTING_MAX_RATE_RAD_S`
+(``mountings_on_every_frame``): the lag that corrupted the mountings is
+largest in a fast swing, and a slow shank (stance, standing) is held by
+the foot's contact and the learned prior's hip and knee. Without the
+prior, nothing but the posture prior holds the leg's own turn, and the
+mountings learned so ran off (the realistic profile's stream 5.80 ->
+6.21 cm), so there they learn on the seen frames only. The first frame's
 guess turns a clearly bent elbow or knee that the inverse kinematics bent
 backwards to the flexion side (``InitConfig.flex_clear_bends``): a single
 frame's first step against the joint limits otherwise turned the limb,
@@ -146,6 +154,16 @@ HEADINGS_ON_EVERY_FRAME = ("l_shank", "r_shank")
 only where the cameras see the segment (module docstring); chosen on the
 tuning clips (docs/decisions.md "The stream's leg calibrations")."""
 
+MOUNTINGS_ON_EVERY_FRAME = ("l_shank", "r_shank")
+"""The segments whose IMU mountings the stream learns on the unseen frames
+too, below :data:`MOUNTING_MAX_RATE_RAD_S`, when it has the learned prior
+(module docstring); without it they learn on the seen frames only."""
+
+MOUNTING_MAX_RATE_RAD_S = 3.0
+"""The gyroscope rate [rad/s] under which an unseen frame informs a
+:data:`MOUNTINGS_ON_EVERY_FRAME` mounting; both chosen on the tuning clips
+(docs/decisions.md "The stream's shank mountings on slow frames")."""
+
 
 @dataclass(frozen=True)
 class FixedLagConfig:
@@ -166,7 +184,9 @@ class FixedLagConfig:
             error of the unseen legs. The IMU calibrations learn only on
             frames whose segment the cameras see
             (``calibrate_on_seen_segments_only``, module docstring), the
-            shanks' headings on every frame (:data:`HEADINGS_ON_EVERY_FRAME`).
+            shanks' headings on every frame (:data:`HEADINGS_ON_EVERY_FRAME`)
+            and, with the learned prior, their mountings on every slow one
+            (:data:`MOUNTINGS_ON_EVERY_FRAME`).
             Measured before that exception (causal, 1 s lag, 21 Bandai
             clips, seed 0; every frame / seen frames only): MPJPE 5.84 / 4.90 cm, occluded 12.15
             / 10.07, bone orientation 23.7 / 15.3 deg, IMU mounting at the
@@ -243,6 +263,7 @@ class FixedLagConfig:
         default_factory=lambda: FactorsConfig(
             smoothness=CAUSAL_SMOOTHNESS, contacts=CAUSAL_CONTACTS, imu_acceleration=None,
             calibrate_on_seen_segments_only=True, headings_on_every_frame=HEADINGS_ON_EVERY_FRAME,
+            mountings_on_every_frame=MOUNTINGS_ON_EVERY_FRAME, mountings_max_rate_rad_s=MOUNTING_MAX_RATE_RAD_S,
             init=InitConfig(flex_clear_bends=True),
         )
     )
@@ -427,6 +448,9 @@ class FixedLagEstimator:
         if prior is not None and not prior_fits_scene(scene):
             prior = None
         self._learned_prior = None if prior is None else StreamingPrior(prior, scene.ground_normal, scene.ground_offset)
+        if self._learned_prior is None and config.factors.mountings_on_every_frame:
+            log.info("no learned prior: every IMU mounting learns only on the frames that see its segment")
+            self.config = replace(config, factors=replace(config.factors, mountings_on_every_frame=()))
 
     # ------------------------------------------------------------ public
 

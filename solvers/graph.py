@@ -61,8 +61,22 @@ from egograph.solvers.problem import Problem, segment_seen
 from egograph.solvers.state import State
 
 
-CALIBRATION_NOT_HEADING = np.delete(np.arange(CALIBRATION_DIM), CALIBRATION_HEADING)
-"""The calibration tangent's columns other than the heading's."""
+CALIBRATION_MOUNTING = np.arange(3)
+"""The calibration tangent's mounting columns (before the heading and the clock)."""
+
+
+def unseen_frames_columns(segment: str, config: "FactorsConfig") -> np.ndarray | None:
+    """The calibration columns an IMU factor of ``segment`` leaves out on the
+    frames that do not see the segment (``calibrate_on_seen_segments_only``):
+    all of them (None), or all but the heading (``headings_on_every_frame``)
+    and the mounting (``mountings_on_every_frame``; on the frames under the
+    rate limit, :func:`_imu_orientation`)."""
+    kept = []
+    if segment in config.headings_on_every_frame:
+        kept.append(CALIBRATION_HEADING)
+    if segment in config.mountings_on_every_frame:
+        kept.extend(CALIBRATION_MOUNTING)
+    return np.delete(np.arange(CALIBRATION_DIM), kept) if kept else None
 
 
 @dataclass(frozen=True)
@@ -81,7 +95,11 @@ class FactorsConfig:
     segment without keypoints at both ends, or a rig without cameras); on the
     others it holds the segment to the current calibration, except the
     heading of the IMUs on ``headings_on_every_frame`` (segment names),
-    which every frame informs. The streaming
+    which every frame informs, and the mounting of those on
+    ``mountings_on_every_frame``, which the unseen frames inform while the
+    IMU's gyroscope reads under ``mountings_max_rate_rad_s`` (a causal
+    estimate of an unseen limb lags it most when it turns fast, and the
+    mounting would take the lag up). The streaming
     estimator's default (:class:`~egograph.solvers.fixed_lag.FixedLagConfig`);
     offline, where the unseen frames are smoothed from both sides, they
     inform the calibration well (21 Bandai clips, seed 0: MPJPE 2.80 cm
@@ -102,12 +120,17 @@ class FactorsConfig:
     init: InitConfig = field(default_factory=InitConfig)
     calibrate_on_seen_segments_only: bool = False
     headings_on_every_frame: tuple[str, ...] = ()
+    mountings_on_every_frame: tuple[str, ...] = ()
+    mountings_max_rate_rad_s: float = float("inf")
     families: tuple["Family", ...] = field(default_factory=lambda: FAMILIES)
 
     def __post_init__(self):
-        unknown = sorted(set(self.headings_on_every_frame) - set(sk.SEGMENTS))
-        if unknown:
-            raise ValueError(f"headings_on_every_frame: no segments {unknown}; the body's are {list(sk.SEGMENTS)}")
+        for name in ("headings_on_every_frame", "mountings_on_every_frame"):
+            unknown = sorted(set(getattr(self, name)) - set(sk.SEGMENTS))
+            if unknown:
+                raise ValueError(f"{name}: no segments {unknown}; the body's are {list(sk.SEGMENTS)}")
+        if not self.mountings_max_rate_rad_s > 0:
+            raise ValueError(f"mountings_max_rate_rad_s must be positive, got {self.mountings_max_rate_rad_s}")
 
     def with_learned_prior(self, enabled: bool = True) -> "FactorsConfig":
         """These settings with the learned prior's family on or off (its own settings kept)."""
@@ -253,12 +276,15 @@ def _imu_orientation(ctx: Context) -> list[Linearization]:
         sel = ctx.newest_in(imu.frames)
         if not np.any(sel):
             continue
-        f = imu.frames[sel]
-        lin = linearize_imu_orientation(ctx.take(f), f, imu.orientations.take(sel), imu.segment, imu.index, ctx.state.calib, ctx.config.imu)
+        f, meas = imu.frames[sel], imu.orientations.take(sel)
+        lin = linearize_imu_orientation(ctx.take(f), f, meas, imu.segment, imu.index, ctx.state.calib, ctx.config.imu)
         if ctx.config.calibrate_on_seen_segments_only:
-            keep_heading = sk.SEGMENTS[imu.segment] in ctx.config.headings_on_every_frame
-            columns = CALIBRATION_NOT_HEADING if keep_heading else None
-            lin = lin.with_items_zeroed("calibration", ~segment_seen(ctx.problem, imu.segment)[f], columns)
+            segment = sk.SEGMENTS[imu.segment]
+            unseen = ~segment_seen(ctx.problem, imu.segment)[f]
+            lin = lin.with_items_zeroed("calibration", unseen, unseen_frames_columns(segment, ctx.config))
+            if segment in ctx.config.mountings_on_every_frame:
+                fast = np.linalg.norm(meas.omega_sensor, axis=-1) > ctx.config.mountings_max_rate_rad_s
+                lin = lin.with_items_zeroed("calibration", unseen & fast, CALIBRATION_MOUNTING)
         out.append(lin)
     return out
 

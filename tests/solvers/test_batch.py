@@ -377,7 +377,9 @@ def test_calibration_learns_only_on_seen_segments_when_asked(noisy):
     """With ``calibrate_on_seen_segments_only`` an IMU orientation factor's
     calibration Jacobian is zero exactly on the frames whose segment no
     camera sees both ends of; its residual and frame Jacobian are unchanged;
-    a segment in ``headings_on_every_frame`` keeps its heading column."""
+    a segment in ``headings_on_every_frame`` keeps its heading column, one
+    in ``mountings_on_every_frame`` its mounting columns on the frames its
+    gyroscope reads under ``mountings_max_rate_rad_s``."""
     from egograph.body import skeleton as sk
     from egograph.factors.core import CALIBRATION_HEADING
     from egograph.solvers.graph import contact_beliefs, linearize_all, problem_template_lengths
@@ -407,6 +409,27 @@ def test_calibration_learns_only_on_seen_segments_when_asked(noisy):
         np.testing.assert_array_equal(np.delete(c.jacobians["calibration"], heading, -1), np.delete(b.jacobians["calibration"], heading, -1))
     with pytest.raises(ValueError, match="no segments"):
         dataclasses.replace(factors, headings_on_every_frame=("l_ankle",))
+    # a segment's mounting exempted below a gyroscope rate: its mounting columns stay on the unseen slow frames
+    from egograph.solvers.graph import CALIBRATION_MOUNTING
+
+    limit = 2.0
+    mounted = dataclasses.replace(shanks, mountings_on_every_frame=("l_shank", "r_shank"), mountings_max_rate_rad_s=limit)
+    slow_exempt = [lin for lin in linearize_all(*args, mounted) if lin.family == "imu_orientation"]
+    for imu, a, c, d in zip(problem.imus, every, exempt, slow_exempt):
+        mounting = d.jacobians["calibration"][..., CALIBRATION_MOUNTING]
+        np.testing.assert_array_equal(np.delete(d.jacobians["calibration"], CALIBRATION_MOUNTING, -1),
+                                      np.delete(c.jacobians["calibration"], CALIBRATION_MOUNTING, -1))
+        if sk.SEGMENTS[imu.segment] not in mounted.mountings_on_every_frame:
+            np.testing.assert_array_equal(mounting, c.jacobians["calibration"][..., CALIBRATION_MOUNTING])
+            continue
+        rate = np.linalg.norm(imu.orientations.omega_sensor, axis=-1)
+        seen = segment_seen(problem, imu.segment)[a.frames[:, 0]]
+        informs = seen | (rate <= limit)
+        assert np.any(~seen & (rate <= limit)) and np.any(~seen & (rate > limit))
+        np.testing.assert_array_equal(mounting[informs], a.jacobians["calibration"][informs][..., CALIBRATION_MOUNTING])
+        assert np.all(mounting[~informs] == 0)
+    with pytest.raises(ValueError, match="mountings_max_rate_rad_s"):
+        dataclasses.replace(factors, mountings_max_rate_rad_s=0.0)
 
 
 # ------------------------------------------------------------------ clocks

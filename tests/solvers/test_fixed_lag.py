@@ -420,12 +420,13 @@ def test_imus_off_the_camera_grid_stream_without_a_recovery(rec, streamed, caplo
 
 def test_the_stream_learns_a_clock_offset_from_the_frames_that_see_the_limb():
     """IMU stamps 20 ms ahead of the cameras: by the end of the 8 s clip the
-    wrists' offsets are within a few ms (measured: 17.88 and 20.63 ms). The
+    wrists' offsets are within a few ms (measured: 19.09 and 21.02 ms). The
     ankles learn their clocks only in the few frames that see the shank
-    whole (measured: -7.1 and 1.6 ms), so they are not asserted; their
-    headings learn on every frame, which takes them nearer the truth
-    (measured 10.1 and 13.2 deg off) than learning only where seen (16.6
-    and 18.9)."""
+    whole (measured: -30.9 and -27.9 ms; -7.1 and 1.6 before their
+    mountings learned on the slow frames), so they are not asserted; their
+    headings learn on every frame and their mountings on the slow ones,
+    which takes the headings nearer the truth (measured 3.1 and 4.7 deg
+    off) than learning only where seen (17.1 and 18.9)."""
     profile = dataclasses.replace(load_profile(None), clocks=ClockProfile(imu_offset_s=(0.02, 0.02)))
     rec = simulate(load_motion("procedural:8"), profile, seed=0)
     causal, _, stats = stream_recording(rec, FixedLagConfig(lag_s=1.0))
@@ -433,12 +434,28 @@ def test_the_stream_learns_a_clock_offset_from_the_frames_that_see_the_limb():
     for wrist in ("l_wrist", "r_wrist"):
         assert abs(causal.imu_clock_offsets[wrist][-1] - 0.02) < 0.005, (wrist, causal.imu_clock_offsets[wrist][-1])
     default = FixedLagConfig(lag_s=1.0)
-    seen_only = dataclasses.replace(default, factors=dataclasses.replace(default.factors, headings_on_every_frame=()))
+    seen_only = dataclasses.replace(
+        default, factors=dataclasses.replace(default.factors, headings_on_every_frame=(), mountings_on_every_frame=())
+    )
     gated, _, _ = stream_recording(rec, seen_only)
     for ankle in ("l_ankle", "r_ankle"):
         truth = np.degrees(rec.truth.imu_heading_offsets[ankle][-1])
         error = abs(np.degrees(causal.imu_heading_offsets[ankle][-1]) - truth)
         assert error < abs(np.degrees(gated.imu_heading_offsets[ankle][-1]) - truth) - 3.0, (ankle, error)
+
+
+def test_the_shanks_mountings_learn_on_slow_unseen_frames_with_the_learned_prior_only(rec):
+    """Without the prior nothing but the posture prior holds a leg's turn
+    about itself, and mountings learned on unseen frames ran off (the
+    realistic profile's stream 5.80 -> 6.21 cm): the estimator then keeps
+    every mounting to the frames that see its segment."""
+    from egograph.solvers.fixed_lag import MOUNTINGS_ON_EVERY_FRAME
+
+    with_prior = FixedLagEstimator(rec.rig, config=FixedLagConfig(lag_s=1.0), scene=rec.scene)
+    assert with_prior.config.factors.mountings_on_every_frame == MOUNTINGS_ON_EVERY_FRAME == ("l_shank", "r_shank")
+    without = FixedLagEstimator(rec.rig, config=enable_learned_prior(FixedLagConfig(lag_s=1.0), False), scene=rec.scene)
+    assert without.config.factors.mountings_on_every_frame == ()
+    assert without.config.factors.headings_on_every_frame == with_prior.config.factors.headings_on_every_frame
 
 
 def test_a_failure_is_named_in_one_line():
