@@ -109,6 +109,7 @@ from egograph.factors.core import CALIBRATION_DIM, CalibrationState, Linearizati
 from egograph.factors.contacts import NUM_FEET, ContactConfig
 from egograph.factors.imu_acceleration import imu_point
 from egograph.factors.imu_orientation import placement_segment
+from egograph.factors.learned_prior import LearnedPriorConfig
 from egograph.factors.smoothness import SmoothnessConfig
 from egograph.messages import Message
 from egograph.prior.predict import StreamingPrior, prior_fits_scene, usable_prior
@@ -135,6 +136,13 @@ behind its measurements; measured (causal MPJPE, 1 s lag, seed 0): on the
 8 s procedural motion 5.13 cm with this, 9.52 cm with the offline default
 (Huber at 1 sigma, q_joint 60) and 5.44 cm with Huber at q_joint 600; on 6
 Bandai clips 9.57 against 9.19 cm with the offline default."""
+
+CAUSAL_LEARNED_PRIOR = LearnedPriorConfig(sigma_scale=1.5)
+"""The streaming estimator's learned prior: its sigmas scaled by 1.5 (the
+offline smoother's 2). Chosen on the tuning clips once the shanks'
+mountings learned on slow frames (docs/decisions.md "The stream's shank
+mountings on slow frames"); the offline smoother's was chosen on its own
+(docs/decisions.md "The factor's joints and noise")."""
 
 CAUSAL_CONTACTS = ContactConfig(still_acceleration_mps2=3.0, sigma_velocity_mps=0.1)
 """The streaming estimator's contacts. A sole point in contact moves at 0.1
@@ -261,7 +269,7 @@ class FixedLagConfig:
 
     factors: FactorsConfig = field(
         default_factory=lambda: FactorsConfig(
-            smoothness=CAUSAL_SMOOTHNESS, contacts=CAUSAL_CONTACTS, imu_acceleration=None,
+            smoothness=CAUSAL_SMOOTHNESS, contacts=CAUSAL_CONTACTS, imu_acceleration=None, learned_prior=CAUSAL_LEARNED_PRIOR,
             calibrate_on_seen_segments_only=True, headings_on_every_frame=HEADINGS_ON_EVERY_FRAME,
             mountings_on_every_frame=MOUNTINGS_ON_EVERY_FRAME, mountings_max_rate_rad_s=MOUNTING_MAX_RATE_RAD_S,
             init=InitConfig(flex_clear_bends=True),
