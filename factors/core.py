@@ -49,6 +49,8 @@ FRAME_ROLES = ("frame0", "frame1", "frame2")
 CALIBRATION_DIM = 5
 """One IMU's calibration tangent: mounting rotation (3), heading (1) [rad],
 clock offset (1) [s]."""
+CALIBRATION_MOUNTING = np.arange(3)
+"""The mounting rotation's columns in that tangent."""
 CALIBRATION_HEADING = 3
 """The heading's column in that tangent."""
 ROLE_DIMS = {

@@ -39,7 +39,7 @@ from egograph.factors.contacts import (
     linearize_floor_clearance,
     sole_points_local,
 )
-from egograph.factors.core import CALIBRATION_DIM, CALIBRATION_HEADING, BodyBatch, Linearization
+from egograph.factors.core import CALIBRATION_DIM, CALIBRATION_HEADING, CALIBRATION_MOUNTING, BodyBatch, Linearization
 from egograph.factors.headset import HeadsetConfig, linearize_headset, linearize_headset_clock_prior
 from egograph.factors.imu_acceleration import ImuAccelerationConfig, linearize_imu_acceleration
 from egograph.factors.imu_orientation import (
@@ -59,10 +59,6 @@ from egograph.solvers.contact_inference import infer_contacts_from_batch
 from egograph.solvers.initialise import InitConfig, height_from_headset
 from egograph.solvers.problem import Problem, segment_seen
 from egograph.solvers.state import State
-
-
-CALIBRATION_MOUNTING = np.arange(3)
-"""The calibration tangent's mounting columns (before the heading and the clock)."""
 
 
 def unseen_frames_columns(segment: str, config: "FactorsConfig") -> np.ndarray | None:

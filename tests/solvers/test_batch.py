@@ -410,7 +410,7 @@ def test_calibration_learns_only_on_seen_segments_when_asked(noisy):
     with pytest.raises(ValueError, match="no segments"):
         dataclasses.replace(factors, headings_on_every_frame=("l_ankle",))
     # a segment's mounting exempted below a gyroscope rate: its mounting columns stay on the unseen slow frames
-    from egograph.solvers.graph import CALIBRATION_MOUNTING
+    from egograph.factors.core import CALIBRATION_MOUNTING
 
     limit = 2.0
     mounted = dataclasses.replace(shanks, mountings_on_every_frame=("l_shank", "r_shank"), mountings_max_rate_rad_s=limit)
